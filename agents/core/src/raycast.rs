@@ -1,0 +1,399 @@
+//! Ray casting against target and obstacle coordinates (Sec. IV-B).
+//!
+//! The scene is a set of spheres: one of radius `c_r` around every target
+//! coordinate, one of the obstacle radius around every occupied map cell.
+//! A ray stops at the first sphere it meets, or at `d_max`.
+//!
+//! * [`cast_reference`] is the paper's Algorithm 1 as written: every ray is
+//!   tested against every coordinate, in order, keeping the nearest hit.
+//! * [`SphereGrid::cast`] is the fast path: spheres are bucketed into a
+//!   uniform grid and each ray walks the grid cells it crosses (a 3D-DDA,
+//!   Amanatides & Woo), testing only the spheres of those cells with the very
+//!   same [`ray_sphere`] function, and stopping once the nearest hit lies
+//!   before the cell it has finished. It returns the same first hit as the
+//!   reference for every ray (ties go to the lower sphere index in both);
+//!   `tests/raycast_equivalence.rs` checks that on random scenes.
+//!
+//! A voxel/grid traversal was chosen over a BVH: the scene is a set of equal
+//! spheres on (or near) a regular lattice, for which a uniform grid has O(1)
+//! construction per sphere and a tiny per-cell cost; see BENCHMARKS.md.
+
+use crate::math::Vector;
+
+/// What a ray ended on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HitKind {
+    /// Target coordinate `T[i]`.
+    Target(u32),
+    /// Obstacle coordinate `i` (index into the scene's obstacle list).
+    Obstacle(u32),
+    /// Nothing within `d_max`.
+    Miss,
+}
+
+/// The end of one ray: the sample coordinate `x_s` and its label.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayHit<const D: usize> {
+    /// Terminal coordinate `x_s`.
+    pub point: Vector<D>,
+    /// Distance from the viewpoint to `x_s`.
+    pub distance: f64,
+    /// What the ray ended on (`y_s = 1` iff `Target`).
+    pub kind: HitKind,
+}
+
+/// Spheres to cast against: target coordinates first, then obstacles.
+#[derive(Debug, Clone)]
+pub struct SphereScene<const D: usize> {
+    /// Sphere centres: `n_target` target coordinates, then obstacle cells.
+    pub centers: Vec<Vector<D>>,
+    /// How many leading centres are target coordinates.
+    pub n_target: usize,
+    /// `c_r`.
+    pub target_radius: f64,
+    /// Radius around obstacle cells.
+    pub obstacle_radius: f64,
+}
+
+impl<const D: usize> SphereScene<D> {
+    /// Builds a scene from target points and obstacle cell centres.
+    pub fn new(
+        target: &[Vector<D>],
+        obstacles: &[Vector<D>],
+        target_radius: f64,
+        obstacle_radius: f64,
+    ) -> Self {
+        let mut centers = Vec::with_capacity(target.len() + obstacles.len());
+        centers.extend_from_slice(target);
+        centers.extend_from_slice(obstacles);
+        SphereScene {
+            centers,
+            n_target: target.len(),
+            target_radius,
+            obstacle_radius,
+        }
+    }
+
+    #[inline]
+    fn radius(&self, i: usize) -> f64 {
+        if i < self.n_target {
+            self.target_radius
+        } else {
+            self.obstacle_radius
+        }
+    }
+
+    #[inline]
+    fn kind(&self, i: usize) -> HitKind {
+        if i < self.n_target {
+            HitKind::Target(i as u32)
+        } else {
+            HitKind::Obstacle((i - self.n_target) as u32)
+        }
+    }
+}
+
+/// Algorithm 1, lines 3-11, for one coordinate `z`: the distance
+/// `d_intersect` from `p` to the nearer intersection `h_min` of the ray
+/// `p + t u` with the sphere of radius `c_r` around `z`, if the sphere lies
+/// ahead (`d_z > 0`) and the ray passes within `c_r` of `z`.
+#[inline]
+pub fn ray_sphere<const D: usize>(
+    p: &Vector<D>,
+    u: &Vector<D>,
+    z: &Vector<D>,
+    c_r: f64,
+) -> Option<(f64, Vector<D>)> {
+    let d_z = (z - p).dot(u);
+    if d_z > 0.0 {
+        let h_closest = p + u * d_z;
+        let d_center = (h_closest - z).norm();
+        if d_center < c_r {
+            let d_chord = (c_r * c_r - d_center * d_center).sqrt();
+            let h_near = h_closest - u * d_chord;
+            let h_far = h_closest + u * d_chord;
+            let d_near = (h_near - p).norm();
+            let d_far = (h_far - p).norm();
+            return Some(if d_near <= d_far {
+                (d_near, h_near)
+            } else {
+                (d_far, h_far)
+            });
+        }
+    }
+    None
+}
+
+/// Algorithm 1 over every coordinate of the scene, for every ray: the
+/// reference path.
+pub fn cast_reference<const D: usize>(
+    scene: &SphereScene<D>,
+    p: &Vector<D>,
+    dirs: &[Vector<D>],
+    d_max: f64,
+    out: &mut Vec<RayHit<D>>,
+) {
+    out.clear();
+    for u in dirs {
+        let mut hit = RayHit {
+            point: p + u * d_max,
+            distance: d_max,
+            kind: HitKind::Miss,
+        };
+        for (i, z) in scene.centers.iter().enumerate() {
+            if let Some((d, h)) = ray_sphere(p, u, z, scene.radius(i)) {
+                if d < hit.distance {
+                    hit = RayHit {
+                        point: h,
+                        distance: d,
+                        kind: scene.kind(i),
+                    };
+                }
+            }
+        }
+        out.push(hit);
+    }
+}
+
+/// A uniform grid over the spheres of a scene: the fast path.
+#[derive(Debug, Clone)]
+pub struct SphereGrid<const D: usize> {
+    scene: SphereScene<D>,
+    lo: Vector<D>,
+    cell: f64,
+    dims: [usize; D],
+    /// CSR: spheres of cell `c` are `entries[starts[c]..starts[c + 1]]`,
+    /// ascending.
+    starts: Vec<u32>,
+    entries: Vec<u32>,
+}
+
+impl<const D: usize> SphereGrid<D> {
+    /// Buckets the scene's spheres into cells of edge `cell` (a good choice
+    /// is about the target resolution, and at least the larger radius).
+    pub fn new(scene: SphereScene<D>, cell: f64) -> Self {
+        let r_max = scene.target_radius.max(scene.obstacle_radius);
+        let cell = cell.max(r_max).max(1e-6);
+        let mut lo = Vector::<D>::repeat(0.0);
+        let mut hi = Vector::<D>::repeat(1.0);
+        if let Some(first) = scene.centers.first() {
+            lo = *first;
+            hi = *first;
+            for c in &scene.centers {
+                lo = lo.inf(c);
+                hi = hi.sup(c);
+            }
+        }
+        lo -= Vector::<D>::repeat(r_max + 1e-9);
+        hi += Vector::<D>::repeat(r_max + 1e-9);
+        let mut dims = [1usize; D];
+        for a in 0..D {
+            dims[a] = (((hi[a] - lo[a]) / cell).ceil() as usize).max(1);
+        }
+        let n_cells: usize = dims.iter().product();
+        let mut counts = vec![0u32; n_cells + 1];
+        let visit = |i: usize, f: &mut dyn FnMut(usize)| {
+            let r = scene.radius(i);
+            let c = &scene.centers[i];
+            let mut a_lo = [0usize; D];
+            let mut a_hi = [0usize; D];
+            for a in 0..D {
+                a_lo[a] = Self::axis_cell(lo[a], cell, dims[a], c[a] - r);
+                a_hi[a] = Self::axis_cell(lo[a], cell, dims[a], c[a] + r);
+            }
+            let mut idx = a_lo;
+            loop {
+                let mut flat = 0;
+                for a in (0..D).rev() {
+                    flat = flat * dims[a] + idx[a];
+                }
+                f(flat);
+                let mut a = 0;
+                loop {
+                    if a == D {
+                        return;
+                    }
+                    if idx[a] < a_hi[a] {
+                        idx[a] += 1;
+                        break;
+                    }
+                    idx[a] = a_lo[a];
+                    a += 1;
+                }
+            }
+        };
+        for i in 0..scene.centers.len() {
+            visit(i, &mut |flat| counts[flat + 1] += 1);
+        }
+        for c in 0..n_cells {
+            counts[c + 1] += counts[c];
+        }
+        let starts = counts.clone();
+        let mut fill = counts;
+        let mut entries = vec![0u32; starts[n_cells] as usize];
+        for i in 0..scene.centers.len() {
+            visit(i, &mut |flat| {
+                entries[fill[flat] as usize] = i as u32;
+                fill[flat] += 1;
+            });
+        }
+        SphereGrid {
+            scene,
+            lo,
+            cell,
+            dims,
+            starts,
+            entries,
+        }
+    }
+
+    /// The scene the grid was built from.
+    pub fn scene(&self) -> &SphereScene<D> {
+        &self.scene
+    }
+
+    #[inline]
+    fn axis_cell(lo: f64, cell: f64, dim: usize, x: f64) -> usize {
+        (((x - lo) / cell).floor().max(0.0) as usize).min(dim - 1)
+    }
+
+    /// Casts every ray; same result as [`cast_reference`] on the same scene.
+    pub fn cast(&self, p: &Vector<D>, dirs: &[Vector<D>], d_max: f64, out: &mut Vec<RayHit<D>>) {
+        out.clear();
+        for u in dirs {
+            out.push(self.cast_one(p, u, d_max));
+        }
+    }
+
+    /// Casts one ray.
+    pub fn cast_one(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64) -> RayHit<D> {
+        let miss = RayHit {
+            point: p + u * d_max,
+            distance: d_max,
+            kind: HitKind::Miss,
+        };
+        // Clip the ray to the grid's box (slab test).
+        let mut t0: f64 = 0.0;
+        let mut t1: f64 = d_max;
+        for a in 0..D {
+            let hi = self.lo[a] + self.cell * self.dims[a] as f64;
+            if u[a].abs() < 1e-15 {
+                if p[a] < self.lo[a] || p[a] > hi {
+                    return miss;
+                }
+            } else {
+                let inv = 1.0 / u[a];
+                let (mut ta, mut tb) = ((self.lo[a] - p[a]) * inv, (hi - p[a]) * inv);
+                if ta > tb {
+                    std::mem::swap(&mut ta, &mut tb);
+                }
+                t0 = t0.max(ta);
+                t1 = t1.min(tb);
+            }
+        }
+        if t0 > t1 {
+            return miss;
+        }
+        let start = p + u * t0;
+        let mut idx = [0usize; D];
+        let mut step = [0isize; D];
+        let mut t_max = [f64::INFINITY; D];
+        let mut t_delta = [f64::INFINITY; D];
+        for a in 0..D {
+            idx[a] = Self::axis_cell(self.lo[a], self.cell, self.dims[a], start[a]);
+            if u[a] > 1e-15 {
+                step[a] = 1;
+                let boundary = self.lo[a] + self.cell * (idx[a] + 1) as f64;
+                t_max[a] = (boundary - p[a]) / u[a];
+                t_delta[a] = self.cell / u[a];
+            } else if u[a] < -1e-15 {
+                step[a] = -1;
+                let boundary = self.lo[a] + self.cell * idx[a] as f64;
+                t_max[a] = (boundary - p[a]) / u[a];
+                t_delta[a] = -self.cell / u[a];
+            }
+        }
+        let mut best = miss;
+        let mut best_idx = usize::MAX;
+        loop {
+            let mut flat = 0;
+            for a in (0..D).rev() {
+                flat = flat * self.dims[a] + idx[a];
+            }
+            let (s, e) = (self.starts[flat] as usize, self.starts[flat + 1] as usize);
+            for &i in &self.entries[s..e] {
+                let i = i as usize;
+                if let Some((d, h)) = ray_sphere(p, u, &self.scene.centers[i], self.scene.radius(i))
+                {
+                    if d < best.distance
+                        || (d == best.distance && i < best_idx && best_idx != usize::MAX)
+                    {
+                        best = RayHit {
+                            point: h,
+                            distance: d,
+                            kind: self.scene.kind(i),
+                        };
+                        best_idx = i;
+                    }
+                }
+            }
+            // Leave the cell through the nearest boundary.
+            let mut axis = 0;
+            for a in 1..D {
+                if t_max[a] < t_max[axis] {
+                    axis = a;
+                }
+            }
+            let t_exit = t_max[axis];
+            if best.distance < t_exit || t_exit > t1 {
+                return best;
+            }
+            let next = idx[axis] as isize + step[axis];
+            if next < 0 || next >= self.dims[axis] as isize {
+                return best;
+            }
+            idx[axis] = next as usize;
+            t_max[axis] += t_delta[axis];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector2;
+
+    #[test]
+    fn nearest_sphere_wins_and_labels_target() {
+        let target = [Vector2::new(10.0, 0.0)];
+        let obstacles = [Vector2::new(5.0, 0.0), Vector2::new(5.0, 3.0)];
+        let scene = SphereScene::new(&target, &obstacles, 0.5, 0.5);
+        let p = Vector2::new(0.0, 0.0);
+        let dirs = [Vector2::new(1.0, 0.0), Vector2::new(10.0, 0.4).normalize()];
+        let mut out = Vec::new();
+        cast_reference(&scene, &p, &dirs, 25.0, &mut out);
+        assert_eq!(out[0].kind, HitKind::Obstacle(0));
+        assert!((out[0].distance - 4.5).abs() < 1e-12);
+        // The second ray passes 0.2 m from the obstacle at (5,0): blocked too.
+        assert_eq!(out[1].kind, HitKind::Obstacle(0));
+        let grid = SphereGrid::new(scene, 1.0);
+        let mut fast = Vec::new();
+        grid.cast(&p, &dirs, 25.0, &mut fast);
+        assert_eq!(out, fast);
+    }
+
+    #[test]
+    fn ray_beyond_range_misses() {
+        let scene = SphereScene::new(&[Vector2::new(30.0, 0.0)], &[], 0.5, 0.5);
+        let mut out = Vec::new();
+        let p = Vector2::new(0.0, 0.0);
+        cast_reference(&scene, &p, &[Vector2::new(1.0, 0.0)], 25.0, &mut out);
+        assert_eq!(out[0].kind, HitKind::Miss);
+        assert_eq!(out[0].distance, 25.0);
+        let grid = SphereGrid::new(scene, 1.0);
+        assert_eq!(
+            grid.cast_one(&p, &Vector2::new(1.0, 0.0), 25.0).kind,
+            HitKind::Miss
+        );
+    }
+}

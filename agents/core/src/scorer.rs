@@ -1,0 +1,256 @@
+//! The viewpoint score `G(p) = gamma_d * gamma_s * gain` (eq. 1 / eq. 12).
+//!
+//! A [`Scorer`] owns the target, the camera, the metric parameters, the
+//! known obstacles (as a ray-casting scene) and the coverage belief. It runs
+//! either the paper's reference path ([`Method::Reference`]: Algorithm 1
+//! over every coordinate and the exact dense GP) or the fast path
+//! ([`Method::Fast`]: grid traversal and the local sparse GP). Both compute
+//! the same quantities; tests check they agree.
+//!
+//! Viewing direction: by default a camera looks at the centre of the part of
+//! the target still to photograph, the centroid of the target points
+//! weighted by `1 - mu_j` ([`Scorer::default_look_at`]). Callers may pass any
+//! look-at point (yaw/pitch as decision variables go through the same call).
+//!
+//! One check beyond the paper: a viewpoint whose target hits mostly see the
+//! *back* of the target surface (ray and outward normal pointing the same
+//! way) is inside the target, and scores 0.
+
+use crate::camera::{Camera, CameraParams};
+use crate::error::CoreError;
+use crate::gp::{CoverageModel, ExactCoverage, GpParams, LocalCoverage, Sample};
+use crate::math::{check_finite, Frame, Vector};
+use crate::metric::{discounts, MetricParams};
+use crate::occupancy::OccupancyQuery;
+use crate::raycast::{cast_reference, HitKind, RayHit, SphereGrid, SphereScene};
+use crate::target::Target;
+
+/// Which implementation scores candidates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Algorithm 1 over every coordinate plus the exact dense GP.
+    Reference,
+    /// Grid ray traversal plus the local sparse GP.
+    Fast,
+}
+
+/// The score of one viewpoint and its parts.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Score {
+    /// `G = gamma_d * gamma_s * gain`.
+    pub g: f64,
+    /// Perspective distortion factor, eq. (2).
+    pub gamma_d: f64,
+    /// Scale factor, eq. (3).
+    pub gamma_s: f64,
+    /// Coverage gain, in target points (see [`crate::gp`]).
+    pub gain: f64,
+    /// Number of rays that ended on the target.
+    pub target_hits: usize,
+}
+
+/// A scored view with the ray samples it would contribute if captured.
+#[derive(Debug, Clone)]
+pub struct View<const D: usize> {
+    /// The score.
+    pub score: Score,
+    /// `(X_s, Y_s)` of every ray.
+    pub samples: Vec<Sample<D>>,
+    /// Every ray's end.
+    pub hits: Vec<RayHit<D>>,
+}
+
+/// Scores viewpoints of one target.
+pub struct Scorer<const D: usize> {
+    method: Method,
+    target: Target<D>,
+    camera: Camera<D>,
+    metric: MetricParams,
+    grid: SphereGrid<D>,
+    coverage: Box<dyn CoverageModel<D>>,
+    obstacle_version: Option<u64>,
+}
+
+impl<const D: usize> std::fmt::Debug for Scorer<D> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Scorer")
+            .field("method", &self.method)
+            .field("target_points", &self.target.len())
+            .field("rays", &self.camera.n_rays())
+            .field(
+                "obstacles",
+                &(self.grid.scene().centers.len() - self.grid.scene().n_target),
+            )
+            .finish()
+    }
+}
+
+impl<const D: usize> Scorer<D> {
+    /// Builds a scorer with no obstacles known and nothing captured.
+    pub fn new(
+        target: Target<D>,
+        camera: &CameraParams,
+        metric: MetricParams,
+        gp: GpParams,
+        method: Method,
+    ) -> Result<Self, CoreError> {
+        let camera = Camera::<D>::new(camera)?;
+        metric.validate()?;
+        gp.validate()?;
+        if target.is_empty() {
+            return Err(CoreError::invalid("target", "the target has no points"));
+        }
+        let coverage: Box<dyn CoverageModel<D>> = match method {
+            Method::Reference => Box::new(ExactCoverage::new(&target.points, gp)?),
+            Method::Fast => Box::new(LocalCoverage::new(&target.points, gp)?),
+        };
+        let grid = Self::build_grid(&target, &camera, &[]);
+        Ok(Scorer {
+            method,
+            target,
+            camera,
+            metric,
+            grid,
+            coverage,
+            obstacle_version: None,
+        })
+    }
+
+    fn build_grid(
+        target: &Target<D>,
+        camera: &Camera<D>,
+        obstacles: &[Vector<D>],
+    ) -> SphereGrid<D> {
+        let scene = SphereScene::new(
+            &target.points,
+            obstacles,
+            camera.capture_radius,
+            camera.obstacle_radius,
+        );
+        let cell = target
+            .resolution
+            .max(2.0 * camera.capture_radius)
+            .max(2.0 * camera.obstacle_radius);
+        SphereGrid::new(scene, cell)
+    }
+
+    /// Replaces the known obstacles with the occupied cells of `map`. Does
+    /// nothing if the map's version has not changed since the last call.
+    pub fn set_obstacles(&mut self, map: &impl OccupancyQuery<D>) {
+        if self.obstacle_version == Some(map.version()) {
+            return;
+        }
+        self.obstacle_version = Some(map.version());
+        self.grid = Self::build_grid(&self.target, &self.camera, &map.occupied_centers());
+    }
+
+    /// Replaces the known obstacles with explicit cell centres.
+    pub fn set_obstacle_points(&mut self, obstacles: &[Vector<D>]) {
+        self.obstacle_version = None;
+        self.grid = Self::build_grid(&self.target, &self.camera, obstacles);
+    }
+
+    /// The implementation in use.
+    pub fn method(&self) -> Method {
+        self.method
+    }
+
+    /// The target.
+    pub fn target(&self) -> &Target<D> {
+        &self.target
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &Camera<D> {
+        &self.camera
+    }
+
+    /// The coverage belief.
+    pub fn coverage(&self) -> &dyn CoverageModel<D> {
+        self.coverage.as_ref()
+    }
+
+    /// The centroid of the still-uncovered target, weighted by `1 - mu_j`.
+    pub fn default_look_at(&self) -> Vector<D> {
+        let w: Vec<f64> = self.coverage.prior_mean().iter().map(|m| 1.0 - m).collect();
+        self.target
+            .weighted_centroid(&w)
+            .unwrap_or_else(|| self.target.centroid())
+    }
+
+    /// `G` of the viewpoint at `position` looking at `look_at`.
+    pub fn score(&self, position: &Vector<D>, look_at: &Vector<D>) -> Result<Score, CoreError> {
+        Ok(self.view(position, look_at)?.score)
+    }
+
+    /// Scores a viewpoint and returns its samples.
+    pub fn view(&self, position: &Vector<D>, look_at: &Vector<D>) -> Result<View<D>, CoreError> {
+        check_finite("viewpoint.position", position)?;
+        check_finite("viewpoint.look_at", look_at)?;
+        let frame = Frame::looking_along(&(look_at - position)).ok_or_else(|| {
+            CoreError::invalid("viewpoint.look_at", "coincides with the position")
+        })?;
+        let mut dirs = Vec::with_capacity(self.camera.n_rays());
+        self.camera.ray_directions(&frame, &mut dirs);
+        let mut hits = Vec::with_capacity(dirs.len());
+        match self.method {
+            Method::Reference => cast_reference(
+                self.grid.scene(),
+                position,
+                &dirs,
+                self.camera.range,
+                &mut hits,
+            ),
+            Method::Fast => self
+                .grid
+                .cast(position, &dirs, self.camera.range, &mut hits),
+        }
+        let mut target_hits = 0;
+        let mut back_facing = 0;
+        let samples: Vec<Sample<D>> = hits
+            .iter()
+            .zip(&dirs)
+            .map(|(h, u)| {
+                let y = if let HitKind::Target(i) = h.kind {
+                    target_hits += 1;
+                    if self.target.normals[i as usize].dot(u) > 0.0 {
+                        back_facing += 1;
+                    }
+                    1.0
+                } else {
+                    0.0
+                };
+                Sample { x: h.point, y }
+            })
+            .collect();
+        if target_hits == 0 || 2 * back_facing > target_hits {
+            return Ok(View {
+                score: Score {
+                    target_hits,
+                    ..Score::default()
+                },
+                samples,
+                hits,
+            });
+        }
+        let d = discounts(&self.metric, &self.camera.fov, &self.camera.angles, &hits);
+        let gain = self.coverage.gain(&samples);
+        let score = Score {
+            g: d.gamma_d * d.gamma_s * gain,
+            gamma_d: d.gamma_d,
+            gamma_s: d.gamma_s,
+            gain,
+            target_hits,
+        };
+        Ok(View {
+            score,
+            samples,
+            hits,
+        })
+    }
+
+    /// Records a photo's samples in the coverage belief.
+    pub fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError> {
+        self.coverage.capture(samples)
+    }
+}

@@ -1,0 +1,279 @@
+//! Scenario files: the schema, loading and validation.
+//!
+//! A scenario is a TOML file (see `deploy/scenarios/`); the schema is the
+//! [`Scenario`] struct. Unknown keys are rejected, and every semantic check
+//! names the key, e.g. `camera.fov_deg[0]: 0 is not in (0, 360) degrees`.
+
+use std::path::{Path, PathBuf};
+
+use bestshot_core::camera::CameraParams;
+use bestshot_core::gp::{FitBounds, GpParams};
+use bestshot_core::metric::MetricParams;
+use bestshot_core::CoreError;
+use serde::Deserialize;
+use thiserror::Error;
+
+/// A scenario that could not be loaded.
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// The scenario (or mesh) file.
+        file: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the schema.
+    #[error("{file}: {message}")]
+    Parse {
+        /// The scenario file.
+        file: PathBuf,
+        /// The parser's message (it names the line and key).
+        message: String,
+    },
+    /// A value is out of its domain.
+    #[error("{file}: {key}: {reason}")]
+    Invalid {
+        /// The scenario file.
+        file: PathBuf,
+        /// The offending key.
+        key: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
+
+impl ScenarioError {
+    pub(crate) fn invalid(file: &Path, key: impl Into<String>, reason: impl Into<String>) -> Self {
+        ScenarioError::Invalid {
+            file: file.to_path_buf(),
+            key: key.into(),
+            reason: reason.into(),
+        }
+    }
+
+    pub(crate) fn from_core(file: &Path, e: CoreError) -> Self {
+        match e {
+            CoreError::Invalid { field, reason } => ScenarioError::Invalid {
+                file: file.to_path_buf(),
+                key: field,
+                reason,
+            },
+            other => ScenarioError::Invalid {
+                file: file.to_path_buf(),
+                key: "target".into(),
+                reason: other.to_string(),
+            },
+        }
+    }
+}
+
+/// The root of a scenario file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in output file names and logs.
+    pub name: String,
+    /// What the scenario reproduces.
+    #[serde(default)]
+    pub description: String,
+    /// 2 or 3.
+    pub dimension: usize,
+    /// The world box and map resolution.
+    pub world: WorldSpec,
+    /// The target to photograph.
+    pub target: TargetSpec,
+    /// Ground-truth obstacles (unknown to the robot until sensed).
+    #[serde(default)]
+    pub obstacles: Vec<ObstacleSpec>,
+    /// Camera and ray pattern.
+    pub camera: CameraParams,
+    /// Metric parameters; the paper's by default.
+    #[serde(default)]
+    pub metric: MetricParams,
+    /// GP parameters.
+    #[serde(default)]
+    pub gp: GpSpec,
+    /// Heatmap defaults.
+    #[serde(default)]
+    pub heatmap: HeatmapSpec,
+}
+
+/// `[world]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldSpec {
+    /// Lower corner.
+    pub min: Vec<f64>,
+    /// Upper corner.
+    pub max: Vec<f64>,
+    /// Occupancy cell edge, metres.
+    pub map_resolution: f64,
+}
+
+/// `[target]`: any mix of shapes of the scenario's dimension.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetSpec {
+    /// Spacing of target points, metres.
+    pub resolution: f64,
+    /// 2D polygons (vertex lists).
+    #[serde(default)]
+    pub polygons: Vec<Vec<Vec<f64>>>,
+    /// 3D axis-aligned boxes.
+    #[serde(default)]
+    pub boxes: Vec<BoxSpec>,
+    /// 3D triangle meshes (OBJ or STL).
+    #[serde(default)]
+    pub meshes: Vec<MeshSpec>,
+    /// 3D: height of the ground; downward faces at or below it are dropped.
+    #[serde(default)]
+    pub ground: Option<f64>,
+}
+
+/// An axis-aligned box.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxSpec {
+    /// Lower corner.
+    pub min: Vec<f64>,
+    /// Upper corner.
+    pub max: Vec<f64>,
+}
+
+/// A mesh file, resolved relative to the scenario file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSpec {
+    /// Path to an `.obj` or `.stl` file.
+    pub file: PathBuf,
+    /// Uniform scale applied first.
+    #[serde(default = "one")]
+    pub scale: f64,
+    /// Translation applied after scaling.
+    #[serde(default)]
+    pub offset: Option<Vec<f64>>,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// One ground-truth obstacle.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "shape", rename_all = "lowercase", deny_unknown_fields)]
+pub enum ObstacleSpec {
+    /// 2D polygon.
+    Polygon {
+        /// Vertices.
+        points: Vec<Vec<f64>>,
+    },
+    /// Axis-aligned box (2D rectangle or 3D box).
+    Box {
+        /// Lower corner.
+        min: Vec<f64>,
+        /// Upper corner.
+        max: Vec<f64>,
+    },
+    /// 2D disc, or in 3D a vertical cylinder over `height`.
+    Circle {
+        /// Centre (2 coordinates; 3D cylinders use x, y).
+        center: Vec<f64>,
+        /// Radius.
+        radius: f64,
+        /// 3D only: `[z_min, z_max]`.
+        #[serde(default)]
+        height: Option<[f64; 2]>,
+    },
+    /// 3D triangle mesh.
+    Mesh(MeshSpec),
+}
+
+/// `[gp]`: hyperparameters and whether to fit them.
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct GpSpec {
+    /// Hyperparameters (`sigma_n`, `sigma_l`, `sigma_f`, `cutoff`).
+    #[serde(flatten)]
+    pub params: GpParams,
+    /// Refit `sigma_l`, `sigma_f` by NLL after each capture.
+    #[serde(default)]
+    pub fit: bool,
+    /// Bounds of the fit.
+    #[serde(default)]
+    pub fit_bounds: FitBounds,
+}
+
+/// `[heatmap]`: defaults for `bestshot heatmap`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HeatmapSpec {
+    /// Grid step, metres.
+    pub step: f64,
+    /// 3D: which axis is held fixed (`x`, `y` or `z`).
+    pub slice_axis: String,
+    /// 3D: the value of the fixed coordinate; the middle of the world if absent.
+    pub slice_at: Option<f64>,
+}
+
+impl Default for HeatmapSpec {
+    fn default() -> Self {
+        HeatmapSpec {
+            step: 1.0,
+            slice_axis: "z".into(),
+            slice_at: None,
+        }
+    }
+}
+
+impl Scenario {
+    /// Reads and parses a scenario file (no geometric checks yet; see
+    /// [`crate::World::from_scenario`]).
+    pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(path, &text)
+    }
+
+    /// Parses scenario text; `path` is used in messages.
+    pub fn parse(path: &Path, text: &str) -> Result<Scenario, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            file: path.to_path_buf(),
+            message: e.to_string().trim_end().replace('\n', " | "),
+        })?;
+        if s.dimension != 2 && s.dimension != 3 {
+            return Err(ScenarioError::invalid(
+                path,
+                "dimension",
+                format!("{} is not 2 or 3", s.dimension),
+            ));
+        }
+        s.metric
+            .validate()
+            .map_err(|e| ScenarioError::from_core(path, e))?;
+        s.gp.params
+            .validate()
+            .map_err(|e| ScenarioError::from_core(path, e))?;
+        if !(s.heatmap.step.is_finite() && s.heatmap.step > 0.0) {
+            return Err(ScenarioError::invalid(
+                path,
+                "heatmap.step",
+                format!("{} is not a positive length", s.heatmap.step),
+            ));
+        }
+        if !["x", "y", "z"].contains(&s.heatmap.slice_axis.as_str()) {
+            return Err(ScenarioError::invalid(
+                path,
+                "heatmap.slice_axis",
+                format!(
+                    "{:?} is not one of \"x\", \"y\", \"z\"",
+                    s.heatmap.slice_axis
+                ),
+            ));
+        }
+        Ok(s)
+    }
+}

@@ -1,0 +1,183 @@
+//! `bestshot`: autonomous photography planning (see README.md).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use bestshot::heatmap::{self, HeatmapOptions};
+use bestshot::{DEFAULT_SCENARIO, DEFAULT_SCENARIO_NAME};
+use bestshot_core::scorer::Method;
+use bestshot_sim::{AnyWorld, World};
+use clap::{Parser, Subcommand, ValueEnum};
+use tracing::info;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "bestshot",
+    version,
+    about = "Sampling-based planning for autonomous photography (Gao et al., ICRA 2025), for one robot or a fleet"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Score every viewpoint on a grid against the scenario's obstacles and
+    /// write DIR/heatmap.png and DIR/heatmap.csv (like the paper's Figs. 7-8).
+    Heatmap(HeatmapArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct HeatmapArgs {
+    /// Scenario file (TOML); the built-in paper-2d scenario if omitted.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Grid step in metres (default: the scenario's `heatmap.step`).
+    #[arg(long)]
+    step: Option<f64>,
+    /// 3D: the axis held fixed by the slice plane (default: the scenario's).
+    #[arg(long, value_enum)]
+    slice_axis: Option<Axis>,
+    /// 3D: the coordinate of the slice plane (default: the scenario's, or the world's middle).
+    #[arg(long)]
+    slice_at: Option<f64>,
+    /// Scoring implementation: the fast path, or the paper's reference
+    /// (Algorithm 1 over every coordinate and the exact dense GP).
+    #[arg(long, value_enum, default_value_t = MethodArg::Fast)]
+    method: MethodArg,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Axis {
+    X,
+    Y,
+    Z,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum MethodArg {
+    Fast,
+    Reference,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Heatmap(args) => run_heatmap(args),
+    }
+}
+
+fn load_world(scenario: &Option<PathBuf>) -> anyhow::Result<AnyWorld> {
+    Ok(match scenario {
+        Some(path) => AnyWorld::load(path)?,
+        None => AnyWorld::parse(Path::new(DEFAULT_SCENARIO_NAME), DEFAULT_SCENARIO)?,
+    })
+}
+
+fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
+    let world = load_world(&args.scenario)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+    let method = match args.method {
+        MethodArg::Fast => Method::Fast,
+        MethodArg::Reference => Method::Reference,
+    };
+    match &world {
+        AnyWorld::D2(w) => heatmap_for(w, &args, method),
+        AnyWorld::D3(w) => heatmap_for(w, &args, method),
+    }
+}
+
+fn heatmap_for<const D: usize>(
+    world: &World<D>,
+    args: &HeatmapArgs,
+    method: Method,
+) -> anyhow::Result<()> {
+    let spec = &world.scenario.heatmap;
+    let step = args.step.unwrap_or(spec.step);
+    anyhow::ensure!(
+        step.is_finite() && step > 0.0,
+        "--step: {step} is not a positive length"
+    );
+    let slice_axis = match args.slice_axis {
+        Some(Axis::X) => 0,
+        Some(Axis::Y) => 1,
+        Some(Axis::Z) => 2,
+        None => ["x", "y", "z"]
+            .iter()
+            .position(|a| *a == spec.slice_axis)
+            .unwrap_or(2),
+    };
+    let slice_at = if D == 3 {
+        let v = args
+            .slice_at
+            .or(spec.slice_at)
+            .unwrap_or((world.lo[slice_axis] + world.hi[slice_axis]) / 2.0);
+        anyhow::ensure!(
+            v.is_finite() && v >= world.lo[slice_axis] && v <= world.hi[slice_axis],
+            "--slice-at: {v} is outside the world [{}, {}]",
+            world.lo[slice_axis],
+            world.hi[slice_axis]
+        );
+        v
+    } else {
+        0.0
+    };
+    let mut scorer = world.scorer(method)?;
+    scorer.set_obstacles(&world.truth);
+    info!(
+        scenario = %world.scenario.name,
+        target_points = world.target.len(),
+        rays = scorer.camera().n_rays(),
+        ?method,
+        "scoring heatmap"
+    );
+    let start = Instant::now();
+    let progress = |done: usize, total: usize| {
+        let secs = start.elapsed().as_secs_f64();
+        info!(
+            "heatmap {done}/{total} cells ({:.0}%), {:.1} s",
+            100.0 * done as f64 / total as f64,
+            secs
+        );
+    };
+    let map = heatmap::compute(
+        world,
+        &scorer,
+        HeatmapOptions {
+            step,
+            slice_axis,
+            slice_at,
+        },
+        &progress,
+    )?;
+    let csv = args.out.join("heatmap.csv");
+    let png = args.out.join("heatmap.png");
+    heatmap::write_csv(&map, &csv)?;
+    heatmap::render_png(&map, world, &png)?;
+    if let Some((i, s)) = map.best() {
+        let p: Vec<String> = map.positions[i].iter().map(|v| format!("{v:.2}")).collect();
+        info!(
+            "best viewpoint ({}) G={:.3} gamma_d={:.3} gamma_s={:.3} gain={:.1} of {} target points",
+            p.join(", "),
+            s.g,
+            s.gamma_d,
+            s.gamma_s,
+            s.gain,
+            world.target.len()
+        );
+    }
+    info!("wrote {} and {}", png.display(), csv.display());
+    Ok(())
+}
