@@ -12,6 +12,15 @@
 //! weighted by `1 - mu_j` ([`Scorer::default_look_at`]). Callers may pass any
 //! look-at point (yaw/pitch as decision variables go through the same call).
 //!
+//! GP inputs: a ray that ends on a target sphere contributes the target
+//! coordinate `z` it hit, with `y = 1`; other rays contribute their terminal
+//! coordinate `x_s` with `y = 0`. Algorithm 1 sets `x_s` to the sphere's
+//! surface point `h_min`, `c_r` in front of the target surface; used as the
+//! GP input it would cap the belief of every captured point at about
+//! `exp(-c_r^2 / (2 sigma_l^2))` (0.88 for `c_r = 0.2`, `sigma_l = 0.4`), so
+//! fully captured parts would still look 12 % unseen. Distances (`l_i1`,
+//! `l_i2` of eq. 2) still use `h_min`, exactly as Algorithm 1 returns it.
+//!
 //! One check beyond the paper: a viewpoint whose target hits mostly see the
 //! *back* of the target surface (ray and outward normal pointing the same
 //! way) is inside the target, and scores 0.
@@ -68,7 +77,6 @@ pub struct Scorer<const D: usize> {
     metric: MetricParams,
     grid: SphereGrid<D>,
     coverage: Box<dyn CoverageModel<D>>,
-    obstacle_version: Option<u64>,
 }
 
 impl<const D: usize> std::fmt::Debug for Scorer<D> {
@@ -112,7 +120,6 @@ impl<const D: usize> Scorer<D> {
             metric,
             grid,
             coverage,
-            obstacle_version: None,
         })
     }
 
@@ -134,19 +141,14 @@ impl<const D: usize> Scorer<D> {
         SphereGrid::new(scene, cell)
     }
 
-    /// Replaces the known obstacles with the occupied cells of `map`. Does
-    /// nothing if the map's version has not changed since the last call.
+    /// Replaces the known obstacles with the occupied cells of `map`
+    /// (callers that poll a changing map compare its `version()` first).
     pub fn set_obstacles(&mut self, map: &impl OccupancyQuery<D>) {
-        if self.obstacle_version == Some(map.version()) {
-            return;
-        }
-        self.obstacle_version = Some(map.version());
         self.grid = Self::build_grid(&self.target, &self.camera, &map.occupied_centers());
     }
 
     /// Replaces the known obstacles with explicit cell centres.
     pub fn set_obstacle_points(&mut self, obstacles: &[Vector<D>]) {
-        self.obstacle_version = None;
         self.grid = Self::build_grid(&self.target, &self.camera, obstacles);
     }
 
@@ -211,16 +213,20 @@ impl<const D: usize> Scorer<D> {
             .iter()
             .zip(&dirs)
             .map(|(h, u)| {
-                let y = if let HitKind::Target(i) = h.kind {
+                if let HitKind::Target(i) = h.kind {
                     target_hits += 1;
                     if self.target.normals[i as usize].dot(u) > 0.0 {
                         back_facing += 1;
                     }
-                    1.0
+                    // The GP input of a target hit is the target coordinate
+                    // the ray captured (see the module docs).
+                    Sample {
+                        x: self.target.points[i as usize],
+                        y: 1.0,
+                    }
                 } else {
-                    0.0
-                };
-                Sample { x: h.point, y }
+                    Sample { x: h.point, y: 0.0 }
+                }
             })
             .collect();
         if target_hits == 0 || 2 * back_facing > target_hits {

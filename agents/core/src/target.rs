@@ -175,6 +175,43 @@ impl Target<2> {
     }
 }
 
+impl Target<2> {
+    /// Discretizes open polylines (facades): only the listed walls are
+    /// target. The outward normal of each segment `a -> b` is its right-hand
+    /// side `(dy, -dx)`: list a facade's vertices from left to right as seen
+    /// by a camera in front of it.
+    pub fn from_polylines(lines: &[Vec<Vector2<f64>>], resolution: f64) -> Result<Self, CoreError> {
+        check_resolution(resolution)?;
+        let mut points = Vec::new();
+        let mut normals = Vec::new();
+        for (k, line) in lines.iter().enumerate() {
+            if line.len() < 2 {
+                return Err(CoreError::invalid(
+                    format!("target.facades[{k}]"),
+                    format!("a facade needs at least 2 vertices, got {}", line.len()),
+                ));
+            }
+            for (i, v) in line.iter().enumerate() {
+                check_finite(&format!("target.facades[{k}][{i}]"), v)?;
+            }
+            for w in line.windows(2) {
+                let edge = w[1] - w[0];
+                let len = edge.norm();
+                if len < 1e-12 {
+                    continue;
+                }
+                let normal = Vector2::new(edge.y, -edge.x) / len;
+                let n = (len / resolution).ceil().max(1.0) as usize;
+                for s in 0..n {
+                    points.push(w[0] + edge * ((s as f64 + 0.5) / n as f64));
+                    normals.push(normal);
+                }
+            }
+        }
+        Target::from_points(points, normals, resolution)
+    }
+}
+
 /// Signed area of a polygon (positive if counter-clockwise).
 pub fn signed_area(poly: &[Vector2<f64>]) -> f64 {
     let mut a = 0.0;

@@ -121,6 +121,10 @@ pub struct TargetSpec {
     /// 2D polygons (vertex lists).
     #[serde(default)]
     pub polygons: Vec<Vec<Vec<f64>>>,
+    /// 2D open polylines (facades); normals on the right-hand side of
+    /// travel: list vertices left to right as seen from the front.
+    #[serde(default)]
+    pub facades: Vec<Vec<Vec<f64>>>,
     /// 3D axis-aligned boxes.
     #[serde(default)]
     pub boxes: Vec<BoxSpec>,

@@ -165,7 +165,7 @@ impl<const D: usize> World<D> {
                 return Err(ScenarioError::invalid(
                     path,
                     "target",
-                    "a 2D target takes polygons only",
+                    "a 2D target takes polygons and facades, not boxes or meshes",
                 ));
             }
             let mut polys = Vec::new();
@@ -178,22 +178,38 @@ impl<const D: usize> World<D> {
                 target_shapes.push(Shape::Polygon(pts.clone()));
                 polys.push(pts);
             }
-            if polys.is_empty() {
+            let mut lines = Vec::new();
+            for (k, line) in t.facades.iter().enumerate() {
+                let pts = line
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| vec2(&format!("target.facades[{k}][{i}]"), p))
+                    .collect::<Result<Vec<_>, _>>()?;
+                lines.push(pts);
+            }
+            if polys.is_empty() && lines.is_empty() {
                 return Err(ScenarioError::invalid(
                     path,
                     "target",
-                    "the target is empty: give at least one polygon",
+                    "the target is empty: give at least one polygon or facade",
                 ));
             }
-            let part = Target::<2>::from_polygons(&polys, t.resolution)
-                .map_err(|e| ScenarioError::from_core(path, e))?;
-            add(lift::<D, 2>(part));
+            if !polys.is_empty() {
+                let part = Target::<2>::from_polygons(&polys, t.resolution)
+                    .map_err(|e| ScenarioError::from_core(path, e))?;
+                add(lift::<D, 2>(part));
+            }
+            if !lines.is_empty() {
+                let part = Target::<2>::from_polylines(&lines, t.resolution)
+                    .map_err(|e| ScenarioError::from_core(path, e))?;
+                add(lift::<D, 2>(part));
+            }
         } else {
-            if !t.polygons.is_empty() {
+            if !t.polygons.is_empty() || !t.facades.is_empty() {
                 return Err(ScenarioError::invalid(
                     path,
-                    "target.polygons",
-                    "a 3D target takes boxes and meshes",
+                    "target",
+                    "a 3D target takes boxes and meshes, not polygons or facades",
                 ));
             }
             let mut boxes = Vec::new();

@@ -1,0 +1,179 @@
+//! The fast path (grid ray traversal + local sparse GP) ranks candidates
+//! like the reference path (Algorithm 1 + exact dense GP) over a heatmap
+//! grid, and its gain stays within 2 % of the exact value, both before and
+//! after a photo has been captured.
+
+use bestshot_core::camera::CameraParams;
+use bestshot_core::gp::GpParams;
+use bestshot_core::math::Vector;
+use bestshot_core::metric::MetricParams;
+use bestshot_core::occupancy::StaticOccupancy;
+use bestshot_core::scorer::{Method, Scorer};
+use bestshot_core::target::Target;
+use nalgebra::{Vector2, Vector3};
+
+fn ranks(x: &[f64]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..x.len()).collect();
+    idx.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
+    let mut r = vec![0.0; x.len()];
+    let mut i = 0;
+    while i < idx.len() {
+        let mut j = i;
+        while j + 1 < idx.len() && x[idx[j + 1]] == x[idx[i]] {
+            j += 1;
+        }
+        for k in i..=j {
+            r[idx[k]] = (i + j) as f64 / 2.0;
+        }
+        i = j + 1;
+    }
+    r
+}
+
+fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = ra.len() as f64;
+    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
+    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+/// Scores `views` with both scorers and checks the agreement.
+fn agree<const D: usize>(
+    fast: &Scorer<D>,
+    exact: &Scorer<D>,
+    views: &[Vector<D>],
+    look: &Vector<D>,
+    label: &str,
+) {
+    let mut g_fast = Vec::new();
+    let mut g_exact = Vec::new();
+    let mut worst: f64 = 0.0;
+    let mut max_gain: f64 = 0.0;
+    for p in views {
+        let f = fast.score(p, look).unwrap();
+        let e = exact.score(p, look).unwrap();
+        assert_eq!(
+            f.target_hits, e.target_hits,
+            "{label}: ray casts differ at {p:?}"
+        );
+        g_fast.push(f.g);
+        g_exact.push(e.g);
+        max_gain = max_gain.max(e.gain);
+        worst = worst.max((f.gain - e.gain).abs() / e.gain.max(1.0));
+    }
+    assert!(max_gain > 5.0, "{label}: the grid should see the target");
+    let rho = spearman(&g_fast, &g_exact);
+    assert!(rho >= 0.99, "{label}: rank correlation {rho}");
+    assert!(worst <= 0.02, "{label}: worst relative gain error {worst}");
+}
+
+#[test]
+fn fast_gp_agrees_with_exact_gp_in_2d() {
+    let poly = vec![
+        Vector2::new(-5.0, 0.0),
+        Vector2::new(5.0, 0.0),
+        Vector2::new(5.0, 3.0),
+        Vector2::new(-5.0, 3.0),
+    ];
+    let target = Target::from_polygons(&[poly], 0.25).unwrap();
+    let camera = CameraParams {
+        fov_deg: vec![90.0],
+        range: 25.0,
+        rays: vec![128],
+        capture_radius: 0.2,
+        obstacle_radius: None,
+    };
+    let gp = GpParams {
+        sigma_l: 0.5,
+        ..GpParams::default()
+    };
+    let mut map =
+        StaticOccupancy::new(Vector2::new(-15.0, -15.0), Vector2::new(15.0, 15.0), 0.25).unwrap();
+    map.fill_where(|c| (c - Vector2::new(-2.0, -3.0)).norm() < 1.0);
+    let mut fast = Scorer::new(
+        target.clone(),
+        &camera,
+        MetricParams::default(),
+        gp,
+        Method::Fast,
+    )
+    .unwrap();
+    let mut exact = Scorer::new(
+        target,
+        &camera,
+        MetricParams::default(),
+        gp,
+        Method::Reference,
+    )
+    .unwrap();
+    fast.set_obstacles(&map);
+    exact.set_obstacles(&map);
+    let look = Vector2::new(0.0, 1.5);
+    let views: Vec<Vector2<f64>> = (0..18)
+        .flat_map(|i| {
+            (0..18).map(move |j| Vector2::new(-13.5 + i as f64 * 1.6, -13.5 + j as f64 * 1.6))
+        })
+        .filter(|p| {
+            !(p.x.abs() < 5.5 && p.y > -0.5 && p.y < 3.5)
+                && (p - Vector2::new(-2.0, -3.0)).norm() > 1.3
+        })
+        .collect();
+    agree(&fast, &exact, &views, &look, "2d, nothing captured");
+    // Capture one photo from the front-left, then compare again.
+    let shot = exact.view(&Vector2::new(-4.0, -7.0), &look).unwrap();
+    fast.capture(&shot.samples).unwrap();
+    exact.capture(&shot.samples).unwrap();
+    agree(&fast, &exact, &views, &look, "2d, one photo captured");
+}
+
+#[test]
+fn fast_gp_agrees_with_exact_gp_in_3d() {
+    let target = Target::from_boxes(
+        &[(Vector3::new(-3.0, 0.0, 0.0), Vector3::new(3.0, 1.0, 4.0))],
+        0.5,
+        Some(0.0),
+    )
+    .unwrap();
+    let camera = CameraParams {
+        fov_deg: vec![90.0, 90.0],
+        range: 25.0,
+        rays: vec![16, 16],
+        capture_radius: 0.4,
+        obstacle_radius: None,
+    };
+    let gp = GpParams {
+        sigma_l: 0.8,
+        ..GpParams::default()
+    };
+    let mut fast = Scorer::new(
+        target.clone(),
+        &camera,
+        MetricParams::default(),
+        gp,
+        Method::Fast,
+    )
+    .unwrap();
+    let mut exact = Scorer::new(
+        target,
+        &camera,
+        MetricParams::default(),
+        gp,
+        Method::Reference,
+    )
+    .unwrap();
+    let look = Vector3::new(0.0, 0.5, 2.0);
+    let views: Vec<Vector3<f64>> = (0..9)
+        .flat_map(|i| {
+            (0..9).map(move |j| Vector3::new(-10.0 + i as f64 * 2.5, -10.0 + j as f64 * 2.5, 2.0))
+        })
+        .filter(|p| !(p.x.abs() < 3.5 && p.y > -0.5 && p.y < 1.5))
+        .collect();
+    agree(&fast, &exact, &views, &look, "3d, nothing captured");
+    let shot = exact.view(&Vector3::new(2.0, -5.0, 2.0), &look).unwrap();
+    fast.capture(&shot.samples).unwrap();
+    exact.capture(&shot.samples).unwrap();
+    agree(&fast, &exact, &views, &look, "3d, one photo captured");
+}

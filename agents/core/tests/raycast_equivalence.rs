@@ -1,0 +1,102 @@
+//! The fast grid traversal returns the same first hit as Algorithm 1 (the
+//! reference) for every ray, on random 2D and 3D scenes.
+
+use bestshot_core::math::Vector;
+use bestshot_core::raycast::{cast_reference, SphereGrid, SphereScene};
+use proptest::prelude::*;
+
+fn scene_and_rays<const D: usize>(
+    target: Vec<Vec<f64>>,
+    obstacles: Vec<Vec<f64>>,
+    radii: (f64, f64),
+    origin: Vec<f64>,
+    dirs: Vec<Vec<f64>>,
+) -> (SphereScene<D>, Vector<D>, Vec<Vector<D>>) {
+    let v = |c: &Vec<f64>| Vector::<D>::from_column_slice(&c[..D]);
+    let t: Vec<Vector<D>> = target.iter().map(v).collect();
+    let o: Vec<Vector<D>> = obstacles.iter().map(v).collect();
+    let dirs = dirs
+        .iter()
+        .map(v)
+        .filter(|d| d.norm() > 1e-3)
+        .map(|d| d.normalize())
+        .collect();
+    (SphereScene::new(&t, &o, radii.0, radii.1), v(&origin), dirs)
+}
+
+fn coords(n: std::ops::Range<usize>) -> impl Strategy<Value = Vec<Vec<f64>>> {
+    prop::collection::vec(prop::collection::vec(-10.0f64..10.0, 3), n)
+}
+
+fn check<const D: usize>(
+    scene: SphereScene<D>,
+    p: Vector<D>,
+    dirs: Vec<Vector<D>>,
+    cell: f64,
+    d_max: f64,
+) {
+    let mut reference = Vec::new();
+    cast_reference(&scene, &p, &dirs, d_max, &mut reference);
+    let grid = SphereGrid::new(scene, cell);
+    let mut fast = Vec::new();
+    grid.cast(&p, &dirs, d_max, &mut fast);
+    for (k, (r, f)) in reference.iter().zip(&fast).enumerate() {
+        assert_eq!(r.kind, f.kind, "ray {k}: {:?}", dirs[k]);
+        assert_eq!(r.distance, f.distance, "ray {k}");
+        assert_eq!(r.point, f.point, "ray {k}");
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn fast_equals_reference_2d(
+        target in coords(1..60),
+        obstacles in coords(0..60),
+        radii in (0.05f64..1.5, 0.05f64..1.5),
+        origin in prop::collection::vec(-12.0f64..12.0, 3),
+        dirs in coords(1..40),
+        cell in 0.1f64..3.0,
+        d_max in 1.0f64..30.0,
+    ) {
+        let (scene, p, dirs) = scene_and_rays::<2>(target, obstacles, radii, origin, dirs);
+        check(scene, p, dirs, cell, d_max);
+    }
+
+    #[test]
+    fn fast_equals_reference_3d(
+        target in coords(1..80),
+        obstacles in coords(0..80),
+        radii in (0.05f64..1.5, 0.05f64..1.5),
+        origin in prop::collection::vec(-12.0f64..12.0, 3),
+        dirs in coords(1..40),
+        cell in 0.1f64..3.0,
+        d_max in 1.0f64..30.0,
+    ) {
+        let (scene, p, dirs) = scene_and_rays::<3>(target, obstacles, radii, origin, dirs);
+        check(scene, p, dirs, cell, d_max);
+    }
+
+    /// Dense lattices (like real targets and maps), where ties and
+    /// overlapping spheres are common.
+    #[test]
+    fn fast_equals_reference_on_lattices(
+        n in 2usize..12,
+        spacing in 0.2f64..1.0,
+        radius in 0.1f64..0.8,
+        origin in prop::collection::vec(-3.0f64..3.0, 3),
+        dirs in coords(1..40),
+    ) {
+        let mut pts = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                pts.push(vec![i as f64 * spacing, 4.0, j as f64 * spacing]);
+                pts.push(vec![i as f64 * spacing, 2.0 + j as f64 * spacing * 0.5, 1.0]);
+            }
+        }
+        let (target, obstacles) = pts.split_at(pts.len() / 2);
+        let (scene, p, dirs) = scene_and_rays::<3>(target.to_vec(), obstacles.to_vec(), (radius, radius), origin, dirs);
+        check(scene, p, dirs, spacing, 20.0);
+    }
+}
