@@ -134,6 +134,8 @@ impl<const D: usize> World<D> {
                 format!("expected {D}, got {}", scenario.dimension),
             ));
         }
+        bestshot_core::camera::Camera::<D>::new(&scenario.camera)
+            .map_err(|e| ScenarioError::from_core(path, e))?;
         let vec = |key: &str, v: &[f64]| {
             vector_from_slice::<D>(key, v).map_err(|e| ScenarioError::from_core(path, e))
         };
