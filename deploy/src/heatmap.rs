@@ -73,12 +73,7 @@ pub fn compute<const D: usize>(
     for k in 0..2 {
         let a = axes[k];
         n[k] = ((world.hi[a] - world.lo[a]) / options.step).floor() as usize;
-        anyhow::ensure!(
-            n[k] >= 1 && n[k] <= 4000,
-            "heatmap step {} gives {} cells on axis {a}",
-            options.step,
-            n[k]
-        );
+        anyhow::ensure!(n[k] >= 1 && n[k] <= 4000, "heatmap step {} gives {} cells on axis {a}", options.step, n[k]);
     }
     let mut positions = Vec::with_capacity(n[0] * n[1]);
     for iv in 0..n[1] {
@@ -109,21 +104,13 @@ pub fn compute<const D: usize>(
         scores.extend(part);
         progress(scores.len(), total);
     }
-    Ok(Heatmap {
-        axes,
-        n,
-        positions,
-        scores,
-        look_at,
-        options,
-    })
+    Ok(Heatmap { axes, n, positions, scores, look_at, options })
 }
 
 /// Writes `x,y[,z],valid,G,gamma_d,gamma_s,gain,target_hits`; masked cells
 /// have `valid = 0` and empty score fields.
 pub fn write_csv<const D: usize>(map: &Heatmap<D>, path: &Path) -> anyhow::Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut w = std::io::BufWriter::new(file);
     let coords = if D == 2 { "x,y" } else { "x,y,z" };
     writeln!(w, "{coords},valid,G,gamma_d,gamma_s,gain,target_hits")?;
@@ -143,27 +130,18 @@ pub fn write_csv<const D: usize>(map: &Heatmap<D>, path: &Path) -> anyhow::Resul
             None => writeln!(w, "{},0,,,,,", c.join(","))?,
         }
     }
-    w.flush()
-        .with_context(|| format!("cannot write {}", path.display()))?;
+    w.flush().with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
 
 /// Renders the heatmap: G in viridis, obstacles dark grey, the target red,
 /// masked cells light grey, the best cell marked, a colour scale and a title.
-pub fn render_png<const D: usize>(
-    map: &Heatmap<D>,
-    world: &World<D>,
-    path: &Path,
-) -> anyhow::Result<()> {
+pub fn render_png<const D: usize>(map: &Heatmap<D>, world: &World<D>, path: &Path) -> anyhow::Result<()> {
     let [nu, nv] = map.n;
     let scale = ((760 / nu.max(nv)).max(1)) as i64;
     let (margin, top, bar_w) = (40i64, 50i64, 110i64);
     let (w, h) = (nu as i64 * scale, nv as i64 * scale);
-    let mut c = Canvas::new(
-        (w + 2 * margin + bar_w) as usize,
-        (h + top + margin) as usize,
-        colors::WHITE,
-    );
+    let mut c = Canvas::new((w + 2 * margin + bar_w) as usize, (h + top + margin) as usize, colors::WHITE);
     let g_max = map.scores.iter().flatten().map(|s| s.g).fold(0.0, f64::max);
     let step = map.options.step;
     let [au, av] = map.axes;
@@ -191,13 +169,7 @@ pub fn render_png<const D: usize>(
         }
         let (x0, y0) = to_px(o[au] - res / 2.0, o[av] + res / 2.0);
         let (x1, y1) = to_px(o[au] + res / 2.0, o[av] - res / 2.0);
-        c.fill_rect(
-            x0.floor() as i64,
-            y0.floor() as i64,
-            x1.ceil() as i64,
-            y1.ceil() as i64,
-            colors::OBSTACLE,
-        );
+        c.fill_rect(x0.floor() as i64, y0.floor() as i64, x1.ceil() as i64, y1.ceil() as i64, colors::OBSTACLE);
     }
     // Target points near the plane.
     let t_res = world.target.resolution;
@@ -222,13 +194,7 @@ pub fn render_png<const D: usize>(
     c.text(margin, 12, &title, 2, colors::BLACK);
     if D == 3 {
         let axis = ["x", "y", "z"][map.options.slice_axis];
-        c.text(
-            margin,
-            32,
-            &format!("slice {axis} = {:.2}", map.options.slice_at),
-            1,
-            colors::BLACK,
-        );
+        c.text(margin, 32, &format!("slice {axis} = {:.2}", map.options.slice_at), 1, colors::BLACK);
     }
     // Colour scale.
     let bx = margin + w + 20;

@@ -67,9 +67,7 @@ enum MethodArg {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
@@ -99,31 +97,18 @@ fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
     }
 }
 
-fn heatmap_for<const D: usize>(
-    world: &World<D>,
-    args: &HeatmapArgs,
-    method: Method,
-) -> anyhow::Result<()> {
+fn heatmap_for<const D: usize>(world: &World<D>, args: &HeatmapArgs, method: Method) -> anyhow::Result<()> {
     let spec = &world.scenario.heatmap;
     let step = args.step.unwrap_or(spec.step);
-    anyhow::ensure!(
-        step.is_finite() && step > 0.0,
-        "--step: {step} is not a positive length"
-    );
+    anyhow::ensure!(step.is_finite() && step > 0.0, "--step: {step} is not a positive length");
     let slice_axis = match args.slice_axis {
         Some(Axis::X) => 0,
         Some(Axis::Y) => 1,
         Some(Axis::Z) => 2,
-        None => ["x", "y", "z"]
-            .iter()
-            .position(|a| *a == spec.slice_axis)
-            .unwrap_or(2),
+        None => ["x", "y", "z"].iter().position(|a| *a == spec.slice_axis).unwrap_or(2),
     };
     let slice_at = if D == 3 {
-        let v = args
-            .slice_at
-            .or(spec.slice_at)
-            .unwrap_or((world.lo[slice_axis] + world.hi[slice_axis]) / 2.0);
+        let v = args.slice_at.or(spec.slice_at).unwrap_or((world.lo[slice_axis] + world.hi[slice_axis]) / 2.0);
         anyhow::ensure!(
             v.is_finite() && v >= world.lo[slice_axis] && v <= world.hi[slice_axis],
             "--slice-at: {v} is outside the world [{}, {}]",
@@ -146,22 +131,9 @@ fn heatmap_for<const D: usize>(
     let start = Instant::now();
     let progress = |done: usize, total: usize| {
         let secs = start.elapsed().as_secs_f64();
-        info!(
-            "heatmap {done}/{total} cells ({:.0}%), {:.1} s",
-            100.0 * done as f64 / total as f64,
-            secs
-        );
+        info!("heatmap {done}/{total} cells ({:.0}%), {:.1} s", 100.0 * done as f64 / total as f64, secs);
     };
-    let map = heatmap::compute(
-        world,
-        &scorer,
-        HeatmapOptions {
-            step,
-            slice_axis,
-            slice_at,
-        },
-        &progress,
-    )?;
+    let map = heatmap::compute(world, &scorer, HeatmapOptions { step, slice_axis, slice_at }, &progress)?;
     let csv = args.out.join("heatmap.csv");
     let png = args.out.join("heatmap.png");
     heatmap::write_csv(&map, &csv)?;

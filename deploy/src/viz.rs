@@ -44,11 +44,7 @@ impl Canvas {
         for _ in 0..width * height {
             pixels.extend_from_slice(&background);
         }
-        Canvas {
-            width,
-            height,
-            pixels,
-        }
+        Canvas { width, height, pixels }
     }
 
     /// Sets one pixel (ignored outside the canvas).
@@ -135,17 +131,12 @@ impl Canvas {
 
     /// Writes the canvas as an 8-bit RGB PNG.
     pub fn save_png(&self, path: &Path) -> anyhow::Result<()> {
-        let file = std::fs::File::create(path)
-            .with_context(|| format!("cannot create {}", path.display()))?;
-        let mut enc =
-            png::Encoder::new(BufWriter::new(file), self.width as u32, self.height as u32);
+        let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut enc = png::Encoder::new(BufWriter::new(file), self.width as u32, self.height as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc
-            .write_header()
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        w.write_image_data(&self.pixels)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut w = enc.write_header().with_context(|| format!("cannot write {}", path.display()))?;
+        w.write_image_data(&self.pixels).with_context(|| format!("cannot write {}", path.display()))?;
         Ok(())
     }
 }
@@ -163,11 +154,7 @@ pub fn viridis(t: f64) -> Rgb {
         [170.0, 220.0, 50.0],
         [253.0, 231.0, 37.0],
     ];
-    let t = if t.is_finite() {
-        t.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
+    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
     let x = t * (STOPS.len() - 1) as f64;
     let i = (x.floor() as usize).min(STOPS.len() - 2);
     let f = x - i as f64;
@@ -255,10 +242,8 @@ mod tests {
     fn text_draws_pixels() {
         let mut c = Canvas::new(40, 10, colors::WHITE);
         c.text(1, 1, "G=1", 1, colors::BLACK);
-        let dark = (0..40)
-            .flat_map(|x| (0..10).map(move |y| (x, y)))
-            .filter(|&(x, y)| c.get(x, y) == colors::BLACK)
-            .count();
+        let dark =
+            (0..40).flat_map(|x| (0..10).map(move |y| (x, y))).filter(|&(x, y)| c.get(x, y) == colors::BLACK).count();
         assert!(dark > 10);
     }
 }

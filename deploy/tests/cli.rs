@@ -17,84 +17,42 @@ fn out_dir(name: &str) -> PathBuf {
 }
 
 fn scenario(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
-        .join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name)
 }
 
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
     let header = lines.next().unwrap().split(',').map(String::from).collect();
-    let rows = lines
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
+    let rows = lines.map(|l| l.split(',').map(String::from).collect()).collect();
     (header, rows)
 }
 
 fn assert_png(path: &Path) {
     let bytes = std::fs::read(path).unwrap();
-    assert!(
-        bytes.starts_with(b"\x89PNG\r\n\x1a\n"),
-        "{} is not a PNG",
-        path.display()
-    );
-    assert!(
-        bytes.len() > 2000,
-        "{} is suspiciously small",
-        path.display()
-    );
+    assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{} is not a PNG", path.display());
+    assert!(bytes.len() > 2000, "{} is suspiciously small", path.display());
 }
 
 #[test]
 fn heatmap_on_the_built_in_scenario_writes_csv_and_png() {
     let out = out_dir("default");
-    let o = bestshot()
-        .args(["heatmap", "--step", "4", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = bestshot().args(["heatmap", "--step", "4", "--out"]).arg(&out).output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
-    assert!(
-        stderr.contains("heatmap") && stderr.contains("%"),
-        "no progress shown: {stderr}"
-    );
+    assert!(stderr.contains("heatmap") && stderr.contains("%"), "no progress shown: {stderr}");
     assert!(stderr.contains("best viewpoint"), "{stderr}");
     let (header, rows) = read_csv(&out.join("heatmap.csv"));
-    assert_eq!(
-        header,
-        [
-            "x",
-            "y",
-            "valid",
-            "G",
-            "gamma_d",
-            "gamma_s",
-            "gain",
-            "target_hits"
-        ]
-    );
+    assert_eq!(header, ["x", "y", "valid", "G", "gamma_d", "gamma_s", "gain", "target_hits"]);
     assert_eq!(rows.len(), 25 * 25);
     let valid: Vec<&Vec<String>> = rows.iter().filter(|r| r[2] == "1").collect();
-    assert!(
-        valid.len() > 500 && valid.len() < rows.len(),
-        "the building's cells are masked"
-    );
-    let g_max = valid
-        .iter()
-        .map(|r| r[3].parse::<f64>().unwrap())
-        .fold(0.0, f64::max);
+    assert!(valid.len() > 500 && valid.len() < rows.len(), "the building's cells are masked");
+    let g_max = valid.iter().map(|r| r[3].parse::<f64>().unwrap()).fold(0.0, f64::max);
     assert!(g_max > 10.0);
     for r in &valid {
         let g: f64 = r[3].parse().unwrap();
-        let prod: f64 = r[4].parse::<f64>().unwrap()
-            * r[5].parse::<f64>().unwrap()
-            * r[6].parse::<f64>().unwrap();
-        assert!(
-            (g - prod).abs() < 1e-3 * (1.0 + g),
-            "G != gamma_d * gamma_s * gain in {r:?}"
-        );
+        let prod: f64 = r[4].parse::<f64>().unwrap() * r[5].parse::<f64>().unwrap() * r[6].parse::<f64>().unwrap();
+        assert!((g - prod).abs() < 1e-3 * (1.0 + g), "G != gamma_d * gamma_s * gain in {r:?}");
     }
     assert_png(&out.join("heatmap.png"));
     std::fs::remove_dir_all(&out).ok();
@@ -104,16 +62,7 @@ fn heatmap_on_the_built_in_scenario_writes_csv_and_png() {
 fn heatmap_3d_takes_a_slice_plane() {
     let out = out_dir("3d");
     let o = bestshot()
-        .args([
-            "heatmap",
-            "--step",
-            "3",
-            "--slice-axis",
-            "y",
-            "--slice-at",
-            "8",
-            "--scenario",
-        ])
+        .args(["heatmap", "--step", "3", "--slice-axis", "y", "--slice-at", "8", "--scenario"])
         .arg(scenario("paper-3d.toml"))
         .arg("--out")
         .arg(&out)
@@ -122,13 +71,8 @@ fn heatmap_3d_takes_a_slice_plane() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (header, rows) = read_csv(&out.join("heatmap.csv"));
     assert_eq!(&header[..3], ["x", "y", "z"]);
-    assert!(
-        rows.iter().all(|r| r[1] == "8.000"),
-        "every row lies on the plane y = 8"
-    );
-    assert!(rows
-        .iter()
-        .any(|r| r[3] == "1" && r[4].parse::<f64>().unwrap() > 1.0));
+    assert!(rows.iter().all(|r| r[1] == "8.000"), "every row lies on the plane y = 8");
+    assert!(rows.iter().any(|r| r[3] == "1" && r[4].parse::<f64>().unwrap() > 1.0));
     assert_png(&out.join("heatmap.png"));
     std::fs::remove_dir_all(&out).ok();
 }
@@ -145,43 +89,22 @@ fn every_command_has_help() {
 #[test]
 fn bad_input_is_a_clear_error() {
     let out = out_dir("bad");
-    let o = bestshot()
-        .args(["heatmap", "--scenario", "/nonexistent/s.toml", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = bestshot().args(["heatmap", "--scenario", "/nonexistent/s.toml", "--out"]).arg(&out).output().unwrap();
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        e.contains("/nonexistent/s.toml") && e.contains("cannot read"),
-        "{e}"
-    );
+    assert!(e.contains("/nonexistent/s.toml") && e.contains("cannot read"), "{e}");
 
     let bad = std::env::temp_dir().join(format!("bestshot-bad-{}.toml", std::process::id()));
-    let text = std::fs::read_to_string(scenario("paper-2d.toml"))
-        .unwrap()
-        .replace("fov_deg = [90.0]", "fov_deg = [0.0]");
+    let text =
+        std::fs::read_to_string(scenario("paper-2d.toml")).unwrap().replace("fov_deg = [90.0]", "fov_deg = [0.0]");
     std::fs::write(&bad, text).unwrap();
-    let o = bestshot()
-        .args(["heatmap", "--scenario"])
-        .arg(&bad)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = bestshot().args(["heatmap", "--scenario"]).arg(&bad).arg("--out").arg(&out).output().unwrap();
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        e.contains(&*bad.to_string_lossy()) && e.contains("camera.fov_deg[0]"),
-        "{e}"
-    );
+    assert!(e.contains(&*bad.to_string_lossy()) && e.contains("camera.fov_deg[0]"), "{e}");
     std::fs::remove_file(&bad).ok();
 
-    let o = bestshot()
-        .args(["heatmap", "--step=-1", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = bestshot().args(["heatmap", "--step=-1", "--out"]).arg(&out).output().unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--step"));
     let o = bestshot()

@@ -1,1 +1,215 @@
-fn main() {}
+//! Hot paths of the viewpoint scorer, on the paper's 3D scene (a 10 x 1 x 10 m
+//! target in a 30 x 30 x 40 m area with an obstacle in front; the numbers of
+//! `deploy/scenarios/paper-3d.toml`), each measured against the paper's
+//! reference path in the same run.
+//!
+//! Run: `cargo bench -p bestshot-core --bench scoring`.
+
+use bestshot_core::camera::{Camera, CameraParams};
+use bestshot_core::gp::{CoverageModel, ExactCoverage, GpParams, LocalCoverage};
+use bestshot_core::math::{Frame, Vector};
+use bestshot_core::metric::MetricParams;
+use bestshot_core::occupancy::{OccupancyQuery, StaticOccupancy};
+use bestshot_core::raycast::{cast_reference, SphereGrid, SphereScene};
+use bestshot_core::scorer::{Method, Scorer, View};
+use bestshot_core::target::Target;
+use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use nalgebra::Vector3;
+use std::time::Duration;
+
+fn target(resolution: f64) -> Target<3> {
+    Target::from_boxes(&[(Vector3::new(10.0, 20.0, 0.0), Vector3::new(20.0, 21.0, 10.0))], resolution, Some(0.0))
+        .unwrap()
+}
+
+fn obstacles() -> StaticOccupancy<3> {
+    let mut map = StaticOccupancy::new(Vector3::zeros(), Vector3::new(30.0, 30.0, 40.0), 0.5).unwrap();
+    map.fill_where(|c| c.x >= 11.0 && c.x <= 15.0 && c.y >= 14.0 && c.y <= 15.0 && c.z <= 6.0);
+    map
+}
+
+fn camera(rays: usize) -> CameraParams {
+    CameraParams {
+        fov_deg: vec![90.0, 90.0],
+        range: 25.0,
+        rays: vec![rays, rays],
+        capture_radius: 0.4,
+        obstacle_radius: Some(0.45),
+    }
+}
+
+fn gp() -> GpParams {
+    GpParams { sigma_l: 0.5, ..GpParams::default() }
+}
+
+/// Candidate viewpoints in front of the target, some behind the obstacle.
+fn candidates() -> Vec<Vector3<f64>> {
+    (0..16)
+        .map(|k| {
+            let a = -0.9 + 1.8 * (k as f64) / 15.0;
+            Vector3::new(15.0 + 9.0 * a.sin(), 20.0 - 9.0 * a.cos(), 3.0 + (k % 4) as f64 * 1.5)
+        })
+        .collect()
+}
+
+fn scorer(method: Method, rays: usize, resolution: f64, prior: bool) -> Scorer<3> {
+    let mut s = Scorer::new(target(resolution), &camera(rays), MetricParams::default(), gp(), method).unwrap();
+    s.set_obstacles(&obstacles());
+    if prior {
+        let look = s.default_look_at();
+        let v: View<3> = s.view(&Vector3::new(19.0, 12.0, 6.0), &look).unwrap();
+        s.capture(&v.samples).unwrap();
+    }
+    s
+}
+
+fn per_candidate(c: &mut Criterion) {
+    let cands = candidates();
+    let mut g = c.benchmark_group("candidate_16x16");
+    g.measurement_time(Duration::from_secs(3)).sample_size(20);
+    for (name, method, prior) in [
+        ("fast", Method::Fast, false),
+        ("reference", Method::Reference, false),
+        ("fast_after_1_photo", Method::Fast, true),
+        ("reference_after_1_photo", Method::Reference, true),
+    ] {
+        let s = scorer(method, 16, 0.5, prior);
+        let look = s.default_look_at();
+        let mut k = 0;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                k = (k + 1) % cands.len();
+                black_box(s.score(&cands[k], &look).unwrap())
+            })
+        });
+    }
+    g.finish();
+}
+
+fn ray_casting(c: &mut Criterion) {
+    let t = target(0.5);
+    let cam = Camera::<3>::new(&camera(16)).unwrap();
+    let scene = SphereScene::new(&t.points, &obstacles().occupied_centers(), 0.4, 0.45);
+    let grid = SphereGrid::new(scene.clone(), 1.0);
+    let cands = candidates();
+    let look = t.centroid();
+    let dirs: Vec<Vec<Vector<3>>> = cands
+        .iter()
+        .map(|p| {
+            let mut d = Vec::new();
+            cam.ray_directions(&Frame::looking_along(&(look - p)).unwrap(), &mut d);
+            d
+        })
+        .collect();
+    let mut g = c.benchmark_group("raycast_256_rays");
+    g.measurement_time(Duration::from_secs(3)).sample_size(20);
+    let mut out = Vec::new();
+    let mut k = 0;
+    g.bench_function("grid", |b| {
+        b.iter(|| {
+            k = (k + 1) % cands.len();
+            grid.cast(&cands[k], &dirs[k], 25.0, &mut out);
+            black_box(out.len())
+        })
+    });
+    // parry's BVH (a Compound of balls: one Qbvh over all spheres), the
+    // other acceleration structure the design names.
+    let balls: Vec<(parry3d_f64::math::Isometry<f64>, parry3d_f64::shape::SharedShape)> = scene
+        .centers
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let r = if i < scene.n_target { scene.target_radius } else { scene.obstacle_radius };
+            (parry3d_f64::math::Isometry::translation(c.x, c.y, c.z), parry3d_f64::shape::SharedShape::ball(r))
+        })
+        .collect();
+    let compound = parry3d_f64::shape::Compound::new(balls);
+    g.bench_function("parry_bvh", |b| {
+        b.iter(|| {
+            k = (k + 1) % cands.len();
+            let origin = parry3d_f64::math::Point::from(cands[k]);
+            let mut hits = 0usize;
+            for d in &dirs[k] {
+                let ray = parry3d_f64::query::Ray::new(origin, *d);
+                if let Some((part, toi)) =
+                    parry3d_f64::shape::CompositeShapeRef(&compound).cast_local_ray(&ray, 25.0, true)
+                {
+                    hits += part as usize + (toi > 0.0) as usize;
+                }
+            }
+            black_box(hits)
+        })
+    });
+    g.bench_function("algorithm1", |b| {
+        b.iter(|| {
+            k = (k + 1) % cands.len();
+            cast_reference(&scene, &cands[k], &dirs[k], 25.0, &mut out);
+            black_box(out.len())
+        })
+    });
+    g.finish();
+}
+
+fn scaling(c: &mut Criterion) {
+    let cands = candidates();
+    let mut g = c.benchmark_group("scaling_fast");
+    g.measurement_time(Duration::from_secs(2)).sample_size(15);
+    for rays in [16, 32, 64] {
+        let s = scorer(Method::Fast, rays, 0.5, true);
+        let look = s.default_look_at();
+        let mut k = 0;
+        g.bench_with_input(BenchmarkId::new("rays_per_axis", rays), &rays, |b, _| {
+            b.iter(|| {
+                k = (k + 1) % cands.len();
+                black_box(s.score(&cands[k], &look).unwrap())
+            })
+        });
+    }
+    for res in [0.5, 0.25, 0.125] {
+        let s = scorer(Method::Fast, 16, res, true);
+        let look = s.default_look_at();
+        let n = s.target().len();
+        let mut k = 0;
+        g.bench_with_input(BenchmarkId::new("target_points", n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) % cands.len();
+                black_box(s.score(&cands[k], &look).unwrap())
+            })
+        });
+    }
+    g.finish();
+}
+
+fn gp_update(c: &mut Criterion) {
+    // The update after a capture: add one photo's 256 samples to a belief
+    // that already holds one photo.
+    let s = scorer(Method::Fast, 16, 0.5, false);
+    let look = s.default_look_at();
+    let first = s.view(&Vector3::new(19.0, 12.0, 6.0), &look).unwrap().samples;
+    let second = s.view(&Vector3::new(11.0, 12.5, 5.0), &look).unwrap().samples;
+    let points = target(0.5).points;
+    let mut local = LocalCoverage::new(&points, gp()).unwrap();
+    local.capture(&first).unwrap();
+    let mut exact = ExactCoverage::new(&points, gp()).unwrap();
+    exact.capture(&first).unwrap();
+    let mut g = c.benchmark_group("gp_update_after_capture");
+    g.measurement_time(Duration::from_secs(3)).sample_size(15);
+    g.bench_function("local_sparse", |b| {
+        b.iter(|| {
+            let mut m = local.clone();
+            m.capture(&second).unwrap();
+            black_box(m.prior_mean()[0])
+        })
+    });
+    g.bench_function("exact_dense", |b| {
+        b.iter(|| {
+            let mut m = exact.clone();
+            m.capture(&second).unwrap();
+            black_box(m.prior_mean()[0])
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, per_candidate, ray_casting, scaling, gp_update);
+criterion_main!(benches);

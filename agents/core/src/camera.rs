@@ -59,19 +59,13 @@ impl<const D: usize> Camera<D> {
         if p.fov_deg.len() != n_axes {
             return Err(CoreError::invalid(
                 "camera.fov_deg",
-                format!(
-                    "expected {n_axes} entries for a {D}D camera, got {}",
-                    p.fov_deg.len()
-                ),
+                format!("expected {n_axes} entries for a {D}D camera, got {}", p.fov_deg.len()),
             ));
         }
         if p.rays.len() != n_axes {
             return Err(CoreError::invalid(
                 "camera.rays",
-                format!(
-                    "expected {n_axes} entries for a {D}D camera, got {}",
-                    p.rays.len()
-                ),
+                format!("expected {n_axes} entries for a {D}D camera, got {}", p.rays.len()),
             ));
         }
         let mut fov = [0.0; 2];
@@ -94,15 +88,9 @@ impl<const D: usize> Camera<D> {
             }
             rays[i] = p.rays[i];
         }
-        for (name, v) in [
-            ("camera.range", p.range),
-            ("camera.capture_radius", p.capture_radius),
-        ] {
+        for (name, v) in [("camera.range", p.range), ("camera.capture_radius", p.capture_radius)] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(CoreError::invalid(
-                    name,
-                    format!("{v} is not a positive length"),
-                ));
+                return Err(CoreError::invalid(name, format!("{v} is not a positive length")));
             }
         }
         let obstacle_radius = p.obstacle_radius.unwrap_or(p.capture_radius);
@@ -112,8 +100,7 @@ impl<const D: usize> Camera<D> {
                 format!("{obstacle_radius} is not a positive length"),
             ));
         }
-        let axis_angle =
-            |i: usize, k: usize| -fov[i] / 2.0 + fov[i] * k as f64 / (rays[i] - 1) as f64;
+        let axis_angle = |i: usize, k: usize| -fov[i] / 2.0 + fov[i] * k as f64 / (rays[i] - 1) as f64;
         let mut angles = Vec::with_capacity(rays[0] * rays[1]);
         let mut local_dirs = Vec::with_capacity(rays[0] * rays[1]);
         for k1 in 0..rays[1] {
@@ -131,15 +118,7 @@ impl<const D: usize> Camera<D> {
                 }
             }
         }
-        Ok(Camera {
-            fov,
-            range: p.range,
-            rays,
-            capture_radius: p.capture_radius,
-            obstacle_radius,
-            angles,
-            local_dirs,
-        })
+        Ok(Camera { fov, range: p.range, rays, capture_radius: p.capture_radius, obstacle_radius, angles, local_dirs })
     }
 
     /// The number of rays `|U|`.
@@ -165,13 +144,7 @@ mod tests {
     use super::*;
 
     fn params(fov: Vec<f64>, rays: Vec<usize>) -> CameraParams {
-        CameraParams {
-            fov_deg: fov,
-            range: 25.0,
-            rays,
-            capture_radius: 0.4,
-            obstacle_radius: None,
-        }
+        CameraParams { fov_deg: fov, range: 25.0, rays, capture_radius: 0.4, obstacle_radius: None }
     }
 
     #[test]

@@ -32,9 +32,6 @@ pub enum CoreError {
 impl CoreError {
     /// Shorthand for [`CoreError::Invalid`].
     pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
-        CoreError::Invalid {
-            field: field.into(),
-            reason: reason.into(),
-        }
+        CoreError::Invalid { field: field.into(), reason: reason.into() }
     }
 }

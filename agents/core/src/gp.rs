@@ -75,32 +75,20 @@ pub struct GpParams {
 
 impl Default for GpParams {
     fn default() -> Self {
-        GpParams {
-            sigma_n: 0.2,
-            sigma_l: 0.6,
-            sigma_f: 1.0,
-            cutoff: 1e-3,
-        }
+        GpParams { sigma_n: 0.2, sigma_l: 0.6, sigma_f: 1.0, cutoff: 1e-3 }
     }
 }
 
 impl GpParams {
     /// Checks every parameter is finite and positive (`cutoff` in (0, 1)).
     pub fn validate(&self) -> Result<(), CoreError> {
-        for (name, v) in [
-            ("gp.sigma_n", self.sigma_n),
-            ("gp.sigma_l", self.sigma_l),
-            ("gp.sigma_f", self.sigma_f),
-        ] {
+        for (name, v) in [("gp.sigma_n", self.sigma_n), ("gp.sigma_l", self.sigma_l), ("gp.sigma_f", self.sigma_f)] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(CoreError::invalid(name, format!("{v} is not positive")));
             }
         }
         if !(self.cutoff > 0.0 && self.cutoff < 1.0) {
-            return Err(CoreError::invalid(
-                "gp.cutoff",
-                format!("{} is not in (0, 1)", self.cutoff),
-            ));
+            return Err(CoreError::invalid("gp.cutoff", format!("{} is not in (0, 1)", self.cutoff)));
         }
         Ok(())
     }
@@ -130,6 +118,11 @@ pub struct Sample<const D: usize> {
     pub x: Vector<D>,
     /// `y_s`: 1 if the ray ended on the target, else 0.
     pub y: f64,
+    /// The index of the target point `x` lies on, if any (a target hit's
+    /// GP input is the target coordinate it captured). The fast path uses
+    /// it to look up precomputed kernel neighbourhoods; it must be `None`
+    /// unless `x` equals that target point exactly.
+    pub site: Option<u32>,
 }
 
 /// An exact GP: Cholesky factor of `K + sigma_n^2 I` and the weights
@@ -152,35 +145,17 @@ impl<const D: usize> DenseGp<D> {
             params.kernel(&samples[i].x, &samples[j].x) + if i == j { noise } else { 0.0 }
         });
         let y = DVector::from_iterator(n, samples.iter().map(|s| s.y));
-        let chol = k.cholesky().ok_or_else(|| {
-            CoreError::Numerical("gp cholesky (matrix not positive definite)".into())
-        })?;
+        let chol =
+            k.cholesky().ok_or_else(|| CoreError::Numerical("gp cholesky (matrix not positive definite)".into()))?;
         let alpha = chol.solve(&y);
-        let log_det = 2.0
-            * chol
-                .l_dirty()
-                .diagonal()
-                .iter()
-                .take(n)
-                .map(|d| d.ln())
-                .sum::<f64>();
+        let log_det = 2.0 * chol.l_dirty().diagonal().iter().take(n).map(|d| d.ln()).sum::<f64>();
         let y_alpha = y.dot(&alpha);
-        Ok(DenseGp {
-            params,
-            xs: samples.iter().map(|s| s.x).collect(),
-            alpha,
-            log_det,
-            y_alpha,
-        })
+        Ok(DenseGp { params, xs: samples.iter().map(|s| s.x).collect(), alpha, log_det, y_alpha })
     }
 
     /// Posterior mean `m(x) = k(x, X) alpha`.
     pub fn mean(&self, x: &Vector<D>) -> f64 {
-        self.xs
-            .iter()
-            .zip(self.alpha.iter())
-            .map(|(s, a)| self.params.kernel(x, s) * a)
-            .sum()
+        self.xs.iter().zip(self.alpha.iter()).map(|(s, a)| self.params.kernel(x, s) * a).sum()
     }
 
     /// Negative log marginal likelihood of the training data:
@@ -203,10 +178,7 @@ pub struct FitBounds {
 
 impl Default for FitBounds {
     fn default() -> Self {
-        FitBounds {
-            sigma_l: [0.2, 1.0],
-            sigma_f: [0.2, 1.0],
-        }
+        FitBounds { sigma_l: [0.2, 1.0], sigma_f: [0.2, 1.0] }
     }
 }
 
@@ -230,30 +202,16 @@ pub fn fit_hyperparameters<const D: usize>(
     bounds: FitBounds,
 ) -> Result<FitResult, CoreError> {
     if samples.is_empty() {
-        return Err(CoreError::invalid(
-            "gp samples",
-            "cannot fit hyperparameters to no samples",
-        ));
+        return Err(CoreError::invalid("gp samples", "cannot fit hyperparameters to no samples"));
     }
     let lo = [bounds.sigma_l[0].ln(), bounds.sigma_f[0].ln()];
     let hi = [bounds.sigma_l[1].ln(), bounds.sigma_f[1].ln()];
     if !(lo[0] <= hi[0] && lo[1] <= hi[1]) || lo.iter().chain(&hi).any(|v| !v.is_finite()) {
-        return Err(CoreError::invalid(
-            "gp.fit_bounds",
-            format!("{bounds:?} are not positive, ordered bounds"),
-        ));
+        return Err(CoreError::invalid("gp.fit_bounds", format!("{bounds:?} are not positive, ordered bounds")));
     }
     let clamp = |v: [f64; 2]| [v[0].clamp(lo[0], hi[0]), v[1].clamp(lo[1], hi[1])];
-    let with = |v: [f64; 2]| GpParams {
-        sigma_l: v[0].exp(),
-        sigma_f: v[1].exp(),
-        ..start
-    };
-    let nll = |v: [f64; 2]| {
-        DenseGp::fit(samples, with(v))
-            .map(|g| g.nll())
-            .unwrap_or(f64::INFINITY)
-    };
+    let with = |v: [f64; 2]| GpParams { sigma_l: v[0].exp(), sigma_f: v[1].exp(), ..start };
+    let nll = |v: [f64; 2]| DenseGp::fit(samples, with(v)).map(|g| g.nll()).unwrap_or(f64::INFINITY);
     let x0 = clamp([start.sigma_l.ln(), start.sigma_f.ln()]);
     let nll_start = DenseGp::fit(samples, start)?.nll();
     // Nelder-Mead simplex in 2D.
@@ -272,15 +230,9 @@ pub fn fit_hyperparameters<const D: usize>(
         if (values[w] - values[b]).abs() < 1e-7 * (1.0 + values[b].abs()) {
             break;
         }
-        let centroid = [
-            (simplex[b][0] + simplex[m][0]) / 2.0,
-            (simplex[b][1] + simplex[m][1]) / 2.0,
-        ];
+        let centroid = [(simplex[b][0] + simplex[m][0]) / 2.0, (simplex[b][1] + simplex[m][1]) / 2.0];
         let along = |t: f64| {
-            clamp([
-                centroid[0] + t * (simplex[w][0] - centroid[0]),
-                centroid[1] + t * (simplex[w][1] - centroid[1]),
-            ])
+            clamp([centroid[0] + t * (simplex[w][0] - centroid[0]), centroid[1] + t * (simplex[w][1] - centroid[1])])
         };
         let reflected = along(-1.0);
         let f_r = nll(reflected);
@@ -305,28 +257,16 @@ pub fn fit_hyperparameters<const D: usize>(
                 values[w] = f_c;
             } else {
                 for k in [m, w] {
-                    simplex[k] = [
-                        (simplex[k][0] + simplex[b][0]) / 2.0,
-                        (simplex[k][1] + simplex[b][1]) / 2.0,
-                    ];
+                    simplex[k] = [(simplex[k][0] + simplex[b][0]) / 2.0, (simplex[k][1] + simplex[b][1]) / 2.0];
                     values[k] = nll(simplex[k]);
                 }
             }
         }
     }
-    let best = (0..3)
-        .min_by(|&a, &b| values[a].total_cmp(&values[b]))
-        .unwrap_or(0);
-    let (params, nll_end) = if values[best] < nll_start {
-        (with(simplex[best]), values[best])
-    } else {
-        (start, nll_start)
-    };
-    Ok(FitResult {
-        params,
-        nll_start,
-        nll_end,
-    })
+    let best = (0..3).min_by(|&a, &b| values[a].total_cmp(&values[b])).unwrap_or(0);
+    let (params, nll_end) =
+        if values[best] < nll_start { (with(simplex[best]), values[best]) } else { (start, nll_start) };
+    Ok(FitResult { params, nll_start, nll_end })
 }
 
 /// What a coverage belief offers the scorer.
@@ -361,12 +301,7 @@ impl<const D: usize> ExactCoverage<D> {
     /// An empty belief (nothing captured) over `targets`.
     pub fn new(targets: &[Vector<D>], params: GpParams) -> Result<Self, CoreError> {
         params.validate()?;
-        Ok(ExactCoverage {
-            params,
-            targets: targets.to_vec(),
-            samples: Vec::new(),
-            mu: vec![0.0; targets.len()],
-        })
+        Ok(ExactCoverage { params, targets: targets.to_vec(), samples: Vec::new(), mu: vec![0.0; targets.len()] })
     }
 
     /// The clamped posterior mean at every target point given `samples`.
@@ -391,11 +326,7 @@ impl<const D: usize> CoverageModel<D> for ExactCoverage<D> {
         let mut union = self.samples.clone();
         union.extend_from_slice(candidate);
         match self.means(&union) {
-            Ok(post) => post
-                .iter()
-                .zip(&self.mu)
-                .map(|(a, b)| (a - b).max(0.0))
-                .sum(),
+            Ok(post) => post.iter().zip(&self.mu).map(|(a, b)| (a - b).max(0.0)).sum(),
             Err(_) => 0.0,
         }
     }
@@ -422,36 +353,30 @@ impl<const D: usize> CoverageModel<D> for ExactCoverage<D> {
 struct Buckets<const D: usize> {
     lo: Vector<D>,
     cell: f64,
+    /// Cells to scan on each side of a query point's cell.
+    reach: isize,
     dims: [usize; D],
     starts: Vec<u32>,
     entries: Vec<u32>,
 }
 
 impl<const D: usize> Buckets<D> {
-    fn empty(lo: Vector<D>, hi: Vector<D>, cell: f64) -> Self {
+    /// Buckets over `[lo, hi]` for queries of radius `radius` (cells of
+    /// `radius / 2`, scanning two cells each side: fewer distance tests than
+    /// one-cell buckets for the same guarantee).
+    fn empty(lo: Vector<D>, hi: Vector<D>, radius: f64) -> Self {
+        let cell = radius / 2.0;
         let mut dims = [1usize; D];
         for a in 0..D {
             dims[a] = (((hi[a] - lo[a]) / cell).ceil() as usize).max(1);
         }
         let n: usize = dims.iter().product();
-        Buckets {
-            lo,
-            cell,
-            dims,
-            starts: vec![0; n + 1],
-            entries: Vec::new(),
-        }
+        Buckets { lo, cell, reach: 2, dims, starts: vec![0; n + 1], entries: Vec::new() }
     }
 
     /// Empty buckets over the same grid.
     fn same_geometry(&self) -> Self {
-        Buckets {
-            lo: self.lo,
-            cell: self.cell,
-            dims: self.dims,
-            starts: vec![0; self.starts.len()],
-            entries: Vec::new(),
-        }
+        Buckets { starts: vec![0; self.starts.len()], entries: Vec::new(), ..*self }
     }
 
     fn n_cells(&self) -> usize {
@@ -507,8 +432,8 @@ impl<const D: usize> Buckets<D> {
         }
     }
 
-    /// Calls `f(i)` for every bucketed index in the 3^D cells around `x`
-    /// (a superset of the points within one cell edge of `x`).
+    /// Calls `f(i)` for every bucketed index in the cells within `reach` of
+    /// `x`'s cell: a superset of the points within `radius` of `x`.
     #[inline]
     fn for_each_near(&self, x: &Vector<D>, mut f: impl FnMut(usize)) {
         let mut lo = [0usize; D];
@@ -516,8 +441,8 @@ impl<const D: usize> Buckets<D> {
         for a in 0..D {
             let c = ((x[a] - self.lo[a]) / self.cell).floor();
             let c = if c.is_finite() { c as isize } else { return };
-            let l = (c - 1).max(0);
-            let h = (c + 1).min(self.dims[a] as isize - 1);
+            let l = (c - self.reach).max(0);
+            let h = (c + self.reach).min(self.dims[a] as isize - 1);
             if l > h {
                 return;
             }
@@ -529,10 +454,7 @@ impl<const D: usize> Buckets<D> {
         loop {
             let row_start = self.flat(&idx);
             let row_end = row_start + (hi[0] - lo[0]);
-            let (s, e) = (
-                self.starts[row_start] as usize,
-                self.starts[row_end + 1] as usize,
-            );
+            let (s, e) = (self.starts[row_start] as usize, self.starts[row_end + 1] as usize);
             for &i in &self.entries[s..e] {
                 f(i as usize);
             }
@@ -564,11 +486,7 @@ impl SparseSym {
     fn mul(&self, x: &[f64], y: &mut [f64]) {
         for (i, yi) in y.iter_mut().enumerate() {
             let (s, e) = (self.starts[i], self.starts[i + 1]);
-            let mut acc = 0.0;
-            for k in s..e {
-                acc += self.vals[k] * x[self.cols[k] as usize];
-            }
-            *yi = acc;
+            *yi = self.cols[s..e].iter().zip(&self.vals[s..e]).map(|(&c, &v)| v * x[c as usize]).sum();
         }
     }
 }
@@ -612,21 +530,119 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
     }
 }
 
-/// Relative residual at which the fast path's solves stop.
-const CG_TOLERANCE: f64 = 1e-7;
-const CG_MAX_ITER: usize = 1000;
+/// Relative residual at which a candidate's local solve stops: the gain is
+/// a sum of clamped beliefs; at 1e-4 the gain moves by well under 0.1 %
+/// (measured against 1e-5 and 1e-3 in `tests/gp_fast_vs_exact.rs`).
+const CG_TOLERANCE_CANDIDATE: f64 = 1e-4;
+/// Relative residual of the prior solve after a capture (done once a photo).
+const CG_TOLERANCE_CAPTURE: f64 = 1e-9;
+const CG_MAX_ITER: usize = 4000;
+/// Entries of the kernel lookup table over `[0, R^2]`.
+const KERNEL_TABLE_SIZE: usize = 2048;
+/// Precomputed target-to-target neighbourhoods are kept only while they hold
+/// at most this many entries (12 bytes each); finer targets use buckets.
+const NEIGHBOUR_LIST_BUDGET: usize = 4_000_000;
+const NO_NODE: u32 = u32::MAX;
+
+/// A GP training point after merging identical samples: `n` observations
+/// of `y` at `x` are one observation with noise `sigma_n^2 / n`, which gives
+/// exactly the same posterior mean.
+#[derive(Debug, Clone, Copy)]
+struct Node<const D: usize> {
+    x: Vector<D>,
+    y: f64,
+    noise: f64,
+    /// The target point `x` lies on, when neighbour lists are in use.
+    site: Option<u32>,
+}
+
+/// The order nodes are kept in: lexicographic in `(x, y)`.
+fn point_order<const D: usize>(ax: &Vector<D>, ay: f64, bx: &Vector<D>, by: f64) -> std::cmp::Ordering {
+    for k in 0..D {
+        match ax[k].total_cmp(&bx[k]) {
+            std::cmp::Ordering::Equal => {}
+            o => return o,
+        }
+    }
+    ay.total_cmp(&by)
+}
+
+/// Merges identical `(x, y)` samples into nodes, in a deterministic order.
+/// `use_sites` keeps the samples' target indices.
+fn merge_samples<const D: usize>(samples: &[Sample<D>], noise: f64, use_sites: bool) -> Vec<Node<D>> {
+    let mut order: Vec<&Sample<D>> = samples.iter().collect();
+    order.sort_by(|a, b| point_order(&a.x, a.y, &b.x, b.y));
+    let mut nodes: Vec<Node<D>> = Vec::with_capacity(order.len());
+    let mut counts: Vec<f64> = Vec::with_capacity(order.len());
+    for s in order {
+        if let (Some(last), Some(count)) = (nodes.last(), counts.last_mut()) {
+            if last.x == s.x && last.y == s.y {
+                *count += 1.0;
+                continue;
+            }
+        }
+        nodes.push(Node { x: s.x, y: s.y, noise, site: if use_sites { s.site } else { None } });
+        counts.push(1.0);
+    }
+    for (n, c) in nodes.iter_mut().zip(counts) {
+        n.noise = noise / c;
+    }
+    nodes
+}
+
+/// For every target point, the target points within the cutoff radius and
+/// their kernel values (CSR).
+#[derive(Debug, Clone)]
+struct SiteNeighbours {
+    starts: Vec<u32>,
+    idx: Vec<u32>,
+    k: Vec<f64>,
+}
+
+impl SiteNeighbours {
+    #[inline]
+    fn of(&self, site: u32) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let (s, e) = (self.starts[site as usize] as usize, self.starts[site as usize + 1] as usize);
+        self.idx[s..e].iter().zip(&self.k[s..e]).map(|(&t, &k)| (t as usize, k))
+    }
+}
+
+/// Per-call working memory of [`LocalCoverage::gain`], reused through a
+/// thread-local so candidates do not allocate target-sized arrays.
+#[derive(Debug, Default)]
+struct Scratch {
+    /// Target index -> first local node on it (`NO_NODE` outside a call).
+    site_pos: Vec<u32>,
+    /// Change of the posterior mean per target point (0 outside a call).
+    change: Vec<f64>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+}
 
 /// The fast coverage belief: truncated kernel, local sparse solves.
 #[derive(Debug, Clone)]
 pub struct LocalCoverage<const D: usize> {
     params: GpParams,
     radius2: f64,
+    /// `kernel_d2` sampled on `[0, R^2]`, for linear interpolation.
+    table: Vec<f64>,
+    table_scale: f64,
     targets: Vec<Vector<D>>,
     target_buckets: Buckets<D>,
-    /// Samples within the grid (those farther from every target point than
-    /// the cutoff radius cannot change any belief and are not kept).
+    sites: Option<SiteNeighbours>,
+    /// Every captured sample, as given.
     samples: Vec<Sample<D>>,
-    sample_buckets: Buckets<D>,
+    /// The samples within the grid (farther ones cannot change any belief),
+    /// merged into nodes.
+    nodes: Vec<Node<D>>,
+    /// Target index -> first prior node on it; chained through `site_next`.
+    site_head: Vec<u32>,
+    site_next: Vec<u32>,
+    /// Buckets over the prior nodes that lie on no target point.
+    free_buckets: Buckets<D>,
+    free_nodes: Vec<u32>,
     alpha: Vec<f64>,
     mu_raw: Vec<f64>,
     mu: Vec<f64>,
@@ -650,50 +666,179 @@ impl<const D: usize> LocalCoverage<D> {
         hi += Vector::<D>::repeat(r * 1.001);
         let mut target_buckets = Buckets::empty(lo, hi, r);
         target_buckets.fill(targets.iter().copied());
-        let sample_buckets = Buckets::empty(lo, hi, r);
-        Ok(LocalCoverage {
+        let free_buckets = target_buckets.same_geometry();
+        let radius2 = r * r;
+        let table_scale = KERNEL_TABLE_SIZE as f64 / radius2;
+        let table = (0..=KERNEL_TABLE_SIZE + 1).map(|i| params.kernel_d2(i as f64 / table_scale)).collect();
+        let mut me = LocalCoverage {
             params,
-            radius2: r * r,
+            radius2,
+            table,
+            table_scale,
             targets: targets.to_vec(),
             target_buckets,
+            sites: None,
             samples: Vec::new(),
-            sample_buckets,
+            nodes: Vec::new(),
+            site_head: vec![NO_NODE; targets.len()],
+            site_next: Vec::new(),
+            free_buckets,
+            free_nodes: Vec::new(),
             alpha: Vec::new(),
             mu_raw: vec![0.0; targets.len()],
             mu: vec![0.0; targets.len()],
-        })
+        };
+        me.sites = me.site_neighbours();
+        Ok(me)
     }
 
+    /// Precomputes the target-to-target neighbourhoods, unless too large.
+    fn site_neighbours(&self) -> Option<SiteNeighbours> {
+        let mut n = SiteNeighbours { starts: vec![0], idx: Vec::new(), k: Vec::new() };
+        for x in &self.targets {
+            self.target_buckets.for_each_near(x, |j| {
+                if let Some(k) = self.k_trunc(x, &self.targets[j]) {
+                    n.idx.push(j as u32);
+                    n.k.push(k);
+                }
+            });
+            if n.idx.len() > NEIGHBOUR_LIST_BUDGET {
+                return None;
+            }
+            n.starts.push(n.idx.len() as u32);
+        }
+        Some(n)
+    }
+
+    /// The truncated kernel, by table lookup (interpolation error < 1e-6).
     #[inline]
     fn k_trunc(&self, a: &Vector<D>, b: &Vector<D>) -> Option<f64> {
         let d2 = (a - b).norm_squared();
-        (d2 < self.radius2).then(|| self.params.kernel_d2(d2))
+        if d2 < self.radius2 {
+            let t = d2 * self.table_scale;
+            let i = t as usize;
+            let f = t - i as f64;
+            Some(self.table[i] + f * (self.table[i + 1] - self.table[i]))
+        } else {
+            None
+        }
     }
 
-    /// Builds the sparse `K + sigma_n^2 I` over the given points, using
-    /// `buckets` (filled with exactly those points) for neighbour search.
-    fn system(&self, points: &[Vector<D>], buckets: &Buckets<D>) -> SparseSym {
-        let noise = self.params.sigma_n * self.params.sigma_n;
-        let mut m = SparseSym {
-            starts: Vec::with_capacity(points.len() + 1),
-            ..Default::default()
-        };
-        m.starts.push(0);
-        for (i, x) in points.iter().enumerate() {
-            buckets.for_each_near(x, |j| {
-                if let Some(k) = self.k_trunc(x, &points[j]) {
-                    m.cols.push(j as u32);
-                    m.vals.push(if i == j { k + noise } else { k });
+    /// Calls `f(j, k)` for every node `j` of `set` within the cutoff of
+    /// `probe`, with the kernel value `k` (the probe itself included if it
+    /// is in the set).
+    #[inline]
+    fn for_each_neighbour(&self, probe: &Node<D>, set: &NodeSet<'_, D>, mut f: impl FnMut(usize, f64)) {
+        if let Some(sites) = &self.sites {
+            match probe.site {
+                Some(site) => {
+                    for (t, k) in sites.of(site) {
+                        let mut j = set.head[t];
+                        while j != NO_NODE {
+                            f(j as usize, k);
+                            j = set.next[j as usize];
+                        }
+                    }
                 }
+                None => self.target_buckets.for_each_near(&probe.x, |t| {
+                    let mut j = set.head[t];
+                    if j != NO_NODE {
+                        if let Some(k) = self.k_trunc(&probe.x, &self.targets[t]) {
+                            while j != NO_NODE {
+                                f(j as usize, k);
+                                j = set.next[j as usize];
+                            }
+                        }
+                    }
+                }),
+            }
+        }
+        if set.free_ids.is_empty() {
+            return;
+        }
+        set.free.for_each_near(&probe.x, |q| {
+            let j = set.free_ids[q] as usize;
+            if let Some(k) = self.k_trunc(&probe.x, &set.nodes[j].x) {
+                f(j, k);
+            }
+        });
+    }
+
+    /// Builds the sparse `K + diag(noise)` over a node set.
+    fn system(&self, set: &NodeSet<'_, D>) -> SparseSym {
+        let mut m = SparseSym { starts: Vec::with_capacity(set.nodes.len() + 1), ..Default::default() };
+        m.starts.push(0);
+        for (i, n) in set.nodes.iter().enumerate() {
+            self.for_each_neighbour(n, set, |j, k| {
+                m.cols.push(j as u32);
+                m.vals.push(if i == j { k + n.noise } else { k });
             });
             m.starts.push(m.cols.len());
         }
         m
     }
 
-    fn keep(&self, s: &Sample<D>) -> bool {
-        self.sample_buckets.coords(&s.x).is_some()
+    /// Calls `f(t, k)` for every target point `t` within the cutoff of `n`.
+    #[inline]
+    fn for_each_target(&self, n: &Node<D>, mut f: impl FnMut(usize, f64)) {
+        match (n.site, &self.sites) {
+            (Some(site), Some(sites)) => sites.of(site).for_each(|(t, k)| f(t, k)),
+            _ => self.target_buckets.for_each_near(&n.x, |t| {
+                if let Some(k) = self.k_trunc(&n.x, &self.targets[t]) {
+                    f(t, k);
+                }
+            }),
+        }
     }
+
+    /// Site chains (`head` must be all `NO_NODE`, of target size), and
+    /// buckets over the nodes on no target point.
+    fn index(&self, nodes: &[Node<D>], head: &mut [u32]) -> (Vec<u32>, Buckets<D>, Vec<u32>) {
+        let mut next = vec![NO_NODE; nodes.len()];
+        let mut free_ids = Vec::new();
+        for (i, n) in nodes.iter().enumerate() {
+            match n.site {
+                Some(site) => {
+                    next[i] = head[site as usize];
+                    head[site as usize] = i as u32;
+                }
+                None => free_ids.push(i as u32),
+            }
+        }
+        // Queries skip the free buckets when there are no free nodes, so an
+        // unfilled (empty) index is enough then.
+        let mut free = Buckets { starts: Vec::new(), entries: Vec::new(), ..self.target_buckets };
+        if !free_ids.is_empty() {
+            free.starts = vec![0; self.target_buckets.starts.len()];
+            free.fill(free_ids.iter().map(|&i| nodes[i as usize].x));
+        }
+        (next, free, free_ids)
+    }
+
+    fn keep(&self, s: &Sample<D>) -> bool {
+        self.target_buckets.coords(&s.x).is_some()
+    }
+
+    fn prior_set(&self) -> NodeSet<'_, D> {
+        NodeSet {
+            nodes: &self.nodes,
+            head: &self.site_head,
+            next: &self.site_next,
+            free: &self.free_buckets,
+            free_ids: &self.free_nodes,
+        }
+    }
+}
+
+/// A borrowed set of nodes with its neighbour-search index.
+struct NodeSet<'a, const D: usize> {
+    nodes: &'a [Node<D>],
+    /// Target index -> first node on it (chained through `next`).
+    head: &'a [u32],
+    next: &'a [u32],
+    /// Buckets over the nodes on no target point, holding indices into `free_ids`.
+    free: &'a Buckets<D>,
+    free_ids: &'a [u32],
 }
 
 impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
@@ -702,90 +847,126 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
     }
 
     fn gain(&self, candidate: &[Sample<D>]) -> f64 {
-        let new: Vec<Sample<D>> = candidate.iter().filter(|s| self.keep(s)).copied().collect();
-        if new.is_empty() {
+        let kept: Vec<Sample<D>> = candidate.iter().filter(|s| self.keep(s)).copied().collect();
+        if kept.is_empty() {
             return 0.0;
         }
-        let n_c = new.len();
-        // Prior mean at each new sample and the prior samples near them.
-        let mut residual = Vec::with_capacity(n_c);
+        let new_nodes = merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, self.sites.is_some());
+        let prior = self.prior_set();
+        // A new node on a target point that already holds a prior node with
+        // the same label is one more observation of it: merging lowers that
+        // node's noise (n observations = noise / n) instead of adding an
+        // unknown. `merged[p]` is the prior node's new noise.
+        let mut merged: Vec<(u32, f64)> = Vec::new();
+        let mut nodes: Vec<Node<D>> = Vec::with_capacity(2 * new_nodes.len());
+        let mut residual = Vec::with_capacity(2 * new_nodes.len());
         let mut near_prior: Vec<u32> = Vec::new();
-        for s in &new {
+        for n in &new_nodes {
             let mut m_p = 0.0;
-            self.sample_buckets.for_each_near(&s.x, |p| {
-                if let Some(k) = self.k_trunc(&s.x, &self.samples[p].x) {
-                    m_p += k * self.alpha[p];
-                    near_prior.push(p as u32);
-                }
+            self.for_each_neighbour(n, &prior, |j, k| {
+                m_p += k * self.alpha[j];
+                near_prior.push(j as u32);
             });
-            residual.push(s.y - m_p);
+            let twin =
+                n.site.map(|s| self.site_head[s as usize]).filter(|&p| p != NO_NODE && self.nodes[p as usize].y == n.y);
+            match twin {
+                Some(p) => {
+                    let old = self.nodes[p as usize].noise;
+                    merged.push((p, 1.0 / (1.0 / old + 1.0 / n.noise)));
+                }
+                None => {
+                    nodes.push(*n);
+                    residual.push(n.y - m_p);
+                }
+            }
         }
+        merged.sort_unstable_by_key(|m| m.0);
         near_prior.sort_unstable();
         near_prior.dedup();
-        // Local unknowns: new samples, then the nearby prior samples.
-        let mut points: Vec<Vector<D>> = new.iter().map(|s| s.x).collect();
-        points.extend(near_prior.iter().map(|&p| self.samples[p as usize].x));
-        residual.resize(points.len(), 0.0);
-        let mut local = self.sample_buckets.same_geometry();
-        local.fill(points.iter().copied());
-        let system = self.system(&points, &local);
-        let mut delta = vec![0.0; points.len()];
-        conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE, CG_MAX_ITER);
-        // Change of the posterior mean at the target points near L.
-        let mut change = vec![0.0; self.targets.len()];
-        let mut touched: Vec<u32> = Vec::new();
-        for (l, x) in points.iter().enumerate() {
-            let d = delta[l];
-            if d == 0.0 {
-                continue;
+        // Local unknowns: the new nodes, then the nearby prior nodes. With
+        // the warm start at the prior weights, a merged node's residual is
+        // `(old noise - new noise) * alpha`; other prior nodes start at 0.
+        for &p in &near_prior {
+            let mut node = self.nodes[p as usize];
+            let mut r = 0.0;
+            if let Ok(m) = merged.binary_search_by_key(&p, |m| m.0) {
+                let new_noise = merged[m].1;
+                r = (node.noise - new_noise) * self.alpha[p as usize];
+                node.noise = new_noise;
             }
-            self.target_buckets.for_each_near(x, |j| {
-                if let Some(k) = self.k_trunc(x, &self.targets[j]) {
-                    if change[j] == 0.0 {
-                        touched.push(j as u32);
-                    }
-                    change[j] += k * d;
-                }
-            });
+            nodes.push(node);
+            residual.push(r);
         }
-        touched
-            .iter()
-            .map(|&j| {
-                let j = j as usize;
-                (clamp01(self.mu_raw[j] + change[j]) - self.mu[j]).max(0.0)
-            })
-            .sum()
+        SCRATCH.with(|cell| {
+            let mut scratch = cell.borrow_mut();
+            let Scratch { site_pos: head, change } = &mut *scratch;
+            head.clear();
+            head.resize(self.targets.len(), NO_NODE);
+            change.resize(self.targets.len(), 0.0);
+            let (next, free, free_ids) = self.index(&nodes, head);
+            let local = NodeSet { nodes: &nodes, head, next: &next, free: &free, free_ids: &free_ids };
+            let system = self.system(&local);
+            for n in &nodes {
+                if let Some(site) = n.site {
+                    head[site as usize] = NO_NODE;
+                }
+            }
+            let mut delta = vec![0.0; nodes.len()];
+            conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
+            // Change of the posterior mean at the target points near L.
+            let mut touched: Vec<u32> = Vec::new();
+            for (n, d) in nodes.iter().zip(&delta) {
+                if *d == 0.0 {
+                    continue;
+                }
+                self.for_each_target(n, |t, k| {
+                    if change[t] == 0.0 {
+                        touched.push(t as u32);
+                    }
+                    change[t] += k * d;
+                });
+            }
+            let mut gain = 0.0;
+            for &t in &touched {
+                let t = t as usize;
+                gain += (clamp01(self.mu_raw[t] + change[t]) - self.mu[t]).max(0.0);
+                change[t] = 0.0;
+            }
+            gain
+        })
     }
 
     fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError> {
-        let added: Vec<Sample<D>> = samples.iter().filter(|s| self.keep(s)).copied().collect();
-        if added.is_empty() {
-            return Ok(());
+        self.samples.extend_from_slice(samples);
+        let kept: Vec<Sample<D>> = self.samples.iter().filter(|s| self.keep(s)).copied().collect();
+        let old: Vec<(Node<D>, f64)> = self.nodes.iter().copied().zip(self.alpha.iter().copied()).collect();
+        self.nodes = merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, self.sites.is_some());
+        // Warm start from the previous weights where a node is unchanged.
+        self.alpha = vec![0.0; self.nodes.len()];
+        let mut j = 0;
+        for (i, n) in self.nodes.iter().enumerate() {
+            while j < old.len() && point_order(&old[j].0.x, old[j].0.y, &n.x, n.y).is_lt() {
+                j += 1;
+            }
+            if j < old.len() && old[j].0.x == n.x && old[j].0.y == n.y {
+                self.alpha[i] = old[j].1;
+            }
         }
-        self.samples.extend(added);
-        self.sample_buckets.fill(self.samples.iter().map(|s| s.x));
-        let points: Vec<Vector<D>> = self.samples.iter().map(|s| s.x).collect();
-        let system = self.system(&points, &self.sample_buckets);
-        let y: Vec<f64> = self.samples.iter().map(|s| s.y).collect();
-        // Warm start from the previous weights (new samples start at 0).
-        self.alpha.resize(self.samples.len(), 0.0);
-        conjugate_gradient(
-            &system,
-            &y,
-            &mut self.alpha,
-            CG_TOLERANCE * 0.1,
-            CG_MAX_ITER * 4,
-        );
-        for (j, x) in self.targets.iter().enumerate() {
-            let mut m = 0.0;
-            self.sample_buckets.for_each_near(x, |s| {
-                if let Some(k) = self.k_trunc(x, &points[s]) {
-                    m += k * self.alpha[s];
-                }
-            });
-            self.mu_raw[j] = m;
-            self.mu[j] = clamp01(m);
+        let mut head = vec![NO_NODE; self.targets.len()];
+        let (next, free, free_ids) = self.index(&self.nodes, &mut head);
+        self.site_head = head;
+        self.site_next = next;
+        self.free_buckets = free;
+        self.free_nodes = free_ids;
+        let system = self.system(&self.prior_set());
+        let y: Vec<f64> = self.nodes.iter().map(|n| n.y).collect();
+        conjugate_gradient(&system, &y, &mut self.alpha, CG_TOLERANCE_CAPTURE, CG_MAX_ITER);
+        let mut mu_raw = vec![0.0; self.targets.len()];
+        for (n, a) in self.nodes.iter().zip(&self.alpha) {
+            self.for_each_target(n, |t, k| mu_raw[t] += k * a);
         }
+        self.mu = mu_raw.iter().map(|&m| clamp01(m)).collect();
+        self.mu_raw = mu_raw;
         Ok(())
     }
 
@@ -807,21 +988,10 @@ mod tests {
     fn posterior_mean_matches_a_hand_computed_case() {
         // Two samples at distance 1 with y = (1, 0), sigma_l = 1, sigma_f = 1,
         // sigma_n = 0.5: K + s^2 I = [[1.25, e], [e, 1.25]] with e = exp(-1/2).
-        let p = GpParams {
-            sigma_n: 0.5,
-            sigma_l: 1.0,
-            sigma_f: 1.0,
-            cutoff: 1e-3,
-        };
+        let p = GpParams { sigma_n: 0.5, sigma_l: 1.0, sigma_f: 1.0, cutoff: 1e-3 };
         let s = [
-            Sample {
-                x: Vector2::new(0.0, 0.0),
-                y: 1.0,
-            },
-            Sample {
-                x: Vector2::new(1.0, 0.0),
-                y: 0.0,
-            },
+            Sample { x: Vector2::new(0.0, 0.0), y: 1.0, site: None },
+            Sample { x: Vector2::new(1.0, 0.0), y: 0.0, site: None },
         ];
         let gp = DenseGp::fit(&s, p).unwrap();
         let e = (-0.5f64).exp();
@@ -845,17 +1015,10 @@ mod tests {
         let samples: Vec<Sample<2>> = (0..40)
             .map(|i| {
                 let x = i as f64 * 0.25;
-                Sample {
-                    x: Vector2::new(x, 0.0),
-                    y: if x < 5.0 { 1.0 } else { 0.0 },
-                }
+                Sample { x: Vector2::new(x, 0.0), y: if x < 5.0 { 1.0 } else { 0.0 }, site: None }
             })
             .collect();
-        let start = GpParams {
-            sigma_l: 0.2,
-            sigma_f: 0.2,
-            ..GpParams::default()
-        };
+        let start = GpParams { sigma_l: 0.2, sigma_f: 0.2, ..GpParams::default() };
         let fit = fit_hyperparameters(&samples, start, FitBounds::default()).unwrap();
         assert!(fit.nll_end < fit.nll_start - 1.0, "{fit:?}");
         assert!(fit.params.sigma_l >= 0.2 && fit.params.sigma_l <= 1.0);
@@ -864,15 +1027,8 @@ mod tests {
 
     #[test]
     fn bad_hyperparameters_are_rejected() {
-        let bad = GpParams {
-            sigma_l: 0.0,
-            ..GpParams::default()
-        };
-        assert!(bad
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("gp.sigma_l"));
+        let bad = GpParams { sigma_l: 0.0, ..GpParams::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("gp.sigma_l"));
         assert!(ExactCoverage::<2>::new(&[Vector2::zeros()], bad).is_err());
     }
 }

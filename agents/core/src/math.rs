@@ -22,10 +22,7 @@ pub fn check_dimension<const D: usize>() -> Result<(), CoreError> {
     if D == 2 || D == 3 {
         Ok(())
     } else {
-        Err(CoreError::invalid(
-            "dimension",
-            format!("{D} is not 2 or 3"),
-        ))
+        Err(CoreError::invalid("dimension", format!("{D} is not 2 or 3")))
     }
 }
 
@@ -34,10 +31,7 @@ pub fn check_finite<const D: usize>(what: &str, v: &Vector<D>) -> Result<(), Cor
     if v.iter().all(|c| c.is_finite()) {
         Ok(())
     } else {
-        Err(CoreError::invalid(
-            what,
-            format!("{:?} has a non-finite coordinate", v.as_slice()),
-        ))
+        Err(CoreError::invalid(what, format!("{:?} has a non-finite coordinate", v.as_slice())))
     }
 }
 
@@ -94,10 +88,7 @@ pub fn cross2(a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
 /// or a coordinate is not finite.
 pub fn vector_from_slice<const D: usize>(what: &str, s: &[f64]) -> Result<Vector<D>, CoreError> {
     if s.len() != D {
-        return Err(CoreError::invalid(
-            what,
-            format!("expected {D} coordinates, got {}", s.len()),
-        ));
+        return Err(CoreError::invalid(what, format!("expected {D} coordinates, got {}", s.len())));
     }
     let v = Vector::<D>::from_column_slice(s);
     check_finite(what, &v)?;

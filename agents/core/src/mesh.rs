@@ -25,11 +25,7 @@ impl TriangleMesh {
 
     fn check_nonempty(self, format: &'static str) -> Result<Self, CoreError> {
         if self.triangles.is_empty() {
-            Err(CoreError::Mesh {
-                format,
-                line: 0,
-                reason: "no triangles".into(),
-            })
+            Err(CoreError::Mesh { format, line: 0, reason: "no triangles".into() })
         } else {
             Ok(self)
         }
@@ -40,11 +36,7 @@ impl TriangleMesh {
 /// `v/vt/vn` and negative); polygons are fan-triangulated; other statements
 /// are ignored.
 pub fn parse_obj(text: &str) -> Result<TriangleMesh, CoreError> {
-    let err = |line: usize, reason: String| CoreError::Mesh {
-        format: "obj",
-        line,
-        reason,
-    };
+    let err = |line: usize, reason: String| CoreError::Mesh { format: "obj", line, reason };
     let mut mesh = TriangleMesh::default();
     for (n, raw) in text.lines().enumerate() {
         let line_no = n + 1;
@@ -54,12 +46,8 @@ pub fn parse_obj(text: &str) -> Result<TriangleMesh, CoreError> {
             Some("v") => {
                 let mut c = [0.0; 3];
                 for slot in &mut c {
-                    let w = words
-                        .next()
-                        .ok_or_else(|| err(line_no, "a vertex needs 3 coordinates".into()))?;
-                    *slot = w
-                        .parse::<f64>()
-                        .map_err(|_| err(line_no, format!("bad coordinate {w:?}")))?;
+                    let w = words.next().ok_or_else(|| err(line_no, "a vertex needs 3 coordinates".into()))?;
+                    *slot = w.parse::<f64>().map_err(|_| err(line_no, format!("bad coordinate {w:?}")))?;
                     if !slot.is_finite() {
                         return Err(err(line_no, format!("non-finite coordinate {w:?}")));
                     }
@@ -70,24 +58,16 @@ pub fn parse_obj(text: &str) -> Result<TriangleMesh, CoreError> {
                 let mut idx = Vec::new();
                 for w in words {
                     let first = w.split('/').next().unwrap_or("");
-                    let i: i64 = first
-                        .parse()
-                        .map_err(|_| err(line_no, format!("bad vertex index {w:?}")))?;
+                    let i: i64 = first.parse().map_err(|_| err(line_no, format!("bad vertex index {w:?}")))?;
                     let nv = mesh.vertices.len() as i64;
                     let resolved = if i > 0 { i - 1 } else { nv + i };
                     if i == 0 || resolved < 0 || resolved >= nv {
-                        return Err(err(
-                            line_no,
-                            format!("vertex index {i} out of range 1..={nv}"),
-                        ));
+                        return Err(err(line_no, format!("vertex index {i} out of range 1..={nv}")));
                     }
                     idx.push(resolved as usize);
                 }
                 if idx.len() < 3 {
-                    return Err(err(
-                        line_no,
-                        format!("a face needs 3 vertices, got {}", idx.len()),
-                    ));
+                    return Err(err(line_no, format!("a face needs 3 vertices, got {}", idx.len())));
                 }
                 for k in 1..idx.len() - 1 {
                     mesh.triangles.push([idx[0], idx[k], idx[k + 1]]);
@@ -110,15 +90,10 @@ pub fn parse_stl(bytes: &[u8]) -> Result<TriangleMesh, CoreError> {
     let text = std::str::from_utf8(bytes).map_err(|_| CoreError::Mesh {
         format: "stl",
         line: 0,
-        reason: "neither a binary STL (size does not match its triangle count) nor ASCII text"
-            .into(),
+        reason: "neither a binary STL (size does not match its triangle count) nor ASCII text".into(),
     })?;
     if !text.trim_start().starts_with("solid") {
-        return Err(CoreError::Mesh {
-            format: "stl",
-            line: 1,
-            reason: "an ASCII STL must start with 'solid'".into(),
-        });
+        return Err(CoreError::Mesh { format: "stl", line: 1, reason: "an ASCII STL must start with 'solid'".into() });
     }
     parse_stl_ascii(text)
 }
@@ -151,11 +126,7 @@ fn parse_stl_binary(bytes: &[u8], count: usize) -> Result<TriangleMesh, CoreErro
 }
 
 fn parse_stl_ascii(text: &str) -> Result<TriangleMesh, CoreError> {
-    let err = |line: usize, reason: String| CoreError::Mesh {
-        format: "stl",
-        line,
-        reason,
-    };
+    let err = |line: usize, reason: String| CoreError::Mesh { format: "stl", line, reason };
     let mut mesh = TriangleMesh::default();
     let mut pending: Vec<usize> = Vec::new();
     let mut in_loop = false;
@@ -176,12 +147,8 @@ fn parse_stl_ascii(text: &str) -> Result<TriangleMesh, CoreError> {
                 }
                 let mut c = [0.0; 3];
                 for slot in &mut c {
-                    let w = words
-                        .next()
-                        .ok_or_else(|| err(line_no, "a vertex needs 3 coordinates".into()))?;
-                    *slot = w
-                        .parse::<f64>()
-                        .map_err(|_| err(line_no, format!("bad coordinate {w:?}")))?;
+                    let w = words.next().ok_or_else(|| err(line_no, "a vertex needs 3 coordinates".into()))?;
+                    *slot = w.parse::<f64>().map_err(|_| err(line_no, format!("bad coordinate {w:?}")))?;
                     if !slot.is_finite() {
                         return Err(err(line_no, format!("non-finite coordinate {w:?}")));
                     }
@@ -191,10 +158,7 @@ fn parse_stl_ascii(text: &str) -> Result<TriangleMesh, CoreError> {
             }
             Some("endloop") => {
                 if pending.len() != 3 {
-                    return Err(err(
-                        line_no,
-                        format!("a facet needs 3 vertices, got {}", pending.len()),
-                    ));
+                    return Err(err(line_no, format!("a facet needs 3 vertices, got {}", pending.len())));
                 }
                 mesh.triangles.push([pending[0], pending[1], pending[2]]);
                 in_loop = false;
@@ -203,10 +167,7 @@ fn parse_stl_ascii(text: &str) -> Result<TriangleMesh, CoreError> {
         }
     }
     if in_loop {
-        return Err(err(
-            text.lines().count(),
-            "unterminated 'outer loop'".into(),
-        ));
+        return Err(err(text.lines().count(), "unterminated 'outer loop'".into()));
     }
     mesh.check_nonempty("stl")
 }

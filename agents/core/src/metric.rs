@@ -58,21 +58,13 @@ impl MetricParams {
     /// Checks that `beta` is in `(0, 1]` and every `q` is finite.
     pub fn validate(&self) -> Result<(), CoreError> {
         if !(self.beta.is_finite() && self.beta > 0.0 && self.beta <= 1.0) {
-            return Err(CoreError::invalid(
-                "metric.beta",
-                format!("{} is not in (0, 1]", self.beta),
-            ));
+            return Err(CoreError::invalid("metric.beta", format!("{} is not in (0, 1]", self.beta)));
         }
-        for (name, q) in [
-            ("metric.q_d", &self.q_d),
-            ("metric.q_s_low", &self.q_s_low),
-            ("metric.q_s_high", &self.q_s_high),
-        ] {
+        for (name, q) in
+            [("metric.q_d", &self.q_d), ("metric.q_s_low", &self.q_s_low), ("metric.q_s_high", &self.q_s_high)]
+        {
             if q.iter().any(|v| !v.is_finite()) {
-                return Err(CoreError::invalid(
-                    name,
-                    format!("{q:?} has a non-finite entry"),
-                ));
+                return Err(CoreError::invalid(name, format!("{q:?} has a non-finite entry")));
             }
         }
         Ok(())
@@ -112,11 +104,7 @@ pub fn discounts<const D: usize>(
     hits: &[RayHit<D>],
 ) -> Discounts {
     let n_axes = D - 1;
-    let mut out = Discounts {
-        gamma_d: 1.0,
-        gamma_s: 1.0,
-        span: [0.0; 2],
-    };
+    let mut out = Discounts { gamma_d: 1.0, gamma_s: 1.0, span: [0.0; 2] };
     for axis in 0..n_axes {
         let other = 1 - axis;
         // (angle, |other angle|, ray index) of the extreme target hits.
@@ -127,11 +115,7 @@ pub fn discounts<const D: usize>(
                 continue;
             }
             let a = angles[r][axis];
-            let o = if n_axes == 2 {
-                angles[r][other].abs()
-            } else {
-                0.0
-            };
+            let o = if n_axes == 2 { angles[r][other].abs() } else { 0.0 };
             if lo.is_none_or(|(la, lo_o, _)| a < la || (a == la && o < lo_o)) {
                 lo = Some((a, o, r));
             }
@@ -148,11 +132,7 @@ pub fn discounts<const D: usize>(
         let l1 = hits[r_lo].distance;
         let l2 = hits[r_hi].distance;
         let l_t = (hits[r_hi].point - hits[r_lo].point).norm();
-        let x = if l_t > 1e-12 {
-            ((l2 - l1).abs() / l_t).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
+        let x = if l_t > 1e-12 { ((l2 - l1).abs() / l_t).clamp(0.0, 1.0) } else { 0.0 };
         out.gamma_d *= params.u_d(x);
     }
     out
@@ -174,14 +154,7 @@ mod tests {
         assert!(m.u_s(0.5) < 0.51 && m.u_s(1.0) < 0.51);
         assert!(m.u_s(0.2) < 0.01);
         assert!(m.validate().is_ok());
-        let bad = MetricParams {
-            beta: 0.0,
-            ..MetricParams::default()
-        };
-        assert!(bad
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("metric.beta"));
+        let bad = MetricParams { beta: 0.0, ..MetricParams::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("metric.beta"));
     }
 }

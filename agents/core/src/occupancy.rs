@@ -46,15 +46,12 @@ impl<const D: usize> StaticOccupancy<D> {
     /// An all-free grid covering `[lo, hi]` with cells of edge `resolution`.
     pub fn new(lo: Vector<D>, hi: Vector<D>, resolution: f64) -> Result<Self, CoreError> {
         if !(resolution.is_finite() && resolution > 0.0) {
-            return Err(CoreError::invalid(
-                "world.map_resolution",
-                format!("{resolution} is not a positive length"),
-            ));
+            return Err(CoreError::invalid("world.map_resolution", format!("{resolution} is not a positive length")));
         }
         let mut dims = [1usize; D];
         for a in 0..D {
             let n = ((hi[a] - lo[a]) / resolution).ceil();
-            if !(n.is_finite() && n >= 1.0 && n < 1e6) {
+            if !(1.0..1e6).contains(&n) {
                 return Err(CoreError::invalid(
                     "world bounds",
                     format!("axis {a}: [{}, {}] is not a valid range", lo[a], hi[a]),
@@ -64,18 +61,9 @@ impl<const D: usize> StaticOccupancy<D> {
         }
         let n: usize = dims.iter().product();
         if n > 200_000_000 {
-            return Err(CoreError::invalid(
-                "world bounds",
-                format!("{n} cells is too many for a dense grid"),
-            ));
+            return Err(CoreError::invalid("world bounds", format!("{n} cells is too many for a dense grid")));
         }
-        Ok(StaticOccupancy {
-            lo,
-            resolution,
-            dims,
-            occupied: vec![false; n],
-            version: 0,
-        })
+        Ok(StaticOccupancy { lo, resolution, dims, occupied: vec![false; n], version: 0 })
     }
 
     /// Cell edge length.
@@ -159,10 +147,7 @@ impl<const D: usize> OccupancyQuery<D> for StaticOccupancy<D> {
     }
 
     fn occupied_centers(&self) -> Vec<Vector<D>> {
-        (0..self.occupied.len())
-            .filter(|&f| self.occupied[f])
-            .map(|f| self.center(self.unflat(f)))
-            .collect()
+        (0..self.occupied.len()).filter(|&f| self.occupied[f]).map(|f| self.center(self.unflat(f))).collect()
     }
 
     fn version(&self) -> u64 {

@@ -57,21 +57,11 @@ pub struct SphereScene<const D: usize> {
 
 impl<const D: usize> SphereScene<D> {
     /// Builds a scene from target points and obstacle cell centres.
-    pub fn new(
-        target: &[Vector<D>],
-        obstacles: &[Vector<D>],
-        target_radius: f64,
-        obstacle_radius: f64,
-    ) -> Self {
+    pub fn new(target: &[Vector<D>], obstacles: &[Vector<D>], target_radius: f64, obstacle_radius: f64) -> Self {
         let mut centers = Vec::with_capacity(target.len() + obstacles.len());
         centers.extend_from_slice(target);
         centers.extend_from_slice(obstacles);
-        SphereScene {
-            centers,
-            n_target: target.len(),
-            target_radius,
-            obstacle_radius,
-        }
+        SphereScene { centers, n_target: target.len(), target_radius, obstacle_radius }
     }
 
     #[inline]
@@ -93,12 +83,13 @@ impl<const D: usize> SphereScene<D> {
     }
 }
 
-/// Algorithm 1, lines 3-11, for one coordinate `z`: the distance
-/// `d_intersect` from `p` to the nearer intersection `h_min` of the ray
-/// `p + t u` with the sphere of radius `c_r` around `z`, if the sphere lies
-/// ahead (`d_z > 0`) and the ray passes within `c_r` of `z`.
-#[inline]
-pub fn ray_sphere<const D: usize>(
+/// Algorithm 1, lines 3-11, for one coordinate `z`, exactly as written:
+/// the distance `d_intersect` from `p` to the nearer intersection `h_min` of
+/// the ray `p + t u` with the sphere of radius `c_r` around `z`, if the
+/// sphere lies ahead (`d_z > 0`) and the ray passes within `c_r` of `z`.
+/// Kept as the literal statement of the paper; both casting paths use
+/// [`ray_sphere`], which computes the same quantities with fewer operations.
+pub fn ray_sphere_literal<const D: usize>(
     p: &Vector<D>,
     u: &Vector<D>,
     z: &Vector<D>,
@@ -114,11 +105,28 @@ pub fn ray_sphere<const D: usize>(
             let h_far = h_closest + u * d_chord;
             let d_near = (h_near - p).norm();
             let d_far = (h_far - p).norm();
-            return Some(if d_near <= d_far {
-                (d_near, h_near)
-            } else {
-                (d_far, h_far)
-            });
+            return Some(if d_near <= d_far { (d_near, h_near) } else { (d_far, h_far) });
+        }
+    }
+    None
+}
+
+/// Algorithm 1, lines 3-11, algebraically simplified: with `w = z - p` and
+/// a unit `u`, `d_center^2 = |w|^2 - d_z^2`, the two candidates `H` lie at
+/// ray parameters `d_z -+ d_chord`, and since `d_z > 0` the nearer one is
+/// always `h_min = p + (d_z - d_chord) u`, at distance `|d_z - d_chord|`.
+/// Returns `(d_intersect, t)` with `h_min = p + t u`. Agrees with
+/// [`ray_sphere_literal`] to rounding (unit test below).
+#[inline]
+pub fn ray_sphere<const D: usize>(p: &Vector<D>, u: &Vector<D>, z: &Vector<D>, c_r: f64) -> Option<(f64, f64)> {
+    let w = z - p;
+    let d_z = w.dot(u);
+    if d_z > 0.0 {
+        let center2 = w.norm_squared() - d_z * d_z;
+        let r2 = c_r * c_r;
+        if center2 < r2 {
+            let t = d_z - (r2 - center2.max(0.0)).sqrt();
+            return Some((t.abs(), t));
         }
     }
     None
@@ -135,19 +143,11 @@ pub fn cast_reference<const D: usize>(
 ) {
     out.clear();
     for u in dirs {
-        let mut hit = RayHit {
-            point: p + u * d_max,
-            distance: d_max,
-            kind: HitKind::Miss,
-        };
+        let mut hit = RayHit { point: p + u * d_max, distance: d_max, kind: HitKind::Miss };
         for (i, z) in scene.centers.iter().enumerate() {
-            if let Some((d, h)) = ray_sphere(p, u, z, scene.radius(i)) {
+            if let Some((d, t)) = ray_sphere(p, u, z, scene.radius(i)) {
                 if d < hit.distance {
-                    hit = RayHit {
-                        point: h,
-                        distance: d,
-                        kind: scene.kind(i),
-                    };
+                    hit = RayHit { point: p + u * t, distance: d, kind: scene.kind(i) };
                 }
             }
         }
@@ -237,14 +237,7 @@ impl<const D: usize> SphereGrid<D> {
                 fill[flat] += 1;
             });
         }
-        SphereGrid {
-            scene,
-            lo,
-            cell,
-            dims,
-            starts,
-            entries,
-        }
+        SphereGrid { scene, lo, cell, dims, starts, entries }
     }
 
     /// The scene the grid was built from.
@@ -267,11 +260,7 @@ impl<const D: usize> SphereGrid<D> {
 
     /// Casts one ray.
     pub fn cast_one(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64) -> RayHit<D> {
-        let miss = RayHit {
-            point: p + u * d_max,
-            distance: d_max,
-            kind: HitKind::Miss,
-        };
+        let miss = RayHit { point: p + u * d_max, distance: d_max, kind: HitKind::Miss };
         // Clip the ray to the grid's box (slab test).
         let mut t0: f64 = 0.0;
         let mut t1: f64 = d_max;
@@ -313,8 +302,16 @@ impl<const D: usize> SphereGrid<D> {
                 t_delta[a] = -self.cell / u[a];
             }
         }
-        let mut best = miss;
+        let mut best_d = d_max;
+        let mut best_t = 0.0;
         let mut best_idx = usize::MAX;
+        let finish = |d: f64, t: f64, i: usize| {
+            if i == usize::MAX {
+                miss
+            } else {
+                RayHit { point: p + u * t, distance: d, kind: self.scene.kind(i) }
+            }
+        };
         loop {
             let mut flat = 0;
             for a in (0..D).rev() {
@@ -323,16 +320,10 @@ impl<const D: usize> SphereGrid<D> {
             let (s, e) = (self.starts[flat] as usize, self.starts[flat + 1] as usize);
             for &i in &self.entries[s..e] {
                 let i = i as usize;
-                if let Some((d, h)) = ray_sphere(p, u, &self.scene.centers[i], self.scene.radius(i))
-                {
-                    if d < best.distance
-                        || (d == best.distance && i < best_idx && best_idx != usize::MAX)
-                    {
-                        best = RayHit {
-                            point: h,
-                            distance: d,
-                            kind: self.scene.kind(i),
-                        };
+                if let Some((d, t)) = ray_sphere(p, u, &self.scene.centers[i], self.scene.radius(i)) {
+                    if d < best_d || (d == best_d && i < best_idx) {
+                        best_d = d;
+                        best_t = t;
                         best_idx = i;
                     }
                 }
@@ -345,12 +336,12 @@ impl<const D: usize> SphereGrid<D> {
                 }
             }
             let t_exit = t_max[axis];
-            if best.distance < t_exit || t_exit > t1 {
-                return best;
+            if best_d < t_exit || t_exit > t1 {
+                return finish(best_d, best_t, best_idx);
             }
             let next = idx[axis] as isize + step[axis];
             if next < 0 || next >= self.dims[axis] as isize {
-                return best;
+                return finish(best_d, best_t, best_idx);
             }
             idx[axis] = next as usize;
             t_max[axis] += t_delta[axis];
@@ -383,6 +374,38 @@ mod tests {
     }
 
     #[test]
+    fn simplified_ray_sphere_agrees_with_the_literal_algorithm() {
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 20.0 - 10.0
+        };
+        let mut hits = 0;
+        for _ in 0..20000 {
+            let p = nalgebra::Vector3::new(next(), next(), next());
+            let u = nalgebra::Vector3::new(next(), next(), next()).normalize();
+            let z = p + u * next().abs() + nalgebra::Vector3::new(next(), next(), next()) * 0.05;
+            let r = next().abs() * 0.1 + 0.05;
+            let a = ray_sphere_literal(&p, &u, &z, r);
+            let b = ray_sphere(&p, &u, &z, r);
+            match (a, b) {
+                (Some((da, ha)), Some((db, t))) => {
+                    hits += 1;
+                    assert!((da - db).abs() < 1e-9 && (ha - (p + u * t)).norm() < 1e-9);
+                }
+                (None, None) => {}
+                // Grazing rays may fall either side of c_r by rounding.
+                (Some((_, _)), None) | (None, Some((_, _))) => {
+                    let d_z = (z - p).dot(&u);
+                    let c = ((z - p).norm_squared() - d_z * d_z).max(0.0).sqrt();
+                    assert!((c - r).abs() < 1e-9 || d_z.abs() < 1e-9);
+                }
+            }
+        }
+        assert!(hits > 1000);
+    }
+
+    #[test]
     fn ray_beyond_range_misses() {
         let scene = SphereScene::new(&[Vector2::new(30.0, 0.0)], &[], 0.5, 0.5);
         let mut out = Vec::new();
@@ -391,9 +414,6 @@ mod tests {
         assert_eq!(out[0].kind, HitKind::Miss);
         assert_eq!(out[0].distance, 25.0);
         let grid = SphereGrid::new(scene, 1.0);
-        assert_eq!(
-            grid.cast_one(&p, &Vector2::new(1.0, 0.0), 25.0).kind,
-            HitKind::Miss
-        );
+        assert_eq!(grid.cast_one(&p, &Vector2::new(1.0, 0.0), 25.0).kind, HitKind::Miss);
     }
 }

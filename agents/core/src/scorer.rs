@@ -85,10 +85,7 @@ impl<const D: usize> std::fmt::Debug for Scorer<D> {
             .field("method", &self.method)
             .field("target_points", &self.target.len())
             .field("rays", &self.camera.n_rays())
-            .field(
-                "obstacles",
-                &(self.grid.scene().centers.len() - self.grid.scene().n_target),
-            )
+            .field("obstacles", &(self.grid.scene().centers.len() - self.grid.scene().n_target))
             .finish()
     }
 }
@@ -113,31 +110,12 @@ impl<const D: usize> Scorer<D> {
             Method::Fast => Box::new(LocalCoverage::new(&target.points, gp)?),
         };
         let grid = Self::build_grid(&target, &camera, &[]);
-        Ok(Scorer {
-            method,
-            target,
-            camera,
-            metric,
-            grid,
-            coverage,
-        })
+        Ok(Scorer { method, target, camera, metric, grid, coverage })
     }
 
-    fn build_grid(
-        target: &Target<D>,
-        camera: &Camera<D>,
-        obstacles: &[Vector<D>],
-    ) -> SphereGrid<D> {
-        let scene = SphereScene::new(
-            &target.points,
-            obstacles,
-            camera.capture_radius,
-            camera.obstacle_radius,
-        );
-        let cell = target
-            .resolution
-            .max(2.0 * camera.capture_radius)
-            .max(2.0 * camera.obstacle_radius);
+    fn build_grid(target: &Target<D>, camera: &Camera<D>, obstacles: &[Vector<D>]) -> SphereGrid<D> {
+        let scene = SphereScene::new(&target.points, obstacles, camera.capture_radius, camera.obstacle_radius);
+        let cell = target.resolution.max(2.0 * camera.capture_radius).max(2.0 * camera.obstacle_radius);
         SphereGrid::new(scene, cell)
     }
 
@@ -175,9 +153,7 @@ impl<const D: usize> Scorer<D> {
     /// The centroid of the still-uncovered target, weighted by `1 - mu_j`.
     pub fn default_look_at(&self) -> Vector<D> {
         let w: Vec<f64> = self.coverage.prior_mean().iter().map(|m| 1.0 - m).collect();
-        self.target
-            .weighted_centroid(&w)
-            .unwrap_or_else(|| self.target.centroid())
+        self.target.weighted_centroid(&w).unwrap_or_else(|| self.target.centroid())
     }
 
     /// `G` of the viewpoint at `position` looking at `look_at`.
@@ -189,23 +165,14 @@ impl<const D: usize> Scorer<D> {
     pub fn view(&self, position: &Vector<D>, look_at: &Vector<D>) -> Result<View<D>, CoreError> {
         check_finite("viewpoint.position", position)?;
         check_finite("viewpoint.look_at", look_at)?;
-        let frame = Frame::looking_along(&(look_at - position)).ok_or_else(|| {
-            CoreError::invalid("viewpoint.look_at", "coincides with the position")
-        })?;
+        let frame = Frame::looking_along(&(look_at - position))
+            .ok_or_else(|| CoreError::invalid("viewpoint.look_at", "coincides with the position"))?;
         let mut dirs = Vec::with_capacity(self.camera.n_rays());
         self.camera.ray_directions(&frame, &mut dirs);
         let mut hits = Vec::with_capacity(dirs.len());
         match self.method {
-            Method::Reference => cast_reference(
-                self.grid.scene(),
-                position,
-                &dirs,
-                self.camera.range,
-                &mut hits,
-            ),
-            Method::Fast => self
-                .grid
-                .cast(position, &dirs, self.camera.range, &mut hits),
+            Method::Reference => cast_reference(self.grid.scene(), position, &dirs, self.camera.range, &mut hits),
+            Method::Fast => self.grid.cast(position, &dirs, self.camera.range, &mut hits),
         }
         let mut target_hits = 0;
         let mut back_facing = 0;
@@ -220,39 +187,20 @@ impl<const D: usize> Scorer<D> {
                     }
                     // The GP input of a target hit is the target coordinate
                     // the ray captured (see the module docs).
-                    Sample {
-                        x: self.target.points[i as usize],
-                        y: 1.0,
-                    }
+                    Sample { x: self.target.points[i as usize], y: 1.0, site: Some(i) }
                 } else {
-                    Sample { x: h.point, y: 0.0 }
+                    Sample { x: h.point, y: 0.0, site: None }
                 }
             })
             .collect();
         if target_hits == 0 || 2 * back_facing > target_hits {
-            return Ok(View {
-                score: Score {
-                    target_hits,
-                    ..Score::default()
-                },
-                samples,
-                hits,
-            });
+            return Ok(View { score: Score { target_hits, ..Score::default() }, samples, hits });
         }
         let d = discounts(&self.metric, &self.camera.fov, &self.camera.angles, &hits);
         let gain = self.coverage.gain(&samples);
-        let score = Score {
-            g: d.gamma_d * d.gamma_s * gain,
-            gamma_d: d.gamma_d,
-            gamma_s: d.gamma_s,
-            gain,
-            target_hits,
-        };
-        Ok(View {
-            score,
-            samples,
-            hits,
-        })
+        let score =
+            Score { g: d.gamma_d * d.gamma_s * gain, gamma_d: d.gamma_d, gamma_s: d.gamma_s, gain, target_hits };
+        Ok(View { score, samples, hits })
     }
 
     /// Records a photo's samples in the coverage belief.

@@ -25,11 +25,7 @@ pub struct Target<const D: usize> {
 
 impl<const D: usize> Target<D> {
     /// Builds a target from explicit points and normals, validating them.
-    pub fn from_points(
-        points: Vec<Vector<D>>,
-        normals: Vec<Vector<D>>,
-        resolution: f64,
-    ) -> Result<Self, CoreError> {
+    pub fn from_points(points: Vec<Vector<D>>, normals: Vec<Vector<D>>, resolution: f64) -> Result<Self, CoreError> {
         check_resolution(resolution)?;
         if points.is_empty() {
             return Err(CoreError::invalid("target", "the target has no points"));
@@ -55,11 +51,7 @@ impl<const D: usize> Target<D> {
                 }
             })
             .collect();
-        Ok(Target {
-            points,
-            normals,
-            resolution,
-        })
+        Ok(Target { points, normals, resolution })
     }
 
     /// The number of target points `m`.
@@ -113,10 +105,7 @@ fn check_resolution(resolution: f64) -> Result<(), CoreError> {
     if resolution.is_finite() && resolution > 0.0 {
         Ok(())
     } else {
-        Err(CoreError::invalid(
-            "target.resolution",
-            format!("{resolution} is not a positive length"),
-        ))
+        Err(CoreError::invalid("target.resolution", format!("{resolution} is not a positive length")))
     }
 }
 
@@ -124,10 +113,7 @@ impl Target<2> {
     /// Discretizes closed polygons (vertex lists, either orientation) into
     /// points along their edges, spaced at most `resolution` apart, with
     /// outward normals.
-    pub fn from_polygons(
-        polygons: &[Vec<Vector2<f64>>],
-        resolution: f64,
-    ) -> Result<Self, CoreError> {
+    pub fn from_polygons(polygons: &[Vec<Vector2<f64>>], resolution: f64) -> Result<Self, CoreError> {
         check_resolution(resolution)?;
         if polygons.is_empty() {
             return Err(CoreError::invalid("target", "no polygons given"));
@@ -146,10 +132,7 @@ impl Target<2> {
             }
             let area = signed_area(poly);
             if area.abs() < 1e-12 {
-                return Err(CoreError::invalid(
-                    format!("target.polygon[{k}]"),
-                    "the polygon has zero area",
-                ));
+                return Err(CoreError::invalid(format!("target.polygon[{k}]"), "the polygon has zero area"));
             }
             // For a counter-clockwise polygon, the outward normal of edge a->b
             // is (dy, -dx); flip for clockwise input.
@@ -243,10 +226,7 @@ impl Target<3> {
             check_finite(&format!("target.box[{k}].min"), lo)?;
             check_finite(&format!("target.box[{k}].max"), hi)?;
             if (0..3).any(|a| hi[a] <= lo[a]) {
-                return Err(CoreError::invalid(
-                    format!("target.box[{k}]"),
-                    "max must exceed min on every axis",
-                ));
+                return Err(CoreError::invalid(format!("target.box[{k}]"), "max must exceed min on every axis"));
             }
             for axis in 0..3 {
                 for side in [-1.0, 1.0] {
@@ -280,11 +260,7 @@ impl Target<3> {
     /// `resolution` long) and a target point is placed at each centroid, with
     /// the triangle's normal (from its winding). Downward-facing triangles at
     /// or below `ground` are left out.
-    pub fn from_mesh(
-        mesh: &TriangleMesh,
-        resolution: f64,
-        ground: Option<f64>,
-    ) -> Result<Self, CoreError> {
+    pub fn from_mesh(mesh: &TriangleMesh, resolution: f64, ground: Option<f64>) -> Result<Self, CoreError> {
         check_resolution(resolution)?;
         let mut points = Vec::new();
         let mut normals = Vec::new();
@@ -320,10 +296,7 @@ impl Target<3> {
             }
         }
         if points.is_empty() {
-            return Err(CoreError::invalid(
-                "target.mesh",
-                "the mesh has no non-degenerate triangle",
-            ));
+            return Err(CoreError::invalid("target.mesh", "the mesh has no non-degenerate triangle"));
         }
         Target::from_points(points, normals, resolution)
     }
@@ -335,12 +308,7 @@ mod tests {
 
     #[test]
     fn polygon_normals_point_outward_for_either_orientation() {
-        let ccw = vec![
-            Vector2::new(0.0, 0.0),
-            Vector2::new(4.0, 0.0),
-            Vector2::new(4.0, 2.0),
-            Vector2::new(0.0, 2.0),
-        ];
+        let ccw = vec![Vector2::new(0.0, 0.0), Vector2::new(4.0, 0.0), Vector2::new(4.0, 2.0), Vector2::new(0.0, 2.0)];
         let mut cw = ccw.clone();
         cw.reverse();
         for poly in [ccw, cw] {
@@ -365,27 +333,12 @@ mod tests {
     #[test]
     fn empty_or_degenerate_input_is_a_typed_error() {
         assert!(Target::from_polygons(&[], 1.0).is_err());
-        let line = vec![
-            Vector2::new(0.0, 0.0),
-            Vector2::new(1.0, 0.0),
-            Vector2::new(2.0, 0.0),
-        ];
-        assert!(matches!(
-            Target::from_polygons(&[line], 1.0),
-            Err(CoreError::Invalid { .. })
-        ));
-        let nan = vec![
-            Vector2::new(f64::NAN, 0.0),
-            Vector2::new(1.0, 0.0),
-            Vector2::new(0.0, 1.0),
-        ];
+        let line = vec![Vector2::new(0.0, 0.0), Vector2::new(1.0, 0.0), Vector2::new(2.0, 0.0)];
+        assert!(matches!(Target::from_polygons(&[line], 1.0), Err(CoreError::Invalid { .. })));
+        let nan = vec![Vector2::new(f64::NAN, 0.0), Vector2::new(1.0, 0.0), Vector2::new(0.0, 1.0)];
         assert!(Target::from_polygons(&[nan], 1.0).is_err());
         assert!(Target::<2>::from_points(vec![], vec![], 1.0).is_err());
-        let sq = vec![
-            Vector2::new(0.0, 0.0),
-            Vector2::new(1.0, 0.0),
-            Vector2::new(0.0, 1.0),
-        ];
+        let sq = vec![Vector2::new(0.0, 0.0), Vector2::new(1.0, 0.0), Vector2::new(0.0, 1.0)];
         assert!(Target::from_polygons(&[sq], 0.0).is_err());
     }
 }

@@ -41,13 +41,7 @@ fn spearman(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// Scores `views` with both scorers and checks the agreement.
-fn agree<const D: usize>(
-    fast: &Scorer<D>,
-    exact: &Scorer<D>,
-    views: &[Vector<D>],
-    look: &Vector<D>,
-    label: &str,
-) {
+fn agree<const D: usize>(fast: &Scorer<D>, exact: &Scorer<D>, views: &[Vector<D>], look: &Vector<D>, label: &str) {
     let mut g_fast = Vec::new();
     let mut g_exact = Vec::new();
     let mut worst: f64 = 0.0;
@@ -55,10 +49,7 @@ fn agree<const D: usize>(
     for p in views {
         let f = fast.score(p, look).unwrap();
         let e = exact.score(p, look).unwrap();
-        assert_eq!(
-            f.target_hits, e.target_hits,
-            "{label}: ray casts differ at {p:?}"
-        );
+        assert_eq!(f.target_hits, e.target_hits, "{label}: ray casts differ at {p:?}");
         g_fast.push(f.g);
         g_exact.push(e.g);
         max_gain = max_gain.max(e.gain);
@@ -66,60 +57,28 @@ fn agree<const D: usize>(
     }
     assert!(max_gain > 5.0, "{label}: the grid should see the target");
     let rho = spearman(&g_fast, &g_exact);
+    eprintln!("{label}: rank correlation {rho}, worst relative gain error {worst}");
     assert!(rho >= 0.99, "{label}: rank correlation {rho}");
     assert!(worst <= 0.02, "{label}: worst relative gain error {worst}");
 }
 
 #[test]
 fn fast_gp_agrees_with_exact_gp_in_2d() {
-    let poly = vec![
-        Vector2::new(-5.0, 0.0),
-        Vector2::new(5.0, 0.0),
-        Vector2::new(5.0, 3.0),
-        Vector2::new(-5.0, 3.0),
-    ];
+    let poly = vec![Vector2::new(-5.0, 0.0), Vector2::new(5.0, 0.0), Vector2::new(5.0, 3.0), Vector2::new(-5.0, 3.0)];
     let target = Target::from_polygons(&[poly], 0.25).unwrap();
-    let camera = CameraParams {
-        fov_deg: vec![90.0],
-        range: 25.0,
-        rays: vec![128],
-        capture_radius: 0.2,
-        obstacle_radius: None,
-    };
-    let gp = GpParams {
-        sigma_l: 0.5,
-        ..GpParams::default()
-    };
-    let mut map =
-        StaticOccupancy::new(Vector2::new(-15.0, -15.0), Vector2::new(15.0, 15.0), 0.25).unwrap();
+    let camera =
+        CameraParams { fov_deg: vec![90.0], range: 25.0, rays: vec![128], capture_radius: 0.2, obstacle_radius: None };
+    let gp = GpParams { sigma_l: 0.5, ..GpParams::default() };
+    let mut map = StaticOccupancy::new(Vector2::new(-15.0, -15.0), Vector2::new(15.0, 15.0), 0.25).unwrap();
     map.fill_where(|c| (c - Vector2::new(-2.0, -3.0)).norm() < 1.0);
-    let mut fast = Scorer::new(
-        target.clone(),
-        &camera,
-        MetricParams::default(),
-        gp,
-        Method::Fast,
-    )
-    .unwrap();
-    let mut exact = Scorer::new(
-        target,
-        &camera,
-        MetricParams::default(),
-        gp,
-        Method::Reference,
-    )
-    .unwrap();
+    let mut fast = Scorer::new(target.clone(), &camera, MetricParams::default(), gp, Method::Fast).unwrap();
+    let mut exact = Scorer::new(target, &camera, MetricParams::default(), gp, Method::Reference).unwrap();
     fast.set_obstacles(&map);
     exact.set_obstacles(&map);
     let look = Vector2::new(0.0, 1.5);
     let views: Vec<Vector2<f64>> = (0..18)
-        .flat_map(|i| {
-            (0..18).map(move |j| Vector2::new(-13.5 + i as f64 * 1.6, -13.5 + j as f64 * 1.6))
-        })
-        .filter(|p| {
-            !(p.x.abs() < 5.5 && p.y > -0.5 && p.y < 3.5)
-                && (p - Vector2::new(-2.0, -3.0)).norm() > 1.3
-        })
+        .flat_map(|i| (0..18).map(move |j| Vector2::new(-13.5 + i as f64 * 1.6, -13.5 + j as f64 * 1.6)))
+        .filter(|p| !(p.x.abs() < 5.5 && p.y > -0.5 && p.y < 3.5) && (p - Vector2::new(-2.0, -3.0)).norm() > 1.3)
         .collect();
     agree(&fast, &exact, &views, &look, "2d, nothing captured");
     // Capture one photo from the front-left, then compare again.
@@ -131,12 +90,8 @@ fn fast_gp_agrees_with_exact_gp_in_2d() {
 
 #[test]
 fn fast_gp_agrees_with_exact_gp_in_3d() {
-    let target = Target::from_boxes(
-        &[(Vector3::new(-3.0, 0.0, 0.0), Vector3::new(3.0, 1.0, 4.0))],
-        0.5,
-        Some(0.0),
-    )
-    .unwrap();
+    let target =
+        Target::from_boxes(&[(Vector3::new(-3.0, 0.0, 0.0), Vector3::new(3.0, 1.0, 4.0))], 0.5, Some(0.0)).unwrap();
     let camera = CameraParams {
         fov_deg: vec![90.0, 90.0],
         range: 25.0,
@@ -144,31 +99,12 @@ fn fast_gp_agrees_with_exact_gp_in_3d() {
         capture_radius: 0.4,
         obstacle_radius: None,
     };
-    let gp = GpParams {
-        sigma_l: 0.8,
-        ..GpParams::default()
-    };
-    let mut fast = Scorer::new(
-        target.clone(),
-        &camera,
-        MetricParams::default(),
-        gp,
-        Method::Fast,
-    )
-    .unwrap();
-    let mut exact = Scorer::new(
-        target,
-        &camera,
-        MetricParams::default(),
-        gp,
-        Method::Reference,
-    )
-    .unwrap();
+    let gp = GpParams { sigma_l: 0.8, ..GpParams::default() };
+    let mut fast = Scorer::new(target.clone(), &camera, MetricParams::default(), gp, Method::Fast).unwrap();
+    let mut exact = Scorer::new(target, &camera, MetricParams::default(), gp, Method::Reference).unwrap();
     let look = Vector3::new(0.0, 0.5, 2.0);
     let views: Vec<Vector3<f64>> = (0..9)
-        .flat_map(|i| {
-            (0..9).map(move |j| Vector3::new(-10.0 + i as f64 * 2.5, -10.0 + j as f64 * 2.5, 2.0))
-        })
+        .flat_map(|i| (0..9).map(move |j| Vector3::new(-10.0 + i as f64 * 2.5, -10.0 + j as f64 * 2.5, 2.0)))
         .filter(|p| !(p.x.abs() < 3.5 && p.y > -0.5 && p.y < 1.5))
         .collect();
     agree(&fast, &exact, &views, &look, "3d, nothing captured");

@@ -15,12 +15,7 @@ fn scene_and_rays<const D: usize>(
     let v = |c: &Vec<f64>| Vector::<D>::from_column_slice(&c[..D]);
     let t: Vec<Vector<D>> = target.iter().map(v).collect();
     let o: Vec<Vector<D>> = obstacles.iter().map(v).collect();
-    let dirs = dirs
-        .iter()
-        .map(v)
-        .filter(|d| d.norm() > 1e-3)
-        .map(|d| d.normalize())
-        .collect();
+    let dirs = dirs.iter().map(v).filter(|d| d.norm() > 1e-3).map(|d| d.normalize()).collect();
     (SphereScene::new(&t, &o, radii.0, radii.1), v(&origin), dirs)
 }
 
@@ -28,13 +23,7 @@ fn coords(n: std::ops::Range<usize>) -> impl Strategy<Value = Vec<Vec<f64>>> {
     prop::collection::vec(prop::collection::vec(-10.0f64..10.0, 3), n)
 }
 
-fn check<const D: usize>(
-    scene: SphereScene<D>,
-    p: Vector<D>,
-    dirs: Vec<Vector<D>>,
-    cell: f64,
-    d_max: f64,
-) {
+fn check<const D: usize>(scene: SphereScene<D>, p: Vector<D>, dirs: Vec<Vector<D>>, cell: f64, d_max: f64) {
     let mut reference = Vec::new();
     cast_reference(&scene, &p, &dirs, d_max, &mut reference);
     let grid = SphereGrid::new(scene, cell);

@@ -14,41 +14,20 @@ use nalgebra::{Vector2, Vector3};
 
 /// A 10 m wide, 1 m deep wall whose front face is `y = 0`, facing -y.
 fn wall_2d() -> Target<2> {
-    let poly = vec![
-        Vector2::new(-5.0, 0.0),
-        Vector2::new(5.0, 0.0),
-        Vector2::new(5.0, 1.0),
-        Vector2::new(-5.0, 1.0),
-    ];
+    let poly = vec![Vector2::new(-5.0, 0.0), Vector2::new(5.0, 0.0), Vector2::new(5.0, 1.0), Vector2::new(-5.0, 1.0)];
     Target::from_polygons(&[poly], 0.25).unwrap()
 }
 
 fn camera_2d() -> CameraParams {
-    CameraParams {
-        fov_deg: vec![90.0],
-        range: 30.0,
-        rays: vec![256],
-        capture_radius: 0.2,
-        obstacle_radius: Some(0.2),
-    }
+    CameraParams { fov_deg: vec![90.0], range: 30.0, rays: vec![256], capture_radius: 0.2, obstacle_radius: Some(0.2) }
 }
 
 fn gp() -> GpParams {
-    GpParams {
-        sigma_l: 0.4,
-        ..GpParams::default()
-    }
+    GpParams { sigma_l: 0.4, ..GpParams::default() }
 }
 
 fn scorer_2d(method: Method) -> Scorer<2> {
-    Scorer::new(
-        wall_2d(),
-        &camera_2d(),
-        MetricParams::default(),
-        gp(),
-        method,
-    )
-    .unwrap()
+    Scorer::new(wall_2d(), &camera_2d(), MetricParams::default(), gp(), method).unwrap()
 }
 
 /// Distance from the front face at which the 10 m face spans beta = 0.8 of 90 degrees.
@@ -69,30 +48,21 @@ fn frontal_view_at_beta_distance_scores_best() {
         // Oblique views at the same distance are more distorted.
         for deg in [50.0f64, 65.0] {
             let a = deg.to_radians();
-            let oblique = s
-                .score(&Vector2::new(d * a.sin(), -d * a.cos()), &LOOK)
-                .unwrap();
-            assert!(
-                oblique.gamma_d < frontal.gamma_d - 0.01,
-                "{deg} deg: {oblique:?} vs {frontal:?}"
-            );
+            let oblique = s.score(&Vector2::new(d * a.sin(), -d * a.cos()), &LOOK).unwrap();
+            assert!(oblique.gamma_d < frontal.gamma_d - 0.01, "{deg} deg: {oblique:?} vs {frontal:?}");
         }
         let very_oblique = s.score(&Vector2::new(14.0, -3.0), &LOOK).unwrap();
         assert!(very_oblique.gamma_d < 0.8, "{very_oblique:?}");
         // Much closer: the target overflows the frame; much farther: it is small.
         let close = s.score(&Vector2::new(0.0, -2.0), &LOOK).unwrap();
         let far = s.score(&Vector2::new(0.0, -20.0), &LOOK).unwrap();
-        assert!(
-            close.gamma_s < 0.6 && far.gamma_s < 0.2,
-            "{close:?} {far:?}"
-        );
+        assert!(close.gamma_s < 0.6 && far.gamma_s < 0.2, "{close:?} {far:?}");
         assert!(frontal.g > close.g && frontal.g > far.g);
     }
 }
 
 fn occupancy_with_box(lo: Vector2<f64>, hi: Vector2<f64>) -> StaticOccupancy<2> {
-    let mut map =
-        StaticOccupancy::new(Vector2::new(-20.0, -20.0), Vector2::new(20.0, 20.0), 0.25).unwrap();
+    let mut map = StaticOccupancy::new(Vector2::new(-20.0, -20.0), Vector2::new(20.0, 20.0), 0.25).unwrap();
     map.fill_where(|c| c.x >= lo.x && c.x <= hi.x && c.y >= lo.y && c.y <= hi.y);
     map
 }
@@ -107,10 +77,7 @@ fn an_obstacle_lowers_the_gain_by_the_part_it_hides() {
         let mut last_ratio = 1.0;
         for half_width in [1.0, 2.0, 3.0] {
             // An obstacle 1 m in front of the face, centred on the view.
-            s.set_obstacles(&occupancy_with_box(
-                Vector2::new(-half_width, -1.25),
-                Vector2::new(half_width, -0.75),
-            ));
+            s.set_obstacles(&occupancy_with_box(Vector2::new(-half_width, -1.25), Vector2::new(half_width, -0.75)));
             let blocked = s.score(&p, &LOOK).unwrap();
             // The part of the face it hides, as the rays see it.
             let visible = blocked.target_hits as f64 / clear.target_hits as f64;
@@ -119,10 +86,7 @@ fn an_obstacle_lowers_the_gain_by_the_part_it_hides() {
                 (ratio - visible).abs() < 0.2,
                 "{method:?}, {half_width}: gain ratio {ratio}, visible fraction {visible}"
             );
-            assert!(
-                ratio < last_ratio - 0.1,
-                "{method:?}: wider obstacles must hide more: {ratio} after {last_ratio}"
-            );
+            assert!(ratio < last_ratio - 0.1, "{method:?}: wider obstacles must hide more: {ratio} after {last_ratio}");
             last_ratio = ratio;
         }
     }
@@ -137,39 +101,17 @@ fn captured_points_have_gain_near_zero() {
         let first = s.view(&p, &LOOK).unwrap();
         s.capture(&first.samples).unwrap();
         let again = s.score(&p, &LOOK).unwrap();
-        assert!(
-            again.gain < 0.03 * first.score.gain,
-            "{method:?}: {} after {}",
-            again.gain,
-            first.score.gain
-        );
+        assert!(again.gain < 0.03 * first.score.gain, "{method:?}: {} after {}", again.gain, first.score.gain);
         let nearby = s.score(&Vector2::new(0.7, -d - 0.5), &LOOK).unwrap();
-        assert!(
-            nearby.gain < 0.1 * first.score.gain,
-            "{method:?}: {} after {}",
-            nearby.gain,
-            first.score.gain
-        );
+        assert!(nearby.gain < 0.1 * first.score.gain, "{method:?}: {} after {}", nearby.gain, first.score.gain);
         // The back of the wall is still worth a photo.
-        let back = s
-            .score(&Vector2::new(0.0, 1.0 + d), &Vector2::new(0.0, 1.0))
-            .unwrap();
-        assert!(
-            back.gain > 0.8 * first.score.gain,
-            "{method:?}: back {}",
-            back.gain
-        );
+        let back = s.score(&Vector2::new(0.0, 1.0 + d), &Vector2::new(0.0, 1.0)).unwrap();
+        assert!(back.gain > 0.8 * first.score.gain, "{method:?}: back {}", back.gain);
         // The belief itself: front points covered, back points not.
         let mu = s.coverage().prior_mean();
         let target = s.target();
-        let front: Vec<f64> = (0..target.len())
-            .filter(|&i| target.normals[i].y < -0.5)
-            .map(|i| mu[i])
-            .collect();
-        let rear: Vec<f64> = (0..target.len())
-            .filter(|&i| target.normals[i].y > 0.5)
-            .map(|i| mu[i])
-            .collect();
+        let front: Vec<f64> = (0..target.len()).filter(|&i| target.normals[i].y < -0.5).map(|i| mu[i]).collect();
+        let rear: Vec<f64> = (0..target.len()).filter(|&i| target.normals[i].y > 0.5).map(|i| mu[i]).collect();
         let front_mean = front.iter().sum::<f64>() / front.len() as f64;
         assert!(front_mean > 0.9, "{method:?}: front {front:?}");
         assert!(rear.iter().all(|&m| m < 0.05));
@@ -179,12 +121,8 @@ fn captured_points_have_gain_near_zero() {
 #[test]
 fn a_3d_extrusion_ranks_viewpoints_like_the_2d_scene() {
     let height = 10.0;
-    let target_3d = Target::from_boxes(
-        &[(Vector3::new(-5.0, 0.0, 0.0), Vector3::new(5.0, 1.0, height))],
-        0.25,
-        Some(0.0),
-    )
-    .unwrap();
+    let target_3d =
+        Target::from_boxes(&[(Vector3::new(-5.0, 0.0, 0.0), Vector3::new(5.0, 1.0, height))], 0.25, Some(0.0)).unwrap();
     let camera_3d = CameraParams {
         fov_deg: vec![90.0, 90.0],
         range: 30.0,
@@ -192,29 +130,12 @@ fn a_3d_extrusion_ranks_viewpoints_like_the_2d_scene() {
         capture_radius: 0.2,
         obstacle_radius: Some(0.2),
     };
-    let mut s3 = Scorer::new(
-        target_3d,
-        &camera_3d,
-        MetricParams::default(),
-        gp(),
-        Method::Fast,
-    )
-    .unwrap();
+    let mut s3 = Scorer::new(target_3d, &camera_3d, MetricParams::default(), gp(), Method::Fast).unwrap();
     let mut s2 = scorer_2d(Method::Fast);
     // The same obstacle, 2D and extruded to the full height.
-    s2.set_obstacles(&occupancy_with_box(
-        Vector2::new(-4.0, -3.25),
-        Vector2::new(-1.0, -2.75),
-    ));
-    let mut map3 = StaticOccupancy::new(
-        Vector3::new(-20.0, -20.0, 0.0),
-        Vector3::new(20.0, 20.0, 12.0),
-        0.25,
-    )
-    .unwrap();
-    map3.fill_where(|c| {
-        c.x >= -4.0 && c.x <= -1.0 && c.y >= -3.25 && c.y <= -2.75 && c.z <= height + 1.0
-    });
+    s2.set_obstacles(&occupancy_with_box(Vector2::new(-4.0, -3.25), Vector2::new(-1.0, -2.75)));
+    let mut map3 = StaticOccupancy::new(Vector3::new(-20.0, -20.0, 0.0), Vector3::new(20.0, 20.0, 12.0), 0.25).unwrap();
+    map3.fill_where(|c| c.x >= -4.0 && c.x <= -1.0 && c.y >= -3.25 && c.y <= -2.75 && c.z <= height + 1.0);
     s3.set_obstacles(&map3);
     let d = beta_distance();
     let views: Vec<Vector2<f64>> = vec![
@@ -226,20 +147,10 @@ fn a_3d_extrusion_ranks_viewpoints_like_the_2d_scene() {
         Vector2::new(0.0, -3.0),
         Vector2::new(11.0, -4.0),
     ];
-    let g2: Vec<f64> = views
-        .iter()
-        .map(|p| s2.score(p, &LOOK).unwrap().g)
-        .collect();
+    let g2: Vec<f64> = views.iter().map(|p| s2.score(p, &LOOK).unwrap().g).collect();
     let g3: Vec<f64> = views
         .iter()
-        .map(|p| {
-            s3.score(
-                &Vector3::new(p.x, p.y, height / 2.0),
-                &Vector3::new(0.0, 0.0, height / 2.0),
-            )
-            .unwrap()
-            .g
-        })
+        .map(|p| s3.score(&Vector3::new(p.x, p.y, height / 2.0), &Vector3::new(0.0, 0.0, height / 2.0)).unwrap().g)
         .collect();
     let order = |g: &[f64]| {
         let mut idx: Vec<usize> = (0..g.len()).collect();
@@ -248,20 +159,10 @@ fn a_3d_extrusion_ranks_viewpoints_like_the_2d_scene() {
     };
     assert_eq!(order(&g2), order(&g3), "2D G {g2:?}\n3D G {g3:?}");
     // Keep the capture path honest in 3D too.
-    let v = s3
-        .view(
-            &Vector3::new(0.0, -d, height / 2.0),
-            &Vector3::new(0.0, 0.0, height / 2.0),
-        )
-        .unwrap();
+    let v = s3.view(&Vector3::new(0.0, -d, height / 2.0), &Vector3::new(0.0, 0.0, height / 2.0)).unwrap();
     s3.capture(&v.samples).unwrap();
     assert!(
-        s3.score(
-            &Vector3::new(0.0, -d, height / 2.0),
-            &Vector3::new(0.0, 0.0, height / 2.0)
-        )
-        .unwrap()
-        .gain
+        s3.score(&Vector3::new(0.0, -d, height / 2.0), &Vector3::new(0.0, 0.0, height / 2.0)).unwrap().gain
             < 0.05 * v.score.gain
     );
 }
@@ -270,60 +171,17 @@ fn a_3d_extrusion_ranks_viewpoints_like_the_2d_scene() {
 fn invalid_input_is_a_typed_error_not_a_panic() {
     let s = scorer_2d(Method::Fast);
     let nan = Vector2::new(f64::NAN, 0.0);
-    assert!(matches!(
-        s.score(&nan, &LOOK),
-        Err(CoreError::Invalid { .. })
-    ));
-    assert!(matches!(
-        s.score(&LOOK, &nan),
-        Err(CoreError::Invalid { .. })
-    ));
-    assert!(matches!(
-        s.score(&LOOK, &LOOK),
-        Err(CoreError::Invalid { .. })
-    ));
-    let zero_fov = CameraParams {
-        fov_deg: vec![0.0],
-        ..camera_2d()
-    };
-    let e = Scorer::new(
-        wall_2d(),
-        &zero_fov,
-        MetricParams::default(),
-        gp(),
-        Method::Fast,
-    )
-    .unwrap_err();
+    assert!(matches!(s.score(&nan, &LOOK), Err(CoreError::Invalid { .. })));
+    assert!(matches!(s.score(&LOOK, &nan), Err(CoreError::Invalid { .. })));
+    assert!(matches!(s.score(&LOOK, &LOOK), Err(CoreError::Invalid { .. })));
+    let zero_fov = CameraParams { fov_deg: vec![0.0], ..camera_2d() };
+    let e = Scorer::new(wall_2d(), &zero_fov, MetricParams::default(), gp(), Method::Fast).unwrap_err();
     assert!(e.to_string().contains("camera.fov_deg[0]"), "{e}");
-    let empty = Target::<2> {
-        points: vec![],
-        normals: vec![],
-        resolution: 1.0,
-    };
-    assert!(Scorer::new(
-        empty,
-        &camera_2d(),
-        MetricParams::default(),
-        gp(),
-        Method::Fast
-    )
-    .is_err());
-    let bad_gp = GpParams {
-        sigma_n: f64::NAN,
-        ..gp()
-    };
-    assert!(Scorer::new(
-        wall_2d(),
-        &camera_2d(),
-        MetricParams::default(),
-        bad_gp,
-        Method::Reference
-    )
-    .is_err());
-    let bad_metric = MetricParams {
-        q_d: [f64::INFINITY, 0.0, 0.0, 0.0],
-        ..MetricParams::default()
-    };
+    let empty = Target::<2> { points: vec![], normals: vec![], resolution: 1.0 };
+    assert!(Scorer::new(empty, &camera_2d(), MetricParams::default(), gp(), Method::Fast).is_err());
+    let bad_gp = GpParams { sigma_n: f64::NAN, ..gp() };
+    assert!(Scorer::new(wall_2d(), &camera_2d(), MetricParams::default(), bad_gp, Method::Reference).is_err());
+    let bad_metric = MetricParams { q_d: [f64::INFINITY, 0.0, 0.0, 0.0], ..MetricParams::default() };
     assert!(Scorer::new(wall_2d(), &camera_2d(), bad_metric, gp(), Method::Fast).is_err());
     assert!(bestshot_core::mesh::parse_obj("v 1 2\nf 1 2 3\n").is_err());
     let _: Vector<2> = LOOK;

@@ -46,25 +46,17 @@ pub enum ScenarioError {
 
 impl ScenarioError {
     pub(crate) fn invalid(file: &Path, key: impl Into<String>, reason: impl Into<String>) -> Self {
-        ScenarioError::Invalid {
-            file: file.to_path_buf(),
-            key: key.into(),
-            reason: reason.into(),
-        }
+        ScenarioError::Invalid { file: file.to_path_buf(), key: key.into(), reason: reason.into() }
     }
 
     pub(crate) fn from_core(file: &Path, e: CoreError) -> Self {
         match e {
-            CoreError::Invalid { field, reason } => ScenarioError::Invalid {
-                file: file.to_path_buf(),
-                key: field,
-                reason,
-            },
-            other => ScenarioError::Invalid {
-                file: file.to_path_buf(),
-                key: "target".into(),
-                reason: other.to_string(),
-            },
+            CoreError::Invalid { field, reason } => {
+                ScenarioError::Invalid { file: file.to_path_buf(), key: field, reason }
+            }
+            other => {
+                ScenarioError::Invalid { file: file.to_path_buf(), key: "target".into(), reason: other.to_string() }
+            }
         }
     }
 }
@@ -223,11 +215,7 @@ pub struct HeatmapSpec {
 
 impl Default for HeatmapSpec {
     fn default() -> Self {
-        HeatmapSpec {
-            step: 1.0,
-            slice_axis: "z".into(),
-            slice_at: None,
-        }
+        HeatmapSpec { step: 1.0, slice_axis: "z".into(), slice_at: None }
     }
 }
 
@@ -235,10 +223,8 @@ impl Scenario {
     /// Reads and parses a scenario file (no geometric checks yet; see
     /// [`crate::World::from_scenario`]).
     pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            file: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { file: path.to_path_buf(), source })?;
         Self::parse(path, &text)
     }
 
@@ -249,18 +235,10 @@ impl Scenario {
             message: e.to_string().trim_end().replace('\n', " | "),
         })?;
         if s.dimension != 2 && s.dimension != 3 {
-            return Err(ScenarioError::invalid(
-                path,
-                "dimension",
-                format!("{} is not 2 or 3", s.dimension),
-            ));
+            return Err(ScenarioError::invalid(path, "dimension", format!("{} is not 2 or 3", s.dimension)));
         }
-        s.metric
-            .validate()
-            .map_err(|e| ScenarioError::from_core(path, e))?;
-        s.gp.params
-            .validate()
-            .map_err(|e| ScenarioError::from_core(path, e))?;
+        s.metric.validate().map_err(|e| ScenarioError::from_core(path, e))?;
+        s.gp.params.validate().map_err(|e| ScenarioError::from_core(path, e))?;
         if !(s.heatmap.step.is_finite() && s.heatmap.step > 0.0) {
             return Err(ScenarioError::invalid(
                 path,
@@ -272,10 +250,7 @@ impl Scenario {
             return Err(ScenarioError::invalid(
                 path,
                 "heatmap.slice_axis",
-                format!(
-                    "{:?} is not one of \"x\", \"y\", \"z\"",
-                    s.heatmap.slice_axis
-                ),
+                format!("{:?} is not one of \"x\", \"y\", \"z\"", s.heatmap.slice_axis),
             ));
         }
         Ok(s)

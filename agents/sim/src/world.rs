@@ -37,11 +37,7 @@ impl<const D: usize> Shape<D> {
         match self {
             Shape::Polygon(poly) => point_in_polygon(poly, &Vector2::new(x[0], x[1])),
             Shape::Box(lo, hi) => (0..D).all(|a| x[a] >= lo[a] && x[a] <= hi[a]),
-            Shape::Circle {
-                center,
-                radius,
-                height,
-            } => {
+            Shape::Circle { center, radius, height } => {
                 let inside = (Vector2::new(x[0], x[1]) - center).norm() <= *radius;
                 inside && (D == 2 || (x[2] >= height.0 && x[2] <= height.1))
             }
@@ -98,10 +94,8 @@ pub enum AnyWorld {
 impl AnyWorld {
     /// Loads and validates a scenario file, building its ground truth.
     pub fn load(path: &Path) -> Result<AnyWorld, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            file: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { file: path.to_path_buf(), source })?;
         Self::parse(path, &text)
     }
 
@@ -128,29 +122,16 @@ impl<const D: usize> World<D> {
     /// Builds the ground truth; every error names the file and key.
     pub fn from_scenario(scenario: Scenario, path: &Path) -> Result<Self, ScenarioError> {
         if scenario.dimension != D {
-            return Err(ScenarioError::invalid(
-                path,
-                "dimension",
-                format!("expected {D}, got {}", scenario.dimension),
-            ));
+            return Err(ScenarioError::invalid(path, "dimension", format!("expected {D}, got {}", scenario.dimension)));
         }
-        bestshot_core::camera::Camera::<D>::new(&scenario.camera)
-            .map_err(|e| ScenarioError::from_core(path, e))?;
-        let vec = |key: &str, v: &[f64]| {
-            vector_from_slice::<D>(key, v).map_err(|e| ScenarioError::from_core(path, e))
-        };
-        let vec2 = |key: &str, v: &[f64]| {
-            vector_from_slice::<2>(key, v).map_err(|e| ScenarioError::from_core(path, e))
-        };
+        bestshot_core::camera::Camera::<D>::new(&scenario.camera).map_err(|e| ScenarioError::from_core(path, e))?;
+        let vec = |key: &str, v: &[f64]| vector_from_slice::<D>(key, v).map_err(|e| ScenarioError::from_core(path, e));
+        let vec2 = |key: &str, v: &[f64]| vector_from_slice::<2>(key, v).map_err(|e| ScenarioError::from_core(path, e));
         let lo = vec("world.min", &scenario.world.min)?;
         let hi = vec("world.max", &scenario.world.max)?;
         for a in 0..D {
             if hi[a] <= lo[a] {
-                return Err(ScenarioError::invalid(
-                    path,
-                    "world.max",
-                    format!("must exceed world.min on axis {a}"),
-                ));
+                return Err(ScenarioError::invalid(path, "world.max", format!("must exceed world.min on axis {a}")));
             }
         }
         let truth = StaticOccupancy::new(lo, hi, scenario.world.map_resolution)
@@ -197,13 +178,13 @@ impl<const D: usize> World<D> {
                 ));
             }
             if !polys.is_empty() {
-                let part = Target::<2>::from_polygons(&polys, t.resolution)
-                    .map_err(|e| ScenarioError::from_core(path, e))?;
+                let part =
+                    Target::<2>::from_polygons(&polys, t.resolution).map_err(|e| ScenarioError::from_core(path, e))?;
                 add(lift::<D, 2>(part));
             }
             if !lines.is_empty() {
-                let part = Target::<2>::from_polylines(&lines, t.resolution)
-                    .map_err(|e| ScenarioError::from_core(path, e))?;
+                let part =
+                    Target::<2>::from_polylines(&lines, t.resolution).map_err(|e| ScenarioError::from_core(path, e))?;
                 add(lift::<D, 2>(part));
             }
         } else {
@@ -236,9 +217,8 @@ impl<const D: usize> World<D> {
                 add(lift::<D, 3>(part));
             }
         }
-        let target = target.ok_or_else(|| {
-            ScenarioError::invalid(path, "target", "the target is empty: give boxes or meshes")
-        })?;
+        let target = target
+            .ok_or_else(|| ScenarioError::invalid(path, "target", "the target is empty: give boxes or meshes"))?;
 
         let mut obstacles = Vec::new();
         for (k, o) in scenario.obstacles.iter().enumerate() {
@@ -270,19 +250,11 @@ impl<const D: usize> World<D> {
                     let lo = vec(&format!("{key}.min"), min)?;
                     let hi = vec(&format!("{key}.max"), max)?;
                     if (0..D).any(|a| hi[a] <= lo[a]) {
-                        return Err(ScenarioError::invalid(
-                            path,
-                            key,
-                            "max must exceed min on every axis",
-                        ));
+                        return Err(ScenarioError::invalid(path, key, "max must exceed min on every axis"));
                     }
                     Shape::Box(lo, hi)
                 }
-                ObstacleSpec::Circle {
-                    center,
-                    radius,
-                    height,
-                } => {
+                ObstacleSpec::Circle { center, radius, height } => {
                     let c = vec2(&format!("{key}.center"), center)?;
                     if !(radius.is_finite() && *radius > 0.0) {
                         return Err(ScenarioError::invalid(
@@ -300,9 +272,7 @@ impl<const D: usize> World<D> {
                                 "2D circles have no height",
                             ))
                         }
-                        (_, Some([z0, z1])) if z1 > z0 && z0.is_finite() && z1.is_finite() => {
-                            (*z0, *z1)
-                        }
+                        (_, Some([z0, z1])) if z1 > z0 && z0.is_finite() && z1.is_finite() => (*z0, *z1),
                         (_, Some(h)) => {
                             return Err(ScenarioError::invalid(
                                 path,
@@ -318,34 +288,17 @@ impl<const D: usize> World<D> {
                             ))
                         }
                     };
-                    Shape::Circle {
-                        center: c,
-                        radius: *radius,
-                        height,
-                    }
+                    Shape::Circle { center: c, radius: *radius, height }
                 }
                 ObstacleSpec::Mesh(m) => {
                     if D != 3 {
-                        return Err(ScenarioError::invalid(
-                            path,
-                            key,
-                            "mesh obstacles are 3D only",
-                        ));
+                        return Err(ScenarioError::invalid(path, key, "mesh obstacles are 3D only"));
                     }
                     Shape::Mesh(load_mesh(path, &key, m)?)
                 }
             });
         }
-        let mut world = World {
-            scenario,
-            path: path.to_path_buf(),
-            lo,
-            hi,
-            target,
-            target_shapes,
-            obstacles,
-            truth,
-        };
+        let mut world = World { scenario, path: path.to_path_buf(), lo, hi, target, target_shapes, obstacles, truth };
         world.rasterize();
         Ok(world)
     }
@@ -354,11 +307,7 @@ impl<const D: usize> World<D> {
     /// points per axis inside the cell, so thin obstacles are not lost).
     fn rasterize(&mut self) {
         let res = self.truth.resolution_value();
-        let solids: Vec<&Shape<D>> = self
-            .obstacles
-            .iter()
-            .filter(|s| !matches!(s, Shape::Mesh(_)))
-            .collect();
+        let solids: Vec<&Shape<D>> = self.obstacles.iter().filter(|s| !matches!(s, Shape::Mesh(_))).collect();
         if !solids.is_empty() {
             let offsets: Vec<Vector<D>> = (0..3usize.pow(D as u32))
                 .map(|mut k| {
@@ -370,11 +319,7 @@ impl<const D: usize> World<D> {
                     o
                 })
                 .collect();
-            self.truth.fill_where(|c| {
-                solids
-                    .iter()
-                    .any(|s| offsets.iter().any(|o| s.contains(&(c + o))))
-            });
+            self.truth.fill_where(|c| solids.iter().any(|s| offsets.iter().any(|o| s.contains(&(c + o)))));
         }
         for s in &self.obstacles {
             if let Shape::Mesh(m) = s {
@@ -384,9 +329,7 @@ impl<const D: usize> World<D> {
                     let n = ((longest / (res * 0.5)).ceil() as usize).max(1);
                     for i in 0..=n {
                         for j in 0..=(n - i) {
-                            let p = a
-                                + (b - a) * (i as f64 / n as f64)
-                                + (c - a) * (j as f64 / n as f64);
+                            let p = a + (b - a) * (i as f64 / n as f64) + (c - a) * (j as f64 / n as f64);
                             self.truth.mark(&lift_vec::<D, 3>(&p));
                         }
                     }
@@ -403,23 +346,12 @@ impl<const D: usize> World<D> {
 
 fn load_mesh(scenario: &Path, key: &str, m: &MeshSpec) -> Result<TriangleMesh, ScenarioError> {
     let file = scenario.parent().unwrap_or(Path::new(".")).join(&m.file);
-    let bytes = std::fs::read(&file).map_err(|source| ScenarioError::Io {
-        file: file.clone(),
-        source,
-    })?;
-    let ext = file
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let bytes = std::fs::read(&file).map_err(|source| ScenarioError::Io { file: file.clone(), source })?;
+    let ext = file.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     let mut mesh = match ext.as_str() {
         "obj" => {
             let text = String::from_utf8(bytes).map_err(|_| {
-                ScenarioError::invalid(
-                    scenario,
-                    format!("{key}.file"),
-                    format!("{} is not UTF-8 text", file.display()),
-                )
+                ScenarioError::invalid(scenario, format!("{key}.file"), format!("{} is not UTF-8 text", file.display()))
             })?;
             parse_obj(&text)
         }
@@ -432,23 +364,14 @@ fn load_mesh(scenario: &Path, key: &str, m: &MeshSpec) -> Result<TriangleMesh, S
             ))
         }
     }
-    .map_err(|e| {
-        ScenarioError::invalid(
-            scenario,
-            format!("{key}.file"),
-            format!("{}: {e}", file.display()),
-        )
-    })?;
+    .map_err(|e| ScenarioError::invalid(scenario, format!("{key}.file"), format!("{}: {e}", file.display())))?;
     if !(m.scale.is_finite() && m.scale > 0.0) {
-        return Err(ScenarioError::invalid(
-            scenario,
-            format!("{key}.scale"),
-            format!("{} is not positive", m.scale),
-        ));
+        return Err(ScenarioError::invalid(scenario, format!("{key}.scale"), format!("{} is not positive", m.scale)));
     }
     let offset = match &m.offset {
-        Some(o) => vector_from_slice::<3>(&format!("{key}.offset"), o)
-            .map_err(|e| ScenarioError::from_core(scenario, e))?,
+        Some(o) => {
+            vector_from_slice::<3>(&format!("{key}.offset"), o).map_err(|e| ScenarioError::from_core(scenario, e))?
+        }
         None => Vector3::zeros(),
     };
     mesh.transform(m.scale, offset);
@@ -478,13 +401,7 @@ impl<const D: usize> World<D> {
         method: bestshot_core::scorer::Method,
     ) -> Result<bestshot_core::scorer::Scorer<D>, ScenarioError> {
         let s = &self.scenario;
-        bestshot_core::scorer::Scorer::new(
-            self.target.clone(),
-            &s.camera,
-            s.metric.clone(),
-            s.gp.params,
-            method,
-        )
-        .map_err(|e| ScenarioError::from_core(&self.path, e))
+        bestshot_core::scorer::Scorer::new(self.target.clone(), &s.camera, s.metric.clone(), s.gp.params, method)
+            .map_err(|e| ScenarioError::from_core(&self.path, e))
     }
 }
