@@ -766,7 +766,13 @@ impl<const D: usize> LocalCoverage<D> {
 
     /// Builds the sparse `K + diag(noise)` over a node set.
     fn system(&self, set: &NodeSet<'_, D>) -> SparseSym {
-        let mut m = SparseSym { starts: Vec::with_capacity(set.nodes.len() + 1), ..Default::default() };
+        let n_nodes = set.nodes.len();
+        let per_row = self.sites.as_ref().map_or(16, |s| s.idx.len() / self.targets.len().max(1) + 1);
+        let mut m = SparseSym {
+            starts: Vec::with_capacity(n_nodes + 1),
+            cols: Vec::with_capacity(n_nodes * per_row),
+            vals: Vec::with_capacity(n_nodes * per_row),
+        };
         m.starts.push(0);
         for (i, n) in set.nodes.iter().enumerate() {
             self.for_each_neighbour(n, set, |j, k| {

@@ -203,11 +203,20 @@ impl<const D: usize> SphereGrid<D> {
             }
             let mut idx = a_lo;
             loop {
+                // Only cells the ball itself reaches (not every cell of its
+                // bounding box): the traversal's stopping rule needs the
+                // sphere listed in every cell holding a point of the ball.
                 let mut flat = 0;
+                let mut d2 = 0.0;
                 for a in (0..D).rev() {
                     flat = flat * dims[a] + idx[a];
+                    let c_lo = lo[a] + cell * idx[a] as f64;
+                    let gap = (c_lo - c[a]).max(c[a] - (c_lo + cell)).max(0.0);
+                    d2 += gap * gap;
                 }
-                f(flat);
+                if d2 <= r * r * (1.0 + 1e-9) + 1e-12 {
+                    f(flat);
+                }
                 let mut a = 0;
                 loop {
                     if a == D {
