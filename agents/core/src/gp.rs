@@ -182,6 +182,18 @@ impl Default for FitBounds {
     }
 }
 
+impl FitBounds {
+    /// Checks both ranges are finite, positive and ordered.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        for (name, [lo, hi]) in [("gp.fit_bounds.sigma_l", self.sigma_l), ("gp.fit_bounds.sigma_f", self.sigma_f)] {
+            if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi) {
+                return Err(CoreError::invalid(name, format!("[{lo}, {hi}] is not a positive, ordered range")));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The outcome of a hyperparameter fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitResult {

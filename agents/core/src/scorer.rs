@@ -27,7 +27,10 @@
 
 use crate::camera::{Camera, CameraParams};
 use crate::error::CoreError;
-use crate::gp::{CoverageModel, ExactCoverage, GpParams, LocalCoverage, Sample};
+use crate::gp::{fit_hyperparameters, CoverageModel, ExactCoverage, FitBounds, GpParams, LocalCoverage, Sample};
+
+/// The hyperparameter fit uses at most this many samples.
+const MAX_FIT_SAMPLES: usize = 400;
 use crate::math::{check_finite, Frame, Vector};
 use crate::metric::{discounts, MetricParams};
 use crate::occupancy::OccupancyQuery;
@@ -77,6 +80,8 @@ pub struct Scorer<const D: usize> {
     metric: MetricParams,
     grid: SphereGrid<D>,
     coverage: Box<dyn CoverageModel<D>>,
+    /// Refit `sigma_l`, `sigma_f` by NLL after every capture, inside these bounds.
+    fit: Option<FitBounds>,
 }
 
 impl<const D: usize> std::fmt::Debug for Scorer<D> {
@@ -105,12 +110,9 @@ impl<const D: usize> Scorer<D> {
         if target.is_empty() {
             return Err(CoreError::invalid("target", "the target has no points"));
         }
-        let coverage: Box<dyn CoverageModel<D>> = match method {
-            Method::Reference => Box::new(ExactCoverage::new(&target.points, gp)?),
-            Method::Fast => Box::new(LocalCoverage::new(&target.points, gp)?),
-        };
+        let coverage = Self::empty_coverage(method, &target, gp)?;
         let grid = Self::build_grid(&target, &camera, &[]);
-        Ok(Scorer { method, target, camera, metric, grid, coverage })
+        Ok(Scorer { method, target, camera, metric, grid, coverage, fit: None })
     }
 
     fn build_grid(target: &Target<D>, camera: &Camera<D>, obstacles: &[Vector<D>]) -> SphereGrid<D> {
@@ -203,8 +205,51 @@ impl<const D: usize> Scorer<D> {
         Ok(View { score, samples, hits })
     }
 
-    /// Records a photo's samples in the coverage belief.
+    fn empty_coverage(
+        method: Method,
+        target: &Target<D>,
+        gp: GpParams,
+    ) -> Result<Box<dyn CoverageModel<D>>, CoreError> {
+        Ok(match method {
+            Method::Reference => Box::new(ExactCoverage::new(&target.points, gp)?),
+            Method::Fast => Box::new(LocalCoverage::new(&target.points, gp)?),
+        })
+    }
+
+    /// Refit `sigma_l` and `sigma_f` by minimising the negative
+    /// log-likelihood of the captured samples after every capture (the
+    /// paper's tuning), inside `bounds`; `None` keeps them fixed.
+    pub fn set_hyperparameter_fit(&mut self, bounds: Option<FitBounds>) {
+        self.fit = bounds;
+    }
+
+    /// Records a photo's samples in the coverage belief (and refits the
+    /// hyperparameters if asked to).
     pub fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError> {
-        self.coverage.capture(samples)
+        let Some(bounds) = self.fit else {
+            return self.coverage.capture(samples);
+        };
+        let mut all = self.coverage.samples().to_vec();
+        all.extend_from_slice(samples);
+        // The fit is a dense O(n^3) solve per step: fit on an even subsample
+        // of at most MAX_FIT_SAMPLES of the samples near the target.
+        let (lo, hi) = self.target.bounds();
+        let margin = Vector::<D>::repeat(3.0 * bounds.sigma_l[1]);
+        let near: Vec<Sample<D>> = all
+            .iter()
+            .filter(|s| (0..D).all(|a| s.x[a] >= lo[a] - margin[a] && s.x[a] <= hi[a] + margin[a]))
+            .copied()
+            .collect();
+        let stride = near.len().div_ceil(MAX_FIT_SAMPLES).max(1);
+        let subset: Vec<Sample<D>> = near.iter().step_by(stride).copied().collect();
+        let params = if subset.is_empty() {
+            self.coverage.params()
+        } else {
+            fit_hyperparameters(&subset, self.coverage.params(), bounds)?.params
+        };
+        let mut coverage = Self::empty_coverage(self.method, &self.target, params)?;
+        coverage.capture(&all)?;
+        self.coverage = coverage;
+        Ok(())
     }
 }

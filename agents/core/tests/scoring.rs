@@ -3,7 +3,7 @@
 //! counting, 2D and 3D agree, and bad input is a typed error.
 
 use bestshot_core::camera::CameraParams;
-use bestshot_core::gp::GpParams;
+use bestshot_core::gp::{FitBounds, GpParams};
 use bestshot_core::math::Vector;
 use bestshot_core::metric::MetricParams;
 use bestshot_core::occupancy::StaticOccupancy;
@@ -115,6 +115,28 @@ fn captured_points_have_gain_near_zero() {
         let front_mean = front.iter().sum::<f64>() / front.len() as f64;
         assert!(front_mean > 0.9, "{method:?}: front {front:?}");
         assert!(rear.iter().all(|&m| m < 0.05));
+    }
+}
+
+#[test]
+fn refitting_hyperparameters_after_a_capture_keeps_the_belief_sound() {
+    let d = beta_distance();
+    for method in [Method::Fast, Method::Reference] {
+        let mut s = scorer_2d(method);
+        s.set_hyperparameter_fit(Some(FitBounds { sigma_l: [0.2, 1.0], sigma_f: [0.2, 1.0] }));
+        let p = Vector2::new(0.0, -d);
+        let first = s.view(&p, &LOOK).unwrap();
+        s.capture(&first.samples).unwrap();
+        let fitted = s.coverage().params();
+        assert!(fitted != gp(), "{method:?}: the fit changed nothing");
+        assert!((0.2..=1.0).contains(&fitted.sigma_l) && (0.2..=1.0).contains(&fitted.sigma_f), "{fitted:?}");
+        assert_eq!(s.coverage().samples().len(), first.samples.len());
+        let again = s.score(&p, &LOOK).unwrap();
+        assert!(again.gain < 0.05 * first.score.gain, "{method:?}: {} after {}", again.gain, first.score.gain);
+        // The fitted parameters explain the photo's samples better.
+        let near: Vec<_> = first.samples.iter().copied().filter(|s| s.x.y > -3.0 && s.x.x.abs() < 8.0).collect();
+        let nll = |p| bestshot_core::gp::DenseGp::fit(&near, p).unwrap().nll();
+        assert!(nll(fitted) < nll(gp()), "{method:?}: {fitted:?}");
     }
 }
 

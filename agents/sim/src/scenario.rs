@@ -239,6 +239,7 @@ impl Scenario {
         }
         s.metric.validate().map_err(|e| ScenarioError::from_core(path, e))?;
         s.gp.params.validate().map_err(|e| ScenarioError::from_core(path, e))?;
+        s.gp.fit_bounds.validate().map_err(|e| ScenarioError::from_core(path, e))?;
         if !(s.heatmap.step.is_finite() && s.heatmap.step > 0.0) {
             return Err(ScenarioError::invalid(
                 path,

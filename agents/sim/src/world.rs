@@ -401,7 +401,10 @@ impl<const D: usize> World<D> {
         method: bestshot_core::scorer::Method,
     ) -> Result<bestshot_core::scorer::Scorer<D>, ScenarioError> {
         let s = &self.scenario;
-        bestshot_core::scorer::Scorer::new(self.target.clone(), &s.camera, s.metric.clone(), s.gp.params, method)
-            .map_err(|e| ScenarioError::from_core(&self.path, e))
+        let mut scorer =
+            bestshot_core::scorer::Scorer::new(self.target.clone(), &s.camera, s.metric.clone(), s.gp.params, method)
+                .map_err(|e| ScenarioError::from_core(&self.path, e))?;
+        scorer.set_hyperparameter_fit(s.gp.fit.then_some(s.gp.fit_bounds));
+        Ok(scorer)
     }
 }
