@@ -23,6 +23,7 @@ pub mod metric;
 pub mod occupancy;
 pub mod raycast;
 pub mod scorer;
+pub mod stats;
 pub mod target;
 
 pub use error::CoreError;

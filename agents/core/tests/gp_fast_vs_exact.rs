@@ -10,36 +10,9 @@ use bestshot_core::math::Vector;
 use bestshot_core::metric::MetricParams;
 use bestshot_core::occupancy::StaticOccupancy;
 use bestshot_core::scorer::{Method, Scorer};
+use bestshot_core::stats::spearman;
 use bestshot_core::target::Target;
 use nalgebra::{Vector2, Vector3};
-
-fn ranks(x: &[f64]) -> Vec<f64> {
-    let mut idx: Vec<usize> = (0..x.len()).collect();
-    idx.sort_by(|&a, &b| x[a].total_cmp(&x[b]));
-    let mut r = vec![0.0; x.len()];
-    let mut i = 0;
-    while i < idx.len() {
-        let mut j = i;
-        while j + 1 < idx.len() && x[idx[j + 1]] == x[idx[i]] {
-            j += 1;
-        }
-        for k in i..=j {
-            r[idx[k]] = (i + j) as f64 / 2.0;
-        }
-        i = j + 1;
-    }
-    r
-}
-
-fn spearman(a: &[f64], b: &[f64]) -> f64 {
-    let (ra, rb) = (ranks(a), ranks(b));
-    let n = ra.len() as f64;
-    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
-    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
-    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
-    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
-    cov / (va * vb).sqrt()
-}
 
 /// Scores `views` with both scorers and checks the agreement.
 fn agree<const D: usize>(fast: &Scorer<D>, exact: &Scorer<D>, views: &[Vector<D>], look: &Vector<D>, label: &str) {

@@ -220,14 +220,6 @@ impl Default for HeatmapSpec {
 }
 
 impl Scenario {
-    /// Reads and parses a scenario file (no geometric checks yet; see
-    /// [`crate::World::from_scenario`]).
-    pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { file: path.to_path_buf(), source })?;
-        Self::parse(path, &text)
-    }
-
     /// Parses scenario text; `path` is used in messages.
     pub fn parse(path: &Path, text: &str) -> Result<Scenario, ScenarioError> {
         let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {

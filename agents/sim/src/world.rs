@@ -153,21 +153,13 @@ impl<const D: usize> World<D> {
             }
             let mut polys = Vec::new();
             for (k, poly) in t.polygons.iter().enumerate() {
-                let pts = poly
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| vec2(&format!("target.polygons[{k}][{i}]"), p))
-                    .collect::<Result<Vec<_>, _>>()?;
+                let pts = points2(path, &format!("target.polygons[{k}]"), poly)?;
                 target_shapes.push(Shape::Polygon(pts.clone()));
                 polys.push(pts);
             }
             let mut lines = Vec::new();
             for (k, line) in t.facades.iter().enumerate() {
-                let pts = line
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| vec2(&format!("target.facades[{k}][{i}]"), p))
-                    .collect::<Result<Vec<_>, _>>()?;
+                let pts = points2(path, &format!("target.facades[{k}]"), line)?;
                 lines.push(pts);
             }
             if polys.is_empty() && lines.is_empty() {
@@ -232,11 +224,7 @@ impl<const D: usize> World<D> {
                             "polygon obstacles are 2D only; use box, circle or mesh",
                         ));
                     }
-                    let pts = points
-                        .iter()
-                        .enumerate()
-                        .map(|(i, p)| vec2(&format!("{key}.points[{i}]"), p))
-                        .collect::<Result<Vec<_>, _>>()?;
+                    let pts = points2(path, &format!("{key}.points"), points)?;
                     if pts.len() < 3 {
                         return Err(ScenarioError::invalid(
                             path,
@@ -342,6 +330,15 @@ impl<const D: usize> World<D> {
     pub fn inside_target(&self, x: &Vector<D>) -> bool {
         self.target_shapes.iter().any(|s| s.contains(x))
     }
+}
+
+/// Parses a list of 2D points, naming `key[i]` on error.
+fn points2(path: &Path, key: &str, points: &[Vec<f64>]) -> Result<Vec<Vector2<f64>>, ScenarioError> {
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| vector_from_slice::<2>(&format!("{key}[{i}]"), p).map_err(|e| ScenarioError::from_core(path, e)))
+        .collect()
 }
 
 fn load_mesh(scenario: &Path, key: &str, m: &MeshSpec) -> Result<TriangleMesh, ScenarioError> {
