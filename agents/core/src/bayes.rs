@@ -1,0 +1,479 @@
+//! The Bayesian occupancy map the robot builds from its depth frames
+//! (Sec. IV-B: "recursive Bayesian updates").
+//!
+//! Each cell holds the log-odds `L = log(p / (1 - p))` of being occupied,
+//! updated per beam as OctoMap does: every cell a beam passes through gets
+//! `L += l_miss`, the cell where it ends on a surface gets `L += l_hit`, and
+//! `L` is clamped to `[l_min, l_max]` so the map stays able to change its
+//! mind. Within one frame a cell is updated at most once, and a cell that
+//! some beam of the frame ended in is not also cleared by another beam
+//! (occupied wins), so a frame's effect does not depend on beam order.
+//!
+//! Storage is sparse in both 2D and 3D: cells live in chunks of `CHUNK^D`
+//! allocated on first observation, so an unbounded world costs memory only
+//! where it was seen. Every cell remembers the map version at which it last
+//! changed, so [`BayesMap::changes_since`] can ship deltas to peers.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use serde::Deserialize;
+
+use crate::error::CoreError;
+use crate::math::{check_finite, Vector};
+use crate::occupancy::{CellState, OccupancyQuery};
+
+/// Log-odds update parameters; the defaults are OctoMap's.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogOddsParams {
+    /// Added where a beam ends on a surface (`logit(0.7)`).
+    pub hit: f32,
+    /// Added where a beam passes (`logit(0.4)`).
+    pub miss: f32,
+    /// Lower clamp (`logit(0.12)`).
+    pub min: f32,
+    /// Upper clamp (`logit(0.97)`).
+    pub max: f32,
+    /// A cell is occupied above this log-odds (probability 0.5 at 0).
+    pub occupied_above: f32,
+}
+
+impl Default for LogOddsParams {
+    fn default() -> Self {
+        LogOddsParams { hit: 0.847, miss: -0.405, min: -2.0, max: 3.5, occupied_above: 0.0 }
+    }
+}
+
+impl LogOddsParams {
+    /// Checks signs and ordering.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        let finite = [self.hit, self.miss, self.min, self.max, self.occupied_above].iter().all(|v| v.is_finite());
+        if !finite {
+            return Err(CoreError::invalid("map", "log-odds parameters must be finite"));
+        }
+        if self.hit <= 0.0 {
+            return Err(CoreError::invalid("map.hit", format!("{} is not positive", self.hit)));
+        }
+        if self.miss >= 0.0 {
+            return Err(CoreError::invalid("map.miss", format!("{} is not negative", self.miss)));
+        }
+        if !(self.min < self.occupied_above && self.occupied_above < self.max) {
+            return Err(CoreError::invalid(
+                "map.occupied_above",
+                format!("{} is not between map.min {} and map.max {}", self.occupied_above, self.min, self.max),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One depth-sensor beam, from the frame's origin to `end`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Beam<const D: usize> {
+    /// Where the beam stopped (its return, or its maximum range).
+    pub end: Vector<D>,
+    /// Whether it stopped on a surface (false: it reached maximum range).
+    pub hit: bool,
+}
+
+/// A fast hash for integer chunk keys (the FxHash mix); the keys are not
+/// attacker-controlled, so SipHash's protection is not needed here.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(4) {
+            let mut w = [0u8; 4];
+            w[..chunk.len()].copy_from_slice(chunk);
+            self.0 = (self.0.rotate_left(5) ^ u32::from_le_bytes(w) as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
+        }
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
+type KeyMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
+
+/// Cells per chunk edge.
+const CHUNK: i32 = 8;
+
+/// Integer cell coordinates.
+pub type CellKey<const D: usize> = [i32; D];
+
+#[derive(Debug, Clone)]
+struct Chunk {
+    /// Log-odds per cell; NaN where never observed.
+    log_odds: Vec<f32>,
+    /// Map version at which each cell last changed.
+    changed: Vec<u64>,
+    /// Frame stamp (low 32 bits of the frame number) of the last frame that
+    /// touched a cell, for once-per-frame updates.
+    stamp: Vec<u32>,
+    last_changed: u64,
+}
+
+impl Chunk {
+    fn new(cells: usize) -> Self {
+        Chunk { log_odds: vec![f32::NAN; cells], changed: vec![0; cells], stamp: vec![0; cells], last_changed: 0 }
+    }
+}
+
+/// A sparse log-odds occupancy map in `D` dimensions.
+#[derive(Debug, Clone)]
+pub struct BayesMap<const D: usize> {
+    resolution: f64,
+    params: LogOddsParams,
+    chunks: KeyMap<CellKey<D>, Chunk>,
+    /// Incremented by every inserted frame that changed a cell.
+    version: u64,
+    /// Incremented whenever a cell enters or leaves the occupied state.
+    occupied_version: u64,
+    frame: u64,
+}
+
+impl<const D: usize> BayesMap<D> {
+    /// An empty (all unknown) map with cells of edge `resolution`.
+    pub fn new(resolution: f64, params: LogOddsParams) -> Result<Self, CoreError> {
+        crate::math::check_dimension::<D>()?;
+        if !(resolution.is_finite() && resolution > 0.0) {
+            return Err(CoreError::invalid("world.map_resolution", format!("{resolution} is not a positive length")));
+        }
+        params.validate()?;
+        Ok(BayesMap { resolution, params, chunks: KeyMap::default(), version: 0, occupied_version: 0, frame: 0 })
+    }
+
+    /// The update parameters.
+    pub fn params(&self) -> LogOddsParams {
+        self.params
+    }
+
+    /// The cell containing `x`.
+    pub fn key(&self, x: &Vector<D>) -> CellKey<D> {
+        let mut k = [0i32; D];
+        for a in 0..D {
+            k[a] = (x[a] / self.resolution).floor().clamp(i32::MIN as f64 + 1.0, i32::MAX as f64 - 1.0) as i32;
+        }
+        k
+    }
+
+    /// The centre of a cell.
+    pub fn center(&self, key: &CellKey<D>) -> Vector<D> {
+        Vector::<D>::from_fn(|a, _| (key[a] as f64 + 0.5) * self.resolution)
+    }
+
+    fn split(key: &CellKey<D>) -> (CellKey<D>, usize) {
+        let mut chunk = [0i32; D];
+        let mut local = 0usize;
+        for a in (0..D).rev() {
+            chunk[a] = key[a].div_euclid(CHUNK);
+            local = local * CHUNK as usize + key[a].rem_euclid(CHUNK) as usize;
+        }
+        (chunk, local)
+    }
+
+    fn cells_per_chunk() -> usize {
+        (CHUNK as usize).pow(D as u32)
+    }
+
+    /// The log-odds of a cell, `None` if never observed.
+    pub fn log_odds(&self, key: &CellKey<D>) -> Option<f32> {
+        let (c, l) = Self::split(key);
+        self.chunks.get(&c).map(|ch| ch.log_odds[l]).filter(|v| !v.is_nan())
+    }
+
+    /// The belief about a cell.
+    pub fn cell_state(&self, key: &CellKey<D>) -> CellState {
+        match self.log_odds(key) {
+            None => CellState::Unknown,
+            Some(l) if l > self.params.occupied_above => CellState::Occupied,
+            Some(_) => CellState::Free,
+        }
+    }
+
+    /// Applies one update to each of `cells` (consecutive cells of one
+    /// beam), skipping cells this frame already touched; returns how many
+    /// cells' beliefs changed. Runs of cells in one chunk share one lookup.
+    fn update_cells(&mut self, cells: &[CellKey<D>], delta: f32) -> usize {
+        let frame = self.frame as u32;
+        let version = self.version + 1;
+        let params = self.params;
+        let mut changed = 0;
+        let mut i = 0;
+        while i < cells.len() {
+            let (c, _) = Self::split(&cells[i]);
+            let chunk = self.chunks.entry(c).or_insert_with(|| Chunk::new(Self::cells_per_chunk()));
+            while i < cells.len() {
+                let (ci, l) = Self::split(&cells[i]);
+                if ci != c {
+                    break;
+                }
+                i += 1;
+                if chunk.stamp[l] == frame {
+                    continue;
+                }
+                chunk.stamp[l] = frame;
+                let old = chunk.log_odds[l];
+                let was_occupied = !old.is_nan() && old > params.occupied_above;
+                let new = (if old.is_nan() { 0.0 } else { old } + delta).clamp(params.min, params.max);
+                if old.is_nan() || new != old {
+                    chunk.log_odds[l] = new;
+                    chunk.changed[l] = version;
+                    chunk.last_changed = version;
+                    if was_occupied != (new > params.occupied_above) {
+                        self.occupied_version += 1;
+                    }
+                    changed += 1;
+                }
+            }
+        }
+        changed
+    }
+
+    /// Integrates one depth frame taken from `origin`: free along every
+    /// beam, occupied at the end of every beam that hit a surface. Returns
+    /// the number of cells whose belief changed. Non-finite input is
+    /// rejected before anything changes.
+    pub fn insert_frame(&mut self, origin: &Vector<D>, beams: &[Beam<D>]) -> Result<usize, CoreError> {
+        check_finite("frame.origin", origin)?;
+        for (i, b) in beams.iter().enumerate() {
+            check_finite(&format!("frame.beams[{i}]"), &b.end)?;
+        }
+        self.frame += 1;
+        let mut changed = 0;
+        // Hits first, so the clearing pass below sees them as touched.
+        let hits: Vec<CellKey<D>> = beams.iter().filter(|b| b.hit).map(|b| self.key(&b.end)).collect();
+        changed += self.update_cells(&hits, self.params.hit);
+        let miss = self.params.miss;
+        let mut cells = Vec::new();
+        for b in beams {
+            cells.clear();
+            self.traverse(origin, &b.end, &mut cells);
+            if !b.hit {
+                cells.push(self.key(&b.end));
+            }
+            changed += self.update_cells(&cells, miss);
+        }
+        if changed > 0 {
+            self.version += 1;
+        }
+        Ok(changed)
+    }
+
+    /// The cells a segment passes through, from `from`'s cell up to but not
+    /// including `to`'s cell (Amanatides-Woo traversal).
+    fn traverse(&self, from: &Vector<D>, to: &Vector<D>, out: &mut Vec<CellKey<D>>) {
+        let end = self.key(to);
+        let mut cur = self.key(from);
+        let d = to - from;
+        let len = d.norm();
+        if len == 0.0 {
+            return;
+        }
+        let mut step = [0i32; D];
+        let mut t_max = [f64::INFINITY; D];
+        let mut t_delta = [f64::INFINITY; D];
+        for a in 0..D {
+            if d[a] > 0.0 {
+                step[a] = 1;
+                t_max[a] = ((cur[a] as f64 + 1.0) * self.resolution - from[a]) / d[a];
+                t_delta[a] = self.resolution / d[a];
+            } else if d[a] < 0.0 {
+                step[a] = -1;
+                t_max[a] = (cur[a] as f64 * self.resolution - from[a]) / d[a];
+                t_delta[a] = -self.resolution / d[a];
+            }
+        }
+        // A segment crosses at most this many cells; the bound guards
+        // against rounding at cell corners.
+        let limit = (0..D).map(|a| (end[a] - cur[a]).unsigned_abs() as usize).sum::<usize>() + 1;
+        for _ in 0..limit {
+            if cur == end {
+                return;
+            }
+            out.push(cur);
+            let mut axis = 0;
+            for a in 1..D {
+                if t_max[a] < t_max[axis] {
+                    axis = a;
+                }
+            }
+            if t_max[axis] > 1.0 {
+                return;
+            }
+            cur[axis] += step[axis];
+            t_max[axis] += t_delta[axis];
+        }
+    }
+
+    /// Every cell that changed after map version `since`, with its current
+    /// log-odds, in a deterministic order (sorted by key).
+    pub fn changes_since(&self, since: u64) -> Vec<(CellKey<D>, f32)> {
+        let mut out = Vec::new();
+        for (c, chunk) in &self.chunks {
+            if chunk.last_changed <= since {
+                continue;
+            }
+            for (l, &v) in chunk.changed.iter().enumerate() {
+                if v > since {
+                    out.push((Self::join(c, l), chunk.log_odds[l]));
+                }
+            }
+        }
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
+    }
+
+    fn join(chunk: &CellKey<D>, mut local: usize) -> CellKey<D> {
+        let mut k = [0i32; D];
+        for a in 0..D {
+            k[a] = chunk[a] * CHUNK + (local % CHUNK as usize) as i32;
+            local /= CHUNK as usize;
+        }
+        k
+    }
+
+    /// How many cells have been observed.
+    pub fn known_cells(&self) -> usize {
+        self.chunks.values().map(|c| c.log_odds.iter().filter(|v| !v.is_nan()).count()).sum()
+    }
+
+    /// Bytes held by the cell storage (chunks and their hash table).
+    pub fn memory_bytes(&self) -> usize {
+        let per_chunk = Self::cells_per_chunk() * (4 + 8 + 4) + std::mem::size_of::<Chunk>();
+        self.chunks.capacity() * (std::mem::size_of::<CellKey<D>>() + std::mem::size_of::<Chunk>() + 8)
+            + self.chunks.len() * per_chunk
+    }
+
+    /// The map version (changes whenever any cell's belief does).
+    pub fn map_version(&self) -> u64 {
+        self.version
+    }
+}
+
+impl<const D: usize> OccupancyQuery<D> for BayesMap<D> {
+    fn resolution(&self) -> f64 {
+        self.resolution
+    }
+
+    fn state(&self, x: &Vector<D>) -> CellState {
+        self.cell_state(&self.key(x))
+    }
+
+    fn occupied_centers(&self) -> Vec<Vector<D>> {
+        let mut keys: Vec<CellKey<D>> = Vec::new();
+        for (c, chunk) in &self.chunks {
+            for (l, &v) in chunk.log_odds.iter().enumerate() {
+                if !v.is_nan() && v > self.params.occupied_above {
+                    keys.push(Self::join(c, l));
+                }
+            }
+        }
+        keys.sort();
+        keys.iter().map(|k| self.center(k)).collect()
+    }
+
+    fn version(&self) -> u64 {
+        self.occupied_version
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Vector2, Vector3};
+
+    fn map2() -> BayesMap<2> {
+        BayesMap::new(1.0, LogOddsParams::default()).unwrap()
+    }
+
+    #[test]
+    fn a_beam_clears_its_path_and_marks_its_end() {
+        let mut m = map2();
+        let origin = Vector2::new(0.5, 0.5);
+        let n = m.insert_frame(&origin, &[Beam { end: Vector2::new(5.5, 0.5), hit: true }]).unwrap();
+        assert_eq!(n, 6);
+        for x in 0..5 {
+            assert_eq!(m.cell_state(&[x, 0]), CellState::Free, "cell {x}");
+        }
+        assert_eq!(m.cell_state(&[5, 0]), CellState::Occupied);
+        assert_eq!(m.cell_state(&[6, 0]), CellState::Unknown);
+        assert_eq!(m.cell_state(&[2, 1]), CellState::Unknown);
+        assert_eq!(m.occupied_centers(), vec![Vector2::new(5.5, 0.5)]);
+    }
+
+    #[test]
+    fn a_max_range_beam_only_clears() {
+        let mut m = map2();
+        m.insert_frame(&Vector2::new(0.5, 0.5), &[Beam { end: Vector2::new(3.5, 3.5), hit: false }]).unwrap();
+        assert!(m.occupied_centers().is_empty());
+        assert_eq!(m.cell_state(&[3, 3]), CellState::Free);
+        assert_eq!(m.cell_state(&[0, 0]), CellState::Free);
+    }
+
+    #[test]
+    fn occupied_wins_within_a_frame_and_replays_stay_clamped() {
+        let mut m = map2();
+        let o = Vector2::new(0.5, 0.5);
+        // Beam A ends in cell (3, 0); beam B passes through it to (6, 0).
+        let frame = [Beam { end: Vector2::new(3.5, 0.5), hit: true }, Beam { end: Vector2::new(6.5, 0.5), hit: true }];
+        m.insert_frame(&o, &frame).unwrap();
+        assert_eq!(m.log_odds(&[3, 0]), Some(m.params().hit));
+        for _ in 0..50 {
+            m.insert_frame(&o, &frame).unwrap();
+        }
+        let p = m.params();
+        assert_eq!(m.log_odds(&[3, 0]), Some(p.max));
+        assert_eq!(m.log_odds(&[1, 0]), Some(p.min));
+        for (_, l) in m.changes_since(0) {
+            assert!(l >= p.min && l <= p.max);
+        }
+        // Once clamped, replaying the frame changes nothing.
+        let v = m.map_version();
+        assert_eq!(m.insert_frame(&o, &frame).unwrap(), 0);
+        assert_eq!(m.map_version(), v);
+    }
+
+    #[test]
+    fn change_tracking_reports_exactly_what_changed() {
+        let mut m = map2();
+        let o = Vector2::new(0.5, 0.5);
+        m.insert_frame(&o, &[Beam { end: Vector2::new(3.5, 0.5), hit: true }]).unwrap();
+        let v1 = m.map_version();
+        m.insert_frame(&o, &[Beam { end: Vector2::new(0.5, 2.5), hit: true }]).unwrap();
+        let delta = m.changes_since(v1);
+        let keys: Vec<CellKey<2>> = delta.iter().map(|d| d.0).collect();
+        // The second beam re-cleared (0, 0) and cleared (0, 1), hit (0, 2).
+        assert_eq!(keys, vec![[0, 0], [0, 1], [0, 2]]);
+        assert_eq!(m.changes_since(0).len(), 6);
+        assert!(m.changes_since(m.map_version()).is_empty());
+    }
+
+    #[test]
+    fn negative_coordinates_and_3d_work() {
+        let mut m = BayesMap::<3>::new(0.5, LogOddsParams::default()).unwrap();
+        let o = Vector3::new(-0.25, -0.25, -0.25);
+        m.insert_frame(&o, &[Beam { end: Vector3::new(-3.1, 2.2, -1.3), hit: true }]).unwrap();
+        assert_eq!(m.state(&Vector3::new(-3.1, 2.2, -1.3)), CellState::Occupied);
+        assert_eq!(m.state(&o), CellState::Free);
+        assert_eq!(m.state(&Vector3::new(5.0, 5.0, 5.0)), CellState::Unknown);
+        assert_eq!(m.occupied_centers().len(), 1);
+        assert!(m.known_cells() >= 10);
+    }
+
+    #[test]
+    fn bad_input_changes_nothing() {
+        let mut m = map2();
+        let e = m.insert_frame(
+            &Vector2::new(0.5, 0.5),
+            &[Beam { end: Vector2::new(3.5, 0.5), hit: true }, Beam { end: Vector2::new(f64::NAN, 0.0), hit: true }],
+        );
+        assert!(e.unwrap_err().to_string().contains("frame.beams[1]"));
+        assert_eq!(m.known_cells(), 0);
+        assert!(BayesMap::<2>::new(0.0, LogOddsParams::default()).is_err());
+        assert!(BayesMap::<2>::new(1.0, LogOddsParams { hit: -1.0, ..LogOddsParams::default() }).is_err());
+    }
+}
