@@ -129,7 +129,7 @@ pub struct BayesMap<const D: usize> {
     params: LogOddsParams,
     chunks: KeyMap<CellKey<D>, Chunk>,
     /// Incremented by every inserted frame that changed a cell.
-    version: u64,
+    revision: u64,
     /// Incremented whenever a cell enters or leaves the occupied state.
     occupied_version: u64,
     frame: u64,
@@ -143,7 +143,7 @@ impl<const D: usize> BayesMap<D> {
             return Err(CoreError::invalid("world.map_resolution", format!("{resolution} is not a positive length")));
         }
         params.validate()?;
-        Ok(BayesMap { resolution, params, chunks: KeyMap::default(), version: 0, occupied_version: 0, frame: 0 })
+        Ok(BayesMap { resolution, params, chunks: KeyMap::default(), revision: 0, occupied_version: 0, frame: 0 })
     }
 
     /// The update parameters.
@@ -199,7 +199,7 @@ impl<const D: usize> BayesMap<D> {
     /// cells' beliefs changed. Runs of cells in one chunk share one lookup.
     fn update_cells(&mut self, cells: &[CellKey<D>], delta: f32) -> usize {
         let frame = self.frame as u32;
-        let version = self.version + 1;
+        let version = self.revision + 1;
         let params = self.params;
         let mut changed = 0;
         let mut i = 0;
@@ -258,7 +258,7 @@ impl<const D: usize> BayesMap<D> {
             changed += self.update_cells(&cells, miss);
         }
         if changed > 0 {
-            self.version += 1;
+            self.revision += 1;
         }
         Ok(changed)
     }
@@ -323,7 +323,7 @@ impl<const D: usize> BayesMap<D> {
                 }
             }
         }
-        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out.sort_by_key(|a| a.0);
         out
     }
 
@@ -350,7 +350,7 @@ impl<const D: usize> BayesMap<D> {
 
     /// The map version (changes whenever any cell's belief does).
     pub fn map_version(&self) -> u64 {
-        self.version
+        self.revision
     }
 }
 
