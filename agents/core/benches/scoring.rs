@@ -10,6 +10,7 @@ use bestshot_core::gp::{CoverageModel, ExactCoverage, GpParams, LocalCoverage};
 use bestshot_core::math::{Frame, Vector};
 use bestshot_core::metric::MetricParams;
 use bestshot_core::occupancy::{OccupancyQuery, StaticOccupancy};
+use bestshot_core::pso::{PsoParams, Swarm};
 use bestshot_core::raycast::{cast_reference, SphereGrid, SphereScene};
 use bestshot_core::scorer::{Method, Scorer, View};
 use bestshot_core::target::Target;
@@ -211,5 +212,40 @@ fn gp_update(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, per_candidate, ray_casting, scaling, gp_update);
+fn pso_solve(c: &mut Criterion) {
+    // A full solve, 20 particles x 30 iterations, over the whole area, with
+    // particles kept out of occupied cells and the target; rayon spreads the
+    // evaluations over both cores.
+    let map = obstacles();
+    let inside_target = |p: &Vector3<f64>| p.x >= 10.0 && p.x <= 20.0 && p.y >= 20.0 && p.y <= 21.0 && p.z <= 10.0;
+    let feasible =
+        |p: &Vector3<f64>| map.state(p) != bestshot_core::occupancy::CellState::Occupied && !inside_target(p);
+    let mut g = c.benchmark_group("pso_solve_20x30");
+    g.measurement_time(Duration::from_secs(8)).sample_size(10);
+    for (name, prior) in [("fresh", false), ("after_1_photo", true)] {
+        let s = scorer(Method::Fast, 16, 0.5, prior);
+        let look = s.default_look_at();
+        let score = |p: &Vector3<f64>| s.score(p, &look).map(|x| x.g).unwrap_or(0.0);
+        let mut seed = 0;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                seed += 1;
+                let mut swarm = Swarm::new(
+                    PsoParams::default(),
+                    Vector3::new(0.0, 0.0, 0.0),
+                    Vector3::new(30.0, 30.0, 40.0),
+                    seed,
+                    &feasible,
+                    &score,
+                )
+                .unwrap();
+                swarm.solve(&feasible, &score);
+                black_box(swarm.best())
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, per_candidate, ray_casting, scaling, gp_update, pso_solve);
 criterion_main!(benches);

@@ -1,0 +1,322 @@
+//! Particle swarm optimization of the viewpoint (Sec. IV-D).
+//!
+//! Each particle `i` has a position `p_i` (a candidate viewpoint), a
+//! velocity `v_i`, and remembers its personal best `b_i`; the swarm shares
+//! its global best `g`. One step is the paper's update, with `r_1`, `r_2`
+//! drawn fresh from `[0, 1)` for every particle at every step:
+//!
+//! ```text
+//! v_i(t+1) = w v_i(t) + r_1 c_1 (b_i(t) - p_i(t)) + r_2 c_2 (g(t) - p_i(t))
+//! p_i(t+1) = p_i(t) + v_i(t+1)
+//! ```
+//!
+//! Additions a real robot needs, none of which changes the update itself:
+//! velocities are clamped to a fraction of the search box (standard PSO
+//! practice against divergence), positions are clamped into the box, and a
+//! move into infeasible space (occupied, or unknown if so configured: the
+//! caller's `feasible` predicate) is refused: the particle stays and loses
+//! its velocity. The swarm persists between map updates: [`Swarm::rescore`]
+//! re-evaluates the remembered bests against the new map, so the search is
+//! anytime. Candidates are evaluated in parallel (rayon); all random draws
+//! happen sequentially from one seeded generator, so a run is deterministic
+//! for a given seed whatever the thread count.
+
+use rayon::prelude::*;
+use serde::Deserialize;
+
+use crate::error::CoreError;
+use crate::math::{check_finite, Vector};
+use crate::rng::Rng;
+
+/// PSO parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PsoParams {
+    /// Number of particles (the paper uses 20).
+    pub particles: usize,
+    /// Steps per solve.
+    pub iterations: usize,
+    /// Inertia `w`, in `[0, 1)`.
+    pub w: f64,
+    /// Personal-best weight `c_1 >= 0`.
+    pub c1: f64,
+    /// Global-best weight `c_2 >= 0`.
+    pub c2: f64,
+    /// Largest velocity per axis, as a fraction of the search box.
+    pub max_velocity: f64,
+}
+
+impl Default for PsoParams {
+    fn default() -> Self {
+        PsoParams { particles: 20, iterations: 30, w: 0.7, c1: 1.5, c2: 1.5, max_velocity: 0.2 }
+    }
+}
+
+impl PsoParams {
+    /// Checks the paper's constraints (`0 <= w < 1`, `c_1, c_2 >= 0`).
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if self.particles == 0 || self.particles > 100_000 {
+            return Err(CoreError::invalid("pso.particles", format!("{} is not in 1..=100000", self.particles)));
+        }
+        if !(0.0..1.0).contains(&self.w) {
+            return Err(CoreError::invalid("pso.w", format!("{} is not in [0, 1)", self.w)));
+        }
+        for (name, v) in [("pso.c1", self.c1), ("pso.c2", self.c2)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(CoreError::invalid(name, format!("{v} is not a non-negative number")));
+            }
+        }
+        if !(self.max_velocity.is_finite() && self.max_velocity > 0.0) {
+            return Err(CoreError::invalid("pso.max_velocity", format!("{} is not positive", self.max_velocity)));
+        }
+        Ok(())
+    }
+}
+
+/// One particle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Particle<const D: usize> {
+    /// Current position `p_i`.
+    pub position: Vector<D>,
+    /// Current velocity `v_i`.
+    pub velocity: Vector<D>,
+    /// Personal best `b_i`.
+    pub best: Vector<D>,
+    /// Score at `b_i`.
+    pub best_score: f64,
+}
+
+/// A persistent swarm over a search box.
+#[derive(Debug, Clone)]
+pub struct Swarm<const D: usize> {
+    params: PsoParams,
+    lo: Vector<D>,
+    hi: Vector<D>,
+    particles: Vec<Particle<D>>,
+    global: (Vector<D>, f64),
+    rng: Rng,
+    evaluations: usize,
+}
+
+impl<const D: usize> Swarm<D> {
+    /// Scatters the particles uniformly over the feasible part of `[lo, hi]`
+    /// and scores them.
+    pub fn new(
+        params: PsoParams,
+        lo: Vector<D>,
+        hi: Vector<D>,
+        seed: u64,
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) -> Result<Self, CoreError> {
+        params.validate()?;
+        check_finite("pso.bounds.min", &lo)?;
+        check_finite("pso.bounds.max", &hi)?;
+        if (0..D).any(|a| hi[a] <= lo[a]) {
+            return Err(CoreError::invalid("pso.bounds", "max must exceed min on every axis"));
+        }
+        let mut rng = Rng::new(seed);
+        let mut positions = Vec::with_capacity(params.particles);
+        for _ in 0..params.particles {
+            let mut found = None;
+            for _ in 0..10_000 {
+                let p = Vector::<D>::from_fn(|a, _| lo[a] + (hi[a] - lo[a]) * rng.next_f64());
+                if feasible(&p) {
+                    found = Some(p);
+                    break;
+                }
+            }
+            positions.push(
+                found.ok_or_else(|| CoreError::invalid("pso.bounds", "no feasible point found in the search box"))?,
+            );
+        }
+        let scores: Vec<f64> = positions.par_iter().map(|p| sanitize(score(p))).collect();
+        let particles: Vec<Particle<D>> = positions
+            .iter()
+            .zip(&scores)
+            .map(|(p, s)| Particle { position: *p, velocity: Vector::<D>::zeros(), best: *p, best_score: *s })
+            .collect();
+        let mut swarm =
+            Swarm { params, lo, hi, particles, global: (positions[0], f64::NEG_INFINITY), rng, evaluations: 0 };
+        swarm.evaluations = scores.len();
+        swarm.refresh_global();
+        Ok(swarm)
+    }
+
+    fn refresh_global(&mut self) {
+        for p in &self.particles {
+            if p.best_score > self.global.1 {
+                self.global = (p.best, p.best_score);
+            }
+        }
+    }
+
+    /// One PSO step (the paper's update) for every particle.
+    pub fn step(&mut self, feasible: &(dyn Fn(&Vector<D>) -> bool + Sync), score: &(dyn Fn(&Vector<D>) -> f64 + Sync)) {
+        let PsoParams { w, c1, c2, max_velocity, .. } = self.params;
+        let g = self.global.0;
+        let span = self.hi - self.lo;
+        for p in &mut self.particles {
+            let (r1, r2) = (self.rng.next_f64(), self.rng.next_f64());
+            let mut v = p.velocity * w + (p.best - p.position) * (r1 * c1) + (g - p.position) * (r2 * c2);
+            for a in 0..D {
+                let limit = max_velocity * span[a];
+                v[a] = v[a].clamp(-limit, limit);
+            }
+            let mut next = p.position + v;
+            for a in 0..D {
+                next[a] = next[a].clamp(self.lo[a], self.hi[a]);
+            }
+            if feasible(&next) {
+                p.velocity = next - p.position;
+                p.position = next;
+            } else {
+                p.velocity = Vector::<D>::zeros();
+            }
+        }
+        let scores: Vec<f64> = self.particles.par_iter().map(|p| sanitize(score(&p.position))).collect();
+        self.evaluations += scores.len();
+        for (p, s) in self.particles.iter_mut().zip(scores) {
+            if s > p.best_score {
+                p.best = p.position;
+                p.best_score = s;
+            }
+        }
+        self.refresh_global();
+    }
+
+    /// Runs `params.iterations` steps.
+    pub fn solve(
+        &mut self,
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) {
+        for _ in 0..self.params.iterations {
+            self.step(feasible, score);
+        }
+    }
+
+    /// Re-evaluates every remembered best after the map (or the coverage)
+    /// changed; bests that became infeasible are forgotten (their particle
+    /// restarts its memory from where it stands).
+    pub fn rescore(
+        &mut self,
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) {
+        let rescored: Vec<(f64, f64)> = self
+            .particles
+            .par_iter()
+            .map(|p| {
+                let best = if feasible(&p.best) { sanitize(score(&p.best)) } else { f64::NEG_INFINITY };
+                let here = if feasible(&p.position) { sanitize(score(&p.position)) } else { f64::NEG_INFINITY };
+                (best, here)
+            })
+            .collect();
+        self.evaluations += 2 * rescored.len();
+        for (p, (best, here)) in self.particles.iter_mut().zip(rescored) {
+            if here > best {
+                p.best = p.position;
+                p.best_score = here;
+            } else {
+                p.best_score = best;
+            }
+        }
+        self.global.1 = f64::NEG_INFINITY;
+        self.refresh_global();
+    }
+
+    /// The global best `g` and its score.
+    pub fn best(&self) -> (Vector<D>, f64) {
+        self.global
+    }
+
+    /// The particles.
+    pub fn particles(&self) -> &[Particle<D>] {
+        &self.particles
+    }
+
+    /// How many candidate evaluations the swarm has made.
+    pub fn evaluations(&self) -> usize {
+        self.evaluations
+    }
+}
+
+/// A NaN score (should a caller produce one) ranks below everything.
+fn sanitize(s: f64) -> f64 {
+    if s.is_nan() {
+        f64::NEG_INFINITY
+    } else {
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector2;
+
+    fn bowl(p: &Vector2<f64>) -> f64 {
+        -((p.x - 3.0).powi(2) + (p.y + 1.0).powi(2))
+    }
+
+    #[test]
+    fn finds_the_peak_of_a_smooth_function() {
+        let mut s =
+            Swarm::new(PsoParams::default(), Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0), 7, &|_| true, &bowl)
+                .unwrap();
+        s.solve(&|_| true, &bowl);
+        let (g, score) = s.best();
+        assert!((g - Vector2::new(3.0, -1.0)).norm() < 0.05, "{g:?} {score}");
+        assert_eq!(s.evaluations(), 20 * 31);
+    }
+
+    #[test]
+    fn same_seed_same_swarm_and_particles_stay_feasible() {
+        let feasible = |p: &Vector2<f64>| !(p.x > 0.0 && p.x < 4.0 && p.y > -3.0 && p.y < 1.0);
+        let run = |seed| {
+            let mut s = Swarm::new(
+                PsoParams::default(),
+                Vector2::new(-10.0, -10.0),
+                Vector2::new(10.0, 10.0),
+                seed,
+                &feasible,
+                &bowl,
+            )
+            .unwrap();
+            for _ in 0..30 {
+                s.step(&feasible, &bowl);
+                for p in s.particles() {
+                    assert!(feasible(&p.position), "{p:?}");
+                    assert!(p.position.x.abs() <= 10.0 && p.position.y.abs() <= 10.0);
+                }
+            }
+            s.best()
+        };
+        assert_eq!(run(3), run(3));
+        assert_ne!(run(3).0, run(4).0);
+        // The peak (3, -1) is infeasible: the best feasible points hug the box.
+        let (g, _) = run(3);
+        assert!(!feasible(&Vector2::new(3.0, -1.0)) && feasible(&g));
+    }
+
+    #[test]
+    fn rescoring_follows_a_changed_objective() {
+        let mut s =
+            Swarm::new(PsoParams::default(), Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0), 1, &|_| true, &bowl)
+                .unwrap();
+        s.solve(&|_| true, &bowl);
+        let moved = |p: &Vector2<f64>| -((p.x + 5.0).powi(2) + (p.y - 5.0).powi(2));
+        s.rescore(&|_| true, &moved);
+        s.solve(&|_| true, &moved);
+        assert!((s.best().0 - Vector2::new(-5.0, 5.0)).norm() < 0.1, "{:?}", s.best());
+    }
+
+    #[test]
+    fn bad_parameters_are_rejected() {
+        let bad = PsoParams { w: 1.0, ..PsoParams::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("pso.w"));
+        let none = Swarm::new(PsoParams::default(), Vector2::zeros(), Vector2::new(1.0, 1.0), 0, &|_| false, &bowl);
+        assert!(none.is_err());
+    }
+}
