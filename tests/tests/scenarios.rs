@@ -48,7 +48,7 @@ fn best_view<const D: usize>(world: &World<D>, step: f64, fixed: Option<(usize, 
 
 #[test]
 fn every_shipped_scenario_loads_and_has_a_good_view() {
-    for name in ["paper-2d.toml", "paper-3d.toml", "t-obstacle.toml", "slash-obstacle.toml"] {
+    for name in ["paper-2d.toml", "paper-3d.toml", "t-obstacle.toml", "slash-obstacle.toml", "house-mesh.toml"] {
         let world = AnyWorld::load(&scenario(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
         let (g, gamma_d, gamma_s) = match &world {
             AnyWorld::D2(w) => {
@@ -57,6 +57,7 @@ fn every_shipped_scenario_loads_and_has_a_good_view() {
                 (s.g, s.gamma_d, s.gamma_s)
             }
             AnyWorld::D3(w) => {
+                assert!(w.truth.occupied_centers().len() > 10, "{name}: obstacles were not rasterized");
                 let (_, s) = best_view(w, 2.0, Some((2, 5.0)));
                 (s.g, s.gamma_d, s.gamma_s)
             }

@@ -277,6 +277,9 @@ impl Target<3> {
                     continue;
                 }
             }
+            // Sub-edges at most `resolution`: every point of a sub-triangle
+            // then lies within resolution / sqrt(3) of its centroid, so
+            // spheres of c_r >= 0.6 resolution leave no gap to see through.
             let longest = (b - a).norm().max((c - b).norm()).max((a - c).norm());
             let n = (longest / resolution).ceil().max(1.0) as usize;
             let e1 = (b - a) / n as f64;
