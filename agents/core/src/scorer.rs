@@ -123,8 +123,41 @@ impl<const D: usize> Scorer<D> {
 
     /// Replaces the known obstacles with the occupied cells of `map`
     /// (callers that poll a changing map compare its `version()` first).
+    ///
+    /// A robot's depth sensor sees the target too, so its map marks the
+    /// target's own surface occupied. Those cells are the target, not
+    /// obstacles in front of it: an occupied cell whose centre lies within
+    /// half a cell diagonal plus half a cell of a target point is left out
+    /// (so an obstacle closer than that to the target is not modelled).
     pub fn set_obstacles(&mut self, map: &impl OccupancyQuery<D>) {
-        self.grid = Self::build_grid(&self.target, &self.camera, &map.occupied_centers());
+        let res = map.resolution();
+        let reach = res * (0.5 * (D as f64).sqrt() + 0.5);
+        let key = |x: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (x[a] / res).floor() as i64) };
+        let mut target_cells = std::collections::HashSet::new();
+        let span = (reach / res).ceil() as i64;
+        for t in &self.target.points {
+            let k = key(t);
+            let mut offset = [-span; D];
+            loop {
+                let cell: [i64; D] = std::array::from_fn(|a| k[a] + offset[a]);
+                let centre = Vector::<D>::from_fn(|a, _| (cell[a] as f64 + 0.5) * res);
+                if (centre - t).norm() <= reach {
+                    target_cells.insert(cell);
+                }
+                let mut a = 0;
+                while a < D && offset[a] == span {
+                    offset[a] = -span;
+                    a += 1;
+                }
+                if a == D {
+                    break;
+                }
+                offset[a] += 1;
+            }
+        }
+        let obstacles: Vec<Vector<D>> =
+            map.occupied_centers().into_iter().filter(|c| !target_cells.contains(&key(c))).collect();
+        self.grid = Self::build_grid(&self.target, &self.camera, &obstacles);
     }
 
     /// Replaces the known obstacles with explicit cell centres.

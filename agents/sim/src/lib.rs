@@ -8,6 +8,8 @@
 //! *judge* or to draw.
 
 pub mod scenario;
+pub mod sensor;
+pub mod truth;
 pub mod world;
 
 pub use scenario::{Scenario, ScenarioError};

@@ -28,6 +28,8 @@ pub enum Shape<const D: usize> {
     },
     /// Triangle mesh (3D).
     Mesh(TriangleMesh),
+    /// An open polyline (a 2D facade target): walls without an inside.
+    Facade(Vec<Vector2<f64>>),
 }
 
 impl<const D: usize> Shape<D> {
@@ -41,7 +43,7 @@ impl<const D: usize> Shape<D> {
                 let inside = (Vector2::new(x[0], x[1]) - center).norm() <= *radius;
                 inside && (D == 2 || (x[2] >= height.0 && x[2] <= height.1))
             }
-            Shape::Mesh(_) => false,
+            Shape::Mesh(_) | Shape::Facade(_) => false,
         }
     }
 }
@@ -160,6 +162,7 @@ impl<const D: usize> World<D> {
             let mut lines = Vec::new();
             for (k, line) in t.facades.iter().enumerate() {
                 let pts = points2(path, &format!("target.facades[{k}]"), line)?;
+                target_shapes.push(Shape::Facade(pts.clone()));
                 lines.push(pts);
             }
             if polys.is_empty() && lines.is_empty() {

@@ -1,0 +1,74 @@
+//! The simulated depth sensor: a ray pattern cast against ground truth,
+//! producing the beams an agent integrates into its occupancy map. This is
+//! the only way ground truth reaches an agent (invariant 2).
+
+use bestshot_core::bayes::Beam;
+use bestshot_core::camera::{Camera, CameraParams};
+use bestshot_core::math::{Frame, Vector};
+use bestshot_core::rng::Rng;
+use bestshot_core::CoreError;
+
+use crate::world::World;
+
+/// A depth sensor: field of view, range, beams per axis, range noise.
+#[derive(Debug, Clone)]
+pub struct DepthSensor<const D: usize> {
+    pattern: Camera<D>,
+    noise_std: f64,
+}
+
+impl<const D: usize> DepthSensor<D> {
+    /// A sensor with the given field of view (degrees per image axis),
+    /// range, beams per axis and Gaussian range noise (standard deviation,
+    /// metres; 0 for none).
+    pub fn new(fov_deg: &[f64], range: f64, beams: &[usize], noise_std: f64) -> Result<Self, CoreError> {
+        let params = CameraParams {
+            fov_deg: fov_deg.to_vec(),
+            range,
+            rays: beams.to_vec(),
+            capture_radius: 1.0,
+            obstacle_radius: None,
+        };
+        let pattern = Camera::<D>::new(&params).map_err(|e| match e {
+            CoreError::Invalid { field, reason } => {
+                CoreError::Invalid { field: field.replace("camera", "sensor"), reason }
+            }
+            other => other,
+        })?;
+        if !(noise_std.is_finite() && noise_std >= 0.0) {
+            return Err(CoreError::invalid("sensor.noise_std", format!("{noise_std} is not a non-negative length")));
+        }
+        Ok(DepthSensor { pattern, noise_std })
+    }
+
+    /// The maximum range.
+    pub fn range(&self) -> f64 {
+        self.pattern.range
+    }
+
+    /// One frame from `origin` looking along `forward`: a beam per ray,
+    /// ending at the first true surface (plus noise) or at maximum range.
+    pub fn frame(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>, rng: &mut Rng) -> Vec<Beam<D>> {
+        let Some(frame) = Frame::looking_along(forward) else { return Vec::new() };
+        let mut dirs = Vec::new();
+        self.pattern.ray_directions(&frame, &mut dirs);
+        let range = self.pattern.range;
+        dirs.iter()
+            .map(|d| match world.raycast(origin, d, range) {
+                Some(hit) => {
+                    let noise = if self.noise_std > 0.0 { self.noise_std * gaussian(rng) } else { 0.0 };
+                    let t = (hit.t + noise).clamp(0.0, range);
+                    Beam { end: origin + d * t, hit: true }
+                }
+                None => Beam { end: origin + d * range, hit: false },
+            })
+            .collect()
+    }
+}
+
+/// A standard normal draw (Box-Muller).
+fn gaussian(rng: &mut Rng) -> f64 {
+    let u1 = rng.next_f64().max(1e-300);
+    let u2 = rng.next_f64();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
