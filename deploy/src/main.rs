@@ -27,6 +27,31 @@ enum Command {
     /// Score every viewpoint on a grid against the scenario's obstacles and
     /// write DIR/heatmap.png and DIR/heatmap.csv (like the paper's Figs. 7-8).
     Heatmap(HeatmapArgs),
+    /// Render the photo a camera at a given pose would take (ground truth),
+    /// as a PNG.
+    Photo(PhotoArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct PhotoArgs {
+    /// Scenario file (TOML); the built-in paper-2d scenario if omitted.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Camera position, comma-separated: `x,y` (2D) or `x,y,z` (3D).
+    #[arg(long, value_name = "X,Y[,Z]")]
+    from: String,
+    /// Point the camera looks at (default: the target's centroid).
+    #[arg(long, value_name = "X,Y[,Z]")]
+    look_at: Option<String>,
+    /// Output PNG file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 640)]
+    width: usize,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 480)]
+    height: usize,
 }
 
 #[derive(Debug, clap::Args)]
@@ -73,6 +98,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Heatmap(args) => run_heatmap(args),
+        Command::Photo(args) => run_photo(args),
     }
 }
 
@@ -95,6 +121,46 @@ fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
         AnyWorld::D2(w) => heatmap_for(w, &args, method),
         AnyWorld::D3(w) => heatmap_for(w, &args, method),
     }
+}
+
+/// Parses `x,y[,z]` for option `--name`.
+fn parse_point<const D: usize>(name: &str, text: &str) -> anyhow::Result<nalgebra::SVector<f64, D>> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    anyhow::ensure!(parts.len() == D, "--{name}: expected {D} comma-separated coordinates, got {:?}", text);
+    let mut v = nalgebra::SVector::<f64, D>::zeros();
+    for (i, p) in parts.iter().enumerate() {
+        v[i] = p.parse::<f64>().map_err(|_| anyhow::anyhow!("--{name}: {p:?} is not a number"))?;
+        anyhow::ensure!(v[i].is_finite(), "--{name}: {p:?} is not finite");
+    }
+    Ok(v)
+}
+
+fn run_photo(args: PhotoArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=8192).contains(&args.width) && (1..=8192).contains(&args.height),
+        "--width/--height: {} x {} is not in 1..=8192",
+        args.width,
+        args.height
+    );
+    let world = load_world(&args.scenario)?;
+    let photo = match &world {
+        AnyWorld::D2(w) => photo_for(w, &args)?,
+        AnyWorld::D3(w) => photo_for(w, &args)?,
+    };
+    bestshot::viz::Canvas::from_rgb(photo.width, photo.height, photo.rgb)?.save_png(&args.out)?;
+    info!("wrote {} ({} target pixels)", args.out.display(), photo.target_pixels);
+    Ok(())
+}
+
+fn photo_for<const D: usize>(world: &World<D>, args: &PhotoArgs) -> anyhow::Result<bestshot_sim::photo::Photo> {
+    let from = parse_point::<D>("from", &args.from)?;
+    let look_at = match &args.look_at {
+        Some(t) => parse_point::<D>("look-at", t)?,
+        None => world.target.centroid(),
+    };
+    anyhow::ensure!((look_at - from).norm() > 1e-9, "--look-at: coincides with --from");
+    let fov = &world.scenario.camera.fov_deg;
+    Ok(bestshot_sim::photo::render(world, &from, &look_at, fov, args.width, args.height))
 }
 
 fn heatmap_for<const D: usize>(world: &World<D>, args: &HeatmapArgs, method: Method) -> anyhow::Result<()> {

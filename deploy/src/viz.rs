@@ -47,6 +47,16 @@ impl Canvas {
         Canvas { width, height, pixels }
     }
 
+    /// A canvas over existing RGB pixels (`3 * width * height` bytes).
+    pub fn from_rgb(width: usize, height: usize, pixels: Vec<u8>) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            pixels.len() == 3 * width * height,
+            "{} bytes for a {width} x {height} RGB image",
+            pixels.len()
+        );
+        Ok(Canvas { width, height, pixels })
+    }
+
     /// Sets one pixel (ignored outside the canvas).
     pub fn set(&mut self, x: i64, y: i64, c: Rgb) {
         if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {

@@ -79,7 +79,7 @@ fn heatmap_3d_takes_a_slice_plane() {
 
 #[test]
 fn every_command_has_help() {
-    for args in [vec!["--help"], vec!["heatmap", "--help"]] {
+    for args in [vec!["--help"], vec!["heatmap", "--help"], vec!["photo", "--help"]] {
         let o = bestshot().args(&args).output().unwrap();
         assert!(o.status.success());
         assert!(String::from_utf8_lossy(&o.stdout).contains("Usage"));
@@ -116,5 +116,29 @@ fn bad_input_is_a_clear_error() {
         .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--slice-at"));
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn photo_renders_what_the_camera_sees() {
+    let out = out_dir("photo");
+    std::fs::create_dir_all(&out).unwrap();
+    let png = out.join("front.png");
+    let o = bestshot()
+        .args(["photo", "--from", "15,5,5", "--width", "160", "--height", "120", "--scenario"])
+        .arg(scenario("paper-3d.toml"))
+        .arg("--out")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_png(&png);
+    let o = bestshot().args(["photo", "--from", "1,2,3", "--out"]).arg(&png).output().unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--from: expected 2"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     std::fs::remove_dir_all(&out).ok();
 }

@@ -84,3 +84,35 @@ fn noisy_3d_frames_hit_the_obstacle_and_the_ground() {
         .to_string()
         .contains("sensor.fov_deg[0]"));
 }
+
+#[test]
+fn photos_show_the_target_when_the_camera_faces_it() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios");
+    for name in ["paper-2d.toml", "paper-3d.toml"] {
+        let world = AnyWorld::load(&dir.join(name)).unwrap();
+        let (facing, away) = match &world {
+            AnyWorld::D2(w) => {
+                let c = w.target.centroid();
+                let p = c + Vector::<2>::new(-30.0, 0.0);
+                let f = bestshot_sim::photo::render(w, &p, &c, &[90.0], 160, 90);
+                let a = bestshot_sim::photo::render(w, &p, &(p * 2.0 - c), &[90.0], 160, 90);
+                (f, a)
+            }
+            AnyWorld::D3(w) => {
+                let c = w.target.centroid();
+                let p = c + Vector::<3>::new(0.0, 9.0, 0.0);
+                let f = bestshot_sim::photo::render(w, &p, &c, &[90.0, 70.0], 160, 120);
+                let a = bestshot_sim::photo::render(w, &p, &(p * 2.0 - c), &[90.0, 70.0], 160, 120);
+                (f, a)
+            }
+        };
+        assert_eq!(facing.rgb.len(), 3 * facing.width * facing.height);
+        let share = facing.target_pixels as f64 / (facing.width * facing.height) as f64;
+        assert!(share > 0.15, "{name}: the target fills only {share} of the photo");
+        assert_eq!(away.target_pixels, 0, "{name}: target seen while looking away");
+        // The centre pixel of the facing photo is the target's brick red.
+        let i = 3 * (facing.height / 2 * facing.width + facing.width / 2);
+        let (r, g) = (facing.rgb[i], facing.rgb[i + 1]);
+        assert!(r > g + 60, "{name}: centre pixel {:?}", &facing.rgb[i..i + 3]);
+    }
+}

@@ -7,6 +7,7 @@
 //! (invariant 2); tools such as `bestshot heatmap` and tests read it to
 //! *judge* or to draw.
 
+pub mod photo;
 pub mod scenario;
 pub mod sensor;
 pub mod truth;
