@@ -22,6 +22,7 @@ pub mod math;
 pub mod mesh;
 pub mod metric;
 pub mod occupancy;
+pub mod plan;
 pub mod pso;
 pub mod raycast;
 pub mod rng;

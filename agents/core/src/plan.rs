@@ -1,0 +1,455 @@
+//! Path planning on the occupancy map: hybrid A* for a heading-constrained
+//! vehicle in 2D, RRT* for a holonomic flyer in 3D (Sec. IV-D and V).
+//!
+//! Both check the map with a safety margin: a configuration is in collision
+//! if a cell within `margin` of it is believed occupied, or (when
+//! `unknown_is_free` is false) unknown, or if the caller's `blocked`
+//! predicate says so (the known target, which the map may not have seen
+//! yet). Planners are deterministic for a given seed.
+
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashMap};
+
+use nalgebra::{Vector2, Vector3};
+use serde::Deserialize;
+
+use crate::error::CoreError;
+use crate::math::Vector;
+use crate::occupancy::{CellState, OccupancyQuery};
+use crate::rng::Rng;
+
+/// Why no path was found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// The start is in collision.
+    #[error("the start {0:?} is in collision")]
+    StartBlocked(Vec<f64>),
+    /// The goal is in collision.
+    #[error("the goal {0:?} is in collision")]
+    GoalBlocked(Vec<f64>),
+    /// The search ran out of budget without reaching the goal.
+    #[error("no path found within {0} expansions")]
+    Exhausted(usize),
+}
+
+/// Collision checking shared by both planners.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CollisionParams {
+    /// Clearance kept from occupied cells, metres.
+    pub margin: f64,
+    /// Plan through never-observed space (replanning when it turns out occupied).
+    pub unknown_is_free: bool,
+}
+
+impl Default for CollisionParams {
+    fn default() -> Self {
+        CollisionParams { margin: 0.5, unknown_is_free: true }
+    }
+}
+
+/// A collision checker over a map and an extra predicate.
+pub struct Collision<'a, const D: usize, M: OccupancyQuery<D>> {
+    map: &'a M,
+    params: CollisionParams,
+    blocked: &'a dyn Fn(&Vector<D>) -> bool,
+    lo: Vector<D>,
+    hi: Vector<D>,
+}
+
+impl<const D: usize, M: OccupancyQuery<D>> std::fmt::Debug for Collision<'_, D, M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Collision").field("params", &self.params).finish()
+    }
+}
+
+impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
+    /// A checker inside the box `[lo, hi]`.
+    pub fn new(
+        map: &'a M,
+        params: CollisionParams,
+        blocked: &'a dyn Fn(&Vector<D>) -> bool,
+        lo: Vector<D>,
+        hi: Vector<D>,
+    ) -> Self {
+        Collision { map, params, blocked, lo, hi }
+    }
+
+    /// Whether the robot may stand at `p`.
+    pub fn free(&self, p: &Vector<D>) -> bool {
+        if (0..D).any(|a| p[a] < self.lo[a] || p[a] > self.hi[a]) || (self.blocked)(p) {
+            return false;
+        }
+        let res = self.map.resolution();
+        let n = (self.params.margin / res).ceil() as i64;
+        let mut offset = [-n; D];
+        loop {
+            let mut q = *p;
+            let mut d2 = 0.0;
+            for a in 0..D {
+                q[a] += offset[a] as f64 * res;
+                d2 += (offset[a] as f64 * res).powi(2);
+            }
+            if d2 <= (self.params.margin + 0.5 * res).powi(2) {
+                match self.map.state(&q) {
+                    CellState::Occupied => return false,
+                    CellState::Unknown if !self.params.unknown_is_free => return false,
+                    _ => {}
+                }
+            }
+            let mut a = 0;
+            while a < D && offset[a] == n {
+                offset[a] = -n;
+                a += 1;
+            }
+            if a == D {
+                return true;
+            }
+            offset[a] += 1;
+        }
+    }
+
+    /// Whether the straight segment `a -> b` is free (sampled at half cells).
+    pub fn segment_free(&self, a: &Vector<D>, b: &Vector<D>) -> bool {
+        let step = 0.5 * self.map.resolution();
+        let n = ((b - a).norm() / step).ceil().max(1.0) as usize;
+        (0..=n).all(|i| self.free(&(a + (b - a) * (i as f64 / n as f64))))
+    }
+}
+
+/// Hybrid A* parameters (2D, heading-constrained vehicle).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HybridAStarParams {
+    /// Arc length of one motion primitive, metres.
+    pub step: f64,
+    /// Minimum turning radius, metres.
+    pub turning_radius: f64,
+    /// Heading cells of the search lattice.
+    pub heading_bins: usize,
+    /// Position cell of the search lattice, metres.
+    pub cell: f64,
+    /// Distance from the goal that counts as arrived.
+    pub goal_tolerance: f64,
+    /// Search budget.
+    pub max_expansions: usize,
+}
+
+impl Default for HybridAStarParams {
+    fn default() -> Self {
+        HybridAStarParams {
+            step: 1.0,
+            turning_radius: 3.0,
+            heading_bins: 48,
+            cell: 0.5,
+            goal_tolerance: 1.0,
+            max_expansions: 200_000,
+        }
+    }
+}
+
+impl HybridAStarParams {
+    /// Checks every parameter is positive.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        for (name, v) in [
+            ("planner.step", self.step),
+            ("planner.turning_radius", self.turning_radius),
+            ("planner.cell", self.cell),
+            ("planner.goal_tolerance", self.goal_tolerance),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(CoreError::invalid(name, format!("{v} is not positive")));
+            }
+        }
+        if self.heading_bins < 4 || self.max_expansions == 0 {
+            return Err(CoreError::invalid("planner.heading_bins", "need at least 4 heading bins and a budget"));
+        }
+        Ok(())
+    }
+}
+
+/// A pose of the 2D vehicle: position and heading (radians).
+pub type Pose2 = (Vector2<f64>, f64);
+
+#[derive(Debug, Clone, Copy)]
+struct Open {
+    f: f64,
+    id: usize,
+}
+
+impl PartialEq for Open {
+    fn eq(&self, o: &Self) -> bool {
+        self.f == o.f && self.id == o.id
+    }
+}
+impl Eq for Open {}
+impl PartialOrd for Open {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Open {
+    fn cmp(&self, o: &Self) -> Ordering {
+        // Min-heap on f, then on id for determinism.
+        o.f.total_cmp(&self.f).then(o.id.cmp(&self.id))
+    }
+}
+
+/// Hybrid A* from `start` to within `goal_tolerance` of `goal`: forward
+/// arcs of curvature `-1/R, 0, +1/R`, a lattice over position and heading
+/// for duplicate detection, Euclidean distance as the heuristic. Returns
+/// the poses along the path, start first.
+pub fn hybrid_astar<M: OccupancyQuery<2>>(
+    check: &Collision<'_, 2, M>,
+    params: &HybridAStarParams,
+    start: Pose2,
+    goal: Vector2<f64>,
+) -> Result<Vec<Pose2>, PlanError> {
+    if !check.free(&start.0) {
+        return Err(PlanError::StartBlocked(vec![start.0.x, start.0.y]));
+    }
+    if !check.free(&goal) {
+        return Err(PlanError::GoalBlocked(vec![goal.x, goal.y]));
+    }
+    let bins = params.heading_bins as i64;
+    let key = |p: &Pose2| -> (i64, i64, i64) {
+        let h = (p.1.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * bins as f64).floor() as i64 % bins;
+        ((p.0.x / params.cell).floor() as i64, (p.0.y / params.cell).floor() as i64, h)
+    };
+    let mut nodes: Vec<(Pose2, f64, usize)> = vec![(start, 0.0, usize::MAX)];
+    let mut best_g: HashMap<(i64, i64, i64), f64> = HashMap::new();
+    best_g.insert(key(&start), 0.0);
+    let mut open = BinaryHeap::new();
+    open.push(Open { f: (goal - start.0).norm(), id: 0 });
+    let curvatures = [-1.0 / params.turning_radius, 0.0, 1.0 / params.turning_radius];
+    let samples = ((params.step / (0.5 * check.map.resolution())).ceil() as usize).max(1);
+    let mut expansions = 0;
+    while let Some(Open { id, .. }) = open.pop() {
+        let (pose, g, _) = nodes[id];
+        if (pose.0 - goal).norm() <= params.goal_tolerance {
+            let mut path = vec![pose];
+            let mut cur = nodes[id].2;
+            while cur != usize::MAX {
+                path.push(nodes[cur].0);
+                cur = nodes[cur].2;
+            }
+            path.reverse();
+            return Ok(path);
+        }
+        if best_g.get(&key(&pose)).is_some_and(|&b| g > b + 1e-9) {
+            continue;
+        }
+        expansions += 1;
+        if expansions > params.max_expansions {
+            break;
+        }
+        for &k in &curvatures {
+            let mut ok = true;
+            let mut p = pose;
+            for s in 1..=samples {
+                let ds = params.step * s as f64 / samples as f64;
+                p = arc(&pose, k, ds);
+                if !check.free(&p.0) {
+                    ok = false;
+                    break;
+                }
+            }
+            if !ok {
+                continue;
+            }
+            let cost = g + params.step * if k == 0.0 { 1.0 } else { 1.05 };
+            let kk = key(&p);
+            if best_g.get(&kk).is_some_and(|&b| cost >= b - 1e-9) {
+                continue;
+            }
+            best_g.insert(kk, cost);
+            nodes.push((p, cost, id));
+            open.push(Open { f: cost + (goal - p.0).norm(), id: nodes.len() - 1 });
+        }
+    }
+    Err(PlanError::Exhausted(expansions.min(params.max_expansions)))
+}
+
+/// The pose after driving arc length `s` with curvature `k` from `p`.
+fn arc(p: &Pose2, k: f64, s: f64) -> Pose2 {
+    let (x, th) = (p.0, p.1);
+    if k.abs() < 1e-12 {
+        (x + Vector2::new(th.cos(), th.sin()) * s, th)
+    } else {
+        let th2 = th + k * s;
+        (x + Vector2::new(th2.sin() - th.sin(), th.cos() - th2.cos()) / k, th2)
+    }
+}
+
+/// RRT* parameters (3D, holonomic).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RrtStarParams {
+    /// Longest edge, metres.
+    pub max_step: f64,
+    /// Iterations.
+    pub iterations: usize,
+    /// Probability of sampling the goal.
+    pub goal_bias: f64,
+    /// Rewiring radius scale (`gamma` of RRT*).
+    pub rewire_gamma: f64,
+    /// Distance from the goal that counts as arrived.
+    pub goal_tolerance: f64,
+}
+
+impl Default for RrtStarParams {
+    fn default() -> Self {
+        RrtStarParams { max_step: 2.0, iterations: 3000, goal_bias: 0.1, rewire_gamma: 12.0, goal_tolerance: 0.5 }
+    }
+}
+
+/// RRT* from `start` to `goal` in the checker's box; returns the waypoints
+/// (start first, goal last), shortcut-smoothed.
+pub fn rrt_star<M: OccupancyQuery<3>>(
+    check: &Collision<'_, 3, M>,
+    params: &RrtStarParams,
+    start: Vector3<f64>,
+    goal: Vector3<f64>,
+    seed: u64,
+) -> Result<Vec<Vector3<f64>>, PlanError> {
+    if !check.free(&start) {
+        return Err(PlanError::StartBlocked(start.iter().copied().collect()));
+    }
+    if !check.free(&goal) {
+        return Err(PlanError::GoalBlocked(goal.iter().copied().collect()));
+    }
+    if check.segment_free(&start, &goal) {
+        return Ok(vec![start, goal]);
+    }
+    let mut rng = Rng::new(seed);
+    let mut pts: Vec<Vector3<f64>> = vec![start];
+    let mut parent: Vec<usize> = vec![usize::MAX];
+    let mut cost: Vec<f64> = vec![0.0];
+    let mut reached: Option<usize> = None;
+    for it in 0..params.iterations {
+        let sample = if rng.next_f64() < params.goal_bias {
+            goal
+        } else {
+            Vector3::from_fn(|a, _| check.lo[a] + (check.hi[a] - check.lo[a]) * rng.next_f64())
+        };
+        let nearest = (0..pts.len()).min_by(|&a, &b| (pts[a] - sample).norm_squared().total_cmp(&(pts[b] - sample).norm_squared()));
+        let Some(nearest) = nearest else { break };
+        let d = sample - pts[nearest];
+        let new = if d.norm() > params.max_step { pts[nearest] + d * (params.max_step / d.norm()) } else { sample };
+        if !check.segment_free(&pts[nearest], &new) {
+            continue;
+        }
+        let n = pts.len() as f64 + 1.0;
+        let radius = (params.rewire_gamma * (n.ln() / n).cbrt()).min(params.max_step * 2.0);
+        let near: Vec<usize> = (0..pts.len()).filter(|&i| (pts[i] - new).norm() <= radius).collect();
+        let (mut best_parent, mut best_cost) = (nearest, cost[nearest] + (new - pts[nearest]).norm());
+        for &i in &near {
+            let c = cost[i] + (new - pts[i]).norm();
+            if c < best_cost && check.segment_free(&pts[i], &new) {
+                best_parent = i;
+                best_cost = c;
+            }
+        }
+        pts.push(new);
+        parent.push(best_parent);
+        cost.push(best_cost);
+        let id = pts.len() - 1;
+        for &i in &near {
+            let c = best_cost + (pts[i] - new).norm();
+            if c < cost[i] && check.segment_free(&new, &pts[i]) {
+                parent[i] = id;
+                cost[i] = c;
+            }
+        }
+        if (new - goal).norm() <= params.goal_tolerance && reached.is_none_or(|r| cost[id] < cost[r]) {
+            reached = Some(id);
+        }
+        if reached.is_some() && it > params.iterations / 3 {
+            break;
+        }
+    }
+    let Some(end) = reached else { return Err(PlanError::Exhausted(params.iterations)) };
+    let mut path = vec![goal];
+    let mut cur = end;
+    while cur != usize::MAX {
+        path.push(pts[cur]);
+        cur = parent[cur];
+    }
+    path.reverse();
+    // Shortcut: drop waypoints the straight line can skip.
+    let mut smooth = vec![path[0]];
+    let mut i = 0;
+    while i + 1 < path.len() {
+        let mut j = path.len() - 1;
+        while j > i + 1 && !check.segment_free(&path[i], &path[j]) {
+            j -= 1;
+        }
+        smooth.push(path[j]);
+        i = j;
+    }
+    Ok(smooth)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::occupancy::StaticOccupancy;
+
+    fn wall_map_2d() -> StaticOccupancy<2> {
+        let mut m = StaticOccupancy::new(Vector2::zeros(), Vector2::new(40.0, 40.0), 0.5).unwrap();
+        // A wall across the middle with a gap at the top.
+        m.fill_where(|c| (19.0..21.0).contains(&c.x) && c.y < 30.0);
+        m
+    }
+
+    #[test]
+    fn hybrid_astar_goes_around_a_wall_with_a_margin() {
+        let map = wall_map_2d();
+        let none = |_: &Vector2<f64>| false;
+        let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
+        let params = HybridAStarParams::default();
+        let path = hybrid_astar(&check, &params, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(35.0, 5.0)).unwrap();
+        assert!((path.last().unwrap().0 - Vector2::new(35.0, 5.0)).norm() <= params.goal_tolerance);
+        assert!(path.iter().any(|p| p.0.y > 30.0), "the path must pass the gap");
+        for w in path.windows(2) {
+            assert!((w[1].0 - w[0].0).norm() <= params.step + 1e-9);
+            // Heading changes are bounded by the turning radius.
+            assert!((w[1].1 - w[0].1).abs() <= params.step / params.turning_radius + 1e-9);
+            assert!(check.segment_free(&w[0].0, &w[1].0));
+        }
+        for p in &path {
+            assert_ne!(map.state(&p.0), CellState::Occupied);
+        }
+    }
+
+    #[test]
+    fn hybrid_astar_reports_unreachable_and_blocked_goals() {
+        let mut map = wall_map_2d();
+        map.fill_where(|c| (19.0..21.0).contains(&c.x));
+        let none = |_: &Vector2<f64>| false;
+        let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
+        let params = HybridAStarParams { max_expansions: 20_000, ..HybridAStarParams::default() };
+        let r = hybrid_astar(&check, &params, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(35.0, 5.0));
+        assert!(matches!(r, Err(PlanError::Exhausted(_))), "{r:?}");
+        let r = hybrid_astar(&check, &params, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(20.0, 5.0));
+        assert!(matches!(r, Err(PlanError::GoalBlocked(_))));
+    }
+
+    #[test]
+    fn rrt_star_flies_over_or_around_a_wall() {
+        let mut map = StaticOccupancy::new(Vector3::zeros(), Vector3::new(30.0, 30.0, 20.0), 0.5).unwrap();
+        map.fill_where(|c| (14.0..16.0).contains(&c.y) && c.z < 12.0);
+        let none = |_: &Vector3<f64>| false;
+        let check =
+            Collision::new(&map, CollisionParams::default(), &none, Vector3::zeros(), Vector3::new(30.0, 30.0, 20.0));
+        let start = Vector3::new(15.0, 5.0, 3.0);
+        let goal = Vector3::new(15.0, 25.0, 3.0);
+        let path = rrt_star(&check, &RrtStarParams::default(), start, goal, 9).unwrap();
+        assert_eq!(path[0], start);
+        assert_eq!(*path.last().unwrap(), goal);
+        for w in path.windows(2) {
+            assert!(check.segment_free(&w[0], &w[1]), "{w:?}");
+        }
+        assert_eq!(path, rrt_star(&check, &RrtStarParams::default(), start, goal, 9).unwrap(), "deterministic per seed");
+    }
+}
