@@ -2,6 +2,7 @@
 //! pictures they write. `main.rs` only parses arguments and calls in here.
 
 pub mod heatmap;
+pub mod run;
 pub mod viz;
 
 /// The built-in default scenario (the paper's 2D simulation), used when no

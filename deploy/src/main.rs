@@ -30,6 +30,31 @@ enum Command {
     /// Render the photo a camera at a given pose would take (ground truth),
     /// as a PNG.
     Photo(PhotoArgs),
+    /// Fly (or drive) one robot through a whole mission in simulation and
+    /// write DIR/report.json, DIR/photos/*.png and DIR/map.png.
+    Run(RunArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// Scenario file (TOML); the built-in paper-2d scenario if omitted.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Viewpoint planner.
+    #[arg(long, value_enum, default_value_t = PlannerArg::Bestshot)]
+    planner: PlannerArg,
+    /// Random seed (PSO, planners, sensor noise).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum PlannerArg {
+    /// The paper's method: PSO over G, photos only at the best viewpoints.
+    Bestshot,
 }
 
 #[derive(Debug, clap::Args)]
@@ -99,6 +124,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Heatmap(args) => run_heatmap(args),
         Command::Photo(args) => run_photo(args),
+        Command::Run(args) => run_mission(args),
     }
 }
 
@@ -121,6 +147,35 @@ fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
         AnyWorld::D2(w) => heatmap_for(w, &args, method),
         AnyWorld::D3(w) => heatmap_for(w, &args, method),
     }
+}
+
+fn run_mission(args: RunArgs) -> anyhow::Result<()> {
+    let world = load_world(&args.scenario)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+    let name = match args.planner {
+        PlannerArg::Bestshot => "bestshot",
+    };
+    let report = match &world {
+        AnyWorld::D2(w) => {
+            let planner = Box::new(bestshot_agent::planners::HybridAStarPlanner::default());
+            bestshot::run::run(w, planner, name, args.seed, &args.out)?
+        }
+        AnyWorld::D3(w) => {
+            let planner = Box::new(bestshot_agent::planners::RrtStarPlanner::default());
+            bestshot::run::run(w, planner, name, args.seed, &args.out)?
+        }
+    };
+    info!(
+        "{} photos, coverage {:.1} %, path {:.1} m, {:.0} s simulated in {:.2} s; wrote {}",
+        report.photos.len(),
+        100.0 * report.coverage,
+        report.path_length_m,
+        report.mission_time_s,
+        report.wall_time_s,
+        args.out.join("report.json").display()
+    );
+    Ok(())
 }
 
 /// Parses `x,y[,z]` for option `--name`.

@@ -1,7 +1,9 @@
 //! `bestshot-agent`: the robot runtime around `bestshot-core`.
 //!
-//! It will own one robot's mission loop (sense, map, optimize, plan, move,
-//! capture), its Zenoh session and its iceoryx2 sensor subscription, keeping
-//! heavy compute off the async executor. It knows the world only through
-//! sensor frames and peers' messages (invariant 2). Built by the
-//! single-robot and fleet issues; nothing here yet.
+//! Today it holds one robot's mission loop ([`mission::Agent`]) and the
+//! paper's planners behind a common trait ([`planners`]). It knows the world
+//! only through its pose and sensor frames (invariant 2). The fleet issue
+//! adds its Zenoh session; the sensor issue its iceoryx2 subscription.
+
+pub mod mission;
+pub mod planners;

@@ -332,7 +332,8 @@ pub fn rrt_star<M: OccupancyQuery<3>>(
         } else {
             Vector3::from_fn(|a, _| check.lo[a] + (check.hi[a] - check.lo[a]) * rng.next_f64())
         };
-        let nearest = (0..pts.len()).min_by(|&a, &b| (pts[a] - sample).norm_squared().total_cmp(&(pts[b] - sample).norm_squared()));
+        let nearest = (0..pts.len())
+            .min_by(|&a, &b| (pts[a] - sample).norm_squared().total_cmp(&(pts[b] - sample).norm_squared()));
         let Some(nearest) = nearest else { break };
         let d = sample - pts[nearest];
         let new = if d.norm() > params.max_step { pts[nearest] + d * (params.max_step / d.norm()) } else { sample };
@@ -450,6 +451,10 @@ mod tests {
         for w in path.windows(2) {
             assert!(check.segment_free(&w[0], &w[1]), "{w:?}");
         }
-        assert_eq!(path, rrt_star(&check, &RrtStarParams::default(), start, goal, 9).unwrap(), "deterministic per seed");
+        assert_eq!(
+            path,
+            rrt_star(&check, &RrtStarParams::default(), start, goal, 9).unwrap(),
+            "deterministic per seed"
+        );
     }
 }

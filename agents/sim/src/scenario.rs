@@ -90,6 +90,48 @@ pub struct Scenario {
     /// Heatmap defaults.
     #[serde(default)]
     pub heatmap: HeatmapSpec,
+    /// The robot of a mission.
+    #[serde(default)]
+    pub robot: RobotSpec,
+    /// The depth sensor (defaults follow the camera).
+    #[serde(default)]
+    pub sensor: SensorSpec,
+}
+
+/// `[robot]`: the simulated vehicle of `bestshot run`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotSpec {
+    /// Start position; 2 m inside the world's lower corner if absent.
+    pub start: Option<Vec<f64>>,
+    /// Cruise speed, m/s.
+    pub speed: f64,
+    /// Control period, s.
+    pub tick: f64,
+    /// Give up after this much simulated time, s.
+    pub max_time: f64,
+    /// Coverage (fraction of target points, ground truth) that ends the mission.
+    pub coverage_goal: f64,
+}
+
+impl Default for RobotSpec {
+    fn default() -> Self {
+        RobotSpec { start: None, speed: 2.0, tick: 0.5, max_time: 900.0, coverage_goal: 0.95 }
+    }
+}
+
+/// `[sensor]`: the simulated depth sensor.
+#[derive(Debug, Clone, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorSpec {
+    /// Field of view per axis, degrees (default: the camera's).
+    pub fov_deg: Option<Vec<f64>>,
+    /// Range, metres (default: the camera's).
+    pub range: Option<f64>,
+    /// Beams per axis (default: 181 in 2D, 48 x 36 in 3D).
+    pub beams: Option<Vec<usize>>,
+    /// Gaussian range noise, metres.
+    pub noise_std: f64,
 }
 
 /// `[world]`.
@@ -237,6 +279,26 @@ impl Scenario {
                 path,
                 "heatmap.step",
                 format!("{} is not a positive length", s.heatmap.step),
+            ));
+        }
+        let r = &s.robot;
+        for (key, v) in [("robot.speed", r.speed), ("robot.tick", r.tick), ("robot.max_time", r.max_time)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ScenarioError::invalid(path, key, format!("{v} is not positive")));
+            }
+        }
+        if !(r.coverage_goal > 0.0 && r.coverage_goal <= 1.0) {
+            return Err(ScenarioError::invalid(
+                path,
+                "robot.coverage_goal",
+                format!("{} is not in (0, 1]", r.coverage_goal),
+            ));
+        }
+        if !(s.sensor.noise_std.is_finite() && s.sensor.noise_std >= 0.0) {
+            return Err(ScenarioError::invalid(
+                path,
+                "sensor.noise_std",
+                format!("{} is negative", s.sensor.noise_std),
             ));
         }
         if !["x", "y", "z"].contains(&s.heatmap.slice_axis.as_str()) {

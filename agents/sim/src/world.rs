@@ -394,6 +394,68 @@ fn lift<const D: usize, const E: usize>(t: Target<E>) -> Target<D> {
 }
 
 impl<const D: usize> World<D> {
+    /// The robot's start position (validated against the world box).
+    pub fn robot_start(&self) -> Result<Vector<D>, ScenarioError> {
+        match &self.scenario.robot.start {
+            Some(v) => {
+                let p =
+                    vector_from_slice::<D>("robot.start", v).map_err(|e| ScenarioError::from_core(&self.path, e))?;
+                if (0..D).any(|a| p[a] < self.lo[a] || p[a] > self.hi[a]) {
+                    return Err(ScenarioError::invalid(&self.path, "robot.start", "outside the world box"));
+                }
+                Ok(p)
+            }
+            None => {
+                let mut p = self.lo + Vector::<D>::repeat(2.0);
+                if D == 3 {
+                    p[2] = self.lo[2] + 2.0;
+                }
+                Ok(p)
+            }
+        }
+    }
+
+    /// The depth sensor the scenario describes.
+    pub fn depth_sensor(&self) -> Result<crate::sensor::DepthSensor<D>, ScenarioError> {
+        let s = &self.scenario;
+        let fov = s.sensor.fov_deg.clone().unwrap_or_else(|| s.camera.fov_deg.clone());
+        let range = s.sensor.range.unwrap_or(s.camera.range);
+        let beams = s.sensor.beams.clone().unwrap_or_else(|| if D == 2 { vec![181] } else { vec![48, 36] });
+        crate::sensor::DepthSensor::new(&fov, range, &beams, s.sensor.noise_std)
+            .map_err(|e| ScenarioError::from_core(&self.path, e))
+    }
+
+    /// The target points a camera at `origin` looking at `look_at` really
+    /// captures: inside the field of view and range, and not hidden (the
+    /// ground-truth ray to the point meets the target there first).
+    pub fn captured_points(&self, origin: &Vector<D>, look_at: &Vector<D>) -> Vec<usize> {
+        let cam = &self.scenario.camera;
+        let Some(frame) = bestshot_core::math::Frame::looking_along(&(look_at - origin)) else { return Vec::new() };
+        let tol = (self.target.resolution * 0.75).max(cam.capture_radius);
+        let mut out = Vec::new();
+        for (j, t) in self.target.points.iter().enumerate() {
+            let v = t - origin;
+            let dist = v.norm();
+            if dist > cam.range || dist < 1e-9 || self.target.normals[j].dot(&v) >= 0.0 {
+                continue;
+            }
+            let fwd = v.dot(&frame.forward);
+            if fwd <= 0.0 {
+                continue;
+            }
+            let in_view = (0..D - 1)
+                .all(|i| (v.dot(&frame.axes[i]) / fwd).atan().abs() <= cam.fov_deg[i].to_radians() / 2.0 + 1e-9);
+            if !in_view {
+                continue;
+            }
+            match self.raycast(origin, &(v / dist), dist + tol) {
+                Some(hit) if matches!(hit.surface, crate::truth::Surface::Target) && hit.t >= dist - tol => out.push(j),
+                _ => {}
+            }
+        }
+        out
+    }
+
     /// A scorer for this world's target, camera, metric and GP settings,
     /// with no obstacles known (the robot's view at start).
     pub fn scorer(
