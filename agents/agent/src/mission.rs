@@ -48,8 +48,9 @@ pub struct MissionParams {
     pub arrive_tolerance: f64,
     /// Replan when the best viewpoint moves farther than this from the goal.
     pub replan_distance: f64,
-    /// A view is worth a photo only if its `G` is at least this.
-    pub min_score: f64,
+    /// A view is worth a photo only if its `G` is at least this fraction of
+    /// the number of target points (the gain is counted in target points).
+    pub min_score_fraction: f64,
     /// Consecutive planning failures before the viewpoint is given up.
     pub max_plan_failures: usize,
     /// Occupancy map update parameters.
@@ -65,7 +66,7 @@ impl Default for MissionParams {
             collision: CollisionParams::default(),
             arrive_tolerance: 0.75,
             replan_distance: 1.5,
-            min_score: 1.0,
+            min_score_fraction: 0.02,
             max_plan_failures: 3,
             map: LogOddsParams::default(),
         }
@@ -201,6 +202,11 @@ impl<const D: usize> Agent<D> {
         self.scorer.default_look_at()
     }
 
+    /// The smallest `G` worth a photo.
+    fn min_score(&self) -> f64 {
+        self.params.min_score_fraction * self.scorer.target().len() as f64
+    }
+
     fn near_target(&self, p: &Vector<D>) -> bool {
         let k: [i64; D] = std::array::from_fn(|a| (p[a] / self.keep_out_res).floor() as i64);
         self.keep_out.contains(&k)
@@ -260,11 +266,9 @@ impl<const D: usize> Agent<D> {
             (swarm, best, best_g)
         };
         self.swarm = Some(swarm);
-        if best_g < self.params.min_score {
-            return Ok(Decision::Done(format!(
-                "no reachable view scores G >= {} (best {best_g:.3})",
-                self.params.min_score
-            )));
+        let min_score = self.min_score();
+        if best_g < min_score {
+            return Ok(Decision::Done(format!("no reachable view scores G >= {min_score:.2} (best {best_g:.3})")));
         }
         // Arrived: at the best viewpoint, or at the end of the path to a
         // goal the best has not moved away from.
@@ -272,7 +276,7 @@ impl<const D: usize> Agent<D> {
             && self.path.last().is_some_and(|end| (end - position).norm() <= self.params.arrive_tolerance);
         if at_path_end || (best - position).norm() <= self.params.arrive_tolerance {
             let predicted = self.scorer.score(position, &look)?;
-            if predicted.g >= self.params.min_score {
+            if predicted.g >= min_score {
                 return Ok(Decision::Capture { look_at: look, predicted });
             }
             // Not worth a photo from here after all: look for another view.
