@@ -55,6 +55,11 @@ pub struct MissionParams {
     pub max_plan_failures: usize,
     /// Occupancy map update parameters.
     pub map: LogOddsParams,
+    /// After a photo, its coverage enters the belief through a ray pattern
+    /// this many times denser per axis than the one candidates are scored
+    /// with: the photo shows everything in its frame, not only the sparse
+    /// rays' targets.
+    pub capture_ray_factor: usize,
 }
 
 impl Default for MissionParams {
@@ -69,6 +74,7 @@ impl Default for MissionParams {
             min_score_fraction: 0.02,
             max_plan_failures: 3,
             map: LogOddsParams::default(),
+            capture_ray_factor: 4,
         }
     }
 }
@@ -339,12 +345,13 @@ impl<const D: usize> Agent<D> {
     /// samples enter the coverage belief. Returns them (for the fleet to
     /// share) with the score the view had.
     pub fn capture(&mut self, position: &Vector<D>, look_at: &Vector<D>) -> Result<(Score, Vec<Sample<D>>), CoreError> {
-        let view = self.scorer.view(position, look_at)?;
+        let score = self.scorer.score(position, look_at)?;
+        let view = self.scorer.dense_view(position, look_at, self.params.capture_ray_factor)?;
         self.scorer.capture(&view.samples)?;
         // Coverage changed: a fresh swarm searches for the next view.
         self.swarm = None;
         self.goal = None;
         self.path.clear();
-        Ok((view.score, view.samples))
+        Ok((score, view.samples))
     }
 }

@@ -188,10 +188,11 @@ fn gp_update(c: &mut Criterion) {
     let look = s.default_look_at();
     let first = s.view(&Vector3::new(19.0, 12.0, 6.0), &look).unwrap().samples;
     let second = s.view(&Vector3::new(11.0, 12.5, 5.0), &look).unwrap().samples;
-    let points = target(0.5).points;
-    let mut local = LocalCoverage::new(&points, gp()).unwrap();
+    let t = target(0.5);
+    let (points, normals) = (t.points, t.normals);
+    let mut local = LocalCoverage::new(&points, &normals, gp()).unwrap();
     local.capture(&first).unwrap();
-    let mut exact = ExactCoverage::new(&points, gp()).unwrap();
+    let mut exact = ExactCoverage::new(&points, &normals, gp()).unwrap();
     exact.capture(&first).unwrap();
     let mut g = c.benchmark_group("gp_update_after_capture");
     g.measurement_time(Duration::from_secs(3)).sample_size(15);

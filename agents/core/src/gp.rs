@@ -71,11 +71,20 @@ pub struct GpParams {
     pub sigma_f: f64,
     /// The fast path drops kernel values below `cutoff * sigma_f^2`.
     pub cutoff: f64,
+    /// Off by default (the paper's plain RBF kernel). When set to `c`, two
+    /// target-point samples whose surface normals satisfy `n_a . n_b < c`
+    /// are uncorrelated: coverage of a wall says nothing about the wall
+    /// around the corner or on the other side of a thin slab. Samples off
+    /// the target (obstacle hits, misses) then correlate only with each
+    /// other, so they no longer lower the belief of target points near
+    /// obstacles.
+    #[serde(default)]
+    pub normal_gate: Option<f64>,
 }
 
 impl Default for GpParams {
     fn default() -> Self {
-        GpParams { sigma_n: 0.2, sigma_l: 0.6, sigma_f: 1.0, cutoff: 1e-3 }
+        GpParams { sigma_n: 0.2, sigma_l: 0.6, sigma_f: 1.0, cutoff: 1e-3, normal_gate: None }
     }
 }
 
@@ -90,6 +99,11 @@ impl GpParams {
         if !(self.cutoff > 0.0 && self.cutoff < 1.0) {
             return Err(CoreError::invalid("gp.cutoff", format!("{} is not in (0, 1)", self.cutoff)));
         }
+        if let Some(g) = self.normal_gate {
+            if !(-1.0..=1.0).contains(&g) {
+                return Err(CoreError::invalid("gp.normal_gate", format!("{g} is not in [-1, 1]")));
+            }
+        }
         Ok(())
     }
 
@@ -103,6 +117,35 @@ impl GpParams {
     #[inline]
     pub fn kernel<const D: usize>(&self, a: &Vector<D>, b: &Vector<D>) -> f64 {
         self.kernel_d2((a - b).norm_squared())
+    }
+
+    /// Whether samples with these normals may correlate (see `normal_gate`).
+    #[inline]
+    pub fn gate_open<const D: usize>(&self, a: Option<&Vector<D>>, b: Option<&Vector<D>>) -> bool {
+        match (self.normal_gate, a, b) {
+            (None, _, _) => true,
+            (Some(g), Some(a), Some(b)) => a.dot(b) >= g,
+            // Off-target samples form their own class: correlating them
+            // with every face would make the kernel indefinite.
+            (Some(_), None, None) => true,
+            (Some(_), _, _) => false,
+        }
+    }
+
+    /// The kernel between points with optional surface normals.
+    #[inline]
+    pub fn kernel_gated<const D: usize>(
+        &self,
+        a: &Vector<D>,
+        na: Option<&Vector<D>>,
+        b: &Vector<D>,
+        nb: Option<&Vector<D>>,
+    ) -> f64 {
+        if self.gate_open(na, nb) {
+            self.kernel(a, b)
+        } else {
+            0.0
+        }
     }
 
     /// The radius beyond which the fast path treats the kernel as zero.
@@ -131,18 +174,30 @@ pub struct Sample<const D: usize> {
 pub struct DenseGp<const D: usize> {
     params: GpParams,
     xs: Vec<Vector<D>>,
+    normals: Vec<Option<Vector<D>>>,
     alpha: DVector<f64>,
     log_det: f64,
     y_alpha: f64,
 }
 
 impl<const D: usize> DenseGp<D> {
-    /// Conditions the GP on `samples`.
+    /// Conditions the GP on `samples` (plain RBF kernel).
     pub fn fit(samples: &[Sample<D>], params: GpParams) -> Result<Self, CoreError> {
+        Self::fit_with_normals(samples, &vec![None; samples.len()], params)
+    }
+
+    /// Conditions the GP on `samples` whose surface normals (for
+    /// `normal_gate`) are `normals` (`None` off the target).
+    pub fn fit_with_normals(
+        samples: &[Sample<D>],
+        normals: &[Option<Vector<D>>],
+        params: GpParams,
+    ) -> Result<Self, CoreError> {
         let n = samples.len();
         let noise = params.sigma_n * params.sigma_n;
         let k = DMatrix::from_fn(n, n, |i, j| {
-            params.kernel(&samples[i].x, &samples[j].x) + if i == j { noise } else { 0.0 }
+            params.kernel_gated(&samples[i].x, normals[i].as_ref(), &samples[j].x, normals[j].as_ref())
+                + if i == j { noise } else { 0.0 }
         });
         let y = DVector::from_iterator(n, samples.iter().map(|s| s.y));
         let chol =
@@ -150,12 +205,29 @@ impl<const D: usize> DenseGp<D> {
         let alpha = chol.solve(&y);
         let log_det = 2.0 * chol.l_dirty().diagonal().iter().take(n).map(|d| d.ln()).sum::<f64>();
         let y_alpha = y.dot(&alpha);
-        Ok(DenseGp { params, xs: samples.iter().map(|s| s.x).collect(), alpha, log_det, y_alpha })
+        Ok(DenseGp {
+            params,
+            xs: samples.iter().map(|s| s.x).collect(),
+            normals: normals.to_vec(),
+            alpha,
+            log_det,
+            y_alpha,
+        })
     }
 
     /// Posterior mean `m(x) = k(x, X) alpha`.
     pub fn mean(&self, x: &Vector<D>) -> f64 {
-        self.xs.iter().zip(self.alpha.iter()).map(|(s, a)| self.params.kernel(x, s) * a).sum()
+        self.mean_with_normal(x, None)
+    }
+
+    /// Posterior mean at a point with surface normal `n` (for `normal_gate`).
+    pub fn mean_with_normal(&self, x: &Vector<D>, n: Option<&Vector<D>>) -> f64 {
+        self.xs
+            .iter()
+            .zip(&self.normals)
+            .zip(self.alpha.iter())
+            .map(|((s, ns), a)| self.params.kernel_gated(x, n, s, ns.as_ref()) * a)
+            .sum()
     }
 
     /// Negative log marginal likelihood of the training data:
@@ -305,15 +377,26 @@ fn clamp01(v: f64) -> f64 {
 pub struct ExactCoverage<const D: usize> {
     params: GpParams,
     targets: Vec<Vector<D>>,
+    normals: Vec<Vector<D>>,
     samples: Vec<Sample<D>>,
     mu: Vec<f64>,
 }
 
 impl<const D: usize> ExactCoverage<D> {
-    /// An empty belief (nothing captured) over `targets`.
-    pub fn new(targets: &[Vector<D>], params: GpParams) -> Result<Self, CoreError> {
+    /// An empty belief (nothing captured) over `targets` with outward
+    /// `normals`.
+    pub fn new(targets: &[Vector<D>], normals: &[Vector<D>], params: GpParams) -> Result<Self, CoreError> {
         params.validate()?;
-        Ok(ExactCoverage { params, targets: targets.to_vec(), samples: Vec::new(), mu: vec![0.0; targets.len()] })
+        if normals.len() != targets.len() {
+            return Err(CoreError::invalid("target.normals", "one normal per target point is needed"));
+        }
+        Ok(ExactCoverage {
+            params,
+            targets: targets.to_vec(),
+            normals: normals.to_vec(),
+            samples: Vec::new(),
+            mu: vec![0.0; targets.len()],
+        })
     }
 
     /// The clamped posterior mean at every target point given `samples`.
@@ -321,8 +404,10 @@ impl<const D: usize> ExactCoverage<D> {
         if samples.is_empty() {
             return Ok(vec![0.0; self.targets.len()]);
         }
-        let gp = DenseGp::fit(samples, self.params)?;
-        Ok(self.targets.iter().map(|x| clamp01(gp.mean(x))).collect())
+        let normals: Vec<Option<Vector<D>>> =
+            samples.iter().map(|s| s.site.and_then(|i| self.normals.get(i as usize).copied())).collect();
+        let gp = DenseGp::fit_with_normals(samples, &normals, self.params)?;
+        Ok(self.targets.iter().zip(&self.normals).map(|(x, n)| clamp01(gp.mean_with_normal(x, Some(n)))).collect())
     }
 }
 
@@ -566,6 +651,8 @@ struct Node<const D: usize> {
     noise: f64,
     /// The target point `x` lies on, when neighbour lists are in use.
     site: Option<u32>,
+    /// The surface normal of the target point `x` lies on (for `normal_gate`).
+    normal: Option<Vector<D>>,
 }
 
 /// The order nodes are kept in: lexicographic in `(x, y)`.
@@ -581,7 +668,12 @@ fn point_order<const D: usize>(ax: &Vector<D>, ay: f64, bx: &Vector<D>, by: f64)
 
 /// Merges identical `(x, y)` samples into nodes, in a deterministic order.
 /// `use_sites` keeps the samples' target indices.
-fn merge_samples<const D: usize>(samples: &[Sample<D>], noise: f64, use_sites: bool) -> Vec<Node<D>> {
+fn merge_samples<const D: usize>(
+    samples: &[Sample<D>],
+    noise: f64,
+    use_sites: bool,
+    normals: &[Vector<D>],
+) -> Vec<Node<D>> {
     let mut order: Vec<&Sample<D>> = samples.iter().collect();
     order.sort_by(|a, b| point_order(&a.x, a.y, &b.x, b.y));
     let mut nodes: Vec<Node<D>> = Vec::with_capacity(order.len());
@@ -593,7 +685,13 @@ fn merge_samples<const D: usize>(samples: &[Sample<D>], noise: f64, use_sites: b
                 continue;
             }
         }
-        nodes.push(Node { x: s.x, y: s.y, noise, site: if use_sites { s.site } else { None } });
+        nodes.push(Node {
+            x: s.x,
+            y: s.y,
+            noise,
+            site: if use_sites { s.site } else { None },
+            normal: s.site.and_then(|i| normals.get(i as usize).copied()),
+        });
         counts.push(1.0);
     }
     for (n, c) in nodes.iter_mut().zip(counts) {
@@ -642,6 +740,7 @@ pub struct LocalCoverage<const D: usize> {
     table: Vec<f64>,
     table_scale: f64,
     targets: Vec<Vector<D>>,
+    normals: Vec<Vector<D>>,
     target_buckets: Buckets<D>,
     sites: Option<SiteNeighbours>,
     /// Every captured sample, as given.
@@ -661,11 +760,15 @@ pub struct LocalCoverage<const D: usize> {
 }
 
 impl<const D: usize> LocalCoverage<D> {
-    /// An empty belief (nothing captured) over `targets`.
-    pub fn new(targets: &[Vector<D>], params: GpParams) -> Result<Self, CoreError> {
+    /// An empty belief (nothing captured) over `targets` with outward
+    /// `normals`.
+    pub fn new(targets: &[Vector<D>], normals: &[Vector<D>], params: GpParams) -> Result<Self, CoreError> {
         params.validate()?;
         if targets.is_empty() {
             return Err(CoreError::invalid("target", "the target has no points"));
+        }
+        if normals.len() != targets.len() {
+            return Err(CoreError::invalid("target.normals", "one normal per target point is needed"));
         }
         let r = params.cutoff_radius();
         let mut lo = targets[0];
@@ -688,6 +791,7 @@ impl<const D: usize> LocalCoverage<D> {
             table,
             table_scale,
             targets: targets.to_vec(),
+            normals: normals.to_vec(),
             target_buckets,
             sites: None,
             samples: Vec::new(),
@@ -707,8 +811,11 @@ impl<const D: usize> LocalCoverage<D> {
     /// Precomputes the target-to-target neighbourhoods, unless too large.
     fn site_neighbours(&self) -> Option<SiteNeighbours> {
         let mut n = SiteNeighbours { starts: vec![0], idx: Vec::new(), k: Vec::new() };
-        for x in &self.targets {
+        for (i, x) in self.targets.iter().enumerate() {
             self.target_buckets.for_each_near(x, |j| {
+                if !self.params.gate_open(Some(&self.normals[i]), Some(&self.normals[j])) {
+                    return;
+                }
                 if let Some(k) = self.k_trunc(x, &self.targets[j]) {
                     n.idx.push(j as u32);
                     n.k.push(k);
@@ -754,7 +861,7 @@ impl<const D: usize> LocalCoverage<D> {
                 }
                 None => self.target_buckets.for_each_near(&probe.x, |t| {
                     let mut j = set.head[t];
-                    if j != NO_NODE {
+                    if j != NO_NODE && self.params.gate_open(probe.normal.as_ref(), Some(&self.normals[t])) {
                         if let Some(k) = self.k_trunc(&probe.x, &self.targets[t]) {
                             while j != NO_NODE {
                                 f(j as usize, k);
@@ -770,6 +877,9 @@ impl<const D: usize> LocalCoverage<D> {
         }
         set.free.for_each_near(&probe.x, |q| {
             let j = set.free_ids[q] as usize;
+            if !self.params.gate_open(probe.normal.as_ref(), set.nodes[j].normal.as_ref()) {
+                return;
+            }
             if let Some(k) = self.k_trunc(&probe.x, &set.nodes[j].x) {
                 f(j, k);
             }
@@ -802,6 +912,9 @@ impl<const D: usize> LocalCoverage<D> {
         match (n.site, &self.sites) {
             (Some(site), Some(sites)) => sites.of(site).for_each(|(t, k)| f(t, k)),
             _ => self.target_buckets.for_each_near(&n.x, |t| {
+                if !self.params.gate_open(n.normal.as_ref(), Some(&self.normals[t])) {
+                    return;
+                }
                 if let Some(k) = self.k_trunc(&n.x, &self.targets[t]) {
                     f(t, k);
                 }
@@ -869,7 +982,8 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         if kept.is_empty() {
             return 0.0;
         }
-        let new_nodes = merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, self.sites.is_some());
+        let new_nodes =
+            merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, self.sites.is_some(), &self.normals);
         let prior = self.prior_set();
         // A new node on a target point that already holds a prior node with
         // the same label is one more observation of it: merging lowers that
@@ -958,7 +1072,8 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         self.samples.extend_from_slice(samples);
         let kept: Vec<Sample<D>> = self.samples.iter().filter(|s| self.keep(s)).copied().collect();
         let old: Vec<(Node<D>, f64)> = self.nodes.iter().copied().zip(self.alpha.iter().copied()).collect();
-        self.nodes = merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, self.sites.is_some());
+        self.nodes =
+            merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, self.sites.is_some(), &self.normals);
         // Warm start from the previous weights where a node is unchanged.
         self.alpha = vec![0.0; self.nodes.len()];
         let mut j = 0;
@@ -1006,7 +1121,7 @@ mod tests {
     fn posterior_mean_matches_a_hand_computed_case() {
         // Two samples at distance 1 with y = (1, 0), sigma_l = 1, sigma_f = 1,
         // sigma_n = 0.5: K + s^2 I = [[1.25, e], [e, 1.25]] with e = exp(-1/2).
-        let p = GpParams { sigma_n: 0.5, sigma_l: 1.0, sigma_f: 1.0, cutoff: 1e-3 };
+        let p = GpParams { sigma_n: 0.5, sigma_l: 1.0, sigma_f: 1.0, cutoff: 1e-3, normal_gate: None };
         let s = [
             Sample { x: Vector2::new(0.0, 0.0), y: 1.0, site: None },
             Sample { x: Vector2::new(1.0, 0.0), y: 0.0, site: None },
@@ -1047,6 +1162,6 @@ mod tests {
     fn bad_hyperparameters_are_rejected() {
         let bad = GpParams { sigma_l: 0.0, ..GpParams::default() };
         assert!(bad.validate().unwrap_err().to_string().contains("gp.sigma_l"));
-        assert!(ExactCoverage::<2>::new(&[Vector2::zeros()], bad).is_err());
+        assert!(ExactCoverage::<2>::new(&[Vector2::zeros()], &[Vector2::x()], bad).is_err());
     }
 }

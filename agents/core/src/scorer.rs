@@ -77,6 +77,7 @@ pub struct Scorer<const D: usize> {
     method: Method,
     target: Target<D>,
     camera: Camera<D>,
+    camera_params: CameraParams,
     metric: MetricParams,
     grid: SphereGrid<D>,
     coverage: Box<dyn CoverageModel<D>>,
@@ -104,6 +105,7 @@ impl<const D: usize> Scorer<D> {
         gp: GpParams,
         method: Method,
     ) -> Result<Self, CoreError> {
+        let camera_params = camera.clone();
         let camera = Camera::<D>::new(camera)?;
         metric.validate()?;
         gp.validate()?;
@@ -112,7 +114,7 @@ impl<const D: usize> Scorer<D> {
         }
         let coverage = Self::empty_coverage(method, &target, gp)?;
         let grid = Self::build_grid(&target, &camera, &[]);
-        Ok(Scorer { method, target, camera, metric, grid, coverage, fit: None })
+        Ok(Scorer { method, target, camera, camera_params, metric, grid, coverage, fit: None })
     }
 
     fn build_grid(target: &Target<D>, camera: &Camera<D>, obstacles: &[Vector<D>]) -> SphereGrid<D> {
@@ -198,16 +200,35 @@ impl<const D: usize> Scorer<D> {
 
     /// Scores a viewpoint and returns its samples.
     pub fn view(&self, position: &Vector<D>, look_at: &Vector<D>) -> Result<View<D>, CoreError> {
+        self.view_with(&self.camera, position, look_at)
+    }
+
+    /// Scores a viewpoint with a ray pattern `factor` times denser per
+    /// image axis. A photo records everything its image shows, so the
+    /// samples a robot adds to its belief after a capture may be denser than
+    /// the sparse pattern it scores candidates with.
+    pub fn dense_view(&self, position: &Vector<D>, look_at: &Vector<D>, factor: usize) -> Result<View<D>, CoreError> {
+        if factor <= 1 {
+            return self.view(position, look_at);
+        }
+        let mut params = self.camera_params.clone();
+        for r in &mut params.rays {
+            *r = ((*r - 1) * factor + 1).min(4096);
+        }
+        self.view_with(&Camera::<D>::new(&params)?, position, look_at)
+    }
+
+    fn view_with(&self, camera: &Camera<D>, position: &Vector<D>, look_at: &Vector<D>) -> Result<View<D>, CoreError> {
         check_finite("viewpoint.position", position)?;
         check_finite("viewpoint.look_at", look_at)?;
         let frame = Frame::looking_along(&(look_at - position))
             .ok_or_else(|| CoreError::invalid("viewpoint.look_at", "coincides with the position"))?;
-        let mut dirs = Vec::with_capacity(self.camera.n_rays());
-        self.camera.ray_directions(&frame, &mut dirs);
+        let mut dirs = Vec::with_capacity(camera.n_rays());
+        camera.ray_directions(&frame, &mut dirs);
         let mut hits = Vec::with_capacity(dirs.len());
         match self.method {
-            Method::Reference => cast_reference(self.grid.scene(), position, &dirs, self.camera.range, &mut hits),
-            Method::Fast => self.grid.cast(position, &dirs, self.camera.range, &mut hits),
+            Method::Reference => cast_reference(self.grid.scene(), position, &dirs, camera.range, &mut hits),
+            Method::Fast => self.grid.cast(position, &dirs, camera.range, &mut hits),
         }
         let mut target_hits = 0;
         let mut back_facing = 0;
@@ -231,7 +252,7 @@ impl<const D: usize> Scorer<D> {
         if target_hits == 0 || 2 * back_facing > target_hits {
             return Ok(View { score: Score { target_hits, ..Score::default() }, samples, hits });
         }
-        let d = discounts(&self.metric, &self.camera.fov, &self.camera.angles, &hits);
+        let d = discounts(&self.metric, &camera.fov, &camera.angles, &hits);
         let gain = self.coverage.gain(&samples);
         let score =
             Score { g: d.gamma_d * d.gamma_s * gain, gamma_d: d.gamma_d, gamma_s: d.gamma_s, gain, target_hits };
@@ -244,8 +265,8 @@ impl<const D: usize> Scorer<D> {
         gp: GpParams,
     ) -> Result<Box<dyn CoverageModel<D>>, CoreError> {
         Ok(match method {
-            Method::Reference => Box::new(ExactCoverage::new(&target.points, gp)?),
-            Method::Fast => Box::new(LocalCoverage::new(&target.points, gp)?),
+            Method::Reference => Box::new(ExactCoverage::new(&target.points, &target.normals, gp)?),
+            Method::Fast => Box::new(LocalCoverage::new(&target.points, &target.normals, gp)?),
         })
     }
 

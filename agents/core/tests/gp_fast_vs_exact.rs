@@ -80,6 +80,15 @@ fn fast_gp_agrees_with_exact_gp_in_2d() {
 
 #[test]
 fn fast_gp_agrees_with_exact_gp_in_3d() {
+    agree_3d(None);
+}
+
+#[test]
+fn fast_gp_agrees_with_exact_gp_with_the_normal_gate() {
+    agree_3d(Some(0.5));
+}
+
+fn agree_3d(normal_gate: Option<f64>) {
     let target =
         Target::from_boxes(&[(Vector3::new(-3.0, 0.0, 0.0), Vector3::new(3.0, 1.0, 4.0))], 0.5, Some(0.0)).unwrap();
     let camera = CameraParams {
@@ -89,7 +98,7 @@ fn fast_gp_agrees_with_exact_gp_in_3d() {
         capture_radius: 0.4,
         obstacle_radius: None,
     };
-    let gp = GpParams { sigma_l: 0.8, ..GpParams::default() };
+    let gp = GpParams { sigma_l: 0.8, normal_gate, ..GpParams::default() };
     let mut fast = Scorer::new(target.clone(), &camera, MetricParams::default(), gp, Method::Fast).unwrap();
     let mut exact = Scorer::new(target, &camera, MetricParams::default(), gp, Method::Reference).unwrap();
     let look = Vector3::new(0.0, 0.5, 2.0);

@@ -119,6 +119,31 @@ fn captured_points_have_gain_near_zero() {
 }
 
 #[test]
+fn the_normal_gate_keeps_coverage_from_bleeding_through_a_thin_wall() {
+    // A 0.5 m thick wall and a long length scale: with the paper's plain
+    // kernel, a photo of the front makes the back look partly captured;
+    // with the normal gate it does not.
+    let poly = vec![Vector2::new(-5.0, 0.0), Vector2::new(5.0, 0.0), Vector2::new(5.0, 0.5), Vector2::new(-5.0, 0.5)];
+    let d = beta_distance();
+    let mut back_gain = Vec::new();
+    for gate in [None, Some(0.5)] {
+        for method in [Method::Fast, Method::Reference] {
+            let target = Target::from_polygons(&[poly.clone()], 0.25).unwrap();
+            let gp = GpParams { sigma_l: 0.8, normal_gate: gate, ..GpParams::default() };
+            let mut s = Scorer::new(target, &camera_2d(), MetricParams::default(), gp, method).unwrap();
+            let back = Vector2::new(0.0, 0.5 + d);
+            let before = s.score(&back, &Vector2::new(0.0, 0.5)).unwrap().gain;
+            let front = s.view(&Vector2::new(0.0, -d), &LOOK).unwrap();
+            s.capture(&front.samples).unwrap();
+            let after = s.score(&back, &Vector2::new(0.0, 0.5)).unwrap().gain;
+            back_gain.push(after / before);
+        }
+    }
+    assert!(back_gain[0] < 0.9 && back_gain[1] < 0.9, "plain kernel: {back_gain:?}");
+    assert!(back_gain[2] > 0.97 && back_gain[3] > 0.97, "gated kernel: {back_gain:?}");
+}
+
+#[test]
 fn refitting_hyperparameters_after_a_capture_keeps_the_belief_sound() {
     let d = beta_distance();
     for method in [Method::Fast, Method::Reference] {
