@@ -128,7 +128,7 @@ fn the_normal_gate_keeps_coverage_from_bleeding_through_a_thin_wall() {
     let mut back_gain = Vec::new();
     for gate in [None, Some(0.5)] {
         for method in [Method::Fast, Method::Reference] {
-            let target = Target::from_polygons(&[poly.clone()], 0.25).unwrap();
+            let target = Target::from_polygons(std::slice::from_ref(&poly), 0.25).unwrap();
             let gp = GpParams { sigma_l: 0.8, normal_gate: gate, ..GpParams::default() };
             let mut s = Scorer::new(target, &camera_2d(), MetricParams::default(), gp, method).unwrap();
             let back = Vector2::new(0.0, 0.5 + d);
