@@ -11,7 +11,7 @@
 use bestshot_core::bayes::{BayesMap, Beam, LogOddsParams};
 use bestshot_core::gp::Sample;
 use bestshot_core::math::Vector;
-use bestshot_core::occupancy::{CellState, OccupancyQuery};
+use bestshot_core::occupancy::{cell_key, cells_near, CellState, OccupancyQuery};
 use bestshot_core::plan::{Collision, CollisionParams, PlanError};
 use bestshot_core::pso::{PsoParams, Swarm};
 use bestshot_core::scorer::{Score, Scorer};
@@ -139,29 +139,8 @@ impl<const D: usize> Agent<D> {
         // Cells around the known target: the robot keeps out of them even
         // before its sensor has seen the walls.
         let res = map_resolution;
-        let reach = params.collision.margin + 0.5 * res;
-        let span = (reach / res).ceil() as i64;
-        let mut keep_out = std::collections::HashSet::new();
-        for t in &scorer.target().points {
-            let k: [i64; D] = std::array::from_fn(|a| (t[a] / res).floor() as i64);
-            let mut off = [-span; D];
-            loop {
-                let cell: [i64; D] = std::array::from_fn(|a| k[a] + off[a]);
-                let c = Vector::<D>::from_fn(|a, _| (cell[a] as f64 + 0.5) * res);
-                if (c - t).norm() <= reach + 0.5 * res * (D as f64).sqrt() {
-                    keep_out.insert(cell);
-                }
-                let mut a = 0;
-                while a < D && off[a] == span {
-                    off[a] = -span;
-                    a += 1;
-                }
-                if a == D {
-                    break;
-                }
-                off[a] += 1;
-            }
-        }
+        let keep_out =
+            cells_near(&scorer.target().points, res, params.collision.margin + 0.5 * res * (1.0 + (D as f64).sqrt()));
         Ok(Agent {
             params,
             map,
@@ -214,8 +193,7 @@ impl<const D: usize> Agent<D> {
     }
 
     fn near_target(&self, p: &Vector<D>) -> bool {
-        let k: [i64; D] = std::array::from_fn(|a| (p[a] / self.keep_out_res).floor() as i64);
-        self.keep_out.contains(&k)
+        self.keep_out.contains(&cell_key(p, self.keep_out_res))
     }
 
     /// Integrates a depth frame taken at `origin`.

@@ -32,6 +32,40 @@ pub trait OccupancyQuery<const D: usize> {
     fn version(&self) -> u64;
 }
 
+/// The integer key of the cell containing `x` on a grid of edge `res`
+/// anchored at the origin (the grid `BayesMap` uses).
+pub fn cell_key<const D: usize>(x: &Vector<D>, res: f64) -> [i64; D] {
+    std::array::from_fn(|a| (x[a] / res).floor() as i64)
+}
+
+/// The keys of every cell (edge `res`, anchored at the origin) whose centre
+/// lies within `reach` of one of `points`.
+pub fn cells_near<const D: usize>(points: &[Vector<D>], res: f64, reach: f64) -> std::collections::HashSet<[i64; D]> {
+    let span = (reach / res).ceil() as i64 + 1;
+    let mut cells = std::collections::HashSet::new();
+    for p in points {
+        let k = cell_key(p, res);
+        let mut offset = [-span; D];
+        loop {
+            let cell: [i64; D] = std::array::from_fn(|a| k[a] + offset[a]);
+            let centre = Vector::<D>::from_fn(|a, _| (cell[a] as f64 + 0.5) * res);
+            if (centre - p).norm() <= reach {
+                cells.insert(cell);
+            }
+            let mut a = 0;
+            while a < D && offset[a] == span {
+                offset[a] = -span;
+                a += 1;
+            }
+            if a == D {
+                break;
+            }
+            offset[a] += 1;
+        }
+    }
+    cells
+}
+
 /// A fully known occupancy grid over a box (cells outside are free).
 #[derive(Debug, Clone)]
 pub struct StaticOccupancy<const D: usize> {

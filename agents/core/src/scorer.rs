@@ -33,7 +33,7 @@ use crate::gp::{fit_hyperparameters, CoverageModel, ExactCoverage, FitBounds, Gp
 const MAX_FIT_SAMPLES: usize = 400;
 use crate::math::{check_finite, Frame, Vector};
 use crate::metric::{discounts, MetricParams};
-use crate::occupancy::OccupancyQuery;
+use crate::occupancy::{cell_key, cells_near, OccupancyQuery};
 use crate::raycast::{cast_reference, HitKind, RayHit, SphereGrid, SphereScene};
 use crate::target::Target;
 
@@ -134,31 +134,9 @@ impl<const D: usize> Scorer<D> {
     pub fn set_obstacles(&mut self, map: &impl OccupancyQuery<D>) {
         let res = map.resolution();
         let reach = res * (0.5 * (D as f64).sqrt() + 0.5);
-        let key = |x: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (x[a] / res).floor() as i64) };
-        let mut target_cells = std::collections::HashSet::new();
-        let span = (reach / res).ceil() as i64;
-        for t in &self.target.points {
-            let k = key(t);
-            let mut offset = [-span; D];
-            loop {
-                let cell: [i64; D] = std::array::from_fn(|a| k[a] + offset[a]);
-                let centre = Vector::<D>::from_fn(|a, _| (cell[a] as f64 + 0.5) * res);
-                if (centre - t).norm() <= reach {
-                    target_cells.insert(cell);
-                }
-                let mut a = 0;
-                while a < D && offset[a] == span {
-                    offset[a] = -span;
-                    a += 1;
-                }
-                if a == D {
-                    break;
-                }
-                offset[a] += 1;
-            }
-        }
+        let target_cells = cells_near(&self.target.points, res, reach);
         let obstacles: Vec<Vector<D>> =
-            map.occupied_centers().into_iter().filter(|c| !target_cells.contains(&key(c))).collect();
+            map.occupied_centers().into_iter().filter(|c| !target_cells.contains(&cell_key(c, res))).collect();
         self.grid = Self::build_grid(&self.target, &self.camera, &obstacles);
     }
 
