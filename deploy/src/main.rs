@@ -55,6 +55,10 @@ struct RunArgs {
 enum PlannerArg {
     /// The paper's method: PSO over G, photos only at the best viewpoints.
     Bestshot,
+    /// Baseline: sampling-based frontier next-best-view exploration, a photo at every step.
+    Frontier,
+    /// Baseline: a predetermined orbit around the target, a photo every 30 degrees.
+    Orbit,
 }
 
 #[derive(Debug, clap::Args)]
@@ -153,17 +157,19 @@ fn run_mission(args: RunArgs) -> anyhow::Result<()> {
     let world = load_world(&args.scenario)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-    let name = match args.planner {
-        PlannerArg::Bestshot => "bestshot",
+    let policy = match args.planner {
+        PlannerArg::Bestshot => bestshot::run::Policy::Bestshot,
+        PlannerArg::Frontier => bestshot::run::Policy::Frontier,
+        PlannerArg::Orbit => bestshot::run::Policy::Orbit,
     };
     let report = match &world {
         AnyWorld::D2(w) => {
             let planner = Box::new(bestshot_agent::planners::HybridAStarPlanner::default());
-            bestshot::run::run(w, planner, name, args.seed, &args.out)?
+            bestshot::run::run(w, planner, policy, args.seed, &args.out)?
         }
         AnyWorld::D3(w) => {
             let planner = Box::new(bestshot_agent::planners::RrtStarPlanner::default());
-            bestshot::run::run(w, planner, name, args.seed, &args.out)?
+            bestshot::run::run(w, planner, policy, args.seed, &args.out)?
         }
     };
     info!(

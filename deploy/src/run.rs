@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Context;
-use bestshot_agent::mission::{Agent, Decision, MissionParams, PathPlanner};
+use bestshot_agent::mission::{Agent, Decision, MissionParams, PathPlanner, Strategy};
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
 use bestshot_core::rng::Rng;
@@ -72,11 +72,33 @@ pub struct Report {
     pub wall_time_s: f64,
 }
 
+/// Which photo strategy `bestshot run` uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Policy {
+    /// The paper's method.
+    Bestshot,
+    /// The sampling-based frontier next-best-view baseline.
+    Frontier,
+    /// The predetermined-orbit baseline.
+    Orbit,
+}
+
+/// The orbit baseline's circle: 12 photo positions at the distance where
+/// the target's largest horizontal extent spans `beta` of the horizontal
+/// field of view, plus half its smaller extent.
+fn orbit_for<const D: usize>(world: &World<D>) -> Strategy<D> {
+    let (lo, hi) = world.target.bounds();
+    let (ex, ey) = (hi[0] - lo[0], hi[1] - lo[1]);
+    let half_fov = world.scenario.metric.beta * world.scenario.camera.fov_deg[0].to_radians() / 2.0;
+    let radius = (ex.max(ey) / 2.0) / half_fov.tan() + ex.min(ey) / 2.0;
+    Strategy::orbit(&world.target.centroid(), radius, 12)
+}
+
 /// Runs the mission and writes its outputs under `out`.
 pub fn run<const D: usize>(
     world: &World<D>,
     planner: Box<dyn PathPlanner<D>>,
-    planner_name: &str,
+    policy: Policy,
     seed: u64,
     out: &Path,
 ) -> anyhow::Result<Report> {
@@ -91,8 +113,25 @@ pub fn run<const D: usize>(
         lo[2] = world.lo[2] + 0.5;
         hi[2] = world.hi[2].min(world.lo[2] + 30.0);
     }
+    let strategy = match policy {
+        Policy::Bestshot => Strategy::Bestshot,
+        Policy::Frontier => {
+            let region = match orbit_for(world) {
+                Strategy::Orbit { waypoints, .. } => (waypoints[0] - world.target.centroid()).norm() * 1.5,
+                _ => unreachable!("orbit_for builds an orbit"),
+            };
+            Strategy::Frontier {
+                view_radius: world.depth_sensor()?.range().min(15.0),
+                centre: world.target.centroid(),
+                region,
+            }
+        }
+        Policy::Orbit => orbit_for(world),
+    };
+    let planner_name = strategy.name();
     let mut agent =
-        Agent::new(MissionParams::default(), scorer, planner, world.scenario.world.map_resolution, lo, hi, seed)?;
+        Agent::new(MissionParams::default(), scorer, planner, world.scenario.world.map_resolution, lo, hi, seed)?
+            .with_strategy(strategy);
     let sensor = world.depth_sensor()?;
     let mut rng = Rng::new(seed ^ 0x5eed);
     let mut pose = world.robot_start()?;
@@ -103,9 +142,16 @@ pub fn run<const D: usize>(
     let mut photos: Vec<PhotoRecord> = Vec::new();
     let mut viewpoints: Vec<(Vector<D>, Vector<D>)> = Vec::new();
     let mut last_progress = 0.0;
+    let mut travel: Option<Vector<D>> = None;
     let end_reason = loop {
+        // The depth sensor faces the direction of travel while moving (so
+        // the robot sees what is ahead of it), and the target otherwise.
         let look = agent.look_at();
-        let beams = sensor.frame(world, &pose, &(look - pose), &mut rng);
+        let forward = match travel {
+            Some(d) => d,
+            None => look - pose,
+        };
+        let beams = sensor.frame(world, &pose, &forward, &mut rng);
         agent.observe(&pose, &beams)?;
         let coverage = covered.iter().filter(|c| **c).count() as f64 / covered.len() as f64;
         if coverage >= spec.coverage_goal {
@@ -155,11 +201,13 @@ pub fn run<const D: usize>(
                     image,
                 });
                 viewpoints.push((pose, look_at));
+                travel = None;
                 t += spec.tick;
             }
             Decision::Move(path) => {
                 // Advance along the path by one tick of travel.
                 let mut budget = spec.speed * spec.tick;
+                let start = pose;
                 let mut i = 1;
                 while budget > 1e-9 && i < path.len() {
                     let seg = path[i] - pose;
@@ -179,9 +227,11 @@ pub fn run<const D: usize>(
                     }
                 }
                 t += spec.tick;
+                travel = ((pose - start).norm() > 1e-6).then(|| pose - start);
                 trajectory.push(pose);
                 if world.truth.state(&pose) == CellState::Occupied || world.inside_target(&pose) {
                     collisions += 1;
+                    tracing::warn!("collision at ({}), t = {t:.1} s", fmt(&pose));
                 }
             }
         }

@@ -50,3 +50,33 @@ fn the_default_mission_covers_the_building_with_few_good_photos() {
     }
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn the_baselines_run_and_take_more_photos_of_worse_quality() {
+    let mut photos = Vec::new();
+    let mut quality = Vec::new();
+    for planner in ["bestshot", "orbit", "frontier"] {
+        let out = out_dir(planner);
+        let o = Command::new(env!("CARGO_BIN_EXE_bestshot"))
+            .env_remove("RUST_BACKTRACE")
+            .args(["run", "--planner", planner, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{planner}: {}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+        assert_eq!(r["planner"], planner);
+        assert_eq!(r["collisions"].as_u64(), Some(0), "{planner}");
+        let ph = r["photos"].as_array().unwrap();
+        assert!(!ph.is_empty(), "{planner} took no photo");
+        let mean: f64 = ph.iter().map(|p| p["gamma_d"].as_f64().unwrap() * p["gamma_s"].as_f64().unwrap()).sum::<f64>()
+            / ph.len() as f64;
+        photos.push(ph.len());
+        quality.push(mean);
+        std::fs::remove_dir_all(&out).ok();
+    }
+    // bestshot: fewest photos, best framed.
+    assert!(photos[0] < photos[1] && photos[0] < photos[2], "photos {photos:?}");
+    assert!(quality[0] > quality[1] + 0.2 && quality[0] > quality[2] + 0.2, "gamma_d * gamma_s {quality:?}");
+}

@@ -79,6 +79,60 @@ impl Default for MissionParams {
     }
 }
 
+/// How the agent chooses where to take photos.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Strategy<const D: usize> {
+    /// The paper's method: PSO over `G`, a photo only at the best viewpoint.
+    Bestshot,
+    /// The "traditional approach" of the paper's introduction: fly a
+    /// predetermined orbit around the target and photograph at fixed
+    /// intervals (waypoints that cannot be reached are skipped).
+    Orbit {
+        /// Photo positions, in order.
+        waypoints: Vec<Vector<D>>,
+        /// The next one to visit.
+        next: usize,
+    },
+    /// A sampling-based frontier next-best-view explorer: go where the most
+    /// unknown space is in view (discounted by distance) and take a photo
+    /// at every step.
+    Frontier {
+        /// Radius within which unknown cells count as a candidate's gain.
+        view_radius: f64,
+        /// Only unknown cells within `region` of `centre` count (the
+        /// target's surroundings: an inspection explorer, not a whole-world one).
+        centre: Vector<D>,
+        /// See `centre`.
+        region: f64,
+    },
+}
+
+impl<const D: usize> Strategy<D> {
+    /// An orbit of `n` photo positions on a circle of `radius` around
+    /// `centre` (in 3D, horizontal, at the centre's height).
+    pub fn orbit(centre: &Vector<D>, radius: f64, n: usize) -> Self {
+        let waypoints = (0..n)
+            .map(|k| {
+                let a = k as f64 / n as f64 * std::f64::consts::TAU;
+                let mut p = *centre;
+                p[0] += radius * a.cos();
+                p[1] += radius * a.sin();
+                p
+            })
+            .collect();
+        Strategy::Orbit { waypoints, next: 0 }
+    }
+
+    /// The name used in reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Strategy::Bestshot => "bestshot",
+            Strategy::Orbit { .. } => "orbit",
+            Strategy::Frontier { .. } => "frontier",
+        }
+    }
+}
+
 /// What the agent wants the vehicle to do this tick.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decision<const D: usize> {
@@ -115,6 +169,7 @@ pub struct Agent<const D: usize> {
     keep_out: std::collections::HashSet<[i64; D]>,
     keep_out_res: f64,
     replans: usize,
+    strategy: Strategy<D>,
 }
 
 impl<const D: usize> std::fmt::Debug for Agent<D> {
@@ -159,7 +214,14 @@ impl<const D: usize> Agent<D> {
             keep_out,
             keep_out_res: res,
             replans: 0,
+            strategy: Strategy::Bestshot,
         })
+    }
+
+    /// Chooses photo positions with `strategy` instead of the paper's PSO.
+    pub fn with_strategy(mut self, strategy: Strategy<D>) -> Self {
+        self.strategy = strategy;
+        self
     }
 
     /// The agent's occupancy map.
@@ -223,44 +285,43 @@ impl<const D: usize> Agent<D> {
             self.seen_map_version = self.map.version();
             self.scorer.set_obstacles(&self.map);
         }
-        let previous = self.swarm.take();
-        let (swarm, best, best_g) = {
-            let this = &*self;
-            let feasible = |p: &Vector<D>| this.particle_feasible(p);
-            let score = |p: &Vector<D>| this.scorer.score(p, &look).map(|s| s.g).unwrap_or(0.0);
-            let mut swarm = match previous {
-                Some(mut s) => {
-                    if map_changed {
-                        s.rescore(&feasible, &score);
-                    }
-                    s
+        let (best, bestshot) = match &self.strategy {
+            Strategy::Bestshot => {
+                let (best, best_g) = self.advance_swarm(&look, map_changed)?;
+                let min_score = self.min_score();
+                if best_g < min_score {
+                    return Ok(Decision::Done(format!(
+                        "no reachable view scores G >= {min_score:.2} (best {best_g:.3})"
+                    )));
                 }
-                None => {
-                    let mut s =
-                        Swarm::new(this.params.pso, this.lo, this.hi, this.seed ^ this.ticks, &feasible, &score)?;
-                    // A fresh swarm (start, or after a photo) gets a full solve.
-                    s.solve(&feasible, &score);
-                    s
-                }
-            };
-            for _ in 0..this.params.pso_steps_per_tick {
-                swarm.step(&feasible, &score);
+                (best, true)
             }
-            let (best, best_g) = swarm.best();
-            (swarm, best, best_g)
+            Strategy::Orbit { waypoints, next } => match waypoints.get(*next) {
+                Some(w) => (*w, false),
+                None => return Ok(Decision::Done("orbit complete".into())),
+            },
+            Strategy::Frontier { view_radius, centre, region } => match self.goal {
+                Some(g) => (g, false),
+                None => match self.frontier_goal(position, *view_radius, centre, *region) {
+                    Some(g) => (g, false),
+                    None => return Ok(Decision::Done("no frontier left to explore".into())),
+                },
+            },
         };
-        self.swarm = Some(swarm);
-        let min_score = self.min_score();
-        if best_g < min_score {
-            return Ok(Decision::Done(format!("no reachable view scores G >= {min_score:.2} (best {best_g:.3})")));
-        }
-        // Arrived: at the best viewpoint, or at the end of the path to a
-        // goal the best has not moved away from.
+        // Arrived: at the goal, or at the end of the path to a goal that
+        // has not moved away.
         let at_path_end = self.goal.is_some_and(|g| (g - best).norm() <= self.params.replan_distance)
             && self.path.last().is_some_and(|end| (end - position).norm() <= self.params.arrive_tolerance);
         if at_path_end || (best - position).norm() <= self.params.arrive_tolerance {
             let predicted = self.scorer.score(position, &look)?;
-            if predicted.g >= min_score {
+            if !bestshot {
+                // Baselines photograph at every waypoint or step.
+                if let Strategy::Orbit { next, .. } = &mut self.strategy {
+                    *next += 1;
+                }
+                return Ok(Decision::Capture { look_at: look, predicted });
+            }
+            if predicted.g >= self.min_score() {
                 return Ok(Decision::Capture { look_at: look, predicted });
             }
             // Not worth a photo from here after all: look for another view.
@@ -293,6 +354,9 @@ impl<const D: usize> Agent<D> {
                 tracing::debug!("planning to {:?} failed: {e}", best.as_slice());
                 if self.plan_failures >= self.params.max_plan_failures {
                     // Give this viewpoint up and let the swarm look elsewhere.
+                    if let Strategy::Orbit { next, .. } = &mut self.strategy {
+                        *next += 1;
+                    }
                     self.rejected.push(best);
                     self.swarm = None;
                     self.goal = None;
@@ -305,31 +369,121 @@ impl<const D: usize> Agent<D> {
                 return Ok(Decision::Move(vec![*position]));
             }
         }
-        // Follow the path from the waypoint nearest to where we are.
+        // Follow the path from the waypoint nearest to where we are, never
+        // cutting a corner the map says is blocked.
         let nearest = (0..self.path.len())
             .min_by(|&a, &b| (self.path[a] - position).norm().total_cmp(&(self.path[b] - position).norm()))
             .unwrap_or(0);
+        let next = {
+            let keep_out = |p: &Vector<D>| self.near_target(p);
+            let check = Collision::new(&self.map, self.params.collision, &keep_out, self.lo, self.hi);
+            [nearest + 1, nearest]
+                .into_iter()
+                .filter(|&k| k < self.path.len())
+                .find(|&k| check.segment_free(position, &self.path[k]))
+        };
+        let Some(next) = next else {
+            // Off the path and blocked: plan afresh next tick.
+            self.path.clear();
+            return Ok(Decision::Move(vec![*position]));
+        };
         let mut ahead = vec![*position];
-        ahead.extend_from_slice(&self.path[(nearest + 1).min(self.path.len())..]);
-        if ahead.len() == 1 {
-            if let Some(end) = self.path.last() {
-                ahead.push(*end);
+        ahead.extend_from_slice(&self.path[next..]);
+        Ok(Decision::Move(ahead))
+    }
+
+    /// Advances the persistent swarm (a fresh one gets a full solve) and
+    /// returns its global best.
+    fn advance_swarm(&mut self, look: &Vector<D>, map_changed: bool) -> Result<(Vector<D>, f64), CoreError> {
+        let previous = self.swarm.take();
+        let this = &*self;
+        let feasible = |p: &Vector<D>| this.particle_feasible(p);
+        let score = |p: &Vector<D>| this.scorer.score(p, look).map(|s| s.g).unwrap_or(0.0);
+        let mut swarm = match previous {
+            Some(mut s) => {
+                if map_changed {
+                    s.rescore(&feasible, &score);
+                }
+                s
+            }
+            None => {
+                let mut s = Swarm::new(this.params.pso, this.lo, this.hi, this.seed ^ this.ticks, &feasible, &score)?;
+                s.solve(&feasible, &score);
+                s
+            }
+        };
+        for _ in 0..this.params.pso_steps_per_tick {
+            swarm.step(&feasible, &score);
+        }
+        let best = swarm.best();
+        self.swarm = Some(swarm);
+        Ok(best)
+    }
+
+    /// The frontier explorer's next goal: among sampled free positions, the
+    /// one with the most unknown cells within `radius` (and within `region`
+    /// of the target's `centre`), discounted by the
+    /// distance to travel (`gain * exp(-0.05 d)`); `None` once no sample
+    /// sees unknown space.
+    fn frontier_goal(&self, position: &Vector<D>, radius: f64, centre: &Vector<D>, region: f64) -> Option<Vector<D>> {
+        let mut rng = bestshot_core::rng::Rng::new(self.seed ^ self.ticks.wrapping_mul(0x9e37_79b9));
+        let res = self.map.resolution();
+        let spacing = (2.0 * res).max(radius / if D == 2 { 6.0 } else { 4.0 });
+        let n = (radius / spacing).ceil() as i64;
+        let mut best: Option<(Vector<D>, f64)> = None;
+        for _ in 0..if D == 2 { 200 } else { 100 } {
+            let p = Vector::<D>::from_fn(|a, _| self.lo[a] + (self.hi[a] - self.lo[a]) * rng.next_f64());
+            if self.map.state(&p) != CellState::Free
+                || self.near_target(&p)
+                || self.rejected.iter().any(|r| (r - p).norm() < 1.0)
+            {
+                continue;
+            }
+            let mut unknown = 0usize;
+            let mut off = [-n; D];
+            loop {
+                let q = p + Vector::<D>::from_fn(|a, _| off[a] as f64 * spacing);
+                if (q - p).norm() <= radius
+                    && (q - centre).norm() <= region
+                    && (0..D).all(|a| q[a] >= self.lo[a] && q[a] <= self.hi[a])
+                    && self.map.state(&q) == CellState::Unknown
+                {
+                    unknown += 1;
+                }
+                let mut a = 0;
+                while a < D && off[a] == n {
+                    off[a] = -n;
+                    a += 1;
+                }
+                if a == D {
+                    break;
+                }
+                off[a] += 1;
+            }
+            let utility = unknown as f64 * (-0.05 * (p - position).norm()).exp();
+            if unknown > 0 && best.is_none_or(|b| utility > b.1) {
+                best = Some((p, utility));
             }
         }
-        Ok(Decision::Move(ahead))
+        best.map(|b| b.0)
     }
 
     /// Records the photo taken at `position` looking at `look_at`: its
     /// samples enter the coverage belief. Returns them (for the fleet to
     /// share) with the score the view had.
     pub fn capture(&mut self, position: &Vector<D>, look_at: &Vector<D>) -> Result<(Score, Vec<Sample<D>>), CoreError> {
-        let score = self.scorer.score(position, look_at)?;
-        let view = self.scorer.dense_view(position, look_at, self.params.capture_ray_factor)?;
-        self.scorer.capture(&view.samples)?;
+        let sparse = self.scorer.view(position, look_at)?;
+        let score = sparse.score;
+        // The sparse pattern's samples, plus the dense pattern's target hits
+        // (its misses and obstacle hits would only add off-target nodes).
+        let dense = self.scorer.dense_view(position, look_at, self.params.capture_ray_factor)?;
+        let mut samples = sparse.samples;
+        samples.extend(dense.samples.into_iter().filter(|s| s.y > 0.0));
+        self.scorer.capture(&samples)?;
         // Coverage changed: a fresh swarm searches for the next view.
         self.swarm = None;
         self.goal = None;
         self.path.clear();
-        Ok((score, view.samples))
+        Ok((score, samples))
     }
 }
