@@ -10,7 +10,7 @@
 
 use bestshot_core::bayes::{BayesMap, Beam, LogOddsParams};
 use bestshot_core::gp::Sample;
-use bestshot_core::math::Vector;
+use bestshot_core::math::{for_each_offset, Vector};
 use bestshot_core::occupancy::{cell_key, cells_near, CellState, OccupancyQuery};
 use bestshot_core::plan::{Collision, CollisionParams, PlanError};
 use bestshot_core::pso::{PsoParams, Swarm};
@@ -440,8 +440,7 @@ impl<const D: usize> Agent<D> {
                 continue;
             }
             let mut unknown = 0usize;
-            let mut off = [-n; D];
-            loop {
+            for_each_offset::<D>(n, |off| {
                 let q = p + Vector::<D>::from_fn(|a, _| off[a] as f64 * spacing);
                 if (q - p).norm() <= radius
                     && (q - centre).norm() <= region
@@ -450,16 +449,8 @@ impl<const D: usize> Agent<D> {
                 {
                     unknown += 1;
                 }
-                let mut a = 0;
-                while a < D && off[a] == n {
-                    off[a] = -n;
-                    a += 1;
-                }
-                if a == D {
-                    break;
-                }
-                off[a] += 1;
-            }
+                true
+            });
             let utility = unknown as f64 * (-0.05 * (p - position).norm()).exp();
             if unknown > 0 && best.is_none_or(|b| utility > b.1) {
                 best = Some((p, utility));

@@ -94,3 +94,47 @@ pub fn vector_from_slice<const D: usize>(what: &str, s: &[f64]) -> Result<Vector
     check_finite(what, &v)?;
     Ok(v)
 }
+
+/// Calls `f` for every integer offset in `[-n, n]^D` (first axis fastest)
+/// until `f` returns false; returns whether every offset was visited.
+pub fn for_each_offset<const D: usize>(n: i64, mut f: impl FnMut([i64; D]) -> bool) -> bool {
+    let mut offset = [-n; D];
+    loop {
+        if !f(offset) {
+            return false;
+        }
+        let mut a = 0;
+        while a < D && offset[a] == n {
+            offset[a] = -n;
+            a += 1;
+        }
+        if a == D {
+            return true;
+        }
+        offset[a] += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn offsets_cover_the_cube_once_and_stop_on_request() {
+        let mut seen = Vec::new();
+        assert!(for_each_offset::<2>(1, |o| {
+            seen.push(o);
+            true
+        }));
+        assert_eq!(seen.len(), 9);
+        seen.sort();
+        seen.dedup();
+        assert_eq!(seen.len(), 9);
+        let mut count = 0;
+        assert!(!for_each_offset::<3>(2, |_| {
+            count += 1;
+            count < 10
+        }));
+        assert_eq!(count, 10);
+    }
+}

@@ -7,7 +7,7 @@
 //! number that changes whenever they do.
 
 use crate::error::CoreError;
-use crate::math::Vector;
+use crate::math::{for_each_offset, Vector};
 
 /// What the map believes about one cell.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,23 +45,14 @@ pub fn cells_near<const D: usize>(points: &[Vector<D>], res: f64, reach: f64) ->
     let mut cells = std::collections::HashSet::new();
     for p in points {
         let k = cell_key(p, res);
-        let mut offset = [-span; D];
-        loop {
+        for_each_offset::<D>(span, |offset| {
             let cell: [i64; D] = std::array::from_fn(|a| k[a] + offset[a]);
             let centre = Vector::<D>::from_fn(|a, _| (cell[a] as f64 + 0.5) * res);
             if (centre - p).norm() <= reach {
                 cells.insert(cell);
             }
-            let mut a = 0;
-            while a < D && offset[a] == span {
-                offset[a] = -span;
-                a += 1;
-            }
-            if a == D {
-                break;
-            }
-            offset[a] += 1;
-        }
+            true
+        });
     }
     cells
 }

@@ -14,7 +14,7 @@ use nalgebra::{Vector2, Vector3};
 use serde::Deserialize;
 
 use crate::error::CoreError;
-use crate::math::Vector;
+use crate::math::{for_each_offset, Vector};
 use crate::occupancy::{CellState, OccupancyQuery};
 use crate::rng::Rng;
 
@@ -82,31 +82,22 @@ impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
         }
         let res = self.map.resolution();
         let n = (self.params.margin / res).ceil() as i64;
-        let mut offset = [-n; D];
-        loop {
+        for_each_offset::<D>(n, |offset| {
             let mut q = *p;
             let mut d2 = 0.0;
             for a in 0..D {
                 q[a] += offset[a] as f64 * res;
                 d2 += (offset[a] as f64 * res).powi(2);
             }
-            if d2 <= (self.params.margin + 0.5 * res).powi(2) {
-                match self.map.state(&q) {
-                    CellState::Occupied => return false,
-                    CellState::Unknown if !self.params.unknown_is_free => return false,
-                    _ => {}
-                }
-            }
-            let mut a = 0;
-            while a < D && offset[a] == n {
-                offset[a] = -n;
-                a += 1;
-            }
-            if a == D {
+            if d2 > (self.params.margin + 0.5 * res).powi(2) {
                 return true;
             }
-            offset[a] += 1;
-        }
+            match self.map.state(&q) {
+                CellState::Occupied => false,
+                CellState::Unknown => self.params.unknown_is_free,
+                CellState::Free => true,
+            }
+        })
     }
 
     /// Whether the straight segment `a -> b` is free (sampled at half cells).
