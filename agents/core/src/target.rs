@@ -138,27 +138,12 @@ impl Target<2> {
             // is (dy, -dx); flip for clockwise input.
             let sign = area.signum();
             for i in 0..poly.len() {
-                let a = poly[i];
-                let b = poly[(i + 1) % poly.len()];
-                let edge = b - a;
-                let len = edge.norm();
-                if len < 1e-12 {
-                    continue;
-                }
-                let normal = Vector2::new(edge.y, -edge.x) * (sign / len);
-                let n = (len / resolution).ceil().max(1.0) as usize;
-                for s in 0..n {
-                    let t = (s as f64 + 0.5) / n as f64;
-                    points.push(a + edge * t);
-                    normals.push(normal);
-                }
+                sample_edge(&poly[i], &poly[(i + 1) % poly.len()], sign, resolution, &mut points, &mut normals);
             }
         }
         Target::from_points(points, normals, resolution)
     }
-}
 
-impl Target<2> {
     /// Discretizes open polylines (facades): only the listed walls are
     /// target. The outward normal of each segment `a -> b` is its right-hand
     /// side `(dy, -dx)`: list a facade's vertices from left to right as seen
@@ -178,20 +163,34 @@ impl Target<2> {
                 check_finite(&format!("target.facades[{k}][{i}]"), v)?;
             }
             for w in line.windows(2) {
-                let edge = w[1] - w[0];
-                let len = edge.norm();
-                if len < 1e-12 {
-                    continue;
-                }
-                let normal = Vector2::new(edge.y, -edge.x) / len;
-                let n = (len / resolution).ceil().max(1.0) as usize;
-                for s in 0..n {
-                    points.push(w[0] + edge * ((s as f64 + 0.5) / n as f64));
-                    normals.push(normal);
-                }
+                sample_edge(&w[0], &w[1], 1.0, resolution, &mut points, &mut normals);
             }
         }
         Target::from_points(points, normals, resolution)
+    }
+}
+
+/// Points at most `resolution` apart at the centres of equal pieces of the
+/// edge `a -> b`, with normal `sign * (dy, -dx) / |b - a|` (its right-hand
+/// side for `sign = 1`). Degenerate edges add nothing.
+fn sample_edge(
+    a: &Vector2<f64>,
+    b: &Vector2<f64>,
+    sign: f64,
+    resolution: f64,
+    points: &mut Vec<Vector2<f64>>,
+    normals: &mut Vec<Vector2<f64>>,
+) {
+    let edge = b - a;
+    let len = edge.norm();
+    if len < 1e-12 {
+        return;
+    }
+    let normal = Vector2::new(edge.y, -edge.x) * (sign / len);
+    let n = (len / resolution).ceil().max(1.0) as usize;
+    for s in 0..n {
+        points.push(a + edge * ((s as f64 + 0.5) / n as f64));
+        normals.push(normal);
     }
 }
 

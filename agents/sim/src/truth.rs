@@ -170,21 +170,34 @@ fn lift<const D: usize>(v: &Vector3<f64>) -> Vector<D> {
     Vector::<D>::from_fn(|i, _| v[i])
 }
 
+/// The nearest hit of a ray with the segments of a polyline (`closed`:
+/// also the segment from the last vertex back to the first), as a
+/// `D`-dimensional hit in the ground plane.
+fn ray_polyline<const D: usize>(
+    o: &Vector<D>,
+    d: &Vector<D>,
+    points: &[Vector2<f64>],
+    closed: bool,
+    max: f64,
+) -> Option<(f64, Vector<D>)> {
+    let (o2, d2) = (v2(o), v2(d));
+    let n = points.len();
+    let segments = if closed { n } else { n.saturating_sub(1) };
+    let mut best: Option<(f64, Vector2<f64>)> = None;
+    for i in 0..segments {
+        if let Some(h) = ray_segment(&o2, &d2, &points[i], &points[(i + 1) % n], max) {
+            if best.is_none_or(|b| h.0 < b.0) {
+                best = Some(h);
+            }
+        }
+    }
+    best.map(|(t, n)| (t, lift(&Vector3::new(n.x, n.y, 0.0))))
+}
+
 /// Intersects one shape.
 fn ray_shape<const D: usize>(shape: &Shape<D>, o: &Vector<D>, d: &Vector<D>, max: f64) -> Option<(f64, Vector<D>)> {
     match shape {
-        Shape::Polygon(poly) => {
-            let (o2, d2) = (v2(o), v2(d));
-            let mut best: Option<(f64, Vector2<f64>)> = None;
-            for i in 0..poly.len() {
-                if let Some(h) = ray_segment(&o2, &d2, &poly[i], &poly[(i + 1) % poly.len()], max) {
-                    if best.is_none_or(|b| h.0 < b.0) {
-                        best = Some(h);
-                    }
-                }
-            }
-            best.map(|(t, n)| (t, lift(&Vector3::new(n.x, n.y, 0.0))))
-        }
+        Shape::Polygon(poly) => ray_polyline(o, d, poly, true, max),
         Shape::Box(lo, hi) => ray_box(o, d, lo, hi, max),
         Shape::Circle { center, radius, height } => {
             if D == 2 {
@@ -229,18 +242,7 @@ fn ray_shape<const D: usize>(shape: &Shape<D>, o: &Vector<D>, d: &Vector<D>, max
             }
             best.map(|(t, n)| (t, lift(&n)))
         }
-        Shape::Facade(line) => {
-            let (o2, d2) = (v2(o), v2(d));
-            let mut best: Option<(f64, Vector2<f64>)> = None;
-            for w in line.windows(2) {
-                if let Some(h) = ray_segment(&o2, &d2, &w[0], &w[1], max) {
-                    if best.is_none_or(|b| h.0 < b.0) {
-                        best = Some(h);
-                    }
-                }
-            }
-            best.map(|(t, n)| (t, lift(&Vector3::new(n.x, n.y, 0.0))))
-        }
+        Shape::Facade(line) => ray_polyline(o, d, line, false, max),
     }
 }
 
