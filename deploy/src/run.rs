@@ -7,8 +7,10 @@ use std::time::Instant;
 
 use anyhow::Context;
 use bestshot_agent::mission::{Agent, Decision, MissionParams, PathPlanner, Strategy};
+use bestshot_agent::planners::{HybridAStarPlanner, RrtStarPlanner};
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
+use bestshot_core::plan::{HybridAStarParams, RrtStarParams};
 use bestshot_core::rng::Rng;
 use bestshot_core::scorer::Method;
 use bestshot_sim::photo;
@@ -83,15 +85,48 @@ pub enum Policy {
     Orbit,
 }
 
-/// The orbit baseline's circle: 12 photo positions at the distance where
-/// the target's largest horizontal extent spans `beta` of the horizontal
-/// field of view, plus half its smaller extent.
+/// The orbit baseline: 12 photo positions at the distance where the
+/// target's largest horizontal extent spans `beta` of the horizontal field
+/// of view, plus half its smaller extent. A closed target (a building) gets
+/// the whole circle; a target that faces one way (a facade against a wall,
+/// whose outward normals do not cancel) gets the half circle in front of
+/// it, as an operator would fly it.
 fn orbit_for<const D: usize>(world: &World<D>) -> Strategy<D> {
     let (lo, hi) = world.target.bounds();
     let (ex, ey) = (hi[0] - lo[0], hi[1] - lo[1]);
     let half_fov = world.scenario.metric.beta * world.scenario.camera.fov_deg[0].to_radians() / 2.0;
     let radius = (ex.max(ey) / 2.0) / half_fov.tan() + ex.min(ey) / 2.0;
-    Strategy::orbit(&world.target.centroid(), radius, 12)
+    let n = world.target.len() as f64;
+    let facing = world.target.normals.iter().fold((0.0, 0.0), |(x, y), v| (x + v[0] / n, y + v[1] / n));
+    let centre = world.target.centroid();
+    if facing.0.hypot(facing.1) > 0.3 {
+        let toward = facing.1.atan2(facing.0);
+        let half = 80f64.to_radians();
+        Strategy::orbit_arc(&centre, radius, 12, toward - half, toward + half)
+    } else {
+        Strategy::orbit(&centre, radius, 12)
+    }
+}
+
+/// The scenario's `[mission]` section (defaults where absent), validated.
+pub fn mission_params<const D: usize>(world: &World<D>) -> anyhow::Result<MissionParams> {
+    let params: MissionParams = world.scenario.section(&world.path, "mission")?;
+    params.validate().map_err(|e| anyhow::anyhow!("{}: {e}", world.path.display()))?;
+    Ok(params)
+}
+
+/// Hybrid A* with the scenario's `[planner]` section (2D).
+pub fn hybrid_astar_for(world: &World<2>) -> anyhow::Result<HybridAStarPlanner> {
+    let params: HybridAStarParams = world.scenario.section(&world.path, "planner")?;
+    params.validate().map_err(|e| anyhow::anyhow!("{}: {e}", world.path.display()))?;
+    Ok(HybridAStarPlanner(params))
+}
+
+/// RRT* with the scenario's `[planner]` section (3D).
+pub fn rrt_star_for(world: &World<3>) -> anyhow::Result<RrtStarPlanner> {
+    let params: RrtStarParams = world.scenario.section(&world.path, "planner")?;
+    params.validate().map_err(|e| anyhow::anyhow!("{}: {e}", world.path.display()))?;
+    Ok(RrtStarPlanner(params))
 }
 
 /// Runs the mission and writes its outputs under `out`.
@@ -130,7 +165,7 @@ pub fn run<const D: usize>(
     };
     let planner_name = strategy.name();
     let mut agent =
-        Agent::new(MissionParams::default(), scorer, planner, world.scenario.world.map_resolution, lo, hi, seed)?
+        Agent::new(mission_params(world)?, scorer, planner, world.scenario.world.map_resolution, lo, hi, seed)?
             .with_strategy(strategy);
     let sensor = world.depth_sensor()?;
     let mut rng = Rng::new(seed ^ 0x5eed);
@@ -166,6 +201,14 @@ pub fn run<const D: usize>(
         }
         match agent.decide(&pose, heading)? {
             Decision::Done(why) => break why,
+            Decision::Capture { .. } if travel.is_some() => {
+                // Arrived facing the direction of travel: turn to the target
+                // first, so the depth frame the agent decides on shows what
+                // the photo will (an obstacle beside the path may hide part
+                // of the target), then let it confirm or drop the shot.
+                travel = None;
+                t += spec.tick;
+            }
             Decision::Capture { look_at, predicted } => {
                 let captured = world.captured_points(&pose, &look_at);
                 let new_points = captured.iter().filter(|&&j| !covered[j]).count();

@@ -51,6 +51,9 @@ pub struct MissionParams {
     /// A view is worth a photo only if its `G` is at least this fraction of
     /// the number of target points (the gain is counted in target points).
     pub min_score_fraction: f64,
+    /// Fresh-seeded PSO solves tried before concluding that no view is
+    /// worth a photo.
+    pub pso_restarts: usize,
     /// Consecutive planning failures before the viewpoint is given up.
     pub max_plan_failures: usize,
     /// Occupancy map update parameters.
@@ -72,10 +75,47 @@ impl Default for MissionParams {
             arrive_tolerance: 0.75,
             replan_distance: 1.5,
             min_score_fraction: 0.02,
+            pso_restarts: 3,
             max_plan_failures: 3,
             map: LogOddsParams::default(),
             capture_ray_factor: 4,
         }
+    }
+}
+
+impl MissionParams {
+    /// Checks every parameter; errors name the key under `mission.`.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        let prefixed = |e: CoreError| match e {
+            CoreError::Invalid { field, reason } => CoreError::Invalid { field: format!("mission.{field}"), reason },
+            other => other,
+        };
+        self.pso.validate().map_err(prefixed)?;
+        self.map.validate().map_err(prefixed)?;
+        self.collision.validate().map_err(prefixed)?;
+        for (name, v) in
+            [("mission.arrive_tolerance", self.arrive_tolerance), ("mission.replan_distance", self.replan_distance)]
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(CoreError::invalid(name, format!("{v} is not positive")));
+            }
+        }
+        if !(self.min_score_fraction.is_finite() && (0.0..=1.0).contains(&self.min_score_fraction)) {
+            return Err(CoreError::invalid(
+                "mission.min_score_fraction",
+                format!("{} is not in [0, 1]", self.min_score_fraction),
+            ));
+        }
+        if self.max_plan_failures == 0 {
+            return Err(CoreError::invalid("mission.max_plan_failures", "must be at least 1"));
+        }
+        if !(1..=16).contains(&self.capture_ray_factor) {
+            return Err(CoreError::invalid(
+                "mission.capture_ray_factor",
+                format!("{} is not in 1..=16", self.capture_ray_factor),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -111,9 +151,16 @@ impl<const D: usize> Strategy<D> {
     /// An orbit of `n` photo positions on a circle of `radius` around
     /// `centre` (in 3D, horizontal, at the centre's height).
     pub fn orbit(centre: &Vector<D>, radius: f64, n: usize) -> Self {
+        Self::orbit_arc(centre, radius, n, 0.0, std::f64::consts::TAU * (1.0 - 1.0 / n.max(1) as f64))
+    }
+
+    /// `n` photo positions on the arc of `radius` around `centre` from
+    /// angle `from` to angle `to` (radians, counter-clockwise from +x,
+    /// both ends included; in 3D horizontal, at the centre's height).
+    pub fn orbit_arc(centre: &Vector<D>, radius: f64, n: usize, from: f64, to: f64) -> Self {
         let waypoints = (0..n)
             .map(|k| {
-                let a = k as f64 / n as f64 * std::f64::consts::TAU;
+                let a = if n > 1 { from + (to - from) * k as f64 / (n - 1) as f64 } else { from };
                 let mut p = *centre;
                 p[0] += radius * a.cos();
                 p[1] += radius * a.sin();
@@ -170,6 +217,8 @@ pub struct Agent<const D: usize> {
     keep_out_res: f64,
     replans: usize,
     strategy: Strategy<D>,
+    /// Mixed into a fresh swarm's seed by the restarts of `decide`.
+    restart_salt: u64,
 }
 
 impl<const D: usize> std::fmt::Debug for Agent<D> {
@@ -189,7 +238,7 @@ impl<const D: usize> Agent<D> {
         hi: Vector<D>,
         seed: u64,
     ) -> Result<Self, CoreError> {
-        params.pso.validate()?;
+        params.validate()?;
         let map = BayesMap::new(map_resolution, params.map)?;
         // Cells around the known target: the robot keeps out of them even
         // before its sensor has seen the walls.
@@ -215,6 +264,7 @@ impl<const D: usize> Agent<D> {
             keep_out_res: res,
             replans: 0,
             strategy: Strategy::Bestshot,
+            restart_salt: 0,
         })
     }
 
@@ -287,11 +337,23 @@ impl<const D: usize> Agent<D> {
         }
         let (best, bestshot) = match &self.strategy {
             Strategy::Bestshot => {
-                let (best, best_g) = self.advance_swarm(&look, map_changed)?;
                 let min_score = self.min_score();
+                let (mut best, mut best_g) = self.advance_swarm(&look, map_changed)?;
+                // A swarm converges on one basin; before concluding that
+                // nothing is worth a photo, search again from fresh seeds.
+                for restart in 1..=self.params.pso_restarts {
+                    if best_g >= min_score {
+                        break;
+                    }
+                    self.swarm = None;
+                    self.restart_salt = restart as u64;
+                    (best, best_g) = self.advance_swarm(&look, map_changed)?;
+                }
+                self.restart_salt = 0;
                 if best_g < min_score {
                     return Ok(Decision::Done(format!(
-                        "no reachable view scores G >= {min_score:.2} (best {best_g:.3})"
+                        "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?})",
+                        best.as_slice()
                     )));
                 }
                 (best, true)
@@ -315,10 +377,8 @@ impl<const D: usize> Agent<D> {
         if at_path_end || (best - position).norm() <= self.params.arrive_tolerance {
             let predicted = self.scorer.score(position, &look)?;
             if !bestshot {
-                // Baselines photograph at every waypoint or step.
-                if let Strategy::Orbit { next, .. } = &mut self.strategy {
-                    *next += 1;
-                }
+                // Baselines photograph at every waypoint or step (the
+                // orbit moves on to its next waypoint in `capture`).
                 return Ok(Decision::Capture { look_at: look, predicted });
             }
             if predicted.g >= self.min_score() {
@@ -407,7 +467,14 @@ impl<const D: usize> Agent<D> {
                 s
             }
             None => {
-                let mut s = Swarm::new(this.params.pso, this.lo, this.hi, this.seed ^ this.ticks, &feasible, &score)?;
+                let mut s = Swarm::new(
+                    this.params.pso,
+                    this.lo,
+                    this.hi,
+                    this.seed ^ this.ticks ^ this.restart_salt.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+                    &feasible,
+                    &score,
+                )?;
                 s.solve(&feasible, &score);
                 s
             }
@@ -471,6 +538,9 @@ impl<const D: usize> Agent<D> {
         let mut samples = sparse.samples;
         samples.extend(dense.samples.into_iter().filter(|s| s.y > 0.0));
         self.scorer.capture(&samples)?;
+        if let Strategy::Orbit { next, .. } = &mut self.strategy {
+            *next += 1;
+        }
         // Coverage changed: a fresh swarm searches for the next view.
         self.swarm = None;
         self.goal = None;
