@@ -164,11 +164,11 @@ fn run_mission(args: RunArgs) -> anyhow::Result<()> {
     };
     let report = match &world {
         AnyWorld::D2(w) => {
-            let planner = Box::new(bestshot_agent::planners::HybridAStarPlanner::default());
+            let planner = Box::new(bestshot::run::hybrid_astar_for(w)?);
             bestshot::run::run(w, planner, policy, args.seed, &args.out)?
         }
         AnyWorld::D3(w) => {
-            let planner = Box::new(bestshot_agent::planners::RrtStarPlanner::default());
+            let planner = Box::new(bestshot::run::rrt_star_for(w)?);
             bestshot::run::run(w, planner, policy, args.seed, &args.out)?
         }
     };

@@ -294,6 +294,42 @@ impl Default for RrtStarParams {
     }
 }
 
+impl RrtStarParams {
+    /// Checks every length is positive, the budget non-zero and the goal
+    /// bias a probability.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        for (name, v) in [
+            ("planner.max_step", self.max_step),
+            ("planner.rewire_gamma", self.rewire_gamma),
+            ("planner.goal_tolerance", self.goal_tolerance),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(CoreError::invalid(name, format!("{v} is not positive")));
+            }
+        }
+        if self.iterations == 0 {
+            return Err(CoreError::invalid("planner.iterations", "must be at least 1"));
+        }
+        if !(0.0..=1.0).contains(&self.goal_bias) {
+            return Err(CoreError::invalid("planner.goal_bias", format!("{} is not in [0, 1]", self.goal_bias)));
+        }
+        Ok(())
+    }
+}
+
+impl CollisionParams {
+    /// Checks the margin is a non-negative length.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if !(self.margin.is_finite() && self.margin >= 0.0) {
+            return Err(CoreError::invalid(
+                "collision.margin",
+                format!("{} is not a non-negative length", self.margin),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// RRT* from `start` to `goal` in the checker's box; returns the waypoints
 /// (start first, goal last), shortcut-smoothed.
 pub fn rrt_star<M: OccupancyQuery<3>>(

@@ -96,6 +96,30 @@ pub struct Scenario {
     /// The depth sensor (defaults follow the camera).
     #[serde(default)]
     pub sensor: SensorSpec,
+    /// `[mission]`: the agent's mission parameters. The agent crate owns
+    /// their schema, so the table is kept raw here and read with
+    /// [`Scenario::section`].
+    #[serde(default)]
+    pub mission: toml::Table,
+    /// `[planner]`: path planner parameters (hybrid A* in 2D, RRT* in 3D),
+    /// kept raw like `[mission]`.
+    #[serde(default)]
+    pub planner: toml::Table,
+}
+
+impl Scenario {
+    /// Reads a raw section (`mission` or `planner`) as `T`; absent keys take
+    /// `T`'s defaults. An error names the file and the section.
+    pub fn section<T: serde::de::DeserializeOwned>(&self, file: &Path, name: &str) -> Result<T, ScenarioError> {
+        let table = match name {
+            "mission" => &self.mission,
+            "planner" => &self.planner,
+            other => return Err(ScenarioError::invalid(file, other, "not a raw section of the scenario")),
+        };
+        toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| {
+            ScenarioError::invalid(file, name, e.message().trim_end_matches('.').to_string())
+        })
+    }
 }
 
 /// `[robot]`: the simulated vehicle of `bestshot run`.
@@ -178,6 +202,44 @@ pub struct BoxSpec {
     pub min: Vec<f64>,
     /// Upper corner.
     pub max: Vec<f64>,
+    /// Target boxes only: the faces to photograph, by outward normal
+    /// (`"-x"`, `"+x"`, `"-y"`, `"+y"`, `"-z"`, `"+z"`); all of them if
+    /// absent. The box stays solid either way: faces left out still block
+    /// rays and the robot, they just carry no target points.
+    #[serde(default)]
+    pub faces: Option<Vec<String>>,
+}
+
+impl BoxSpec {
+    /// The outward normals the `faces` list names, or `None` for all.
+    pub fn face_normals(&self, file: &Path, key: &str) -> Result<Option<Vec<[f64; 3]>>, ScenarioError> {
+        let Some(faces) = &self.faces else { return Ok(None) };
+        let mut normals = Vec::new();
+        for (k, f) in faces.iter().enumerate() {
+            let (sign, axis) = match f.as_str() {
+                "-x" => (-1.0, 0),
+                "+x" => (1.0, 0),
+                "-y" => (-1.0, 1),
+                "+y" => (1.0, 1),
+                "-z" => (-1.0, 2),
+                "+z" => (1.0, 2),
+                other => {
+                    return Err(ScenarioError::invalid(
+                        file,
+                        format!("{key}.faces[{k}]"),
+                        format!("{other:?} is not one of \"-x\", \"+x\", \"-y\", \"+y\", \"-z\", \"+z\""),
+                    ))
+                }
+            };
+            let mut n = [0.0; 3];
+            n[axis] = sign;
+            normals.push(n);
+        }
+        if normals.is_empty() {
+            return Err(ScenarioError::invalid(file, format!("{key}.faces"), "lists no face"));
+        }
+        Ok(Some(normals))
+    }
 }
 
 /// A mesh file, resolved relative to the scenario file.

@@ -190,18 +190,36 @@ impl<const D: usize> World<D> {
                     "a 3D target takes boxes and meshes, not polygons or facades",
                 ));
             }
-            let mut boxes = Vec::new();
             for (k, b) in t.boxes.iter().enumerate() {
                 let lo = vector_from_slice::<3>(&format!("target.boxes[{k}].min"), &b.min)
                     .map_err(|e| ScenarioError::from_core(path, e))?;
                 let hi = vector_from_slice::<3>(&format!("target.boxes[{k}].max"), &b.max)
                     .map_err(|e| ScenarioError::from_core(path, e))?;
                 target_shapes.push(Shape::Box(lift_vec::<D, 3>(&lo), lift_vec::<D, 3>(&hi)));
-                boxes.push((lo, hi));
-            }
-            if !boxes.is_empty() {
-                let part = Target::<3>::from_boxes(&boxes, t.resolution, t.ground)
+                let faces = b.face_normals(path, &format!("target.boxes[{k}]"))?;
+                let part = Target::<3>::from_boxes(&[(lo, hi)], t.resolution, t.ground)
                     .map_err(|e| ScenarioError::from_core(path, e))?;
+                let part = match faces {
+                    None => part,
+                    Some(faces) => {
+                        let keep: Vec<usize> = (0..part.len())
+                            .filter(|&i| faces.iter().any(|n| (0..3).all(|a| part.normals[i][a] == n[a])))
+                            .collect();
+                        if keep.is_empty() {
+                            return Err(ScenarioError::invalid(
+                                path,
+                                format!("target.boxes[{k}].faces"),
+                                "leaves no target point (a floor on the ground is never a target)",
+                            ));
+                        }
+                        Target::from_points(
+                            keep.iter().map(|&i| part.points[i]).collect(),
+                            keep.iter().map(|&i| part.normals[i]).collect(),
+                            t.resolution,
+                        )
+                        .map_err(|e| ScenarioError::from_core(path, e))?
+                    }
+                };
                 add(lift::<D, 3>(part));
             }
             for (k, m) in t.meshes.iter().enumerate() {
