@@ -3,6 +3,7 @@
 
 pub mod heatmap;
 pub mod run;
+pub mod study;
 pub mod viz;
 
 /// The built-in default scenario (the paper's 2D simulation), used when no

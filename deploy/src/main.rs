@@ -33,6 +33,29 @@ enum Command {
     /// Fly (or drive) one robot through a whole mission in simulation and
     /// write DIR/report.json, DIR/photos/*.png and DIR/map.png.
     Run(RunArgs),
+    /// Measure how close PSO lands to the brute-force global optimum of G
+    /// over many seeds (2D scenarios) and write DIR/study.json.
+    PsoStudy(StudyArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct StudyArgs {
+    /// Scenario file (TOML, 2D); the built-in paper-2d scenario if omitted.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of PSO seeds (1, 2, ... N).
+    #[arg(long, default_value_t = 20)]
+    seeds: u64,
+    /// Grid step of the brute-force search, metres.
+    #[arg(long, default_value_t = 0.25)]
+    step: f64,
+    /// A grid local maximum with G at least this fraction of the best counts
+    /// as an equivalent optimum.
+    #[arg(long, default_value_t = 0.99)]
+    equivalent: f64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -129,6 +152,7 @@ fn main() -> anyhow::Result<()> {
         Command::Heatmap(args) => run_heatmap(args),
         Command::Photo(args) => run_photo(args),
         Command::Run(args) => run_mission(args),
+        Command::PsoStudy(args) => run_study(args),
     }
 }
 
@@ -151,6 +175,40 @@ fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
         AnyWorld::D2(w) => heatmap_for(w, &args, method),
         AnyWorld::D3(w) => heatmap_for(w, &args, method),
     }
+}
+
+fn run_study(args: StudyArgs) -> anyhow::Result<()> {
+    let world = match load_world(&args.scenario)? {
+        AnyWorld::D2(w) => w,
+        AnyWorld::D3(w) => anyhow::bail!("{}: pso-study takes a 2D scenario", w.path.display()),
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+    let pso = bestshot::run::mission_params(&world)?.pso;
+    let progress = |done: usize, total: usize| info!("brute-force grid: {done}/{total} viewpoints");
+    let report = bestshot::study::run(&world, pso, 1..args.seeds + 1, args.step, args.equivalent, &progress)?;
+    info!(
+        "optimum G {:.3} at ({:.2}, {:.2}); {} equivalent optima",
+        report.optimum_g,
+        report.optimum[0],
+        report.optimum[1],
+        report.equivalent_optima.len()
+    );
+    info!(
+        "{} seeds: distance to the argmax {:.4} +- {:.4} m, to the nearest equivalent optimum {:.4} +- {:.4} m, G/G* {:.4} +- {:.4}",
+        report.seeds.len(),
+        report.distance_to_argmax_m.0,
+        report.distance_to_argmax_m.1,
+        report.distance_to_nearest_optimum_m.0,
+        report.distance_to_nearest_optimum_m.1,
+        report.g_ratio.0,
+        report.g_ratio.1
+    );
+    let path = args.out.join("study.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    info!("wrote {}", path.display());
+    Ok(())
 }
 
 fn run_mission(args: RunArgs) -> anyhow::Result<()> {

@@ -266,7 +266,10 @@ pub fn run<const D: usize>(
                         budget = 0.0;
                     }
                     if len > 1e-9 {
-                        heading = seg[1].atan2(seg[0]);
+                        // A segment pointing backwards is driven in reverse:
+                        // the vehicle keeps facing the other way.
+                        let along = seg[1].atan2(seg[0]);
+                        heading = if (along - heading).cos() < 0.0 { along + std::f64::consts::PI } else { along };
                     }
                 }
                 t += spec.tick;

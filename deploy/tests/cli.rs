@@ -79,7 +79,13 @@ fn heatmap_3d_takes_a_slice_plane() {
 
 #[test]
 fn every_command_has_help() {
-    for args in [vec!["--help"], vec!["heatmap", "--help"], vec!["photo", "--help"]] {
+    for args in [
+        vec!["--help"],
+        vec!["heatmap", "--help"],
+        vec!["photo", "--help"],
+        vec!["run", "--help"],
+        vec!["pso-study", "--help"],
+    ] {
         let o = bestshot().args(&args).output().unwrap();
         assert!(o.status.success());
         assert!(String::from_utf8_lossy(&o.stdout).contains("Usage"));
@@ -140,5 +146,35 @@ fn photo_renders_what_the_camera_sees() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn bad_mission_planner_and_face_keys_name_the_file_and_key() {
+    let out = out_dir("bad-sections");
+    let cases = [
+        (
+            "paper-2d.toml",
+            "[heatmap]",
+            "[mission]\nmin_score_fraction = 2.0\n\n[heatmap]",
+            "mission.min_score_fraction",
+        ),
+        ("paper-2d.toml", "[heatmap]", "[mission]\npso = { w = 1.5 }\n\n[heatmap]", "mission.pso.w"),
+        ("paper-2d.toml", "[heatmap]", "[mission]\nno_such_key = 1\n\n[heatmap]", "no_such_key"),
+        ("paper-2d.toml", "[heatmap]", "[planner]\nturning_radius = -1.0\n\n[heatmap]", "planner.turning_radius"),
+        ("paper-3d.toml", "[heatmap]", "[planner]\ngoal_bias = 3.0\n\n[heatmap]", "planner.goal_bias"),
+        ("paper-3d.toml", "faces = [\"-y\", \"+y\"]", "faces = [\"-y\", \"up\"]", "target.boxes[0].faces[1]"),
+    ];
+    for (k, (base, from, to, key)) in cases.iter().enumerate() {
+        let text = std::fs::read_to_string(scenario(base)).unwrap();
+        assert!(text.contains(from), "{base} has no {from}");
+        let bad = std::env::temp_dir().join(format!("bestshot-bad-section-{k}-{}.toml", std::process::id()));
+        std::fs::write(&bad, text.replacen(from, to, 1)).unwrap();
+        let o = bestshot().args(["run", "--scenario"]).arg(&bad).arg("--out").arg(&out).output().unwrap();
+        std::fs::remove_file(&bad).ok();
+        assert!(!o.status.success(), "case {k} was accepted");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(&*bad.to_string_lossy()) && e.contains(key), "case {k}: expected {key} in {e}");
+    }
     std::fs::remove_dir_all(&out).ok();
 }

@@ -219,6 +219,10 @@ pub struct Agent<const D: usize> {
     strategy: Strategy<D>,
     /// Mixed into a fresh swarm's seed by the restarts of `decide`.
     restart_salt: u64,
+    /// The frontier explorer's viewing direction at its current goal.
+    frontier_view: Option<Vector<D>>,
+    /// Index of the path waypoint the robot last passed nearest to.
+    path_progress: usize,
 }
 
 impl<const D: usize> std::fmt::Debug for Agent<D> {
@@ -265,6 +269,8 @@ impl<const D: usize> Agent<D> {
             replans: 0,
             strategy: Strategy::Bestshot,
             restart_salt: 0,
+            frontier_view: None,
+            path_progress: 0,
         })
     }
 
@@ -294,9 +300,14 @@ impl<const D: usize> Agent<D> {
         self.replans
     }
 
-    /// Where the sensor and camera should look.
+    /// Where the sensor and camera should look: at the part of the target
+    /// still to photograph, or for the frontier explorer along its chosen
+    /// viewing direction.
     pub fn look_at(&self) -> Vector<D> {
-        self.scorer.default_look_at()
+        match (&self.strategy, self.goal, self.frontier_view) {
+            (Strategy::Frontier { .. }, Some(goal), Some(dir)) => goal + dir * 5.0,
+            _ => self.scorer.default_look_at(),
+        }
     }
 
     /// The smallest `G` worth a photo.
@@ -365,11 +376,16 @@ impl<const D: usize> Agent<D> {
             Strategy::Frontier { view_radius, centre, region } => match self.goal {
                 Some(g) => (g, false),
                 None => match self.frontier_goal(position, *view_radius, centre, *region) {
-                    Some(g) => (g, false),
+                    Some((g, dir)) => {
+                        self.frontier_view = Some(dir);
+                        (g, false)
+                    }
                     None => return Ok(Decision::Done("no frontier left to explore".into())),
                 },
             },
         };
+        // The frontier explorer may just have chosen its view.
+        let look = if bestshot { look } else { self.look_at() };
         // Arrived: at the goal, or at the end of the path to a goal that
         // has not moved away.
         let at_path_end = self.goal.is_some_and(|g| (g - best).norm() <= self.params.replan_distance)
@@ -405,6 +421,7 @@ impl<const D: usize> Agent<D> {
             Some(Ok(path)) => {
                 self.replans += 1;
                 self.path = path;
+                self.path_progress = 0;
                 self.goal = Some(best);
                 self.plan_failures = 0;
             }
@@ -431,16 +448,33 @@ impl<const D: usize> Agent<D> {
         }
         // Follow the path from the waypoint nearest to where we are, never
         // cutting a corner the map says is blocked.
-        let nearest = (0..self.path.len())
+        // Progress only moves forward: a path that passes near itself must
+        // not send the robot back to an earlier waypoint (a loop).
+        let nearest = (self.path_progress.min(self.path.len().saturating_sub(1))..self.path.len())
             .min_by(|&a, &b| (self.path[a] - position).norm().total_cmp(&(self.path[b] - position).norm()))
             .unwrap_or(0);
+        self.path_progress = nearest;
         let next = {
             let keep_out = |p: &Vector<D>| self.near_target(p);
             let check = Collision::new(&self.map, self.params.collision, &keep_out, self.lo, self.hi);
-            [nearest + 1, nearest]
-                .into_iter()
-                .filter(|&k| k < self.path.len())
-                .find(|&k| check.segment_free(position, &self.path[k]))
+            // On a path segment already (it was followed to here), keep to
+            // it: the check of the sub-segment samples other points than the
+            // check of the whole one, and a path that grazes the margin must
+            // not turn the robot back and forth.
+            let on_segment = nearest + 1 < self.path.len() && {
+                let (a, b) = (self.path[nearest], self.path[nearest + 1]);
+                let ab = b - a;
+                let t = ((position - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                (a + ab * t - position).norm() < 1e-6 && check.segment_free(&a, &b)
+            };
+            if on_segment {
+                Some(nearest + 1)
+            } else {
+                [nearest + 1, nearest]
+                    .into_iter()
+                    .filter(|&k| k < self.path.len())
+                    .find(|&k| check.segment_free(position, &self.path[k]))
+            }
         };
         let Some(next) = next else {
             // Off the path and blocked: plan afresh next tick.
@@ -487,17 +521,31 @@ impl<const D: usize> Agent<D> {
         Ok(best)
     }
 
-    /// The frontier explorer's next goal: among sampled free positions, the
-    /// one with the most unknown cells within `radius` (and within `region`
-    /// of the target's `centre`), discounted by the
-    /// distance to travel (`gain * exp(-0.05 d)`); `None` once no sample
-    /// sees unknown space.
-    fn frontier_goal(&self, position: &Vector<D>, radius: f64, centre: &Vector<D>, region: f64) -> Option<Vector<D>> {
+    /// The frontier explorer's next view: among sampled free positions and
+    /// eight horizontal viewing directions each, the one whose camera
+    /// frustum (the horizontal field of view, and in 3D the vertical one,
+    /// out to `radius`) holds the most unknown cells within `region` of the
+    /// target's `centre`, discounted by the distance to travel
+    /// (`gain * exp(-0.05 d)`). Returns the position and the unit viewing
+    /// direction; `None` once no sample sees unknown space. Like the
+    /// explorers the paper compares against, it looks where the unknown is,
+    /// not at the target.
+    fn frontier_goal(
+        &self,
+        position: &Vector<D>,
+        radius: f64,
+        centre: &Vector<D>,
+        region: f64,
+    ) -> Option<(Vector<D>, Vector<D>)> {
+        const DIRECTIONS: usize = 8;
         let mut rng = bestshot_core::rng::Rng::new(self.seed ^ self.ticks.wrapping_mul(0x9e37_79b9));
         let res = self.map.resolution();
-        let spacing = (2.0 * res).max(radius / if D == 2 { 6.0 } else { 4.0 });
+        let spacing = (2.0 * res).max(radius / if D == 2 { 8.0 } else { 5.0 });
         let n = (radius / spacing).ceil() as i64;
-        let mut best: Option<(Vector<D>, f64)> = None;
+        let fov = self.scorer.camera().fov;
+        let half_h = 0.5 * fov[0];
+        let half_v = 0.5 * fov[1];
+        let mut best: Option<(Vector<D>, Vector<D>, f64)> = None;
         for _ in 0..if D == 2 { 200 } else { 100 } {
             let p = Vector::<D>::from_fn(|a, _| self.lo[a] + (self.hi[a] - self.lo[a]) * rng.next_f64());
             if self.map.state(&p) != CellState::Free
@@ -506,24 +554,45 @@ impl<const D: usize> Agent<D> {
             {
                 continue;
             }
-            let mut unknown = 0usize;
+            let mut unknown = [0usize; DIRECTIONS];
             for_each_offset::<D>(n, |off| {
-                let q = p + Vector::<D>::from_fn(|a, _| off[a] as f64 * spacing);
-                if (q - p).norm() <= radius
+                let d = Vector::<D>::from_fn(|a, _| off[a] as f64 * spacing);
+                let q = p + d;
+                let dist = d.norm();
+                if dist <= radius
+                    && dist > 0.0
                     && (q - centre).norm() <= region
                     && (0..D).all(|a| q[a] >= self.lo[a] && q[a] <= self.hi[a])
                     && self.map.state(&q) == CellState::Unknown
                 {
-                    unknown += 1;
+                    let horizontal = d[0].hypot(d[1]);
+                    let vertical_ok = D == 2 || d[D - 1].atan2(horizontal).abs() <= half_v;
+                    let yaw = d[1].atan2(d[0]);
+                    for (k, count) in unknown.iter_mut().enumerate() {
+                        let dir = k as f64 * std::f64::consts::TAU / DIRECTIONS as f64;
+                        let off_axis =
+                            (yaw - dir + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+                        if vertical_ok && off_axis.abs() <= half_h {
+                            *count += 1;
+                        }
+                    }
                 }
                 true
             });
-            let utility = unknown as f64 * (-0.05 * (p - position).norm()).exp();
-            if unknown > 0 && best.is_none_or(|b| utility > b.1) {
-                best = Some((p, utility));
+            let (k, &count) =
+                unknown.iter().enumerate().max_by_key(|(k, c)| (**c, usize::MAX - k)).expect("8 directions");
+            let utility = count as f64 * (-0.05 * (p - position).norm()).exp();
+            if count > 0 && best.as_ref().is_none_or(|b| utility > b.2) {
+                let yaw = k as f64 * std::f64::consts::TAU / DIRECTIONS as f64;
+                let dir = Vector::<D>::from_fn(|a, _| match a {
+                    0 => yaw.cos(),
+                    1 => yaw.sin(),
+                    _ => 0.0,
+                });
+                best = Some((p, dir, utility));
             }
         }
-        best.map(|b| b.0)
+        best.map(|b| (b.0, b.1))
     }
 
     /// Records the photo taken at `position` looking at `look_at`: its
@@ -541,6 +610,7 @@ impl<const D: usize> Agent<D> {
         if let Strategy::Orbit { next, .. } = &mut self.strategy {
             *next += 1;
         }
+        self.frontier_view = None;
         // Coverage changed: a fresh swarm searches for the next view.
         self.swarm = None;
         self.goal = None;

@@ -124,6 +124,9 @@ pub struct HybridAStarParams {
     pub goal_tolerance: f64,
     /// Search budget.
     pub max_expansions: usize,
+    /// Cost factor of driving in reverse (as in Dolgov et al.'s hybrid A*);
+    /// 0 disables reverse motion.
+    pub reverse_cost: f64,
 }
 
 impl Default for HybridAStarParams {
@@ -135,6 +138,7 @@ impl Default for HybridAStarParams {
             cell: 0.5,
             goal_tolerance: 1.0,
             max_expansions: 200_000,
+            reverse_cost: 2.0,
         }
     }
 }
@@ -151,6 +155,9 @@ impl HybridAStarParams {
             if !(v.is_finite() && v > 0.0) {
                 return Err(CoreError::invalid(name, format!("{v} is not positive")));
             }
+        }
+        if !(self.reverse_cost.is_finite() && self.reverse_cost >= 0.0) {
+            return Err(CoreError::invalid("planner.reverse_cost", format!("{} is negative", self.reverse_cost)));
         }
         if self.heading_bins < 4 || self.max_expansions == 0 {
             return Err(CoreError::invalid("planner.heading_bins", "need at least 4 heading bins and a budget"));
@@ -187,7 +194,7 @@ impl Ord for Open {
 }
 
 /// Hybrid A* from `start` to within `goal_tolerance` of `goal`: forward
-/// arcs of curvature `-1/R, 0, +1/R`, a lattice over position and heading
+/// (and, unless `reverse_cost` is 0, reverse) arcs of curvature `-1/R, 0, +1/R`, a lattice over position and heading
 /// for duplicate detection, Euclidean distance as the heuristic. Returns
 /// the poses along the path, start first.
 pub fn hybrid_astar<M: OccupancyQuery<2>>(
@@ -234,11 +241,12 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
         if expansions > params.max_expansions {
             break;
         }
-        for &k in &curvatures {
+        let directions: &[f64] = if params.reverse_cost > 0.0 { &[1.0, -1.0] } else { &[1.0] };
+        for (&k, &dir) in curvatures.iter().flat_map(|k| directions.iter().map(move |d| (k, d))) {
             let mut ok = true;
             let mut p = pose;
             for s in 1..=samples {
-                let ds = params.step * s as f64 / samples as f64;
+                let ds = dir * params.step * s as f64 / samples as f64;
                 p = arc(&pose, k, ds);
                 if !check.free(&p.0) {
                     ok = false;
@@ -248,7 +256,8 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
             if !ok {
                 continue;
             }
-            let cost = g + params.step * if k == 0.0 { 1.0 } else { 1.05 };
+            let cost =
+                g + params.step * if k == 0.0 { 1.0 } else { 1.05 } * if dir < 0.0 { params.reverse_cost } else { 1.0 };
             let kk = key(&p);
             if best_g.get(&kk).is_some_and(|&b| cost >= b - 1e-9) {
                 continue;
