@@ -1,0 +1,336 @@
+//! The messages agents and the coordinator exchange, and their validation.
+//!
+//! Positions are in world metres, with 2 or 3 coordinates (the scenario's
+//! dimension). Occupancy cells and coverage samples use fixed 3-element
+//! arrays; a 2D fleet leaves the third entry 0.
+//!
+//! Merge semantics (DESIGN.md, "Wire and merge semantics"; the receivers
+//! implement them):
+//! * a [`MapDelta`] carries the sender's own current log-odds of the cells
+//!   it lists, stamped with its per-source sequence number; a receiver keeps,
+//!   per (source, cell), the value of the highest sequence it has seen, so a
+//!   duplicate, late or reordered delta changes nothing;
+//! * [`CoverageSamples`] and [`PhotoRecord`]s form grow-only sets keyed by
+//!   (source, photo);
+//! * an [`AgentState`] is latest-value by (source, sequence);
+//! * an [`Assignment`] is latest-value by `epoch`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::keys::Name;
+use crate::DecodeError;
+
+/// Most occupancy cells in one [`MapDelta`].
+pub const MAX_CELLS: usize = 1 << 20;
+/// Most samples in one [`CoverageSamples`].
+pub const MAX_SAMPLES: usize = 1 << 18;
+/// Most target indices in one [`Region`].
+pub const MAX_REGION_POINTS: usize = 1 << 20;
+/// Longest free-text field (a photo's image path), bytes.
+pub const MAX_TEXT: usize = 512;
+
+/// Every message of the binary codec.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// An agent's state.
+    State(AgentState),
+    /// Occupancy evidence.
+    Map(MapDelta),
+    /// A photo's coverage samples.
+    Coverage(CoverageSamples),
+    /// A photo's record.
+    Photo(PhotoRecord),
+    /// The coordinator's assignment to one agent.
+    Assignment(Assignment),
+}
+
+impl Message {
+    /// The message's kind, for logs and counters.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Message::State(_) => "state",
+            Message::Map(_) => "map",
+            Message::Coverage(_) => "coverage",
+            Message::Photo(_) => "photo",
+            Message::Assignment(_) => "assignment",
+        }
+    }
+
+    /// Checks every field: finite numbers, dimensions, sizes, ranges.
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        match self {
+            Message::State(m) => m.validate(),
+            Message::Map(m) => m.validate(),
+            Message::Coverage(m) => m.validate(),
+            Message::Photo(m) => m.validate(),
+            Message::Assignment(m) => m.validate(),
+        }
+    }
+}
+
+/// What an agent is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Started, no decision yet.
+    Starting,
+    /// Flying or driving to a viewpoint.
+    Moving,
+    /// At a viewpoint, taking the photo.
+    Capturing,
+    /// Nothing assigned or nothing worth a photo in its region.
+    Idle,
+    /// Finished: the mission ended for this agent.
+    Done,
+}
+
+/// An agent's state, published at a steady rate (latest value wins).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentState {
+    /// The agent.
+    pub agent: Name,
+    /// Per-agent sequence number, increasing.
+    pub seq: u64,
+    /// Mission time, s.
+    pub time_s: f64,
+    /// Position (2 or 3 coordinates).
+    pub position: Vec<f64>,
+    /// Heading, radians.
+    pub heading: f64,
+    /// What it is doing.
+    pub mode: Mode,
+    /// The region it works on, if any.
+    pub region: Option<u32>,
+    /// Photos taken so far.
+    pub photos: u32,
+    /// Distance travelled so far, m.
+    pub path_length_m: f64,
+}
+
+/// One occupancy cell: its integer key (`floor(x / resolution)` per axis)
+/// and the sender's current log-odds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// Cell index per axis (the third is 0 in 2D).
+    pub key: [i32; 3],
+    /// Log-odds of occupancy.
+    pub log_odds: f32,
+}
+
+/// Occupancy evidence from one source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapDelta {
+    /// The agent whose map this is.
+    pub source: Name,
+    /// Per-source sequence number, increasing with every delta.
+    pub seq: u64,
+    /// 2 or 3.
+    pub dimension: u8,
+    /// Cell edge, m.
+    pub resolution: f64,
+    /// Cells that changed since the source's previous delta.
+    pub cells: Vec<Cell>,
+}
+
+/// One coverage observation: a point the camera's ray ended on and whether
+/// it was target (`value = 1`) or not (`value = 0`): the GP's `(x, y)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CoverageSample {
+    /// The ray's end point (the third coordinate is 0 in 2D).
+    pub point: [f64; 3],
+    /// The observation `y`, in `[0, 1]`.
+    pub value: f32,
+}
+
+/// Every coverage sample of one photo: enough for a peer to add the photo
+/// to its own GP prior.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CoverageSamples {
+    /// The agent that took the photo.
+    pub source: Name,
+    /// The photo's number at its source.
+    pub photo: u32,
+    /// 2 or 3.
+    pub dimension: u8,
+    /// The samples.
+    pub samples: Vec<CoverageSample>,
+}
+
+/// A photo's record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhotoRecord {
+    /// The agent that took it.
+    pub source: Name,
+    /// Its number at the source.
+    pub photo: u32,
+    /// Mission time, s.
+    pub time_s: f64,
+    /// Camera position.
+    pub position: Vec<f64>,
+    /// Where the camera looked.
+    pub look_at: Vec<f64>,
+    /// Perspective distortion factor, eq. (2).
+    pub gamma_d: f64,
+    /// Scale factor, eq. (3).
+    pub gamma_s: f64,
+    /// The coverage gain the agent predicted, target points.
+    pub predicted_gain: f64,
+    /// The region it was taken for, if any.
+    pub region: Option<u32>,
+    /// Where the image is stored (a path on the agent's host).
+    pub image: String,
+}
+
+/// A part of the target assigned to one agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Region {
+    /// Region id, unique within an assignment epoch.
+    pub id: u32,
+    /// Indices of its target points, sorted and unique.
+    pub target_indices: Vec<u32>,
+    /// Its centroid.
+    pub centroid: Vec<f64>,
+}
+
+/// The coordinator's assignment to one agent (latest `epoch` wins).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Assignment {
+    /// The agent.
+    pub agent: Name,
+    /// Assignment epoch, increasing with every reassignment.
+    pub epoch: u64,
+    /// The region, or `None` to stand by.
+    pub region: Option<Region>,
+}
+
+fn finite(field: &'static str, v: f64) -> Result<(), DecodeError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(DecodeError::Invalid { field, reason: format!("{v} is not finite") })
+    }
+}
+
+fn position(field: &'static str, v: &[f64]) -> Result<(), DecodeError> {
+    if !(v.len() == 2 || v.len() == 3) {
+        return Err(DecodeError::Invalid { field, reason: format!("{} coordinates, expected 2 or 3", v.len()) });
+    }
+    v.iter().try_for_each(|&x| finite(field, x))
+}
+
+fn dimension(v: u8) -> Result<(), DecodeError> {
+    if v == 2 || v == 3 {
+        Ok(())
+    } else {
+        Err(DecodeError::Invalid { field: "dimension", reason: format!("{v} is not 2 or 3") })
+    }
+}
+
+fn at_most(field: &'static str, len: usize, max: usize) -> Result<(), DecodeError> {
+    if len <= max {
+        Ok(())
+    } else {
+        Err(DecodeError::Invalid { field, reason: format!("{len} entries, at most {max} allowed") })
+    }
+}
+
+fn unit(field: &'static str, v: f64) -> Result<(), DecodeError> {
+    if (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(DecodeError::Invalid { field, reason: format!("{v} is not in [0, 1]") })
+    }
+}
+
+impl AgentState {
+    fn validate(&self) -> Result<(), DecodeError> {
+        finite("time_s", self.time_s)?;
+        position("position", &self.position)?;
+        finite("heading", self.heading)?;
+        finite("path_length_m", self.path_length_m)
+    }
+}
+
+impl MapDelta {
+    fn validate(&self) -> Result<(), DecodeError> {
+        dimension(self.dimension)?;
+        if !(self.resolution.is_finite() && self.resolution > 0.0) {
+            return Err(DecodeError::Invalid {
+                field: "resolution",
+                reason: format!("{} is not positive", self.resolution),
+            });
+        }
+        at_most("cells", self.cells.len(), MAX_CELLS)?;
+        for c in &self.cells {
+            if !c.log_odds.is_finite() {
+                return Err(DecodeError::Invalid {
+                    field: "cells.log_odds",
+                    reason: format!("{} is not finite", c.log_odds),
+                });
+            }
+            if self.dimension == 2 && c.key[2] != 0 {
+                return Err(DecodeError::Invalid { field: "cells.key", reason: "a 2D cell has a third index".into() });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl CoverageSamples {
+    fn validate(&self) -> Result<(), DecodeError> {
+        dimension(self.dimension)?;
+        at_most("samples", self.samples.len(), MAX_SAMPLES)?;
+        for s in &self.samples {
+            s.point.iter().try_for_each(|&x| finite("samples.point", x))?;
+            if self.dimension == 2 && s.point[2] != 0.0 {
+                return Err(DecodeError::Invalid {
+                    field: "samples.point",
+                    reason: "a 2D sample has a third coordinate".into(),
+                });
+            }
+            unit("samples.value", f64::from(s.value))?;
+        }
+        Ok(())
+    }
+}
+
+impl PhotoRecord {
+    fn validate(&self) -> Result<(), DecodeError> {
+        finite("time_s", self.time_s)?;
+        position("position", &self.position)?;
+        position("look_at", &self.look_at)?;
+        if self.look_at.len() != self.position.len() {
+            return Err(DecodeError::Invalid { field: "look_at", reason: "not of the position's dimension".into() });
+        }
+        unit("gamma_d", self.gamma_d)?;
+        unit("gamma_s", self.gamma_s)?;
+        finite("predicted_gain", self.predicted_gain)?;
+        at_most("image", self.image.len(), MAX_TEXT)
+    }
+}
+
+impl Assignment {
+    fn validate(&self) -> Result<(), DecodeError> {
+        let Some(region) = &self.region else { return Ok(()) };
+        at_most("region.target_indices", region.target_indices.len(), MAX_REGION_POINTS)?;
+        if region.target_indices.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(DecodeError::Invalid {
+                field: "region.target_indices",
+                reason: "not sorted and unique".into(),
+            });
+        }
+        position("region.centroid", &region.centroid)
+    }
+
+    /// Checks the region's indices against the receiver's target of
+    /// `n_target_points` points (the codec cannot know it).
+    pub fn check_indices(&self, n_target_points: usize) -> Result<(), DecodeError> {
+        match self.region.as_ref().and_then(|r| r.target_indices.last()) {
+            Some(&last) if last as usize >= n_target_points => Err(DecodeError::Invalid {
+                field: "region.target_indices",
+                reason: format!("index {last} is out of range for {n_target_points} target points"),
+            }),
+            _ => Ok(()),
+        }
+    }
+}
