@@ -32,7 +32,10 @@ fn arb_msg() -> impl Strategy<Value = Msg> {
     prop_oneof![map, coverage]
 }
 
-fn fold(msgs: &[Msg]) -> (Vec<([i32; 3], f32)>, Vec<(Name, u64)>, Vec<CoverageSamples>) {
+/// The observable state: fused cells, per-source sequences, photos.
+type State = (Vec<([i32; 3], f32)>, Vec<(Name, u64)>, Vec<CoverageSamples>);
+
+fn fold(msgs: &[Msg]) -> State {
     let mut maps = PeerMaps::default();
     let mut coverage = CoverageSet::default();
     for m in msgs {
