@@ -6,6 +6,7 @@
 //! only through its pose and sensor frames (invariant 2). The fleet issue
 //! adds its Zenoh session; the sensor issue its iceoryx2 subscription.
 
+pub mod fleet;
 pub mod fusion;
 pub mod mission;
 pub mod planners;

@@ -1,0 +1,343 @@
+//! The agent's link to its fleet over Zenoh: one session, a liveliness
+//! token, publications of its own state, map deltas, coverage and photos,
+//! and subscriptions to its peers' and to its assignment.
+//!
+//! Everything that arrives is decoded and validated here, at the edge
+//! (DESIGN.md, invariant 5): bytes that do not decode, a message of another
+//! kind than its key carries, or one whose source is not the agent its key
+//! names is dropped, counted in [`Counters`] and logged with the key. Only
+//! valid messages reach the agent, as [`FleetEvent`]s on a channel.
+//!
+//! The subscription callbacks run on Zenoh's threads, so they only decode
+//! and forward into an unbounded channel (never blocking Zenoh: a blocked
+//! callback stalls the whole session); the consumer must drain it. Map,
+//! coverage and photo messages are published with
+//! `CongestionControl::Block` (they must not be lost), state with `Drop`
+//! (the next one supersedes it).
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use bestshot_proto::keys::{self, AgentTopic, Key, Name};
+use bestshot_proto::{decode_kind, encode, DecodeError, Message};
+use serde::Deserialize;
+use tokio::sync::mpsc;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+
+/// How an agent (or the coordinator) joins the fleet's Zenoh network.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohParams {
+    /// `"peer"` (default; processes on one host) or `"client"` (through a
+    /// router, for fleets across hosts).
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:0` (port 0: any free one).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (peers or routers).
+    pub connect: Vec<String>,
+    /// Multicast scouting; off by default (tests, containers, secured fleets).
+    pub multicast_scouting: bool,
+    /// Link lease, ms: how soon a silent peer (crashed, stopped) is declared
+    /// lost and its liveliness token removed.
+    pub lease_ms: u64,
+}
+
+impl Default for ZenohParams {
+    fn default() -> Self {
+        ZenohParams {
+            mode: "peer".into(),
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            connect: Vec::new(),
+            multicast_scouting: false,
+            lease_ms: 3000,
+        }
+    }
+}
+
+/// A fleet link could not be set up or used.
+#[derive(Debug, thiserror::Error)]
+pub enum FleetError {
+    /// A configuration value is wrong.
+    #[error("zenoh.{key}: {reason}")]
+    Config {
+        /// The key under `[zenoh]`.
+        key: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// An outgoing message is invalid.
+    #[error("outgoing {kind} message: {source}")]
+    Outgoing {
+        /// Its kind.
+        kind: &'static str,
+        /// Why.
+        source: DecodeError,
+    },
+}
+
+fn zerr(e: impl std::fmt::Display) -> FleetError {
+    FleetError::Zenoh(e.to_string())
+}
+
+impl ZenohParams {
+    /// The Zenoh configuration, after checking every value.
+    pub fn to_config(&self) -> Result<zenoh::Config, FleetError> {
+        let bad = |key, reason: String| FleetError::Config { key, reason };
+        if self.mode != "peer" && self.mode != "client" {
+            return Err(bad("mode", format!("{:?} is not \"peer\" or \"client\"", self.mode)));
+        }
+        for (key, list) in [("listen", &self.listen), ("connect", &self.connect)] {
+            for e in list {
+                if !(e.starts_with("tcp/") || e.starts_with("tls/")) || e.contains(['"', '\\']) {
+                    return Err(bad(key, format!("{e:?} is not a tcp/ or tls/ endpoint")));
+                }
+            }
+        }
+        if self.mode == "client" && self.connect.is_empty() {
+            return Err(bad("connect", "a client needs a router to connect to".into()));
+        }
+        if !(200..=120_000).contains(&self.lease_ms) {
+            return Err(bad("lease_ms", format!("{} is not in 200..=120000", self.lease_ms)));
+        }
+        let list = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(","));
+        let mut c = zenoh::Config::default();
+        let mut set = |key: &str, value: String| c.insert_json5(key, &value).map_err(zerr);
+        set("mode", format!("\"{}\"", self.mode))?;
+        set("listen/endpoints", list(if self.mode == "client" { &[] } else { &self.listen }))?;
+        set("connect/endpoints", list(&self.connect))?;
+        set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        set("scouting/gossip/enabled", "false".into())?;
+        set("transport/link/tx/lease", self.lease_ms.to_string())?;
+        set("transport/link/tx/keep_alive", "4".into())?;
+        Ok(c)
+    }
+}
+
+/// What arrived from the network, and what was dropped.
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Valid messages delivered.
+    pub accepted: AtomicU64,
+    /// Messages dropped (undecodable, wrong kind, wrong source, bad key).
+    pub rejected: AtomicU64,
+}
+
+impl Counters {
+    /// `(accepted, rejected)` now.
+    pub fn snapshot(&self) -> (u64, u64) {
+        (self.accepted.load(Ordering::Relaxed), self.rejected.load(Ordering::Relaxed))
+    }
+}
+
+/// A valid input from the fleet.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FleetEvent {
+    /// A peer's (or the coordinator's) message.
+    Message(Message),
+    /// A liveliness token appeared (an agent, or `coordinator`).
+    Alive(Name),
+    /// A liveliness token went away (left, crashed, or its lease expired).
+    Lost(Name),
+}
+
+/// The source an agent-topic message names.
+fn source_of(m: &Message) -> Option<&Name> {
+    match m {
+        Message::State(s) => Some(&s.agent),
+        Message::Map(d) => Some(&d.source),
+        Message::Coverage(c) => Some(&c.source),
+        Message::Photo(p) => Some(&p.source),
+        Message::Assignment(_) => None,
+    }
+}
+
+fn topic_of(m: &Message) -> Option<AgentTopic> {
+    match m {
+        Message::State(_) => Some(AgentTopic::State),
+        Message::Map(_) => Some(AgentTopic::Map),
+        Message::Coverage(_) => Some(AgentTopic::Coverage),
+        Message::Photo(_) => Some(AgentTopic::Photo),
+        Message::Assignment(_) => None,
+    }
+}
+
+/// Decodes one sample under `key`; the error says why it was dropped.
+fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<Option<Message>, String> {
+    match keys::parse(fleet, key) {
+        Some(Key::Agent(src, topic)) => {
+            if own == Some(&src) {
+                return Ok(None);
+            }
+            let m = decode_kind(bytes, topic.as_str()).map_err(|e| e.to_string())?;
+            match source_of(&m) {
+                Some(s) if *s == src => Ok(Some(m)),
+                Some(s) => Err(format!("source {s} does not match the key's agent {src}")),
+                None => Err("no source".into()),
+            }
+        }
+        Some(Key::Assignment(agent)) => {
+            let m = decode_kind(bytes, "assignment").map_err(|e| e.to_string())?;
+            match &m {
+                Message::Assignment(a) if a.agent == agent => Ok(Some(m)),
+                Message::Assignment(a) => Err(format!("assignment for {} under the key of {agent}", a.agent)),
+                _ => Err("not an assignment".into()),
+            }
+        }
+        _ => Err("not a key of this fleet".into()),
+    }
+}
+
+/// A process's session in the fleet.
+pub struct FleetLink {
+    session: zenoh::Session,
+    fleet: Name,
+    id: Name,
+    counters: Arc<Counters>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl std::fmt::Debug for FleetLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FleetLink").field("fleet", &self.fleet).field("id", &self.id).finish()
+    }
+}
+
+/// What a link subscribes to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// An agent: its peers' topics (not its own) and its assignment.
+    Agent,
+    /// The coordinator: every agent's topics.
+    Coordinator,
+}
+
+impl FleetLink {
+    /// Opens the session, declares the liveliness token `alive/<id>`, and
+    /// subscribes for `role`. Events arrive on the returned channel.
+    pub async fn open(
+        params: &ZenohParams,
+        fleet: Name,
+        id: Name,
+        role: Role,
+    ) -> Result<(Self, mpsc::UnboundedReceiver<FleetEvent>), FleetError> {
+        let session = zenoh::open(params.to_config()?).await.map_err(zerr)?;
+        let token = session.liveliness().declare_token(keys::alive(&fleet, &id)).await.map_err(zerr)?;
+        let counters = Arc::new(Counters::default());
+        let (tx, rx) = mpsc::unbounded_channel();
+        let own = (role == Role::Agent).then(|| id.clone());
+        let mut key_exprs: Vec<String> = AgentTopic::ALL.iter().map(|t| keys::all_agents(&fleet, *t)).collect();
+        if role == Role::Agent {
+            key_exprs.push(keys::assignment(&fleet, &id));
+        }
+        for ke in key_exprs {
+            let (tx, counters, fleet, own) = (tx.clone(), counters.clone(), fleet.clone(), own.clone());
+            session
+                .declare_subscriber(ke)
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str().to_string();
+                    match accept(&fleet, own.as_ref(), &key, &sample.payload().to_bytes()) {
+                        Ok(Some(m)) => {
+                            counters.accepted.fetch_add(1, Ordering::Relaxed);
+                            let _ = tx.send(FleetEvent::Message(m));
+                        }
+                        Ok(None) => {}
+                        Err(why) => {
+                            counters.rejected.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!("dropped a message on {key}: {why}");
+                        }
+                    }
+                })
+                .background()
+                .await
+                .map_err(zerr)?;
+        }
+        {
+            let (tx, fleet) = (tx.clone(), fleet.clone());
+            session
+                .liveliness()
+                .declare_subscriber(keys::all_alive(&fleet))
+                .history(true)
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str();
+                    let Some(Key::Alive(who)) = keys::parse(&fleet, key) else {
+                        tracing::warn!("ignored a liveliness token {key}");
+                        return;
+                    };
+                    let _ = tx.send(match sample.kind() {
+                        SampleKind::Put => FleetEvent::Alive(who),
+                        SampleKind::Delete => FleetEvent::Lost(who),
+                    });
+                })
+                .background()
+                .await
+                .map_err(zerr)?;
+        }
+        Ok((FleetLink { session, fleet, id, counters, _token: token }, rx))
+    }
+
+    /// Publishes one of this process's messages under its key: agent topics
+    /// under `agent/<id>/...` (the message's source must be this link's id),
+    /// assignments under `coordinator/assignment/<agent>`.
+    pub async fn publish(&self, m: &Message) -> Result<(), FleetError> {
+        let bytes = encode(m).map_err(|source| FleetError::Outgoing { kind: m.kind(), source })?;
+        let (key, congestion) = match (topic_of(m), source_of(m), m) {
+            (Some(topic), Some(src), _) => {
+                if *src != self.id {
+                    return Err(FleetError::Outgoing {
+                        kind: m.kind(),
+                        source: DecodeError::Invalid {
+                            field: "source",
+                            reason: format!("{src} is not this agent ({})", self.id),
+                        },
+                    });
+                }
+                let cc = if topic == AgentTopic::State { CongestionControl::Drop } else { CongestionControl::Block };
+                (keys::agent(&self.fleet, &self.id, topic), cc)
+            }
+            (_, _, Message::Assignment(a)) => (keys::assignment(&self.fleet, &a.agent), CongestionControl::Block),
+            _ => unreachable!("every message is an agent topic or an assignment"),
+        };
+        self.session.put(key, bytes).congestion_control(congestion).await.map_err(zerr)
+    }
+
+    /// Publishes raw bytes under any key of the fleet (for tools and tests
+    /// that exercise the receivers' validation).
+    pub async fn publish_raw(&self, key: &str, bytes: Vec<u8>) -> Result<(), FleetError> {
+        self.session.put(key, bytes).congestion_control(CongestionControl::Block).await.map_err(zerr)
+    }
+
+    /// The endpoints this session listens on (with the real port where the
+    /// configuration said 0).
+    pub async fn locators(&self) -> Vec<String> {
+        self.session.info().locators().await.into_iter().map(|l| l.to_string()).collect()
+    }
+
+    /// The Zenoh session (for queryables and queries).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// This process's id.
+    pub fn id(&self) -> &Name {
+        &self.id
+    }
+
+    /// The fleet.
+    pub fn fleet(&self) -> &Name {
+        &self.fleet
+    }
+
+    /// What arrived and what was dropped.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Closes the session (the liveliness token goes with it).
+    pub async fn close(self) -> Result<(), FleetError> {
+        self.session.close().await.map_err(zerr)
+    }
+}

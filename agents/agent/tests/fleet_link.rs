@@ -1,0 +1,133 @@
+//! Two agents on real Zenoh sessions over loopback: each sees the other's
+//! liveliness token, peers' map deltas and coverage arrive and fuse, and
+//! malformed, wrong-version, wrong-kind and wrong-source messages are
+//! dropped and counted without reaching the agent.
+
+use std::time::Duration;
+
+use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+use bestshot_agent::fusion::{CoverageSet, PeerMaps};
+use bestshot_proto::keys::{self, AgentTopic, Name};
+use bestshot_proto::{encode, Cell, CoverageSample, CoverageSamples, MapDelta, Message};
+use tokio::sync::mpsc::UnboundedReceiver;
+
+fn name(s: &str) -> Name {
+    Name::new("test", s).unwrap()
+}
+
+/// Waits for the first event `pick` accepts; a generous bound keeps a broken
+/// link from hanging the suite (it is not a latency assertion).
+async fn next<T>(rx: &mut UnboundedReceiver<FleetEvent>, mut pick: impl FnMut(FleetEvent) -> Option<T>) -> T {
+    tokio::time::timeout(Duration::from_secs(30), async {
+        loop {
+            let e = rx.recv().await.expect("link closed");
+            if let Some(t) = pick(e) {
+                return t;
+            }
+        }
+    })
+    .await
+    .expect("no such event within 30 s")
+}
+
+fn delta(source: &str, seq: u64, log_odds: f32) -> Message {
+    Message::Map(MapDelta {
+        source: name(source),
+        seq,
+        dimension: 2,
+        resolution: 1.0,
+        cells: vec![Cell { key: [3, 4, 0], log_odds }],
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
+    let fleet = name(&format!("t{}", std::process::id()));
+    let (a, mut a_rx) = FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
+    let a_at = a.locators().await;
+    eprintln!("a listens on {a_at:?}");
+    assert!(a_at.iter().any(|l| l.starts_with("tcp/127.0.0.1:") && !l.ends_with(":0")), "{a_at:?}");
+    let params = ZenohParams { connect: a_at.clone(), ..ZenohParams::default() };
+    let (b, mut b_rx) = FleetLink::open(&params, fleet.clone(), name("b"), Role::Agent).await.unwrap();
+
+    // Each sees the other join.
+    next(&mut b_rx, |e| (e == FleetEvent::Alive(name("a"))).then_some(())).await;
+    next(&mut a_rx, |e| (e == FleetEvent::Alive(name("b"))).then_some(())).await;
+
+    // A's map and a photo's coverage reach B and fuse; a late, older delta
+    // and a duplicate change nothing.
+    let coverage = Message::Coverage(CoverageSamples {
+        source: name("a"),
+        photo: 0,
+        dimension: 2,
+        samples: vec![CoverageSample { point: [1.0, 2.0, 0.0], value: 1.0 }],
+    });
+    for m in [delta("a", 2, 1.5), coverage.clone(), delta("a", 1, -1.0), delta("a", 2, 1.5)] {
+        a.publish(&m).await.unwrap();
+    }
+    let mut maps = PeerMaps::default();
+    let mut photos = CoverageSet::default();
+    let mut seen = 0;
+    while seen < 4 {
+        match next(&mut b_rx, |e| match e {
+            FleetEvent::Message(m) => Some(m),
+            _ => None,
+        })
+        .await
+        {
+            Message::Map(d) => {
+                maps.apply(&d);
+            }
+            Message::Coverage(c) => {
+                photos.insert(c);
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+        seen += 1;
+    }
+    assert_eq!(maps.fused(&[3, 4, 0], -2.0, 3.5), 1.5);
+    assert!(photos.contains(&name("a"), 0) && photos.len() == 1);
+    assert_eq!(b.counters().snapshot(), (4, 0));
+
+    // A publishes nothing under another agent's name.
+    assert!(a.publish(&delta("b", 9, 0.0)).await.is_err());
+
+    // Bad bytes on A's keys: garbage, another protocol version, a map key
+    // carrying coverage, a delta naming another source. Then a valid marker.
+    let map_key = keys::agent(&fleet, &name("a"), AgentTopic::Map);
+    let mut wrong_version = encode(&delta("a", 3, 0.0)).unwrap();
+    wrong_version[2] = 99;
+    for bytes in
+        [b"not a message".to_vec(), wrong_version, encode(&coverage).unwrap(), encode(&delta("zz", 3, 0.0)).unwrap()]
+    {
+        a.publish_raw(&map_key, bytes).await.unwrap();
+    }
+    a.publish(&delta("a", 5, 0.25)).await.unwrap();
+    let marker = next(&mut b_rx, |e| match e {
+        FleetEvent::Message(Message::Map(d)) => Some(d),
+        _ => None,
+    })
+    .await;
+    assert_eq!(marker.seq, 5, "a bad message got through");
+    assert_eq!(b.counters().snapshot(), (5, 4));
+
+    // A leaves: B sees its token go.
+    a.close().await.unwrap();
+    next(&mut b_rx, |e| (e == FleetEvent::Lost(name("a"))).then_some(())).await;
+    b.close().await.unwrap();
+}
+
+#[test]
+fn bad_zenoh_parameters_name_the_key() {
+    let cases = [
+        (ZenohParams { mode: "router".into(), ..ZenohParams::default() }, "zenoh.mode"),
+        (ZenohParams { listen: vec!["udp/1.2.3.4:1".into()], ..ZenohParams::default() }, "zenoh.listen"),
+        (ZenohParams { mode: "client".into(), ..ZenohParams::default() }, "zenoh.connect"),
+        (ZenohParams { lease_ms: 5, ..ZenohParams::default() }, "zenoh.lease_ms"),
+    ];
+    for (p, key) in cases {
+        let e = p.to_config().unwrap_err().to_string();
+        assert!(e.starts_with(key), "{e}");
+    }
+    assert!(ZenohParams::default().to_config().is_ok());
+}
