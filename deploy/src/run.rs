@@ -129,18 +129,44 @@ pub fn rrt_star_for(world: &World<3>) -> anyhow::Result<RrtStarPlanner> {
     Ok(RrtStarPlanner(params))
 }
 
-/// Runs the mission and writes its outputs under `out`.
-pub fn run<const D: usize>(
+/// Moves the vehicle along `path` (its first point is the current
+/// position) by at most `budget` metres; returns the distance travelled.
+/// The heading follows the direction of travel, except that a segment
+/// pointing backwards is driven in reverse (the vehicle keeps facing the
+/// other way).
+pub fn advance<const D: usize>(pose: &mut Vector<D>, heading: &mut f64, path: &[Vector<D>], mut budget: f64) -> f64 {
+    let mut travelled = 0.0;
+    let mut i = 1;
+    while budget > 1e-9 && i < path.len() {
+        let seg = path[i] - *pose;
+        let len = seg.norm();
+        if len <= budget {
+            *pose = path[i];
+            budget -= len;
+            travelled += len;
+            i += 1;
+        } else {
+            *pose += seg * (budget / len);
+            travelled += budget;
+            budget = 0.0;
+        }
+        if len > 1e-9 {
+            let along = seg[1].atan2(seg[0]);
+            *heading = if (along - *heading).cos() < 0.0 { along + std::f64::consts::PI } else { along };
+        }
+    }
+    travelled
+}
+
+/// The agent `bestshot run` and `bestshot agent` fly: the scenario's
+/// `[mission]` and `[planner]`, the fast scorer, the mission box (in 3D up
+/// to 30 m above the ground), and the planner for `policy`.
+pub fn build_agent<const D: usize>(
     world: &World<D>,
     planner: Box<dyn PathPlanner<D>>,
     policy: Policy,
     seed: u64,
-    out: &Path,
-) -> anyhow::Result<Report> {
-    let started = Instant::now();
-    let photos_dir = out.join("photos");
-    std::fs::create_dir_all(&photos_dir).with_context(|| format!("cannot create {}", photos_dir.display()))?;
-    let spec = &world.scenario.robot;
+) -> anyhow::Result<Agent<D>> {
     let scorer = world.scorer(Method::Fast)?;
     let mut lo = world.lo;
     let mut hi = world.hi;
@@ -163,10 +189,28 @@ pub fn run<const D: usize>(
         }
         Policy::Orbit => orbit_for(world),
     };
-    let planner_name = strategy.name();
-    let mut agent =
-        Agent::new(mission_params(world)?, scorer, planner, world.scenario.world.map_resolution, lo, hi, seed)?
-            .with_strategy(strategy);
+    Ok(Agent::new(mission_params(world)?, scorer, planner, world.scenario.world.map_resolution, lo, hi, seed)?
+        .with_strategy(strategy))
+}
+
+/// Runs the mission and writes its outputs under `out`.
+pub fn run<const D: usize>(
+    world: &World<D>,
+    planner: Box<dyn PathPlanner<D>>,
+    policy: Policy,
+    seed: u64,
+    out: &Path,
+) -> anyhow::Result<Report> {
+    let started = Instant::now();
+    let photos_dir = out.join("photos");
+    std::fs::create_dir_all(&photos_dir).with_context(|| format!("cannot create {}", photos_dir.display()))?;
+    let spec = &world.scenario.robot;
+    let mut agent = build_agent(world, planner, policy, seed)?;
+    let planner_name = match policy {
+        Policy::Bestshot => "bestshot",
+        Policy::Frontier => "frontier",
+        Policy::Orbit => "orbit",
+    };
     let sensor = world.depth_sensor()?;
     let mut rng = Rng::new(seed ^ 0x5eed);
     let mut pose = world.robot_start()?;
@@ -248,30 +292,8 @@ pub fn run<const D: usize>(
                 t += spec.tick;
             }
             Decision::Move(path) => {
-                // Advance along the path by one tick of travel.
-                let mut budget = spec.speed * spec.tick;
                 let start = pose;
-                let mut i = 1;
-                while budget > 1e-9 && i < path.len() {
-                    let seg = path[i] - pose;
-                    let len = seg.norm();
-                    if len <= budget {
-                        pose = path[i];
-                        budget -= len;
-                        path_length += len;
-                        i += 1;
-                    } else {
-                        pose += seg * (budget / len);
-                        path_length += budget;
-                        budget = 0.0;
-                    }
-                    if len > 1e-9 {
-                        // A segment pointing backwards is driven in reverse:
-                        // the vehicle keeps facing the other way.
-                        let along = seg[1].atan2(seg[0]);
-                        heading = if (along - heading).cos() < 0.0 { along + std::f64::consts::PI } else { along };
-                    }
-                }
+                path_length += advance(&mut pose, &mut heading, &path, spec.speed * spec.tick);
                 t += spec.tick;
                 travel = ((pose - start).norm() > 1e-6).then(|| pose - start);
                 trajectory.push(pose);
@@ -284,7 +306,7 @@ pub fn run<const D: usize>(
     };
     let coverage = covered.iter().filter(|c| **c).count() as f64 / covered.len() as f64;
     info!("mission ended: {end_reason}; {} photos, coverage {:.1} %", photos.len(), 100.0 * coverage);
-    render_map(world, &agent, &trajectory, &viewpoints, &covered, &out.join("map.png"))?;
+    render_map(world, agent.map(), &[Track { trajectory, viewpoints }], &covered, &out.join("map.png"))?;
     let report = Report {
         scenario: world.scenario.name.clone(),
         planner: planner_name.to_string(),
@@ -311,11 +333,25 @@ fn fmt<const D: usize>(p: &Vector<D>) -> String {
 /// The map as the robot knew it at the end (top view; in 3D the highest
 /// belief in each column), the true obstacles outlined, the target (green
 /// where captured, red where not), the trajectory and the photo viewpoints.
-fn render_map<const D: usize>(
+/// One robot's track on `map.png`.
+#[derive(Debug, Clone)]
+pub struct Track<const D: usize> {
+    /// Positions, in order.
+    pub trajectory: Vec<Vector<D>>,
+    /// Photo viewpoints and where they looked.
+    pub viewpoints: Vec<(Vector<D>, Vector<D>)>,
+}
+
+/// Colours of robots' tracks on `map.png`, by robot index.
+pub const TRACK_COLOURS: [[u8; 3]; 6] =
+    [[30, 90, 220], [200, 40, 160], [20, 150, 150], [230, 120, 0], [110, 60, 200], [120, 120, 20]];
+
+/// Draws `map.png`: the robots' map (`map`), the true obstacles, the target
+/// (green where `covered`), and each robot's track and photos in its colour.
+pub fn render_map<const D: usize>(
     world: &World<D>,
-    agent: &Agent<D>,
-    trajectory: &[Vector<D>],
-    viewpoints: &[(Vector<D>, Vector<D>)],
+    map: &bestshot_core::bayes::BayesMap<D>,
+    tracks: &[Track<D>],
     covered: &[bool],
     path: &Path,
 ) -> anyhow::Result<()> {
@@ -338,7 +374,6 @@ fn render_map<const D: usize>(
     } else {
         vec![0.0]
     };
-    let map = agent.map();
     for iy in 0..ny {
         for ix in 0..nx {
             let mut state = CellState::Unknown;
@@ -378,18 +413,24 @@ fn render_map<const D: usize>(
         let (x, y) = to_px(p[0], p[1]);
         c.disc(x, y, 1.5, if *done { [20, 160, 60] } else { colors::TARGET });
     }
-    for w in trajectory.windows(2) {
-        let (a, b) = (to_px(w[0][0], w[0][1]), to_px(w[1][0], w[1][1]));
-        c.line(a.0, a.1, b.0, b.1, 2, [30, 90, 220]);
-    }
-    for (i, (p, look)) in viewpoints.iter().enumerate() {
-        let (x, y) = to_px(p[0], p[1]);
-        let (lx, ly) = to_px(look[0], look[1]);
-        let (dx, dy) = (lx - x, ly - y);
-        let n = (dx * dx + dy * dy).sqrt().max(1e-9);
-        c.line(x, y, x + dx / n * 25.0, y + dy / n * 25.0, 2, colors::MARKER);
-        c.marker(x, y, 6.0, colors::MARKER);
-        c.text(x as i64 + 8, y as i64 + 6, &format!("{}", i + 1), 2, colors::BLACK);
+    let mut photos = 0;
+    for (r, track) in tracks.iter().enumerate() {
+        let colour = TRACK_COLOURS[r % TRACK_COLOURS.len()];
+        for w in track.trajectory.windows(2) {
+            let (a, b) = (to_px(w[0][0], w[0][1]), to_px(w[1][0], w[1][1]));
+            c.line(a.0, a.1, b.0, b.1, 2, colour);
+        }
+        for (p, look) in &track.viewpoints {
+            photos += 1;
+            let (x, y) = to_px(p[0], p[1]);
+            let (lx, ly) = to_px(look[0], look[1]);
+            let (dx, dy) = (lx - x, ly - y);
+            let n = (dx * dx + dy * dy).sqrt().max(1e-9);
+            let marker = if tracks.len() == 1 { colors::MARKER } else { colour };
+            c.line(x, y, x + dx / n * 25.0, y + dy / n * 25.0, 2, marker);
+            c.marker(x, y, 6.0, marker);
+            c.text(x as i64 + 8, y as i64 + 6, &format!("{photos}"), 2, colors::BLACK);
+        }
     }
     let captured = covered.iter().filter(|c| **c).count();
     c.text(
@@ -398,7 +439,7 @@ fn render_map<const D: usize>(
         &format!(
             "{}: {} photos, coverage {:.1}%",
             world.scenario.name,
-            viewpoints.len(),
+            photos,
             100.0 * captured as f64 / covered.len() as f64
         ),
         2,

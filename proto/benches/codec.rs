@@ -16,6 +16,7 @@ fn messages() -> Vec<(&'static str, Message)> {
         .map(|i| CoverageSample {
             point: [10.0 + i as f64 * 0.01, 20.0 - i as f64 * 0.02, 5.0],
             value: if i % 3 == 0 { 0.0 } else { 1.0 },
+            site: (i % 3 != 0).then_some(i as u32),
         })
         .collect();
     vec![

@@ -33,7 +33,8 @@ mod messages;
 
 pub use messages::{
     AgentState, Assignment, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, Region,
-    MAX_CELLS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT,
+    SimAction, SimBeam, SimCommand, SimFrame, MAX_BEAMS, MAX_CELLS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT,
+    MAX_WAYPOINTS,
 };
 
 /// The wire protocol version every encoded message carries.

@@ -42,6 +42,10 @@ pub enum Message {
     Photo(PhotoRecord),
     /// The coordinator's assignment to one agent.
     Assignment(Assignment),
+    /// Simulation only: the world's frame for one robot.
+    SimFrame(SimFrame),
+    /// Simulation only: a robot's command to the world.
+    SimCommand(SimCommand),
 }
 
 impl Message {
@@ -53,6 +57,8 @@ impl Message {
             Message::Coverage(_) => "coverage",
             Message::Photo(_) => "photo",
             Message::Assignment(_) => "assignment",
+            Message::SimFrame(_) => "sim_frame",
+            Message::SimCommand(_) => "sim_command",
         }
     }
 
@@ -64,6 +70,8 @@ impl Message {
             Message::Coverage(m) => m.validate(),
             Message::Photo(m) => m.validate(),
             Message::Assignment(m) => m.validate(),
+            Message::SimFrame(m) => m.validate(),
+            Message::SimCommand(m) => m.validate(),
         }
     }
 }
@@ -140,6 +148,10 @@ pub struct CoverageSample {
     pub point: [f64; 3],
     /// The observation `y`, in `[0, 1]`.
     pub value: f32,
+    /// The index of the target point `point` is (a target hit), if any; fleet
+    /// members share the target model, and receivers check the index against
+    /// theirs.
+    pub site: Option<u32>,
 }
 
 /// Every coverage sample of one photo: enough for a peer to add the photo
@@ -201,6 +213,117 @@ pub struct Assignment {
     pub epoch: u64,
     /// The region, or `None` to stand by.
     pub region: Option<Region>,
+}
+
+/// Most beams in one [`SimFrame`].
+pub const MAX_BEAMS: usize = 1 << 18;
+/// Most waypoints in one [`SimAction::Move`].
+pub const MAX_WAYPOINTS: usize = 1 << 16;
+
+/// One depth beam of a simulated frame: where it stopped, and whether on a
+/// surface (false: at maximum range).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SimBeam {
+    /// End point (the third coordinate is 0 in 2D).
+    pub end: [f64; 3],
+    /// Whether it hit a surface.
+    pub hit: bool,
+}
+
+/// Simulation only (`bestshot sim`): what the world gives one robot each
+/// control tick: its pose and a depth frame. A real robot gets these from
+/// its localization and its sensor driver instead.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimFrame {
+    /// The robot.
+    pub robot: Name,
+    /// Control tick, from 0; the robot answers with a [`SimCommand`] of the same tick.
+    pub tick: u64,
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// Position (2 or 3 coordinates).
+    pub position: Vec<f64>,
+    /// Heading, radians.
+    pub heading: f64,
+    /// Whether the sensor faced the direction of travel (the robot moved
+    /// last tick) rather than the robot's requested look-at point.
+    pub moving: bool,
+    /// The depth frame.
+    pub beams: Vec<SimBeam>,
+}
+
+/// What a robot asks the simulated world to do this tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum SimAction {
+    /// Follow these waypoints (the first is the current position).
+    Move {
+        /// Waypoints (2 or 3 coordinates each).
+        path: Vec<Vec<f64>>,
+    },
+    /// Stay, and point the sensor at `look_at` (before a photo).
+    Turn,
+    /// Take the photo now, looking at the command's `look_at`.
+    Capture {
+        /// The robot's number for the photo.
+        photo: u32,
+    },
+    /// The robot's mission is over.
+    Done {
+        /// Why.
+        reason: String,
+    },
+}
+
+/// A robot's answer to a [`SimFrame`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimCommand {
+    /// The robot.
+    pub robot: Name,
+    /// The tick of the frame it answers.
+    pub tick: u64,
+    /// Where the camera (and, when not moving, the sensor) should look.
+    pub look_at: Vec<f64>,
+    /// What to do.
+    pub action: SimAction,
+}
+
+impl SimFrame {
+    fn validate(&self) -> Result<(), DecodeError> {
+        finite("time_s", self.time_s)?;
+        position("position", &self.position)?;
+        finite("heading", self.heading)?;
+        at_most("beams", self.beams.len(), MAX_BEAMS)?;
+        for b in &self.beams {
+            b.end.iter().try_for_each(|&x| finite("beams.end", x))?;
+        }
+        Ok(())
+    }
+}
+
+impl SimCommand {
+    fn validate(&self) -> Result<(), DecodeError> {
+        position("look_at", &self.look_at)?;
+        match &self.action {
+            SimAction::Move { path } => {
+                at_most("action.path", path.len(), MAX_WAYPOINTS)?;
+                if path.is_empty() {
+                    return Err(DecodeError::Invalid { field: "action.path", reason: "no waypoint".into() });
+                }
+                for p in path {
+                    position("action.path", p)?;
+                    if p.len() != self.look_at.len() {
+                        return Err(DecodeError::Invalid {
+                            field: "action.path",
+                            reason: "a waypoint not of the look-at's dimension".into(),
+                        });
+                    }
+                }
+                Ok(())
+            }
+            SimAction::Done { reason } => at_most("action.reason", reason.len(), MAX_TEXT),
+            SimAction::Turn | SimAction::Capture { .. } => Ok(()),
+        }
+    }
 }
 
 fn finite(field: &'static str, v: f64) -> Result<(), DecodeError> {

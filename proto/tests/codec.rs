@@ -38,7 +38,7 @@ fn samples() -> Vec<Message> {
             source: name("a1"),
             photo: 1,
             dimension: 3,
-            samples: vec![CoverageSample { point: [1.0, -1.0, 2.0], value: 1.0 }],
+            samples: vec![CoverageSample { point: [1.0, -1.0, 2.0], value: 1.0, site: None }],
         }),
         Message::Photo(PhotoRecord {
             source: name("a1"),
@@ -89,14 +89,15 @@ fn wire_bytes_are_pinned() {
          000000000000e03f\
          01010400\
          0000003f",
-        // Coverage: variant 2, "a1", photo 1, dim 3, one sample [1, -1, 2], 1.0f32.
+        // Coverage: variant 2, "a1", photo 1, dim 3, one sample [1, -1, 2], 1.0f32, no site.
         "42530100\
          02\
          026131\
          01\
          03\
          01000000000000f03f000000000000f0bf0000000000000040\
-         0000803f",
+         0000803f\
+         00",
         // Photo: variant 3.
         "42530100\
          03\
@@ -171,7 +172,10 @@ fn invalid_fields_are_rejected_on_both_sides() {
     cases.push((Message::Map(MapDelta { cells: vec![Cell { key: [0, 0, 1], log_odds: 0.0 }], ..map }), "cells.key"));
     let Message::Coverage(cov) = samples()[2].clone() else { unreachable!() };
     cases.push((
-        Message::Coverage(CoverageSamples { samples: vec![CoverageSample { point: [0.0; 3], value: 2.0 }], ..cov }),
+        Message::Coverage(CoverageSamples {
+            samples: vec![CoverageSample { point: [0.0; 3], value: 2.0, site: None }],
+            ..cov
+        }),
         "samples.value",
     ));
     let Message::Photo(photo) = samples()[3].clone() else { unreachable!() };
@@ -243,7 +247,11 @@ fn arb_message() -> impl Strategy<Value = Message> {
         .prop_map(|(source, photo, s)| {
             let samples = s
                 .into_iter()
-                .map(|(p, value)| CoverageSample { point: [p[0] as f64 * 0.1, p[1] as f64 * 0.1, p[2] as f64], value })
+                .map(|(p, value)| CoverageSample {
+                    point: [p[0] as f64 * 0.1, p[1] as f64 * 0.1, p[2] as f64],
+                    value,
+                    site: (value > 0.5).then_some(p[0].unsigned_abs() as u32),
+                })
                 .collect();
             Message::Coverage(CoverageSamples { source, photo, dimension: 3, samples })
         });

@@ -29,8 +29,10 @@ use zenoh::sample::SampleKind;
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohParams {
-    /// `"peer"` (default; processes on one host) or `"client"` (through a
-    /// router, for fleets across hosts).
+    /// `"peer"` (default; processes on one host), `"client"` (through a
+    /// router, for fleets across hosts), or `"router"` (the simulation
+    /// launcher, which relays between the processes it starts: peers do not
+    /// relay for each other).
     pub mode: String,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:0` (port 0: any free one).
     pub listen: Vec<String>,
@@ -87,8 +89,8 @@ impl ZenohParams {
     /// The Zenoh configuration, after checking every value.
     pub fn to_config(&self) -> Result<zenoh::Config, FleetError> {
         let bad = |key, reason: String| FleetError::Config { key, reason };
-        if self.mode != "peer" && self.mode != "client" {
-            return Err(bad("mode", format!("{:?} is not \"peer\" or \"client\"", self.mode)));
+        if !["peer", "client", "router"].contains(&self.mode.as_str()) {
+            return Err(bad("mode", format!("{:?} is not \"peer\", \"client\" or \"router\"", self.mode)));
         }
         for (key, list) in [("listen", &self.listen), ("connect", &self.connect)] {
             for e in list {
@@ -151,7 +153,7 @@ fn source_of(m: &Message) -> Option<&Name> {
         Message::Map(d) => Some(&d.source),
         Message::Coverage(c) => Some(&c.source),
         Message::Photo(p) => Some(&p.source),
-        Message::Assignment(_) => None,
+        Message::Assignment(_) | Message::SimFrame(_) | Message::SimCommand(_) => None,
     }
 }
 
@@ -161,7 +163,7 @@ fn topic_of(m: &Message) -> Option<AgentTopic> {
         Message::Map(_) => Some(AgentTopic::Map),
         Message::Coverage(_) => Some(AgentTopic::Coverage),
         Message::Photo(_) => Some(AgentTopic::Photo),
-        Message::Assignment(_) => None,
+        Message::Assignment(_) | Message::SimFrame(_) | Message::SimCommand(_) => None,
     }
 }
 
@@ -187,8 +189,48 @@ fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<O
                 _ => Err("not an assignment".into()),
             }
         }
+        Some(Key::SimFrame(robot)) => match decode_kind(bytes, "sim_frame").map_err(|e| e.to_string())? {
+            Message::SimFrame(f) if f.robot == robot => Ok(Some(Message::SimFrame(f))),
+            _ => Err(format!("a frame for another robot under the key of {robot}")),
+        },
+        Some(Key::SimCommand(robot)) => match decode_kind(bytes, "sim_command").map_err(|e| e.to_string())? {
+            Message::SimCommand(c) if c.robot == robot => Ok(Some(Message::SimCommand(c))),
+            _ => Err(format!("a command of another robot under the key of {robot}")),
+        },
         _ => Err("not a key of this fleet".into()),
     }
+}
+
+/// Declares a background subscriber that validates every sample under
+/// `key_expr` and forwards the valid ones.
+async fn subscribe(
+    session: &zenoh::Session,
+    key_expr: String,
+    fleet: &Name,
+    own: Option<Name>,
+    tx: &mpsc::UnboundedSender<FleetEvent>,
+    counters: &Arc<Counters>,
+) -> Result<(), FleetError> {
+    let (tx, counters, fleet) = (tx.clone(), counters.clone(), fleet.clone());
+    session
+        .declare_subscriber(key_expr)
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str().to_string();
+            match accept(&fleet, own.as_ref(), &key, &sample.payload().to_bytes()) {
+                Ok(Some(m)) => {
+                    counters.accepted.fetch_add(1, Ordering::Relaxed);
+                    let _ = tx.send(FleetEvent::Message(m));
+                }
+                Ok(None) => {}
+                Err(why) => {
+                    counters.rejected.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!("dropped a message on {key}: {why}");
+                }
+            }
+        })
+        .background()
+        .await
+        .map_err(zerr)
 }
 
 /// A process's session in the fleet.
@@ -197,6 +239,7 @@ pub struct FleetLink {
     fleet: Name,
     id: Name,
     counters: Arc<Counters>,
+    events: mpsc::UnboundedSender<FleetEvent>,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
@@ -234,26 +277,7 @@ impl FleetLink {
             key_exprs.push(keys::assignment(&fleet, &id));
         }
         for ke in key_exprs {
-            let (tx, counters, fleet, own) = (tx.clone(), counters.clone(), fleet.clone(), own.clone());
-            session
-                .declare_subscriber(ke)
-                .callback(move |sample| {
-                    let key = sample.key_expr().as_str().to_string();
-                    match accept(&fleet, own.as_ref(), &key, &sample.payload().to_bytes()) {
-                        Ok(Some(m)) => {
-                            counters.accepted.fetch_add(1, Ordering::Relaxed);
-                            let _ = tx.send(FleetEvent::Message(m));
-                        }
-                        Ok(None) => {}
-                        Err(why) => {
-                            counters.rejected.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!("dropped a message on {key}: {why}");
-                        }
-                    }
-                })
-                .background()
-                .await
-                .map_err(zerr)?;
+            subscribe(&session, ke, &fleet, own.clone(), &tx, &counters).await?;
         }
         {
             let (tx, fleet) = (tx.clone(), fleet.clone());
@@ -276,7 +300,13 @@ impl FleetLink {
                 .await
                 .map_err(zerr)?;
         }
-        Ok((FleetLink { session, fleet, id, counters, _token: token }, rx))
+        Ok((FleetLink { session, fleet, id, counters, events: tx, _token: token }, rx))
+    }
+
+    /// Also delivers the validated messages under `key_expr` (e.g. the
+    /// simulated world's frames for this robot, or every robot's commands).
+    pub async fn subscribe(&self, key_expr: String) -> Result<(), FleetError> {
+        subscribe(&self.session, key_expr, &self.fleet, None, &self.events, &self.counters).await
     }
 
     /// Publishes one of this process's messages under its key: agent topics
@@ -299,7 +329,20 @@ impl FleetLink {
                 (keys::agent(&self.fleet, &self.id, topic), cc)
             }
             (_, _, Message::Assignment(a)) => (keys::assignment(&self.fleet, &a.agent), CongestionControl::Block),
-            _ => unreachable!("every message is an agent topic or an assignment"),
+            (_, _, Message::SimFrame(f)) => (keys::sim_frame(&self.fleet, &f.robot), CongestionControl::Block),
+            (_, _, Message::SimCommand(c)) => {
+                if c.robot != self.id {
+                    return Err(FleetError::Outgoing {
+                        kind: m.kind(),
+                        source: DecodeError::Invalid {
+                            field: "robot",
+                            reason: format!("{} is not this agent", c.robot),
+                        },
+                    });
+                }
+                (keys::sim_command(&self.fleet, &self.id), CongestionControl::Block)
+            }
+            _ => unreachable!("agent topics carry a source"),
         };
         self.session.put(key, bytes).congestion_control(congestion).await.map_err(zerr)
     }

@@ -45,11 +45,15 @@ impl PeerMaps {
         changed
     }
 
+    /// The sum of the sources' log-odds of a cell (0 if no source saw it).
+    pub fn sum(&self, key: &[i32; 3]) -> f32 {
+        self.sources.values().filter_map(|cells| cells.get(key)).map(|&(_, v)| v).sum()
+    }
+
     /// The fused log-odds of a cell (0, unknown, if no source saw it),
     /// clamped to `[min, max]`.
     pub fn fused(&self, key: &[i32; 3], min: f32, max: f32) -> f32 {
-        let sum: f32 = self.sources.values().filter_map(|cells| cells.get(key)).map(|&(_, v)| v).sum();
-        sum.clamp(min, max)
+        self.sum(key).clamp(min, max)
     }
 
     /// Every cell some source reported, sorted.

@@ -18,6 +18,11 @@ use bestshot_core::scorer::{Score, Scorer};
 use bestshot_core::CoreError;
 use serde::Deserialize;
 
+/// A cell key widened to the wire's three indices.
+fn key3<const D: usize>(key: &[i32; D]) -> [i32; 3] {
+    std::array::from_fn(|a| if a < D { key[a] } else { 0 })
+}
+
 /// Plans a path on the agent's map (hybrid A* in 2D, RRT* in 3D).
 pub trait PathPlanner<const D: usize>: Send + Sync {
     /// Waypoints from `start` (heading `heading`, radians, used by
@@ -199,7 +204,16 @@ pub enum Decision<const D: usize> {
 /// One robot's planning state.
 pub struct Agent<const D: usize> {
     params: MissionParams,
+    /// What the agent plans on: its own evidence plus its peers'.
     map: BayesMap<D>,
+    /// Its own sensor evidence only (what it publishes to the fleet).
+    own_map: BayesMap<D>,
+    /// The map version of `own_map` already fused into `map`.
+    fused_at: u64,
+    /// Peers' occupancy evidence.
+    peers: crate::fusion::PeerMaps,
+    /// Peers' photos already in the coverage belief.
+    peer_photos: crate::fusion::CoverageSet,
     scorer: Scorer<D>,
     planner: Box<dyn PathPlanner<D>>,
     lo: Vector<D>,
@@ -244,6 +258,7 @@ impl<const D: usize> Agent<D> {
     ) -> Result<Self, CoreError> {
         params.validate()?;
         let map = BayesMap::new(map_resolution, params.map)?;
+        let own_map = map.clone();
         // Cells around the known target: the robot keeps out of them even
         // before its sensor has seen the walls.
         let res = map_resolution;
@@ -252,6 +267,10 @@ impl<const D: usize> Agent<D> {
         Ok(Agent {
             params,
             map,
+            own_map,
+            fused_at: 0,
+            peers: crate::fusion::PeerMaps::default(),
+            peer_photos: crate::fusion::CoverageSet::default(),
             scorer,
             planner,
             lo,
@@ -321,8 +340,67 @@ impl<const D: usize> Agent<D> {
 
     /// Integrates a depth frame taken at `origin`.
     pub fn observe(&mut self, origin: &Vector<D>, beams: &[Beam<D>]) -> Result<(), CoreError> {
-        self.map.insert_frame(origin, beams)?;
+        self.own_map.insert_frame(origin, beams)?;
+        for (key, own) in self.own_map.changes_since(self.fused_at) {
+            self.map.set_log_odds(&key, own + self.peers.sum(&key3(&key)))?;
+        }
+        self.fused_at = self.own_map.map_version();
         Ok(())
+    }
+
+    /// The agent's own map (its sensor's evidence, without its peers').
+    pub fn own_map(&self) -> &BayesMap<D> {
+        &self.own_map
+    }
+
+    /// Merges a peer's occupancy delta (idempotent, order-independent: see
+    /// [`crate::fusion`]); returns the number of cells whose fused value was
+    /// recomputed.
+    pub fn merge_peer_map(&mut self, delta: &bestshot_proto::MapDelta) -> Result<usize, CoreError> {
+        if delta.dimension as usize != D {
+            return Err(CoreError::invalid("map.dimension", format!("{} is not {D}", delta.dimension)));
+        }
+        if (delta.resolution - self.map.resolution()).abs() > 1e-9 {
+            return Err(CoreError::invalid(
+                "map.resolution",
+                format!("{} differs from this agent's {}", delta.resolution, self.map.resolution()),
+            ));
+        }
+        let changed = self.peers.apply(delta);
+        for k3 in &changed {
+            let key: [i32; D] = std::array::from_fn(|a| k3[a]);
+            let own = self.own_map.log_odds(&key).unwrap_or(0.0);
+            self.map.set_log_odds(&key, own + self.peers.sum(k3))?;
+        }
+        Ok(changed.len())
+    }
+
+    /// Adds a peer's photo to the coverage belief, once per (source, photo);
+    /// returns whether it was new. Sample sites are checked against this
+    /// agent's target (the fleet shares one target model).
+    pub fn merge_peer_coverage(&mut self, photo: &bestshot_proto::CoverageSamples) -> Result<bool, CoreError> {
+        if photo.dimension as usize != D {
+            return Err(CoreError::invalid("coverage.dimension", format!("{} is not {D}", photo.dimension)));
+        }
+        if self.peer_photos.contains(&photo.source, photo.photo) {
+            return Ok(false);
+        }
+        let target = &self.scorer.target().points;
+        let samples: Vec<Sample<D>> = photo
+            .samples
+            .iter()
+            .map(|s| {
+                let x = Vector::<D>::from_fn(|a, _| s.point[a]);
+                // A site is kept only if it names this target's point exactly.
+                let site = s.site.filter(|&i| target.get(i as usize).is_some_and(|p| *p == x));
+                Sample { x, y: f64::from(s.value), site }
+            })
+            .collect();
+        self.scorer.capture(&samples)?;
+        self.peer_photos.insert(photo.clone());
+        // Coverage changed: search afresh.
+        self.swarm = None;
+        Ok(true)
     }
 
     fn particle_feasible(&self, p: &Vector<D>) -> bool {

@@ -60,7 +60,7 @@ async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
         source: name("a"),
         photo: 0,
         dimension: 2,
-        samples: vec![CoverageSample { point: [1.0, 2.0, 0.0], value: 1.0 }],
+        samples: vec![CoverageSample { point: [1.0, 2.0, 0.0], value: 1.0, site: None }],
     });
     for m in [delta("a", 2, 1.5), coverage.clone(), delta("a", 1, -1.0), delta("a", 2, 1.5)] {
         a.publish(&m).await.unwrap();
@@ -120,7 +120,7 @@ async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
 #[test]
 fn bad_zenoh_parameters_name_the_key() {
     let cases = [
-        (ZenohParams { mode: "router".into(), ..ZenohParams::default() }, "zenoh.mode"),
+        (ZenohParams { mode: "broker".into(), ..ZenohParams::default() }, "zenoh.mode"),
         (ZenohParams { listen: vec!["udp/1.2.3.4:1".into()], ..ZenohParams::default() }, "zenoh.listen"),
         (ZenohParams { mode: "client".into(), ..ZenohParams::default() }, "zenoh.connect"),
         (ZenohParams { lease_ms: 5, ..ZenohParams::default() }, "zenoh.lease_ms"),

@@ -25,8 +25,10 @@ fn arb_msg() -> impl Strategy<Value = Msg> {
         },
     );
     let coverage = (0..3u8, 0..5u32, prop::collection::vec((-10..10i16, 0..=1u8), 0..6)).prop_map(|(s, photo, pts)| {
-        let samples =
-            pts.into_iter().map(|(x, y)| CoverageSample { point: [x as f64, 1.0, 0.0], value: y as f32 }).collect();
+        let samples = pts
+            .into_iter()
+            .map(|(x, y)| CoverageSample { point: [x as f64, 1.0, 0.0], value: y as f32, site: None })
+            .collect();
         Msg::Coverage(CoverageSamples { source: source(s), photo, dimension: 2, samples })
     });
     prop_oneof![map, coverage]

@@ -309,6 +309,33 @@ impl<const D: usize> BayesMap<D> {
         }
     }
 
+    /// Sets a cell's log-odds (clamped), as one change of the map: how a
+    /// runtime installs fused evidence (its own plus its peers') into the
+    /// map its planners read. Returns whether the belief changed; a
+    /// non-finite value is rejected.
+    pub fn set_log_odds(&mut self, key: &CellKey<D>, value: f32) -> Result<bool, CoreError> {
+        if !value.is_finite() {
+            return Err(CoreError::invalid("map.log_odds", format!("{value} is not finite")));
+        }
+        let params = self.params;
+        let new = value.clamp(params.min, params.max);
+        let (c, l) = Self::split(key);
+        let chunk = self.chunks.entry(c).or_insert_with(|| Chunk::new(Self::cells_per_chunk()));
+        let old = chunk.log_odds[l];
+        if !old.is_nan() && old == new {
+            return Ok(false);
+        }
+        self.revision += 1;
+        chunk.log_odds[l] = new;
+        chunk.changed[l] = self.revision;
+        chunk.last_changed = self.revision;
+        let was_occupied = !old.is_nan() && old > params.occupied_above;
+        if was_occupied != (new > params.occupied_above) {
+            self.occupied_version += 1;
+        }
+        Ok(true)
+    }
+
     /// Every cell that changed after map version `since`, with its current
     /// log-odds, in a deterministic order (sorted by key).
     pub fn changes_since(&self, since: u64) -> Vec<(CellKey<D>, f32)> {
