@@ -1,6 +1,8 @@
 //! The `bestshot` command's library: subcommand implementations and the
 //! pictures they write. `main.rs` only parses arguments and calls in here.
 
+pub mod agent;
+pub mod fleet_sim;
 pub mod heatmap;
 pub mod run;
 pub mod study;

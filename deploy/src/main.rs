@@ -33,9 +33,41 @@ enum Command {
     /// Fly (or drive) one robot through a whole mission in simulation and
     /// write DIR/report.json, DIR/photos/*.png and DIR/map.png.
     Run(RunArgs),
+    /// Simulate a fleet on one host: this process plays the world, and one
+    /// `bestshot agent` process per robot joins over Zenoh (embedded, on
+    /// loopback); writes DIR/report.json, DIR/photos/*.png, DIR/map.png.
+    Sim(SimArgs),
+    /// Run one robot's agent: join the fleet over Zenoh and serve its robot.
+    Agent(AgentArgs),
     /// Measure how close PSO lands to the brute-force global optimum of G
     /// over many seeds (2D scenarios) and write DIR/study.json.
     PsoStudy(StudyArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct SimArgs {
+    /// Scenario file (TOML); the built-in paper-2d scenario if omitted.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Number of robots (agent processes).
+    #[arg(long, default_value_t = 2)]
+    robots: usize,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Random seed (robot k's agent gets seed + k).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Fleet name on the network (default: sim-<process id>).
+    #[arg(long)]
+    fleet: Option<String>,
+}
+
+#[derive(Debug, clap::Args)]
+struct AgentArgs {
+    /// Agent configuration (TOML): fleet, id, scenario, seed, [zenoh].
+    #[arg(long)]
+    config: PathBuf,
 }
 
 #[derive(Debug, clap::Args)]
@@ -153,6 +185,8 @@ fn main() -> anyhow::Result<()> {
         Command::Photo(args) => run_photo(args),
         Command::Run(args) => run_mission(args),
         Command::PsoStudy(args) => run_study(args),
+        Command::Sim(args) => runtime()?.block_on(run_sim(args)),
+        Command::Agent(args) => runtime()?.block_on(run_agent(args)),
     }
 }
 
@@ -175,6 +209,68 @@ fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
         AnyWorld::D2(w) => heatmap_for(w, &args, method),
         AnyWorld::D3(w) => heatmap_for(w, &args, method),
     }
+}
+
+/// The async runtime of the fleet commands (multi-thread: zenoh needs it).
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread().enable_all().build()?)
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        Ok(s) => s,
+        Err(_) => return std::future::pending().await,
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}
+
+async fn run_agent(args: AgentArgs) -> anyhow::Result<()> {
+    let config = bestshot::agent::AgentConfig::load(&args.config)?;
+    bestshot::agent::run(config, shutdown_signal()).await
+}
+
+async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
+    // Agents load the scenario from a file: the built-in one is written out.
+    let scenario_file = match &args.scenario {
+        Some(p) => p.clone(),
+        None => {
+            let p = args.out.join("scenario.toml");
+            std::fs::write(&p, DEFAULT_SCENARIO).with_context(|| format!("cannot write {}", p.display()))?;
+            p
+        }
+    };
+    let world = AnyWorld::load(&scenario_file)?;
+    let fleet_name = args.fleet.clone().unwrap_or_else(bestshot::fleet_sim::default_fleet_name);
+    let fleet = bestshot_proto::keys::Name::new("--fleet", &fleet_name)?;
+    let exe = bestshot::fleet_sim::current_exe()?;
+    let report = match &world {
+        AnyWorld::D2(w) => {
+            bestshot::fleet_sim::run(w, &scenario_file, args.robots, args.seed, fleet, &exe, &args.out).await?
+        }
+        AnyWorld::D3(w) => {
+            bestshot::fleet_sim::run(w, &scenario_file, args.robots, args.seed, fleet, &exe, &args.out).await?
+        }
+    };
+    let path = args.out.join("report.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    info!(
+        "{} robots: {} photos ({} duplicates), coverage {:.1} %, {:.0} s simulated in {:.1} s; wrote {}",
+        report.robots.len(),
+        report.photos.len(),
+        report.duplicate_photos,
+        100.0 * report.coverage,
+        report.mission_time_s,
+        report.wall_time_s,
+        path.display()
+    );
+    Ok(())
 }
 
 fn run_study(args: StudyArgs) -> anyhow::Result<()> {

@@ -85,6 +85,8 @@ fn every_command_has_help() {
         vec!["photo", "--help"],
         vec!["run", "--help"],
         vec!["pso-study", "--help"],
+        vec!["sim", "--help"],
+        vec!["agent", "--help"],
     ] {
         let o = bestshot().args(&args).output().unwrap();
         assert!(o.status.success());

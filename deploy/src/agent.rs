@@ -1,0 +1,273 @@
+//! `bestshot agent --config FILE`: one robot's agent as its own process.
+//!
+//! It joins the fleet over Zenoh ([`bestshot_agent::fleet::FleetLink`]),
+//! fuses what its peers publish (map deltas, photos' coverage), and for
+//! every frame of its robot (today: the simulated world's frames from
+//! `bestshot sim`) integrates the depth frame, decides, and answers with a
+//! command; it publishes its own map changes, its photos' coverage samples
+//! and records, and its state. The agent reads the scenario for the target
+//! model, camera, metric, GP, mission and planner parameters only; it never
+//! looks at the scenario's obstacles (invariant 2).
+//!
+//! Heavy compute (map update, PSO, GP, planning) runs on tokio's blocking
+//! pool, never on the async executor; the async side only moves messages.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+use bestshot_agent::mission::{Agent, Decision};
+use bestshot_core::bayes::Beam;
+use bestshot_core::math::Vector;
+use bestshot_core::occupancy::OccupancyQuery;
+use bestshot_proto::keys::{self, Name};
+use bestshot_proto::{
+    AgentState, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, SimAction, SimCommand,
+    SimFrame,
+};
+use bestshot_sim::{AnyWorld, World};
+use serde::Deserialize;
+use tracing::{info, warn};
+
+/// `bestshot agent`'s configuration file (TOML).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentConfig {
+    /// The fleet's name (the root of its key space).
+    pub fleet: String,
+    /// This agent's id.
+    pub id: String,
+    /// The scenario whose target, camera and parameters the fleet shares
+    /// (relative paths are relative to this file).
+    pub scenario: PathBuf,
+    /// PSO and planner seed.
+    #[serde(default = "one")]
+    pub seed: u64,
+    /// How to join the fleet's network.
+    #[serde(default)]
+    pub zenoh: ZenohParams,
+}
+
+fn one() -> u64 {
+    1
+}
+
+impl AgentConfig {
+    /// Reads and validates a configuration file; errors name the file and key.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let mut c: AgentConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e))?;
+        Name::new("fleet", &c.fleet).map_err(|e| anyhow::anyhow!("{}: fleet: {e}", path.display()))?;
+        Name::new("id", &c.id).map_err(|e| anyhow::anyhow!("{}: id: {e}", path.display()))?;
+        c.zenoh.to_config().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        if c.scenario.is_relative() {
+            c.scenario = path.parent().unwrap_or(Path::new(".")).join(&c.scenario);
+        }
+        Ok(c)
+    }
+}
+
+/// Runs the agent until `shutdown` resolves or its link closes.
+pub async fn run(config: AgentConfig, shutdown: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
+    match AnyWorld::load(&config.scenario)? {
+        AnyWorld::D2(w) => {
+            let planner = Box::new(crate::run::hybrid_astar_for(&w)?);
+            serve(config, w, planner, shutdown).await
+        }
+        AnyWorld::D3(w) => {
+            let planner = Box::new(crate::run::rrt_star_for(&w)?);
+            serve(config, w, planner, shutdown).await
+        }
+    }
+}
+
+/// The agent's state between frames (moved to the blocking pool and back).
+struct Robot<const D: usize> {
+    agent: Agent<D>,
+    id: Name,
+    dimension: u8,
+    map_seq: u64,
+    published_at: u64,
+    photos: u32,
+    state_seq: u64,
+    path_length: f64,
+    last_position: Option<Vector<D>>,
+    done: bool,
+}
+
+async fn serve<const D: usize>(
+    config: AgentConfig,
+    world: World<D>,
+    planner: Box<dyn bestshot_agent::mission::PathPlanner<D>>,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<()> {
+    let fleet = Name::new("fleet", &config.fleet)?;
+    let id = Name::new("id", &config.id)?;
+    let agent = crate::run::build_agent(&world, planner, crate::run::Policy::Bestshot, config.seed)?;
+    // Ground truth is not the agent's: drop the world now that the shared
+    // model (target, camera, parameters) lives in the agent.
+    drop(world);
+    let (link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
+    link.subscribe(keys::sim_frame(&fleet, &id)).await?;
+    info!("agent {id} joined fleet {fleet} at {:?}", link.locators().await);
+    let mut robot = Some(Robot {
+        agent,
+        id: id.clone(),
+        dimension: D as u8,
+        map_seq: 0,
+        published_at: 0,
+        photos: 0,
+        state_seq: 0,
+        path_length: 0.0,
+        last_position: None,
+        done: false,
+    });
+    let mut pending: Vec<Message> = Vec::new();
+    tokio::pin!(shutdown);
+    loop {
+        let event = tokio::select! {
+            _ = &mut shutdown => break,
+            e = events.recv() => match e {
+                Some(e) => e,
+                None => break,
+            },
+        };
+        match event {
+            FleetEvent::Message(Message::SimFrame(frame)) => {
+                let mut r = robot.take().expect("the robot is back between frames");
+                let peers = std::mem::take(&mut pending);
+                let (r, outgoing) = tokio::task::spawn_blocking(move || {
+                    let out = step(&mut r, peers, &frame);
+                    (r, out)
+                })
+                .await?;
+                robot = Some(r);
+                for m in outgoing? {
+                    link.publish(&m).await?;
+                }
+            }
+            FleetEvent::Message(m @ (Message::Map(_) | Message::Coverage(_))) => pending.push(m),
+            FleetEvent::Message(_) => {}
+            FleetEvent::Alive(who) => info!("{who} is up"),
+            FleetEvent::Lost(who) => info!("{who} is gone"),
+        }
+    }
+    let (accepted, rejected) = link.counters().snapshot();
+    info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped");
+    link.close().await?;
+    Ok(())
+}
+
+fn to_vector<const D: usize>(v: &[f64]) -> Vector<D> {
+    Vector::<D>::from_fn(|a, _| v.get(a).copied().unwrap_or(0.0))
+}
+
+fn to3<const D: usize>(v: &Vector<D>) -> [f64; 3] {
+    std::array::from_fn(|a| if a < D { v[a] } else { 0.0 })
+}
+
+/// One frame: merge the peers' messages, integrate the depth frame, decide,
+/// and return what to publish (map delta, photo, state, then the command).
+fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame) -> anyhow::Result<Vec<Message>> {
+    for m in &peers {
+        let merged = match m {
+            Message::Map(d) => r.agent.merge_peer_map(d).map(|_| ()),
+            Message::Coverage(c) => r.agent.merge_peer_coverage(c).map(|new| {
+                if new {
+                    info!("{} merged {}'s photo {} into its coverage", r.id, c.source, c.photo);
+                }
+            }),
+            _ => Ok(()),
+        };
+        if let Err(e) = merged {
+            warn!("ignored a peer's {} message: {e}", m.kind());
+        }
+    }
+    let pose = to_vector::<D>(&frame.position);
+    if let Some(last) = r.last_position {
+        r.path_length += (pose - last).norm();
+    }
+    r.last_position = Some(pose);
+    let beams: Vec<Beam<D>> = frame.beams.iter().map(|b| Beam { end: to_vector::<D>(&b.end), hit: b.hit }).collect();
+    r.agent.observe(&pose, &beams)?;
+    let mut out = Vec::new();
+    let changes = r.agent.own_map().changes_since(r.published_at);
+    r.published_at = r.agent.own_map().map_version();
+    if !changes.is_empty() {
+        r.map_seq += 1;
+        out.push(Message::Map(MapDelta {
+            source: r.id.clone(),
+            seq: r.map_seq,
+            dimension: r.dimension,
+            resolution: r.agent.map().resolution(),
+            cells: changes
+                .into_iter()
+                .map(|(k, v)| Cell { key: std::array::from_fn(|a| if a < D { k[a] } else { 0 }), log_odds: v })
+                .collect(),
+        }));
+    }
+    let (action, look, mode) = if r.done {
+        (SimAction::Done { reason: "finished".into() }, r.agent.look_at(), Mode::Done)
+    } else {
+        match r.agent.decide(&pose, frame.heading)? {
+            Decision::Move(path) => (
+                SimAction::Move { path: path.iter().map(|p| p.iter().copied().collect()).collect() },
+                r.agent.look_at(),
+                Mode::Moving,
+            ),
+            Decision::Capture { look_at, .. } if frame.moving => (SimAction::Turn, look_at, Mode::Capturing),
+            Decision::Capture { look_at, predicted } => {
+                let (score, samples) = r.agent.capture(&pose, &look_at)?;
+                let photo = r.photos;
+                r.photos += 1;
+                out.push(Message::Coverage(CoverageSamples {
+                    source: r.id.clone(),
+                    photo,
+                    dimension: r.dimension,
+                    samples: samples
+                        .iter()
+                        .map(|s| CoverageSample { point: to3(&s.x), value: s.y as f32, site: s.site })
+                        .collect(),
+                }));
+                out.push(Message::Photo(PhotoRecord {
+                    source: r.id.clone(),
+                    photo,
+                    time_s: frame.time_s,
+                    position: pose.iter().copied().collect(),
+                    look_at: look_at.iter().copied().collect(),
+                    gamma_d: score.gamma_d.clamp(0.0, 1.0),
+                    gamma_s: score.gamma_s.clamp(0.0, 1.0),
+                    predicted_gain: predicted.gain,
+                    region: None,
+                    image: format!("photos/{}_{photo:03}.png", r.id),
+                }));
+                info!("{} photo {photo}: G {:.2}, predicted gain {:.1}", r.id, score.g, predicted.gain);
+                (SimAction::Capture { photo }, look_at, Mode::Capturing)
+            }
+            Decision::Done(reason) => {
+                info!("{} done: {reason}", r.id);
+                r.done = true;
+                (SimAction::Done { reason }, r.agent.look_at(), Mode::Done)
+            }
+        }
+    };
+    r.state_seq += 1;
+    out.push(Message::State(AgentState {
+        agent: r.id.clone(),
+        seq: r.state_seq,
+        time_s: frame.time_s,
+        position: pose.iter().copied().collect(),
+        heading: frame.heading,
+        mode,
+        region: None,
+        photos: r.photos,
+        path_length_m: r.path_length,
+    }));
+    out.push(Message::SimCommand(SimCommand {
+        robot: r.id.clone(),
+        tick: frame.tick,
+        look_at: look.iter().copied().collect(),
+        action,
+    }));
+    Ok(out)
+}

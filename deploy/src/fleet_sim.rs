@@ -1,0 +1,466 @@
+//! `bestshot sim`: a single-host multi-robot simulation with real processes.
+//!
+//! This process is the simulated world: it owns the ground truth, plays
+//! every robot's vehicle and depth sensor, renders and judges the photos,
+//! and writes the report. It opens the fleet's Zenoh network as an embedded
+//! router on loopback (peers do not relay for each other, so the launcher
+//! relays; nothing to install) and starts one `bestshot agent` process per
+//! robot, each connecting to it.
+//!
+//! The simulation runs in lockstep: each tick the world publishes every
+//! active robot's frame (pose and depth frame) and waits for each robot's
+//! command for that tick, then moves the vehicles. The agents meanwhile
+//! exchange map deltas and photos' coverage directly over Zenoh, as on a
+//! real fleet. A robot that does not answer within the tick timeout is
+//! dropped from the simulation (it crashed or hung); the others go on.
+//!
+//! Interim: the frames travel over Zenoh under `sim/<id>/frame`; the sensor
+//! issue moves them to iceoryx2 shared memory.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+use bestshot_core::bayes::BayesMap;
+use bestshot_core::math::Vector;
+use bestshot_core::occupancy::{CellState, OccupancyQuery};
+use bestshot_core::rng::Rng;
+use bestshot_proto::keys::Name;
+use bestshot_proto::{Message, SimAction, SimBeam, SimFrame};
+use bestshot_sim::photo;
+use bestshot_sim::World;
+use serde::Serialize;
+use tracing::{info, warn};
+
+use crate::run::{advance, render_map, Track};
+use crate::viz::Canvas;
+
+/// How long the world waits for one robot's command before dropping it.
+const TICK_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// One photo of the fleet report.
+#[derive(Debug, Clone, Serialize)]
+pub struct FleetPhoto {
+    /// The robot that took it.
+    pub robot: String,
+    /// Its number at that robot.
+    pub photo: u32,
+    /// Camera position.
+    pub position: Vec<f64>,
+    /// Where it looked.
+    pub look_at: Vec<f64>,
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// Target points it shows (ground truth).
+    pub captured_points: usize,
+    /// Of those, points no earlier photo (of any robot) showed.
+    pub new_points: usize,
+    /// Of those it shows, points another robot had already photographed.
+    pub already_by_others: usize,
+    /// The PNG, relative to the output directory.
+    pub image: String,
+}
+
+/// Per-robot statistics.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotReport {
+    /// Robot id.
+    pub id: String,
+    /// Photos taken.
+    pub photos: usize,
+    /// Distance travelled, m.
+    pub path_length_m: f64,
+    /// Ticks spent inside a true obstacle or the target.
+    pub collisions: usize,
+    /// Why it stopped.
+    pub end_reason: String,
+}
+
+/// `report.json` of `bestshot sim`.
+#[derive(Debug, Clone, Serialize)]
+pub struct FleetReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// The fleet's name on the network.
+    pub fleet: String,
+    /// Fraction of target points some photo shows (ground truth).
+    pub coverage: f64,
+    /// Target points.
+    pub target_points: usize,
+    /// Every photo, in the order taken.
+    pub photos: Vec<FleetPhoto>,
+    /// Photos most of whose target points another robot had already photographed.
+    pub duplicate_photos: usize,
+    /// Per robot.
+    pub robots: Vec<RobotReport>,
+    /// Total distance travelled, m.
+    pub path_length_m: f64,
+    /// Simulated mission time, s.
+    pub mission_time_s: f64,
+    /// Ticks any robot spent in collision.
+    pub collisions: usize,
+    /// Why the simulation ended.
+    pub end_reason: String,
+    /// Photo records the world received over Zenoh from the agents.
+    pub photo_records_received: usize,
+    /// Wall-clock time, s.
+    pub wall_time_s: f64,
+}
+
+struct SimRobot<const D: usize> {
+    id: Name,
+    pose: Vector<D>,
+    heading: f64,
+    travel: Option<Vector<D>>,
+    look_at: Vector<D>,
+    track: Track<D>,
+    path_length: f64,
+    collisions: usize,
+    photos: usize,
+    active: bool,
+    end_reason: String,
+    child: Child,
+}
+
+/// Start positions: the scenario's start and, for more robots, free
+/// points 2 m apart along x from it (then along y).
+fn starts<const D: usize>(world: &World<D>, n: usize) -> anyhow::Result<Vec<Vector<D>>> {
+    let first = world.robot_start()?;
+    let mut out = Vec::new();
+    let mut k = 0usize;
+    while out.len() < n {
+        anyhow::ensure!(k < 10_000, "no free start positions for {n} robots near {:?}", first.as_slice());
+        let mut p = first;
+        p[0] += 2.0 * (k % 20) as f64;
+        p[1] += 2.0 * (k / 20) as f64;
+        k += 1;
+        let inside = (0..D).all(|a| p[a] >= world.lo[a] && p[a] <= world.hi[a]);
+        if inside && world.truth.state(&p) != CellState::Occupied && !world.inside_target(&p) {
+            out.push(p);
+        }
+    }
+    Ok(out)
+}
+
+fn to3<const D: usize>(v: &Vector<D>) -> [f64; 3] {
+    std::array::from_fn(|a| if a < D { v[a] } else { 0.0 })
+}
+
+fn to_vector<const D: usize>(v: &[f64]) -> Vector<D> {
+    Vector::<D>::from_fn(|a, _| v.get(a).copied().unwrap_or(0.0))
+}
+
+/// Runs the simulation with `n_robots` agent processes and writes the
+/// outputs under `out`. `agent_exe` is the `bestshot` binary to start.
+pub async fn run<const D: usize>(
+    world: &World<D>,
+    scenario_file: &Path,
+    n_robots: usize,
+    seed: u64,
+    fleet: Name,
+    agent_exe: &Path,
+    out: &Path,
+) -> anyhow::Result<FleetReport> {
+    anyhow::ensure!((1..=32).contains(&n_robots), "--robots: {n_robots} is not in 1..=32");
+    let started = Instant::now();
+    for dir in ["photos", "agents", "logs"] {
+        let d = out.join(dir);
+        std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+    }
+    let world_id = Name::new("id", "world")?;
+    let router = ZenohParams { mode: "router".into(), ..ZenohParams::default() };
+    let (link, mut events) = FleetLink::open(&router, fleet.clone(), world_id, Role::Coordinator).await?;
+    link.subscribe(bestshot_proto::keys::all_sim_commands(&fleet)).await?;
+    let endpoint = link
+        .locators()
+        .await
+        .into_iter()
+        .find(|l| l.starts_with("tcp/127.0.0.1:"))
+        .ok_or_else(|| anyhow::anyhow!("the embedded router has no loopback endpoint"))?;
+    info!("fleet {fleet}: world listening on {endpoint}, starting {n_robots} agent processes");
+
+    let scenario_abs =
+        std::fs::canonicalize(scenario_file).with_context(|| format!("cannot resolve {}", scenario_file.display()))?;
+    let mut robots: Vec<SimRobot<D>> = Vec::new();
+    for (k, start) in starts(world, n_robots)?.into_iter().enumerate() {
+        let id = Name::new("id", &format!("r{k}"))?;
+        let config = out.join("agents").join(format!("{id}.toml"));
+        let text = format!(
+            "fleet = \"{fleet}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{endpoint}\"]\n",
+            scenario_abs.display().to_string(),
+            seed.wrapping_add(k as u64)
+        );
+        std::fs::write(&config, text).with_context(|| format!("cannot write {}", config.display()))?;
+        let log = std::fs::File::create(out.join("logs").join(format!("{id}.log")))?;
+        let child = Command::new(agent_exe)
+            .arg("agent")
+            .arg("--config")
+            .arg(&config)
+            .env_remove("RUST_BACKTRACE")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("cannot start {}", agent_exe.display()))?;
+        let look_at = world.target.centroid();
+        robots.push(SimRobot {
+            id,
+            pose: start,
+            heading: 0.0,
+            travel: None,
+            look_at,
+            track: Track { trajectory: vec![start], viewpoints: Vec::new() },
+            path_length: 0.0,
+            collisions: 0,
+            photos: 0,
+            active: true,
+            end_reason: String::new(),
+            child,
+        });
+    }
+    let result = simulate(world, &link, &mut events, &mut robots, seed, out, started).await;
+    for r in &mut robots {
+        let _ = r.child.kill();
+        let _ = r.child.wait();
+    }
+    link.close().await?;
+    result
+}
+
+async fn simulate<const D: usize>(
+    world: &World<D>,
+    link: &FleetLink,
+    events: &mut tokio::sync::mpsc::UnboundedReceiver<FleetEvent>,
+    robots: &mut [SimRobot<D>],
+    seed: u64,
+    out: &Path,
+    started: Instant,
+) -> anyhow::Result<FleetReport> {
+    // Wait until every agent is up.
+    let mut alive: std::collections::BTreeSet<Name> = Default::default();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+    while robots.iter().any(|r| !alive.contains(&r.id)) {
+        match tokio::time::timeout_at(deadline, events.recv()).await {
+            Ok(Some(FleetEvent::Alive(who))) => {
+                alive.insert(who);
+            }
+            Ok(Some(_)) => {}
+            Ok(None) => anyhow::bail!("the world's link closed"),
+            Err(_) => {
+                for r in robots.iter_mut() {
+                    if let Ok(Some(status)) = r.child.try_wait() {
+                        anyhow::bail!("agent {} exited with {status}; see {}/logs/{}.log", r.id, out.display(), r.id);
+                    }
+                }
+                anyhow::bail!("agents did not come up within 60 s");
+            }
+        }
+    }
+    info!("all {} agents are up", robots.len());
+    let spec = &world.scenario.robot;
+    let sensor = world.depth_sensor()?;
+    let mut rng = Rng::new(seed ^ 0x5eed);
+    let mut covered_by: Vec<Option<usize>> = vec![None; world.target.len()];
+    let mut photos: Vec<FleetPhoto> = Vec::new();
+    let mut photo_records = 0usize;
+    let mut fused_maps = bestshot_agent::fusion::PeerMaps::default();
+    let (mut t, mut tick, mut last_progress) = (0.0, 0u64, 0.0);
+    let end_reason = loop {
+        let coverage = covered_by.iter().filter(|c| c.is_some()).count() as f64 / covered_by.len() as f64;
+        if coverage >= spec.coverage_goal {
+            break format!("target covered ({:.1} %)", 100.0 * coverage);
+        }
+        if t >= spec.max_time {
+            break format!("time limit of {} s reached", spec.max_time);
+        }
+        if robots.iter().all(|r| !r.active) {
+            break "every robot is done".to_string();
+        }
+        if t - last_progress >= 30.0 {
+            last_progress = t;
+            info!(
+                "t = {t:.0} s: {} photos, coverage {:.1} %, {} robots active",
+                photos.len(),
+                100.0 * coverage,
+                robots.iter().filter(|r| r.active).count()
+            );
+        }
+        for r in robots.iter().filter(|r| r.active) {
+            let forward = r.travel.unwrap_or(r.look_at - r.pose);
+            let beams = sensor.frame(world, &r.pose, &forward, &mut rng);
+            let frame = SimFrame {
+                robot: r.id.clone(),
+                tick,
+                time_s: t,
+                position: r.pose.iter().copied().collect(),
+                heading: r.heading,
+                moving: r.travel.is_some(),
+                beams: beams.iter().map(|b| SimBeam { end: to3(&b.end), hit: b.hit }).collect(),
+            };
+            link.publish(&Message::SimFrame(frame)).await?;
+        }
+        // Collect this tick's commands.
+        let mut commands = BTreeMap::new();
+        let waiting = |commands: &BTreeMap<Name, bestshot_proto::SimCommand>, robots: &[SimRobot<D>]| {
+            robots.iter().filter(|r| r.active && !commands.contains_key(&r.id)).count()
+        };
+        let deadline = tokio::time::Instant::now() + TICK_TIMEOUT;
+        while waiting(&commands, robots) > 0 {
+            match tokio::time::timeout_at(deadline, events.recv()).await {
+                Ok(Some(FleetEvent::Message(Message::SimCommand(c)))) if c.tick == tick => {
+                    commands.insert(c.robot.clone(), c);
+                }
+                Ok(Some(FleetEvent::Message(Message::Photo(_)))) => photo_records += 1,
+                Ok(Some(FleetEvent::Message(Message::Map(d)))) => {
+                    fused_maps.apply(&d);
+                }
+                Ok(Some(FleetEvent::Lost(who))) => {
+                    if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
+                        warn!("agent {who} was lost at t = {t:.1} s");
+                        r.active = false;
+                        r.end_reason = "lost (its process ended)".into();
+                    }
+                }
+                Ok(Some(_)) => {}
+                Ok(None) => anyhow::bail!("the world's link closed"),
+                Err(_) => {
+                    for r in robots.iter_mut().filter(|r| r.active && !commands.contains_key(&r.id)) {
+                        warn!("agent {} did not answer tick {tick} within {TICK_TIMEOUT:?}; dropped", r.id);
+                        r.active = false;
+                        r.end_reason = "no answer".into();
+                    }
+                }
+            }
+        }
+        for r in robots.iter_mut().filter(|r| r.active) {
+            let Some(c) = commands.remove(&r.id) else { continue };
+            r.look_at = to_vector::<D>(&c.look_at);
+            match c.action {
+                SimAction::Move { path } => {
+                    let path: Vec<Vector<D>> = path.iter().map(|p| to_vector::<D>(p)).collect();
+                    let start = r.pose;
+                    r.path_length += advance(&mut r.pose, &mut r.heading, &path, spec.speed * spec.tick);
+                    r.travel = ((r.pose - start).norm() > 1e-6).then(|| r.pose - start);
+                    r.track.trajectory.push(r.pose);
+                    if world.truth.state(&r.pose) == CellState::Occupied || world.inside_target(&r.pose) {
+                        r.collisions += 1;
+                        warn!("{} collided at {:?}, t = {t:.1} s", r.id, r.pose.as_slice());
+                    }
+                }
+                SimAction::Turn => r.travel = None,
+                SimAction::Capture { photo: n } => {
+                    r.travel = None;
+                    let robot_index = robots_index(&r.id);
+                    let captured = world.captured_points(&r.pose, &r.look_at);
+                    let new_points = captured.iter().filter(|&&j| covered_by[j].is_none()).count();
+                    let already_by_others =
+                        captured.iter().filter(|&&j| covered_by[j].is_some_and(|o| o != robot_index)).count();
+                    for &j in &captured {
+                        covered_by[j].get_or_insert(robot_index);
+                    }
+                    let image = format!("photos/{}_{n:03}.png", r.id);
+                    let (w, h) = if D == 2 { (480, 270) } else { (480, 360) };
+                    let p = photo::render(world, &r.pose, &r.look_at, &world.scenario.camera.fov_deg, w, h);
+                    Canvas::from_rgb(p.width, p.height, p.rgb)?.save_png(&out.join(&image))?;
+                    info!(
+                        "{} photo {n} at {:?}: shows {} target points, {new_points} new",
+                        r.id,
+                        r.pose.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
+                        captured.len()
+                    );
+                    photos.push(FleetPhoto {
+                        robot: r.id.to_string(),
+                        photo: n,
+                        position: r.pose.iter().copied().collect(),
+                        look_at: r.look_at.iter().copied().collect(),
+                        time_s: t,
+                        captured_points: captured.len(),
+                        new_points,
+                        already_by_others,
+                        image,
+                    });
+                    r.track.viewpoints.push((r.pose, r.look_at));
+                    r.photos += 1;
+                }
+                SimAction::Done { reason } => {
+                    info!("{} is done: {reason}", r.id);
+                    r.active = false;
+                    r.end_reason = reason;
+                }
+            }
+        }
+        t += spec.tick;
+        tick += 1;
+    };
+    // Photo records still in flight.
+    while let Ok(Some(e)) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
+        match e {
+            FleetEvent::Message(Message::Photo(_)) => photo_records += 1,
+            FleetEvent::Message(Message::Map(d)) => {
+                fused_maps.apply(&d);
+            }
+            _ => {}
+        }
+    }
+    let coverage = covered_by.iter().filter(|c| c.is_some()).count() as f64 / covered_by.len() as f64;
+    info!("simulation ended: {end_reason}; {} photos, coverage {:.1} %", photos.len(), 100.0 * coverage);
+    // The fleet's map, as its members published it.
+    let mut map = BayesMap::<D>::new(world.scenario.world.map_resolution, Default::default())?;
+    let params = map.params();
+    for k3 in fused_maps.cells() {
+        let key: [i32; D] = std::array::from_fn(|a| k3[a]);
+        map.set_log_odds(&key, fused_maps.fused(&k3, params.min, params.max))?;
+    }
+    let tracks: Vec<Track<D>> = robots.iter().map(|r| r.track.clone()).collect();
+    let covered: Vec<bool> = covered_by.iter().map(|c| c.is_some()).collect();
+    render_map(world, &map, &tracks, &covered, &out.join("map.png"))?;
+    let duplicate_photos = photos.iter().filter(|p| 2 * p.already_by_others > p.captured_points).count();
+    for r in robots.iter_mut() {
+        if r.end_reason.is_empty() {
+            r.end_reason = "still working when the simulation ended".into();
+        }
+    }
+    Ok(FleetReport {
+        scenario: world.scenario.name.clone(),
+        fleet: link.fleet().to_string(),
+        coverage,
+        target_points: world.target.len(),
+        duplicate_photos,
+        robots: robots
+            .iter()
+            .map(|r| RobotReport {
+                id: r.id.to_string(),
+                photos: r.photos,
+                path_length_m: r.path_length,
+                collisions: r.collisions,
+                end_reason: r.end_reason.clone(),
+            })
+            .collect(),
+        path_length_m: robots.iter().map(|r| r.path_length).sum(),
+        mission_time_s: t,
+        collisions: robots.iter().map(|r| r.collisions).sum(),
+        end_reason,
+        photo_records_received: photo_records,
+        wall_time_s: started.elapsed().as_secs_f64(),
+        photos,
+    })
+}
+
+/// A robot's index from its id `r<k>`.
+fn robots_index(id: &Name) -> usize {
+    id.as_str().trim_start_matches('r').parse().unwrap_or(usize::MAX)
+}
+
+/// The default fleet name of a simulation: unique per process, so two
+/// simulations on one host never mix.
+pub fn default_fleet_name() -> String {
+    format!("sim-{}", std::process::id())
+}
+
+/// Where the `bestshot` binary is, to start agents from.
+pub fn current_exe() -> anyhow::Result<PathBuf> {
+    std::env::current_exe().context("cannot find the bestshot executable")
+}

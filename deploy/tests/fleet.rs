@@ -1,0 +1,71 @@
+//! The fleet end to end: `bestshot sim` starts the world and three
+//! `bestshot agent` processes that share maps and coverage over Zenoh on
+//! loopback; together they cover the paper's 2D building.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn bestshot() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_bestshot"));
+    c.env_remove("RUST_BACKTRACE");
+    c
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("bestshot-fleet-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn three_agent_processes_cover_the_building_together() {
+    let out = out_dir("three");
+    let fleet = format!("test-three-{}", std::process::id());
+    let o = bestshot().args(["sim", "--robots", "3", "--fleet", &fleet, "--out"]).arg(&out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("all 3 agents are up"), "{stderr}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let coverage = r["coverage"].as_f64().unwrap();
+    assert!(coverage >= 0.95, "coverage {coverage}: {}", r["end_reason"]);
+    assert_eq!(r["collisions"].as_u64(), Some(0));
+    assert_eq!(r["fleet"], fleet.as_str());
+    let photos = r["photos"].as_array().unwrap();
+    assert_eq!(r["robots"].as_array().unwrap().len(), 3);
+    // Every photo's record reached the world over Zenoh.
+    assert_eq!(r["photo_records_received"].as_u64(), Some(photos.len() as u64), "{r}");
+    for p in photos {
+        let image = out.join(p["image"].as_str().unwrap());
+        assert!(std::fs::read(&image).unwrap().starts_with(b"\x89PNG"), "{}", image.display());
+    }
+    // The agents shared their photos: each photographed mostly new target.
+    assert!(r["duplicate_photos"].as_u64().unwrap() * 4 <= photos.len() as u64, "{r}");
+    // Each agent merged some peer's photo into its own coverage belief.
+    let merged = (0..3)
+        .filter(|k| std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap().contains("merged r"))
+        .count();
+    assert!(merged >= 1, "no agent merged a peer's photo");
+    assert!(std::fs::read(out.join("map.png")).unwrap().starts_with(b"\x89PNG"));
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_bad_agent_config_names_the_file_and_key() {
+    let dir = out_dir("config");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cases = [
+        ("fleet = \"a/b\"\nid = \"r0\"\nscenario = \"x.toml\"\n", "fleet"),
+        ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\n[zenoh]\nmode = \"broker\"\n", "zenoh.mode"),
+        ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\nsurprise = 1\n", "surprise"),
+    ];
+    for (k, (text, key)) in cases.iter().enumerate() {
+        let file = dir.join(format!("bad{k}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let o = bestshot().args(["agent", "--config"]).arg(&file).output().unwrap();
+        assert!(!o.status.success());
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(&*file.to_string_lossy()) && e.contains(key), "case {k}: {e}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
