@@ -107,8 +107,9 @@ async fn serve<const D: usize>(
     // Ground truth is not the agent's: drop the world now that the shared
     // model (target, camera, parameters) lives in the agent.
     drop(world);
-    let (link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
+    let (mut link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
     link.subscribe(keys::sim_frame(&fleet, &id)).await?;
+    link.announce().await?;
     info!("agent {id} joined fleet {fleet} at {:?}", link.locators().await);
     let mut robot = Some(Robot {
         agent,
@@ -123,6 +124,8 @@ async fn serve<const D: usize>(
         done: false,
     });
     let mut pending: Vec<Message> = Vec::new();
+    // The last frame answered, and the answer (re-sent if the world asks again).
+    let mut answered: Option<(u64, Message)> = None;
     tokio::pin!(shutdown);
     loop {
         let event = tokio::select! {
@@ -134,6 +137,16 @@ async fn serve<const D: usize>(
         };
         match event {
             FleetEvent::Message(Message::SimFrame(frame)) => {
+                // The world re-sends a frame it got no answer to: answer it
+                // again, never step twice on one tick.
+                match &answered {
+                    Some((tick, command)) if *tick == frame.tick => {
+                        link.publish(command).await?;
+                        continue;
+                    }
+                    Some((tick, _)) if *tick > frame.tick => continue,
+                    _ => {}
+                }
                 let mut r = robot.take().expect("the robot is back between frames");
                 let peers = std::mem::take(&mut pending);
                 let (r, outgoing) = tokio::task::spawn_blocking(move || {
@@ -144,6 +157,9 @@ async fn serve<const D: usize>(
                 robot = Some(r);
                 for m in outgoing? {
                     link.publish(&m).await?;
+                    if let Message::SimCommand(c) = &m {
+                        answered = Some((c.tick, m.clone()));
+                    }
                 }
             }
             FleetEvent::Message(m @ (Message::Map(_) | Message::Coverage(_))) => pending.push(m),

@@ -40,6 +40,8 @@ use crate::viz::Canvas;
 
 /// How long the world waits for one robot's command before dropping it.
 const TICK_TIMEOUT: Duration = Duration::from_secs(120);
+/// How long the world waits before sending a frame again.
+const RESEND_AFTER: Duration = Duration::from_secs(2);
 
 /// One photo of the fleet report.
 #[derive(Debug, Clone, Serialize)]
@@ -77,6 +79,11 @@ pub struct RobotReport {
     pub collisions: usize,
     /// Why it stopped.
     pub end_reason: String,
+    /// Bytes of fleet messages (state, map deltas, coverage, photo records;
+    /// encoded, without Zenoh's framing) it published that reached the world.
+    pub fleet_bytes: usize,
+    /// `fleet_bytes` per simulated second of the mission.
+    pub fleet_bytes_per_s: f64,
 }
 
 /// `report.json` of `bestshot sim`.
@@ -122,6 +129,7 @@ struct SimRobot<const D: usize> {
     photos: usize,
     active: bool,
     end_reason: String,
+    fleet_bytes: usize,
     child: Child,
 }
 
@@ -172,8 +180,9 @@ pub async fn run<const D: usize>(
     }
     let world_id = Name::new("id", "world")?;
     let router = ZenohParams { mode: "router".into(), ..ZenohParams::default() };
-    let (link, mut events) = FleetLink::open(&router, fleet.clone(), world_id, Role::Coordinator).await?;
+    let (mut link, mut events) = FleetLink::open(&router, fleet.clone(), world_id, Role::Coordinator).await?;
     link.subscribe(bestshot_proto::keys::all_sim_commands(&fleet)).await?;
+    link.announce().await?;
     let endpoint = link
         .locators()
         .await
@@ -218,6 +227,7 @@ pub async fn run<const D: usize>(
             photos: 0,
             active: true,
             end_reason: String::new(),
+            fleet_bytes: 0,
             child,
         });
     }
@@ -288,6 +298,7 @@ async fn simulate<const D: usize>(
                 robots.iter().filter(|r| r.active).count()
             );
         }
+        let mut frames = Vec::new();
         for r in robots.iter().filter(|r| r.active) {
             let forward = r.travel.unwrap_or(r.look_at - r.pose);
             let beams = sensor.frame(world, &r.pose, &forward, &mut rng);
@@ -300,7 +311,9 @@ async fn simulate<const D: usize>(
                 moving: r.travel.is_some(),
                 beams: beams.iter().map(|b| SimBeam { end: to3(&b.end), hit: b.hit }).collect(),
             };
-            link.publish(&Message::SimFrame(frame)).await?;
+            let frame = Message::SimFrame(frame);
+            link.publish(&frame).await?;
+            frames.push((r.id.clone(), frame));
         }
         // Collect this tick's commands.
         let mut commands = BTreeMap::new();
@@ -308,8 +321,23 @@ async fn simulate<const D: usize>(
             robots.iter().filter(|r| r.active && !commands.contains_key(&r.id)).count()
         };
         let deadline = tokio::time::Instant::now() + TICK_TIMEOUT;
+        let mut resend_at = tokio::time::Instant::now() + RESEND_AFTER;
         while waiting(&commands, robots) > 0 {
-            match tokio::time::timeout_at(deadline, events.recv()).await {
+            if tokio::time::Instant::now() >= resend_at {
+                // A frame can be lost to a subscription still propagating:
+                // ask again (agents answer a repeated tick without stepping).
+                for (id, frame) in &frames {
+                    if !commands.contains_key(id) {
+                        link.publish(frame).await?;
+                    }
+                }
+                resend_at = tokio::time::Instant::now() + RESEND_AFTER;
+            }
+            let event = tokio::time::timeout_at(deadline.min(resend_at), events.recv()).await;
+            if let Ok(Some(FleetEvent::Message(m))) = &event {
+                account(robots, m);
+            }
+            match event {
                 Ok(Some(FleetEvent::Message(Message::SimCommand(c)))) if c.tick == tick => {
                     commands.insert(c.robot.clone(), c);
                 }
@@ -326,6 +354,7 @@ async fn simulate<const D: usize>(
                 }
                 Ok(Some(_)) => {}
                 Ok(None) => anyhow::bail!("the world's link closed"),
+                Err(_) if tokio::time::Instant::now() < deadline => {}
                 Err(_) => {
                     for r in robots.iter_mut().filter(|r| r.active && !commands.contains_key(&r.id)) {
                         warn!("agent {} did not answer tick {tick} within {TICK_TIMEOUT:?}; dropped", r.id);
@@ -397,6 +426,9 @@ async fn simulate<const D: usize>(
     };
     // Photo records still in flight.
     while let Ok(Some(e)) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
+        if let FleetEvent::Message(m) = &e {
+            account(robots, m);
+        }
         match e {
             FleetEvent::Message(Message::Photo(_)) => photo_records += 1,
             FleetEvent::Message(Message::Map(d)) => {
@@ -437,6 +469,8 @@ async fn simulate<const D: usize>(
                 path_length_m: r.path_length,
                 collisions: r.collisions,
                 end_reason: r.end_reason.clone(),
+                fleet_bytes: r.fleet_bytes,
+                fleet_bytes_per_s: r.fleet_bytes as f64 / t.max(1e-9),
             })
             .collect(),
         path_length_m: robots.iter().map(|r| r.path_length).sum(),
@@ -447,6 +481,20 @@ async fn simulate<const D: usize>(
         wall_time_s: started.elapsed().as_secs_f64(),
         photos,
     })
+}
+
+/// Counts a fleet message's encoded bytes against the robot that sent it.
+fn account<const D: usize>(robots: &mut [SimRobot<D>], m: &Message) {
+    let source = match m {
+        Message::State(s) => &s.agent,
+        Message::Map(d) => &d.source,
+        Message::Coverage(c) => &c.source,
+        Message::Photo(p) => &p.source,
+        _ => return,
+    };
+    if let (Some(r), Ok(bytes)) = (robots.iter_mut().find(|r| r.id == *source), bestshot_proto::encode(m)) {
+        r.fleet_bytes += bytes.len();
+    }
 }
 
 /// A robot's index from its id `r<k>`.

@@ -240,7 +240,7 @@ pub struct FleetLink {
     id: Name,
     counters: Arc<Counters>,
     events: mpsc::UnboundedSender<FleetEvent>,
-    _token: zenoh::liveliness::LivelinessToken,
+    token: Option<zenoh::liveliness::LivelinessToken>,
 }
 
 impl std::fmt::Debug for FleetLink {
@@ -259,8 +259,8 @@ pub enum Role {
 }
 
 impl FleetLink {
-    /// Opens the session, declares the liveliness token `alive/<id>`, and
-    /// subscribes for `role`. Events arrive on the returned channel.
+    /// Opens the session and subscribes for `role`; events arrive on the
+    /// returned channel. The liveliness token comes with [`Self::announce`].
     pub async fn open(
         params: &ZenohParams,
         fleet: Name,
@@ -268,7 +268,6 @@ impl FleetLink {
         role: Role,
     ) -> Result<(Self, mpsc::UnboundedReceiver<FleetEvent>), FleetError> {
         let session = zenoh::open(params.to_config()?).await.map_err(zerr)?;
-        let token = session.liveliness().declare_token(keys::alive(&fleet, &id)).await.map_err(zerr)?;
         let counters = Arc::new(Counters::default());
         let (tx, rx) = mpsc::unbounded_channel();
         let own = (role == Role::Agent).then(|| id.clone());
@@ -300,7 +299,19 @@ impl FleetLink {
                 .await
                 .map_err(zerr)?;
         }
-        Ok((FleetLink { session, fleet, id, counters, events: tx, _token: token }, rx))
+        Ok((FleetLink { session, fleet, id, counters, events: tx, token: None }, rx))
+    }
+
+    /// Declares this process's liveliness token `alive/<id>`. Call it after
+    /// the last subscription: a peer that sees the token may publish to this
+    /// process at once, and the declarations travel in order.
+    pub async fn announce(&mut self) -> Result<(), FleetError> {
+        if self.token.is_none() {
+            let token =
+                self.session.liveliness().declare_token(keys::alive(&self.fleet, &self.id)).await.map_err(zerr)?;
+            self.token = Some(token);
+        }
+        Ok(())
     }
 
     /// Also delivers the validated messages under `key_expr` (e.g. the

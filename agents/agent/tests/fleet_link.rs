@@ -43,12 +43,15 @@ fn delta(source: &str, seq: u64, log_odds: f32) -> Message {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
     let fleet = name(&format!("t{}", std::process::id()));
-    let (a, mut a_rx) = FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
+    let (mut a, mut a_rx) =
+        FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
+    a.announce().await.unwrap();
     let a_at = a.locators().await;
     eprintln!("a listens on {a_at:?}");
     assert!(a_at.iter().any(|l| l.starts_with("tcp/127.0.0.1:") && !l.ends_with(":0")), "{a_at:?}");
     let params = ZenohParams { connect: a_at.clone(), ..ZenohParams::default() };
-    let (b, mut b_rx) = FleetLink::open(&params, fleet.clone(), name("b"), Role::Agent).await.unwrap();
+    let (mut b, mut b_rx) = FleetLink::open(&params, fleet.clone(), name("b"), Role::Agent).await.unwrap();
+    b.announce().await.unwrap();
 
     // Each sees the other join.
     next(&mut b_rx, |e| (e == FleetEvent::Alive(name("a"))).then_some(())).await;

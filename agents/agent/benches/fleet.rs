@@ -1,0 +1,100 @@
+//! Map-delta propagation between two agents over Zenoh on loopback: A
+//! publishes a delta, B's event channel delivers it decoded and validated.
+//! Measured as a ping-pong (A -> B -> A, halved) so both clocks are one.
+//! Deltas of 100 cells (a frame's change in 2D) and 5 000 cells (3D).
+//! Besides criterion's estimate, a run of 2 000 round trips prints the
+//! p50 and p99 of the one-way latency.
+
+use std::time::{Duration, Instant};
+
+use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+use bestshot_proto::keys::Name;
+use bestshot_proto::{Cell, MapDelta, Message};
+use criterion::{criterion_group, criterion_main, Criterion};
+use tokio::sync::mpsc::UnboundedReceiver;
+
+fn name(s: &str) -> Name {
+    Name::new("bench", s).unwrap()
+}
+
+fn delta(source: &str, seq: u64, cells: usize) -> Message {
+    Message::Map(MapDelta {
+        source: name(source),
+        seq,
+        dimension: 3,
+        resolution: 0.5,
+        cells: (0..cells as i32).map(|i| Cell { key: [i % 50, i / 50, 3], log_odds: 0.85 }).collect(),
+    })
+}
+
+async fn next_map(rx: &mut UnboundedReceiver<FleetEvent>) -> u64 {
+    loop {
+        if let Some(FleetEvent::Message(Message::Map(d))) = rx.recv().await {
+            return d.seq;
+        }
+    }
+}
+
+struct Pair {
+    a: FleetLink,
+    a_rx: UnboundedReceiver<FleetEvent>,
+    b: FleetLink,
+    b_rx: UnboundedReceiver<FleetEvent>,
+    seq: u64,
+}
+
+impl Pair {
+    async fn new() -> Pair {
+        let fleet = name(&format!("bench{}", std::process::id()));
+        let (mut a, a_rx) =
+            FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
+        a.announce().await.unwrap();
+        let params = ZenohParams { connect: a.locators().await, ..ZenohParams::default() };
+        let (mut b, mut b_rx) = FleetLink::open(&params, fleet, name("b"), Role::Agent).await.unwrap();
+        b.announce().await.unwrap();
+        loop {
+            if let Some(FleetEvent::Alive(who)) = b_rx.recv().await {
+                if who == name("a") {
+                    break;
+                }
+            }
+        }
+        let mut p = Pair { a, a_rx, b, b_rx, seq: 0 };
+        // Warm the routes both ways.
+        for _ in 0..20 {
+            p.round_trip(10).await;
+        }
+        p
+    }
+
+    async fn round_trip(&mut self, cells: usize) -> Duration {
+        self.seq += 1;
+        let (ping, pong) = (delta("a", self.seq, cells), delta("b", self.seq, cells));
+        let t = Instant::now();
+        self.a.publish(&ping).await.unwrap();
+        assert_eq!(next_map(&mut self.b_rx).await, self.seq);
+        self.b.publish(&pong).await.unwrap();
+        assert_eq!(next_map(&mut self.a_rx).await, self.seq);
+        t.elapsed()
+    }
+}
+
+fn propagation(c: &mut Criterion) {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let mut pair = rt.block_on(Pair::new());
+    for cells in [100usize, 5000] {
+        let mut one_way: Vec<Duration> = (0..2000).map(|_| rt.block_on(pair.round_trip(cells)) / 2).collect();
+        one_way.sort();
+        eprintln!(
+            "map delta of {cells} cells, one way over 2000 round trips: p50 {:?}, p99 {:?}",
+            one_way[one_way.len() / 2],
+            one_way[one_way.len() * 99 / 100]
+        );
+        c.bench_function(&format!("map_delta_{cells}_cells_round_trip"), |bench| {
+            bench.iter_custom(|iters| (0..iters).map(|_| rt.block_on(pair.round_trip(cells))).sum())
+        });
+    }
+}
+
+criterion_group!(benches, propagation);
+criterion_main!(benches);
