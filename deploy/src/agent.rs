@@ -93,6 +93,7 @@ struct Robot<const D: usize> {
     path_length: f64,
     last_position: Option<Vector<D>>,
     done: bool,
+    assignment_epoch: u64,
 }
 
 async fn serve<const D: usize>(
@@ -122,6 +123,7 @@ async fn serve<const D: usize>(
         path_length: 0.0,
         last_position: None,
         done: false,
+        assignment_epoch: 0,
     });
     let mut pending: Vec<Message> = Vec::new();
     // The last frame answered, and the answer (re-sent if the world asks again).
@@ -162,7 +164,9 @@ async fn serve<const D: usize>(
                     }
                 }
             }
-            FleetEvent::Message(m @ (Message::Map(_) | Message::Coverage(_))) => pending.push(m),
+            FleetEvent::Message(m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_))) => {
+                pending.push(m)
+            }
             FleetEvent::Message(_) => {}
             FleetEvent::Alive(who) => info!("{who} is up"),
             FleetEvent::Lost(who) => info!("{who} is gone"),
@@ -193,6 +197,18 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
                     info!("{} merged {}'s photo {} into its coverage", r.id, c.source, c.photo);
                 }
             }),
+            Message::Assignment(a) if a.epoch > r.assignment_epoch => {
+                r.assignment_epoch = a.epoch;
+                let region = a.region.as_ref().map(|g| (g.id, g.target_indices.clone()));
+                match &region {
+                    Some((id, points)) if r.agent.finished_regions().contains(id) => {
+                        info!("{} was assigned region {id} ({} points), already finished", r.id, points.len());
+                    }
+                    Some((id, points)) => info!("{} works on region {id} ({} points)", r.id, points.len()),
+                    None => info!("{} has no region: works on the whole target", r.id),
+                }
+                r.agent.set_focus(region)
+            }
             _ => Ok(()),
         };
         if let Err(e) = merged {
@@ -254,7 +270,7 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
                     gamma_d: score.gamma_d.clamp(0.0, 1.0),
                     gamma_s: score.gamma_s.clamp(0.0, 1.0),
                     predicted_gain: predicted.gain,
-                    region: None,
+                    region: r.agent.focus(),
                     image: format!("photos/{}_{photo:03}.png", r.id),
                 }));
                 info!("{} photo {photo}: G {:.2}, predicted gain {:.1}", r.id, score.g, predicted.gain);
@@ -275,9 +291,10 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
         position: pose.iter().copied().collect(),
         heading: frame.heading,
         mode,
-        region: None,
+        region: r.agent.focus(),
         photos: r.photos,
         path_length_m: r.path_length,
+        finished: r.agent.finished_regions().to_vec(),
     }));
     out.push(Message::SimCommand(SimCommand {
         robot: r.id.clone(),

@@ -4,8 +4,8 @@
 //! every robot's vehicle and depth sensor, renders and judges the photos,
 //! and writes the report. It opens the fleet's Zenoh network as an embedded
 //! router on loopback (peers do not relay for each other, so the launcher
-//! relays; nothing to install) and starts one `bestshot agent` process per
-//! robot, each connecting to it.
+//! relays; nothing to install) and starts a `bestshot coordinator` process
+//! and one `bestshot agent` process per robot, each connecting to it.
 //!
 //! The simulation runs in lockstep: each tick the world publishes every
 //! active robot's frame (pose and depth frame) and waits for each robot's
@@ -193,19 +193,16 @@ pub async fn run<const D: usize>(
 
     let scenario_abs =
         std::fs::canonicalize(scenario_file).with_context(|| format!("cannot resolve {}", scenario_file.display()))?;
-    let mut robots: Vec<SimRobot<D>> = Vec::new();
-    for (k, start) in starts(world, n_robots)?.into_iter().enumerate() {
-        let id = Name::new("id", &format!("r{k}"))?;
+    let spawn = |command: &str, id: &str, seed: u64| -> anyhow::Result<Child> {
         let config = out.join("agents").join(format!("{id}.toml"));
         let text = format!(
-            "fleet = \"{fleet}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{endpoint}\"]\n",
+            "fleet = \"{fleet}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{endpoint}\"]\n",
             scenario_abs.display().to_string(),
-            seed.wrapping_add(k as u64)
         );
         std::fs::write(&config, text).with_context(|| format!("cannot write {}", config.display()))?;
         let log = std::fs::File::create(out.join("logs").join(format!("{id}.log")))?;
-        let child = Command::new(agent_exe)
-            .arg("agent")
+        Command::new(agent_exe)
+            .arg(command)
             .arg("--config")
             .arg(&config)
             .env_remove("RUST_BACKTRACE")
@@ -213,7 +210,13 @@ pub async fn run<const D: usize>(
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()
-            .with_context(|| format!("cannot start {}", agent_exe.display()))?;
+            .with_context(|| format!("cannot start {}", agent_exe.display()))
+    };
+    let mut coordinator = spawn("coordinator", "coordinator", seed)?;
+    let mut robots: Vec<SimRobot<D>> = Vec::new();
+    for (k, start) in starts(world, n_robots)?.into_iter().enumerate() {
+        let id = Name::new("id", &format!("r{k}"))?;
+        let child = spawn("agent", id.as_str(), seed.wrapping_add(k as u64))?;
         let look_at = world.target.centroid();
         robots.push(SimRobot {
             id,
@@ -232,6 +235,8 @@ pub async fn run<const D: usize>(
         });
     }
     let result = simulate(world, &link, &mut events, &mut robots, seed, out, started).await;
+    let _ = coordinator.kill();
+    let _ = coordinator.wait();
     for r in &mut robots {
         let _ = r.child.kill();
         let _ = r.child.wait();
@@ -252,7 +257,8 @@ async fn simulate<const D: usize>(
     // Wait until every agent is up.
     let mut alive: std::collections::BTreeSet<Name> = Default::default();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
-    while robots.iter().any(|r| !alive.contains(&r.id)) {
+    let coordinator = Name::new("id", "coordinator")?;
+    while robots.iter().any(|r| !alive.contains(&r.id)) || !alive.contains(&coordinator) {
         match tokio::time::timeout_at(deadline, events.recv()).await {
             Ok(Some(FleetEvent::Alive(who))) => {
                 alive.insert(who);
@@ -269,7 +275,7 @@ async fn simulate<const D: usize>(
             }
         }
     }
-    info!("all {} agents are up", robots.len());
+    info!("all {} agents and the coordinator are up", robots.len());
     let spec = &world.scenario.robot;
     let sensor = world.depth_sensor()?;
     let mut rng = Rng::new(seed ^ 0x5eed);

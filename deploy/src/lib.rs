@@ -2,6 +2,7 @@
 //! pictures they write. `main.rs` only parses arguments and calls in here.
 
 pub mod agent;
+pub mod coordinator;
 pub mod fleet_sim;
 pub mod heatmap;
 pub mod run;

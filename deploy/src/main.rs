@@ -39,6 +39,8 @@ enum Command {
     Sim(SimArgs),
     /// Run one robot's agent: join the fleet over Zenoh and serve its robot.
     Agent(AgentArgs),
+    /// Run the coordinator: split the target into regions and assign them.
+    Coordinator(AgentArgs),
     /// Measure how close PSO lands to the brute-force global optimum of G
     /// over many seeds (2D scenarios) and write DIR/study.json.
     PsoStudy(StudyArgs),
@@ -65,7 +67,7 @@ struct SimArgs {
 
 #[derive(Debug, clap::Args)]
 struct AgentArgs {
-    /// Agent configuration (TOML): fleet, id, scenario, seed, [zenoh].
+    /// Configuration (TOML): fleet, id, scenario, seed, [zenoh].
     #[arg(long)]
     config: PathBuf,
 }
@@ -187,6 +189,10 @@ fn main() -> anyhow::Result<()> {
         Command::PsoStudy(args) => run_study(args),
         Command::Sim(args) => runtime()?.block_on(run_sim(args)),
         Command::Agent(args) => runtime()?.block_on(run_agent(args)),
+        Command::Coordinator(args) => runtime()?.block_on(async {
+            let config = bestshot::agent::AgentConfig::load(&args.config)?;
+            bestshot::coordinator::run(config, shutdown_signal()).await
+        }),
     }
 }
 

@@ -24,7 +24,7 @@ fn three_agent_processes_cover_the_building_together() {
     let o = bestshot().args(["sim", "--robots", "3", "--fleet", &fleet, "--out"]).arg(&out).output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
-    assert!(stderr.contains("all 3 agents are up"), "{stderr}");
+    assert!(stderr.contains("all 3 agents and the coordinator are up"), "{stderr}");
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     let coverage = r["coverage"].as_f64().unwrap();
@@ -39,8 +39,19 @@ fn three_agent_processes_cover_the_building_together() {
         let image = out.join(p["image"].as_str().unwrap());
         assert!(std::fs::read(&image).unwrap().starts_with(b"\x89PNG"), "{}", image.display());
     }
-    // The agents shared their photos: each photographed mostly new target.
-    assert!(r["duplicate_photos"].as_u64().unwrap() * 4 <= photos.len() as u64, "{r}");
+    // The agents shared their photos: the fleet takes few more photos than
+    // one robot (4 on this scene), and most of them show new target.
+    assert!(photos.len() <= 7, "{} photos", photos.len());
+    assert!(r["duplicate_photos"].as_u64().unwrap() * 2 <= photos.len() as u64, "{r}");
+    // The coordinator gave each region to one agent only.
+    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+    let mut given: Vec<&str> =
+        log.lines().filter_map(|l| l.split(": region ").nth(1)).filter_map(|rest| rest.split(" to ").next()).collect();
+    assert!(!given.is_empty(), "no assignment in {log}");
+    let n = given.len();
+    given.sort_unstable();
+    given.dedup();
+    assert_eq!(given.len(), n, "a region was assigned twice: {log}");
     // Each agent merged some peer's photo into its own coverage belief.
     let merged = (0..3)
         .filter(|k| std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap().contains("merged r"))

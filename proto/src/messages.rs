@@ -113,6 +113,9 @@ pub struct AgentState {
     pub photos: u32,
     /// Distance travelled so far, m.
     pub path_length_m: f64,
+    /// Regions it has finished (grow-only): how a coordinator, even a
+    /// restarted one, learns what is done.
+    pub finished: Vec<u32>,
 }
 
 /// One occupancy cell: its integer key (`floor(x / resolution)` per axis)
@@ -370,7 +373,8 @@ impl AgentState {
         finite("time_s", self.time_s)?;
         position("position", &self.position)?;
         finite("heading", self.heading)?;
-        finite("path_length_m", self.path_length_m)
+        finite("path_length_m", self.path_length_m)?;
+        at_most("finished", self.finished.len(), 4096)
     }
 }
 

@@ -26,6 +26,7 @@ fn samples() -> Vec<Message> {
             region: Some(3),
             photos: 2,
             path_length_m: 10.0,
+            finished: vec![1],
         }),
         Message::Map(MapDelta {
             source: name("a1"),
@@ -68,7 +69,7 @@ fn hex(bytes: &[u8]) -> String {
 fn wire_bytes_are_pinned() {
     // Header "BS" 01 00, then postcard: variant index, fields in order.
     let expected = [
-        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m.
+        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m, finished [1].
         "42530100\
          00\
          026131\
@@ -79,7 +80,8 @@ fn wire_bytes_are_pinned() {
          01\
          0103\
          02\
-         0000000000002440",
+         0000000000002440\
+         0101",
         // Map: variant 1, "a1", seq 300 (varint ac 02), dim 2, res 0.5, one cell [-1, 2, 0] zig-zag 01 04 00, 0.5f32.
         "42530100\
          01\
@@ -222,6 +224,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 region,
                 photos: seq as u32,
                 path_length_m: time_s,
+                finished: region.into_iter().collect(),
             })
         });
     let map = (

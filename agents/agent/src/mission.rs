@@ -237,6 +237,10 @@ pub struct Agent<const D: usize> {
     frontier_view: Option<Vector<D>>,
     /// Index of the path waypoint the robot last passed nearest to.
     path_progress: usize,
+    /// The assigned region: its id and target point indices.
+    focus: Option<(u32, Vec<usize>)>,
+    /// Regions this agent finished (nothing in them is worth a photo any more).
+    finished: Vec<u32>,
 }
 
 impl<const D: usize> std::fmt::Debug for Agent<D> {
@@ -290,6 +294,8 @@ impl<const D: usize> Agent<D> {
             restart_salt: 0,
             frontier_view: None,
             path_progress: 0,
+            focus: None,
+            finished: Vec::new(),
         })
     }
 
@@ -325,7 +331,85 @@ impl<const D: usize> Agent<D> {
     pub fn look_at(&self) -> Vector<D> {
         match (&self.strategy, self.goal, self.frontier_view) {
             (Strategy::Frontier { .. }, Some(goal), Some(dir)) => goal + dir * 5.0,
-            _ => self.scorer.default_look_at(),
+            _ => match &self.focus {
+                // The uncovered part of the assigned region.
+                Some((_, points)) => {
+                    let mu = self.scorer.coverage().prior_mean();
+                    let target = &self.scorer.target().points;
+                    let (mut sum, mut w) = (Vector::<D>::zeros(), 0.0);
+                    for &j in points {
+                        sum += target[j] * (1.0 - mu[j]);
+                        w += 1.0 - mu[j];
+                    }
+                    if w > 1e-9 {
+                        sum / w
+                    } else {
+                        self.scorer.default_look_at()
+                    }
+                }
+                None => self.scorer.default_look_at(),
+            },
+        }
+    }
+
+    /// Works on a region (the coordinator's assignment) or, with `None`,
+    /// on the whole target. While focused, the camera looks at the
+    /// region's uncovered part and the swarm searches the box around the
+    /// region that the camera's range reaches. Indices must be in range.
+    pub fn set_focus(&mut self, region: Option<(u32, Vec<u32>)>) -> Result<(), CoreError> {
+        let n = self.scorer.target().len();
+        let focus = match region {
+            None => None,
+            Some((id, points)) => {
+                if points.is_empty() {
+                    return Err(CoreError::invalid("assignment.region", "has no target point"));
+                }
+                if let Some(&bad) = points.iter().find(|&&i| i as usize >= n) {
+                    return Err(CoreError::invalid(
+                        "assignment.region",
+                        format!("target index {bad} is out of range for {n} points"),
+                    ));
+                }
+                Some((id, points.into_iter().map(|i| i as usize).collect()))
+            }
+        };
+        if focus.as_ref().map(|f| f.0) != self.focus.as_ref().map(|f| f.0) {
+            self.swarm = None;
+            self.goal = None;
+            self.path.clear();
+        }
+        self.focus = focus;
+        Ok(())
+    }
+
+    /// The region being worked on.
+    pub fn focus(&self) -> Option<u32> {
+        self.focus.as_ref().map(|f| f.0)
+    }
+
+    /// Regions finished so far (grow-only).
+    pub fn finished_regions(&self) -> &[u32] {
+        &self.finished
+    }
+
+    /// The swarm's search box: the mission box, or while focused its part
+    /// within 0.8 camera ranges of the region.
+    fn search_box(&self) -> (Vector<D>, Vector<D>) {
+        let Some((_, points)) = &self.focus else { return (self.lo, self.hi) };
+        let reach = 0.8 * self.scorer.camera().range;
+        let target = &self.scorer.target().points;
+        let mut lo = self.hi;
+        let mut hi = self.lo;
+        for &j in points {
+            lo = lo.inf(&(target[j] - Vector::<D>::repeat(reach)));
+            hi = hi.sup(&(target[j] + Vector::<D>::repeat(reach)));
+        }
+        let lo = lo.sup(&self.lo);
+        let hi = hi.inf(&self.hi);
+        if (0..D).all(|a| hi[a] > lo[a]) {
+            (lo, hi)
+        } else {
+            (self.lo, self.hi)
         }
     }
 
@@ -440,6 +524,17 @@ impl<const D: usize> Agent<D> {
                 }
                 self.restart_salt = 0;
                 if best_g < min_score {
+                    if let Some((id, _)) = self.focus.take() {
+                        // The region is done: note it and go on with the
+                        // whole target until the coordinator says otherwise.
+                        if !self.finished.contains(&id) {
+                            self.finished.push(id);
+                        }
+                        self.swarm = None;
+                        self.goal = None;
+                        self.path.clear();
+                        return Ok(Decision::Move(vec![*position]));
+                    }
                     return Ok(Decision::Done(format!(
                         "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?})",
                         best.as_slice()
@@ -579,10 +674,11 @@ impl<const D: usize> Agent<D> {
                 s
             }
             None => {
+                let (lo, hi) = this.search_box();
                 let mut s = Swarm::new(
                     this.params.pso,
-                    this.lo,
-                    this.hi,
+                    lo,
+                    hi,
                     this.seed ^ this.ticks ^ this.restart_salt.wrapping_mul(0x9e37_79b9_7f4a_7c15),
                     &feasible,
                     &score,
