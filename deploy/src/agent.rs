@@ -169,6 +169,11 @@ async fn serve<const D: usize>(
             }
             FleetEvent::Message(_) => {}
             FleetEvent::Alive(who) => info!("{who} is up"),
+            FleetEvent::Lost(who) if who.as_str() == "world" => {
+                // A simulated robot does not outlive its world.
+                info!("the simulated world is gone: stopping");
+                break;
+            }
             FleetEvent::Lost(who) => info!("{who} is gone"),
         }
     }

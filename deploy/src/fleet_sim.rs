@@ -161,17 +161,30 @@ fn to_vector<const D: usize>(v: &[f64]) -> Vector<D> {
     Vector::<D>::from_fn(|a, _| v.get(a).copied().unwrap_or(0.0))
 }
 
-/// Runs the simulation with `n_robots` agent processes and writes the
-/// outputs under `out`. `agent_exe` is the `bestshot` binary to start.
-pub async fn run<const D: usize>(
-    world: &World<D>,
-    scenario_file: &Path,
-    n_robots: usize,
-    seed: u64,
-    fleet: Name,
-    agent_exe: &Path,
-    out: &Path,
-) -> anyhow::Result<FleetReport> {
+/// What `bestshot sim` runs.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    /// The scenario file the agents load.
+    pub scenario_file: PathBuf,
+    /// Number of robots (agent processes).
+    pub robots: usize,
+    /// Seed; robot k's agent gets `seed + k`.
+    pub seed: u64,
+    /// The fleet's name.
+    pub fleet: Name,
+    /// The `bestshot` binary to start agents and the coordinator from.
+    pub exe: PathBuf,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Seconds to keep the fleet up after the mission (for dashboards).
+    pub hold_s: f64,
+}
+
+/// Runs the simulation and writes the outputs under `options.out`.
+pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyhow::Result<FleetReport> {
+    let SimOptions { scenario_file, robots: n_robots, seed, fleet, exe: agent_exe, out, hold_s } = options;
+    let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
+    let (scenario_file, agent_exe, out) = (scenario_file.as_path(), agent_exe.as_path(), out.as_path());
     anyhow::ensure!((1..=32).contains(&n_robots), "--robots: {n_robots} is not in 1..=32");
     let started = Instant::now();
     for dir in ["photos", "agents", "logs"] {
@@ -190,6 +203,9 @@ pub async fn run<const D: usize>(
         .find(|l| l.starts_with("tcp/127.0.0.1:"))
         .ok_or_else(|| anyhow::anyhow!("the embedded router has no loopback endpoint"))?;
     info!("fleet {fleet}: world listening on {endpoint}, starting {n_robots} agent processes");
+    let endpoint_file = out.join("endpoint.txt");
+    std::fs::write(&endpoint_file, format!("{endpoint}\n"))
+        .with_context(|| format!("cannot write {}", endpoint_file.display()))?;
 
     let scenario_abs =
         std::fs::canonicalize(scenario_file).with_context(|| format!("cannot resolve {}", scenario_file.display()))?;
@@ -235,6 +251,10 @@ pub async fn run<const D: usize>(
         });
     }
     let result = simulate(world, &link, &mut events, &mut robots, seed, out, started).await;
+    if hold_s > 0.0 && result.is_ok() {
+        info!("holding the fleet {fleet} up for {hold_s} s: bestshot status --fleet {fleet} --connect {endpoint}");
+        tokio::time::sleep(Duration::from_secs_f64(hold_s)).await;
+    }
     let _ = coordinator.kill();
     let _ = coordinator.wait();
     for r in &mut robots {

@@ -6,6 +6,7 @@ pub mod coordinator;
 pub mod fleet_sim;
 pub mod heatmap;
 pub mod run;
+pub mod status;
 pub mod study;
 pub mod viz;
 

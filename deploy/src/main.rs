@@ -41,6 +41,11 @@ enum Command {
     Agent(AgentArgs),
     /// Run the coordinator: split the target into regions and assign them.
     Coordinator(AgentArgs),
+    /// Print a fleet's state (agents, modes, regions, coverage, photos) from
+    /// a Zenoh query to its coordinator.
+    Status(StatusArgs),
+    /// Refresh `bestshot status` until interrupted.
+    Watch(StatusArgs),
     /// Measure how close PSO lands to the brute-force global optimum of G
     /// over many seeds (2D scenarios) and write DIR/study.json.
     PsoStudy(StudyArgs),
@@ -63,6 +68,27 @@ struct SimArgs {
     /// Fleet name on the network (default: sim-<process id>).
     #[arg(long)]
     fleet: Option<String>,
+    /// Keep the fleet (world, coordinator, agents) up this many seconds after
+    /// the mission, for `bestshot status` and other dashboards.
+    #[arg(long, default_value_t = 0.0)]
+    hold: f64,
+}
+
+#[derive(Debug, clap::Args)]
+struct StatusArgs {
+    /// The fleet's name.
+    #[arg(long)]
+    fleet: String,
+    /// A router or peer of the fleet to connect through (e.g. the endpoint
+    /// `bestshot sim` writes to DIR/endpoint.txt).
+    #[arg(long, required = true)]
+    connect: Vec<String>,
+    /// Print the JSON reply instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// `watch`: seconds between refreshes.
+    #[arg(long, default_value_t = 1.0)]
+    interval: f64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -189,6 +215,8 @@ fn main() -> anyhow::Result<()> {
         Command::PsoStudy(args) => run_study(args),
         Command::Sim(args) => runtime()?.block_on(run_sim(args)),
         Command::Agent(args) => runtime()?.block_on(run_agent(args)),
+        Command::Status(args) => runtime()?.block_on(run_status(args, false)),
+        Command::Watch(args) => runtime()?.block_on(run_status(args, true)),
         Command::Coordinator(args) => runtime()?.block_on(async {
             let config = bestshot::agent::AgentConfig::load(&args.config)?;
             bestshot::coordinator::run(config, shutdown_signal()).await
@@ -234,6 +262,30 @@ async fn shutdown_signal() {
     }
 }
 
+async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
+    let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
+    anyhow::ensure!(args.interval.is_finite() && args.interval >= 0.1, "--interval: {} is below 0.1 s", args.interval);
+    loop {
+        if args.json {
+            let bytes = bestshot::status::query_json(&fleet, &args.connect).await?;
+            println!("{}", String::from_utf8_lossy(&bytes));
+        } else {
+            let status = bestshot::status::query(&fleet, &args.connect).await?;
+            if watch {
+                print!("\x1b[2J\x1b[H");
+            }
+            print!("{}", bestshot::status::table(&status));
+        }
+        if !watch {
+            return Ok(());
+        }
+        tokio::select! {
+            _ = shutdown_signal() => return Ok(()),
+            _ = tokio::time::sleep(std::time::Duration::from_secs_f64(args.interval)) => {}
+        }
+    }
+}
+
 async fn run_agent(args: AgentArgs) -> anyhow::Result<()> {
     let config = bestshot::agent::AgentConfig::load(&args.config)?;
     bestshot::agent::run(config, shutdown_signal()).await
@@ -251,17 +303,26 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
             p
         }
     };
+    anyhow::ensure!(
+        args.hold.is_finite() && (0.0..=3600.0).contains(&args.hold),
+        "--hold: {} is not in [0, 3600] s",
+        args.hold
+    );
     let world = AnyWorld::load(&scenario_file)?;
     let fleet_name = args.fleet.clone().unwrap_or_else(bestshot::fleet_sim::default_fleet_name);
     let fleet = bestshot_proto::keys::Name::new("--fleet", &fleet_name)?;
-    let exe = bestshot::fleet_sim::current_exe()?;
+    let options = bestshot::fleet_sim::SimOptions {
+        scenario_file,
+        robots: args.robots,
+        seed: args.seed,
+        fleet,
+        exe: bestshot::fleet_sim::current_exe()?,
+        out: args.out.clone(),
+        hold_s: args.hold,
+    };
     let report = match &world {
-        AnyWorld::D2(w) => {
-            bestshot::fleet_sim::run(w, &scenario_file, args.robots, args.seed, fleet, &exe, &args.out).await?
-        }
-        AnyWorld::D3(w) => {
-            bestshot::fleet_sim::run(w, &scenario_file, args.robots, args.seed, fleet, &exe, &args.out).await?
-        }
+        AnyWorld::D2(w) => bestshot::fleet_sim::run(w, &options).await?,
+        AnyWorld::D3(w) => bestshot::fleet_sim::run(w, &options).await?,
     };
     let path = args.out.join("report.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)

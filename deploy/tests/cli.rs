@@ -87,6 +87,9 @@ fn every_command_has_help() {
         vec!["pso-study", "--help"],
         vec!["sim", "--help"],
         vec!["agent", "--help"],
+        vec!["coordinator", "--help"],
+        vec!["status", "--help"],
+        vec!["watch", "--help"],
     ] {
         let o = bestshot().args(&args).output().unwrap();
         assert!(o.status.success());

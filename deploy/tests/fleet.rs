@@ -80,3 +80,55 @@ fn a_bad_agent_config_names_the_file_and_key() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn bestshot_status_reads_a_running_simulation() {
+    let out = out_dir("status");
+    let fleet = format!("test-status-{}", std::process::id());
+    let mut sim = bestshot()
+        .args(["sim", "--robots", "2", "--hold", "20", "--fleet", &fleet, "--out"])
+        .arg(&out)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let query = |json: bool| {
+        let endpoint = std::fs::read_to_string(out.join("endpoint.txt")).ok()?;
+        let mut c = bestshot();
+        c.args(["status", "--fleet", &fleet, "--connect", endpoint.trim()]);
+        if json {
+            c.arg("--json");
+        }
+        let o = c.output().unwrap();
+        o.status.success().then(|| String::from_utf8_lossy(&o.stdout).into_owned())
+    };
+    // Poll until the mission is over (the fleet is held up 20 s after it).
+    let mut reply: Option<serde_json::Value> = None;
+    for _ in 0..240 {
+        if let Some(text) = query(true) {
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            if v["coverage"].as_f64().unwrap() >= 0.95 {
+                reply = Some(v);
+                break;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    }
+    let v = reply.expect("no status reply showed the mission done");
+    // The documented schema.
+    assert_eq!(v["protocol_version"], 1);
+    assert_eq!(v["fleet"], fleet.as_str());
+    assert_eq!(v["target_points"], 180);
+    assert!(v["covered_points"].as_u64().unwrap() >= 171);
+    assert!(v["photos"].as_u64().unwrap() >= 1);
+    let agents = v["agents"].as_array().unwrap();
+    assert_eq!(agents.len(), 2, "{v}");
+    for a in agents {
+        assert!(a["id"].is_string() && a["alive"].as_bool().unwrap());
+        assert!(a["mode"].is_string() && a["position"].as_array().unwrap().len() == 2);
+        assert!(a["photos"].is_u64() && a["path_length_m"].is_f64());
+    }
+    let table = query(false).expect("table");
+    assert!(table.contains("fleet ") && table.contains("r0") && table.contains("r1"), "{table}");
+    assert!(sim.wait().unwrap().success());
+    std::fs::remove_dir_all(&out).ok();
+}
