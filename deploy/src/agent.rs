@@ -94,6 +94,8 @@ struct Robot<const D: usize> {
     last_position: Option<Vector<D>>,
     done: bool,
     assignment_epoch: u64,
+    /// The coordinator said no region is left for this agent.
+    no_region_left: bool,
 }
 
 async fn serve<const D: usize>(
@@ -124,6 +126,7 @@ async fn serve<const D: usize>(
         last_position: None,
         done: false,
         assignment_epoch: 0,
+        no_region_left: false,
     });
     let mut pending: Vec<Message> = Vec::new();
     // The last frame answered, and the answer (re-sent if the world asks again).
@@ -174,6 +177,14 @@ async fn serve<const D: usize>(
                 info!("the simulated world is gone: stopping");
                 break;
             }
+            FleetEvent::Lost(who) if who.as_str() == "coordinator" => {
+                // Without a coordinator, work on alone: the current region,
+                // then whatever the shared belief says is still uncovered.
+                info!("the coordinator is gone: working on alone");
+                if let Some(r) = robot.as_mut() {
+                    r.no_region_left = true;
+                }
+            }
             FleetEvent::Lost(who) => info!("{who} is gone"),
         }
     }
@@ -204,6 +215,7 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
             }),
             Message::Assignment(a) if a.epoch > r.assignment_epoch => {
                 r.assignment_epoch = a.epoch;
+                r.no_region_left = a.region.is_none();
                 let region = a.region.as_ref().map(|g| (g.id, g.target_indices.clone()));
                 match &region {
                     Some((id, points)) if r.agent.finished_regions().contains(id) => {
@@ -280,6 +292,12 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
                 }));
                 info!("{} photo {photo}: G {:.2}, predicted gain {:.1}", r.id, score.g, predicted.gain);
                 (SimAction::Capture { photo }, look_at, Mode::Capturing)
+            }
+            Decision::Done(reason) if r.assignment_epoch > 0 && !r.no_region_left => {
+                // A coordinator is splitting the work and has not said that
+                // nothing is left: wait (idle) for its next assignment.
+                tracing::debug!("{} idle: {reason}", r.id);
+                (SimAction::Move { path: vec![pose.iter().copied().collect()] }, r.agent.look_at(), Mode::Idle)
             }
             Decision::Done(reason) => {
                 info!("{} done: {reason}", r.id);

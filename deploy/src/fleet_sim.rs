@@ -133,11 +133,24 @@ struct SimRobot<const D: usize> {
     child: Child,
 }
 
-/// Start positions: the scenario's start and, for more robots, free
-/// points 2 m apart along x from it (then along y).
+/// Start positions: the scenario's `robot.starts`, then free points 2 m
+/// apart along x (then y) from its `robot.start`.
 fn starts<const D: usize>(world: &World<D>, n: usize) -> anyhow::Result<Vec<Vector<D>>> {
     let first = world.robot_start()?;
     let mut out = Vec::new();
+    for (k, s) in world.scenario.robot.starts.iter().take(n).enumerate() {
+        let key = format!("robot.starts[{k}]");
+        anyhow::ensure!(s.len() == D, "{}: {key}: {} coordinates, expected {D}", world.path.display(), s.len());
+        let p = Vector::<D>::from_fn(|a, _| s[a]);
+        let inside = (0..D).all(|a| p[a].is_finite() && p[a] >= world.lo[a] && p[a] <= world.hi[a]);
+        anyhow::ensure!(inside, "{}: {key}: outside the world box", world.path.display());
+        anyhow::ensure!(
+            world.truth.state(&p) != CellState::Occupied && !world.inside_target(&p),
+            "{}: {key}: inside an obstacle or the target",
+            world.path.display()
+        );
+        out.push(p);
+    }
     let mut k = 0usize;
     while out.len() < n {
         anyhow::ensure!(k < 10_000, "no free start positions for {n} robots near {:?}", first.as_slice());

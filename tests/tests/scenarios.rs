@@ -55,6 +55,7 @@ fn every_shipped_scenario_loads_and_has_a_good_view() {
         "t-obstacle.toml",
         "slash-obstacle.toml",
         "house-mesh.toml",
+        "fleet-campus.toml",
     ] {
         let world = AnyWorld::load(&scenario(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
         let (g, gamma_d, gamma_s) = match &world {

@@ -128,6 +128,9 @@ impl Scenario {
 pub struct RobotSpec {
     /// Start position; 2 m inside the world's lower corner if absent.
     pub start: Option<Vec<f64>>,
+    /// Fleet simulations: robot k starts at `starts[k]`; robots beyond the
+    /// list start on free points 2 m apart from `start`.
+    pub starts: Vec<Vec<f64>>,
     /// Cruise speed, m/s.
     pub speed: f64,
     /// Control period, s.
@@ -140,7 +143,7 @@ pub struct RobotSpec {
 
 impl Default for RobotSpec {
     fn default() -> Self {
-        RobotSpec { start: None, speed: 2.0, tick: 0.5, max_time: 900.0, coverage_goal: 0.95 }
+        RobotSpec { start: None, starts: Vec::new(), speed: 2.0, tick: 0.5, max_time: 900.0, coverage_goal: 0.95 }
     }
 }
 
