@@ -1,7 +1,8 @@
 //! Two agents on real Zenoh sessions over loopback: each sees the other's
 //! liveliness token, peers' map deltas and coverage arrive and fuse, and
-//! malformed, wrong-version, wrong-kind and wrong-source messages are
-//! dropped and counted without reaching the agent.
+//! malformed, wrong-version, oversized, wrong-kind and wrong-source messages
+//! on every key the agent subscribes to are dropped and counted without
+//! reaching the agent.
 
 use std::time::Duration;
 
@@ -105,14 +106,29 @@ async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
     {
         a.publish_raw(&map_key, bytes).await.unwrap();
     }
+    // Every other key B listens on gets garbage and another version too,
+    // and one gets an oversized payload.
+    let mut other_keys: Vec<String> = [AgentTopic::State, AgentTopic::Coverage, AgentTopic::Photo]
+        .iter()
+        .map(|t| keys::agent(&fleet, &name("a"), *t))
+        .collect();
+    other_keys.push(keys::assignment(&fleet, &name("b")));
+    let mut other_version = encode(&coverage).unwrap();
+    other_version[2] = 2;
+    for key in &other_keys {
+        a.publish_raw(key, b"\x00\x01garbage".to_vec()).await.unwrap();
+        a.publish_raw(key, other_version.clone()).await.unwrap();
+    }
+    a.publish_raw(&other_keys[1], vec![0u8; bestshot_proto::MAX_MESSAGE_BYTES + 1]).await.unwrap();
     a.publish(&delta("a", 5, 0.25)).await.unwrap();
     let marker = next(&mut b_rx, |e| match e {
         FleetEvent::Message(Message::Map(d)) => Some(d),
+        FleetEvent::Message(other) => panic!("a bad message got through: {other:?}"),
         _ => None,
     })
     .await;
     assert_eq!(marker.seq, 5, "a bad message got through");
-    assert_eq!(b.counters().snapshot(), (5, 4));
+    assert_eq!(b.counters().snapshot(), (5, 4 + 2 * 4 + 1));
 
     // A leaves: B sees its token go.
     a.close().await.unwrap();
