@@ -29,6 +29,8 @@ use bestshot_sim::{AnyWorld, World};
 use serde::Deserialize;
 use tracing::{info, warn};
 
+use crate::run::{to3, to_vector};
+
 /// `bestshot agent`'s configuration file (TOML).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -192,14 +194,6 @@ async fn serve<const D: usize>(
     info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped");
     link.close().await?;
     Ok(())
-}
-
-fn to_vector<const D: usize>(v: &[f64]) -> Vector<D> {
-    Vector::<D>::from_fn(|a, _| v.get(a).copied().unwrap_or(0.0))
-}
-
-fn to3<const D: usize>(v: &Vector<D>) -> [f64; 3] {
-    std::array::from_fn(|a| if a < D { v[a] } else { 0.0 })
 }
 
 /// One frame: merge the peers' messages, integrate the depth frame, decide,

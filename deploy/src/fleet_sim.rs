@@ -35,7 +35,7 @@ use bestshot_sim::World;
 use serde::Serialize;
 use tracing::{info, warn};
 
-use crate::run::{advance, render_map, Track};
+use crate::run::{advance, render_map, to3, to_vector, Track};
 use crate::viz::Canvas;
 
 /// How long the world waits for one robot's command before dropping it.
@@ -164,14 +164,6 @@ fn starts<const D: usize>(world: &World<D>, n: usize) -> anyhow::Result<Vec<Vect
         }
     }
     Ok(out)
-}
-
-fn to3<const D: usize>(v: &Vector<D>) -> [f64; 3] {
-    std::array::from_fn(|a| if a < D { v[a] } else { 0.0 })
-}
-
-fn to_vector<const D: usize>(v: &[f64]) -> Vector<D> {
-    Vector::<D>::from_fn(|a, _| v.get(a).copied().unwrap_or(0.0))
 }
 
 /// What `bestshot sim` runs.
@@ -524,13 +516,7 @@ async fn simulate<const D: usize>(
 
 /// Counts a fleet message's encoded bytes against the robot that sent it.
 fn account<const D: usize>(robots: &mut [SimRobot<D>], m: &Message) {
-    let source = match m {
-        Message::State(s) => &s.agent,
-        Message::Map(d) => &d.source,
-        Message::Coverage(c) => &c.source,
-        Message::Photo(p) => &p.source,
-        _ => return,
-    };
+    let Some(source) = bestshot_agent::fleet::source_of(m) else { return };
     if let (Some(r), Ok(bytes)) = (robots.iter_mut().find(|r| r.id == *source), bestshot_proto::encode(m)) {
         r.fleet_bytes += bytes.len();
     }

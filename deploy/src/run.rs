@@ -129,6 +129,16 @@ pub fn rrt_star_for(world: &World<3>) -> anyhow::Result<RrtStarPlanner> {
     Ok(RrtStarPlanner(params))
 }
 
+/// A wire coordinate list as a vector (missing entries 0).
+pub(crate) fn to_vector<const D: usize>(v: &[f64]) -> Vector<D> {
+    Vector::<D>::from_fn(|a, _| v.get(a).copied().unwrap_or(0.0))
+}
+
+/// A vector as the wire's three coordinates (the third 0 in 2D).
+pub(crate) fn to3<const D: usize>(v: &Vector<D>) -> [f64; 3] {
+    std::array::from_fn(|a| if a < D { v[a] } else { 0.0 })
+}
+
 /// Moves the vehicle along `path` (its first point is the current
 /// position) by at most `budget` metres; returns the distance travelled.
 /// The heading follows the direction of travel, except that a segment

@@ -146,8 +146,9 @@ pub enum FleetEvent {
     Lost(Name),
 }
 
-/// The source an agent-topic message names.
-fn source_of(m: &Message) -> Option<&Name> {
+/// The agent an agent-topic message comes from (its state's agent, a
+/// delta's, coverage's or photo's source); `None` for other messages.
+pub fn source_of(m: &Message) -> Option<&Name> {
     match m {
         Message::State(s) => Some(&s.agent),
         Message::Map(d) => Some(&d.source),
