@@ -374,9 +374,7 @@ impl<const D: usize> Agent<D> {
             }
         };
         if focus.as_ref().map(|f| f.0) != self.focus.as_ref().map(|f| f.0) {
-            self.swarm = None;
-            self.goal = None;
-            self.path.clear();
+            self.search_afresh();
         }
         self.focus = focus;
         Ok(())
@@ -390,6 +388,13 @@ impl<const D: usize> Agent<D> {
     /// Regions finished so far (grow-only).
     pub fn finished_regions(&self) -> &[u32] {
         &self.finished
+    }
+
+    /// Drops the swarm, the goal and the path: the next tick searches anew.
+    fn search_afresh(&mut self) {
+        self.swarm = None;
+        self.goal = None;
+        self.path.clear();
     }
 
     /// The swarm's search box: the mission box, or while focused its part
@@ -530,9 +535,7 @@ impl<const D: usize> Agent<D> {
                         if !self.finished.contains(&id) {
                             self.finished.push(id);
                         }
-                        self.swarm = None;
-                        self.goal = None;
-                        self.path.clear();
+                        self.search_afresh();
                         return Ok(Decision::Move(vec![*position]));
                     }
                     return Ok(Decision::Done(format!(
@@ -575,9 +578,7 @@ impl<const D: usize> Agent<D> {
             }
             // Not worth a photo from here after all: look for another view.
             self.rejected.push(best);
-            self.swarm = None;
-            self.goal = None;
-            self.path.clear();
+            self.search_afresh();
             return Ok(Decision::Move(vec![*position]));
         }
         // Replan if the goal moved, or the path is now blocked.
@@ -608,9 +609,7 @@ impl<const D: usize> Agent<D> {
                         *next += 1;
                     }
                     self.rejected.push(best);
-                    self.swarm = None;
-                    self.goal = None;
-                    self.path.clear();
+                    self.search_afresh();
                     self.plan_failures = 0;
                     if self.rejected.len() > 50 {
                         return Ok(Decision::Done("no reachable viewpoint left".into()));
@@ -786,9 +785,7 @@ impl<const D: usize> Agent<D> {
         }
         self.frontier_view = None;
         // Coverage changed: a fresh swarm searches for the next view.
-        self.swarm = None;
-        self.goal = None;
-        self.path.clear();
+        self.search_afresh();
         Ok((score, samples))
     }
 }
