@@ -4,16 +4,21 @@
 //! published states; after a restart it rebuilds everything from them.
 //!
 //! Regions ([`split`]): target points are grouped by the direction of their
-//! outward normal (eight horizontal directions, plus up and down in 3D), so
-//! each group is a face, or the faces of a building seen from one side;
-//! while there are fewer regions than agents, the largest region is halved
+//! outward normal (eight horizontal directions, plus up and down in 3D),
+//! and each group into its connected parts (points closer than
+//! [`GAP_RESOLUTIONS`] target resolutions are connected), so each region
+//! is a face, or adjacent faces looking the same way, of one structure;
+//! while there are fewer regions than asked for, the largest is halved
 //! across its longest extent (at the median). Each region gets a standoff
 //! viewpoint guess in front of it, used for the travel cost.
 //!
-//! Assignment ([`assign`]): greedy on `travel / sqrt(points)`, the
-//! cheapest (agent, region) pair first, so each agent gets the region it
-//! reaches soonest per unit of expected gain, and no region is held by two
-//! agents at once.
+//! Assignment ([`assign`]): the cost of giving a region to an agent is
+//! `travel / sqrt(points)` (how soon it gets there per unit of expected
+//! gain); the agents and regions are matched jointly, minimising the total
+//! cost (the Hungarian method, [`min_cost_matching`]), so two agents never
+//! cross the site to each other's nearest region, and no region is held by
+//! two agents at once. [`assign_greedy`] (cheapest pair first) is the
+//! simple reference the joint matching never does worse than.
 
 use std::collections::BTreeMap;
 
@@ -42,6 +47,54 @@ fn normal_bin<const D: usize>(n: &Vector<D>) -> usize {
     ((a / (std::f64::consts::TAU / 8.0)).round() as usize) % 8
 }
 
+/// Points of one normal group closer than this many target resolutions
+/// belong to one region.
+pub const GAP_RESOLUTIONS: f64 = 3.0;
+
+/// The connected parts of `group` (indices into `target`): single linkage
+/// at distance `gap`, through a hash grid of cell `gap`. Each part sorted,
+/// parts ordered by their smallest index.
+fn connected_parts<const D: usize>(target: &Target<D>, group: &[u32], gap: f64) -> Vec<Vec<u32>> {
+    let cell = |p: &Vector<D>| -> Vec<i64> { p.iter().map(|v| (v / gap).floor() as i64).collect() };
+    let mut grid: BTreeMap<Vec<i64>, Vec<usize>> = BTreeMap::new();
+    for (k, &i) in group.iter().enumerate() {
+        grid.entry(cell(&target.points[i as usize])).or_default().push(k);
+    }
+    let mut parent: Vec<usize> = (0..group.len()).collect();
+    fn root(parent: &mut [usize], mut x: usize) -> usize {
+        while parent[x] != x {
+            parent[x] = parent[parent[x]];
+            x = parent[x];
+        }
+        x
+    }
+    for (k, &i) in group.iter().enumerate() {
+        let p = target.points[i as usize];
+        let c = cell(&p);
+        // The 3^D neighbouring cells.
+        for code in 0..3usize.pow(D as u32) {
+            let mut n = c.clone();
+            let mut rest = code;
+            for v in n.iter_mut() {
+                *v += (rest % 3) as i64 - 1;
+                rest /= 3;
+            }
+            for &other in grid.get(&n).into_iter().flatten() {
+                if other > k && (target.points[group[other] as usize] - p).norm() <= gap {
+                    let (a, b) = (root(&mut parent, k), root(&mut parent, other));
+                    parent[a.max(b)] = a.min(b);
+                }
+            }
+        }
+    }
+    let mut parts: BTreeMap<usize, Vec<u32>> = BTreeMap::new();
+    for (k, &i) in group.iter().enumerate() {
+        let r = root(&mut parent, k);
+        parts.entry(r).or_default().push(i);
+    }
+    parts.into_values().collect()
+}
+
 /// Splits `target` into at least `min_regions` regions (fewer only if it has
 /// fewer points), with viewpoint guesses `standoff` metres out.
 pub fn split<const D: usize>(target: &Target<D>, min_regions: usize, standoff: f64) -> Vec<Region<D>> {
@@ -49,7 +102,8 @@ pub fn split<const D: usize>(target: &Target<D>, min_regions: usize, standoff: f
     for (i, n) in target.normals.iter().enumerate() {
         groups.entry(normal_bin(n)).or_default().push(i as u32);
     }
-    let mut parts: Vec<Vec<u32>> = groups.into_values().collect();
+    let gap = GAP_RESOLUTIONS * target.resolution;
+    let mut parts: Vec<Vec<u32>> = groups.values().flat_map(|g| connected_parts(target, g, gap)).collect();
     while parts.len() < min_regions {
         let (k, _) = parts.iter().enumerate().max_by_key(|(_, p)| p.len()).expect("a target has points");
         if parts[k].len() < 2 {
@@ -82,15 +136,111 @@ pub fn split<const D: usize>(target: &Target<D>, min_regions: usize, standoff: f
         .collect()
 }
 
+/// The cost of sending an agent at `p` to `r`: travel to its viewpoint
+/// guess per square root of its size.
+pub fn cost<const D: usize>(p: &Vector<D>, r: &Region<D>) -> f64 {
+    (r.viewpoint - p).norm() / (r.points.len() as f64).sqrt().max(1.0)
+}
+
 /// Assigns regions to agents: `agents` are (agent index, position),
 /// `open` the regions still to photograph. Returns (agent index, region
-/// id) pairs; each region and each agent appears at most once.
+/// id) pairs, as many as the smaller of the two sets, minimising the total
+/// [`cost`]; each region and each agent appears at most once.
 pub fn assign<const D: usize>(agents: &[(usize, Vector<D>)], open: &[&Region<D>]) -> Vec<(usize, u32)> {
+    let costs: Vec<Vec<f64>> = agents.iter().map(|(_, p)| open.iter().map(|r| cost(p, r)).collect()).collect();
+    min_cost_matching(&costs)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, j)| j.map(|j| (agents[i].0, open[j].id)))
+        .collect()
+}
+
+/// A minimum-cost matching of rows to columns of `cost` (rows x columns,
+/// finite entries): `out[i]` is row i's column, every row matched when
+/// there are at least as many columns, else every column. The Hungarian
+/// method with potentials, O(n^2 m).
+pub fn min_cost_matching(cost: &[Vec<f64>]) -> Vec<Option<usize>> {
+    let rows = cost.len();
+    let cols = cost.first().map_or(0, Vec::len);
+    if rows == 0 || cols == 0 {
+        return vec![None; rows];
+    }
+    if rows > cols {
+        // Match the columns to rows instead, then invert.
+        let t: Vec<Vec<f64>> = (0..cols).map(|j| (0..rows).map(|i| cost[i][j]).collect()).collect();
+        let mut out = vec![None; rows];
+        for (j, i) in min_cost_matching(&t).into_iter().enumerate() {
+            if let Some(i) = i {
+                out[i] = Some(j);
+            }
+        }
+        return out;
+    }
+    // 1-based arrays as in the classic formulation; column 0 is virtual.
+    let (n, m) = (rows, cols);
+    let mut u = vec![0.0; n + 1];
+    let mut v = vec![0.0; m + 1];
+    let mut row_of = vec![0usize; m + 1];
+    let mut way = vec![0usize; m + 1];
+    for i in 1..=n {
+        row_of[0] = i;
+        let mut j0 = 0usize;
+        let mut min_to = vec![f64::INFINITY; m + 1];
+        let mut used = vec![false; m + 1];
+        loop {
+            used[j0] = true;
+            let i0 = row_of[j0];
+            let (mut delta, mut j1) = (f64::INFINITY, 0usize);
+            for j in 1..=m {
+                if !used[j] {
+                    let c = cost[i0 - 1][j - 1] - u[i0] - v[j];
+                    if c < min_to[j] {
+                        min_to[j] = c;
+                        way[j] = j0;
+                    }
+                    if min_to[j] < delta {
+                        delta = min_to[j];
+                        j1 = j;
+                    }
+                }
+            }
+            for j in 0..=m {
+                if used[j] {
+                    u[row_of[j]] += delta;
+                    v[j] -= delta;
+                } else {
+                    min_to[j] -= delta;
+                }
+            }
+            j0 = j1;
+            if row_of[j0] == 0 {
+                break;
+            }
+        }
+        loop {
+            let j1 = way[j0];
+            row_of[j0] = row_of[j1];
+            j0 = j1;
+            if j0 == 0 {
+                break;
+            }
+        }
+    }
+    let mut out = vec![None; n];
+    for j in 1..=m {
+        if row_of[j] != 0 {
+            out[row_of[j] - 1] = Some(j - 1);
+        }
+    }
+    out
+}
+
+/// The greedy reference: the cheapest (agent, region) pair first.
+pub fn assign_greedy<const D: usize>(agents: &[(usize, Vector<D>)], open: &[&Region<D>]) -> Vec<(usize, u32)> {
     let mut pairs: Vec<(f64, usize, u32)> = Vec::new();
     for &(a, p) in agents {
         for r in open {
-            let cost = (r.viewpoint - p).norm() / (r.points.len() as f64).sqrt().max(1.0);
-            pairs.push((cost, a, r.id));
+            pairs.push((cost(&p, r), a, r.id));
         }
     }
     pairs.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
@@ -110,11 +260,100 @@ pub fn assign<const D: usize>(agents: &[(usize, Vector<D>)], open: &[&Region<D>]
 mod tests {
     use super::*;
     use nalgebra::Vector2;
+    use proptest::prelude::*;
+
+    fn total<const D: usize>(agents: &[(usize, Vector<D>)], regions: &[Region<D>], got: &[(usize, u32)]) -> f64 {
+        got.iter()
+            .map(|&(a, r)| {
+                let p = agents.iter().find(|x| x.0 == a).unwrap().1;
+                cost(&p, regions.iter().find(|x| x.id == r).unwrap())
+            })
+            .sum()
+    }
+
+    /// Every way of matching min(n, m) rows and columns, by brute force.
+    fn brute_force(cost: &[Vec<f64>]) -> f64 {
+        fn go(cost: &[Vec<f64>], i: usize, used: &mut Vec<bool>, left: usize) -> f64 {
+            if left == 0 || i == cost.len() {
+                return if left == 0 { 0.0 } else { f64::INFINITY };
+            }
+            // Row i unmatched (only if enough rows remain).
+            let mut best = if cost.len() - i > left { go(cost, i + 1, used, left) } else { f64::INFINITY };
+            for j in 0..used.len() {
+                if !used[j] {
+                    used[j] = true;
+                    best = best.min(cost[i][j] + go(cost, i + 1, used, left - 1));
+                    used[j] = false;
+                }
+            }
+            best
+        }
+        let m = cost[0].len();
+        go(cost, 0, &mut vec![false; m], cost.len().min(m))
+    }
+
+    proptest! {
+        #[test]
+        fn the_matching_is_optimal_and_one_to_one(
+            n in 1usize..6,
+            m in 1usize..6,
+            seed in proptest::collection::vec(0.0f64..100.0, 36),
+        ) {
+            let cost: Vec<Vec<f64>> = (0..n).map(|i| (0..m).map(|j| seed[i * 6 + j]).collect()).collect();
+            let got = min_cost_matching(&cost);
+            prop_assert_eq!(got.len(), n);
+            let matched: Vec<usize> = got.iter().flatten().copied().collect();
+            prop_assert_eq!(matched.len(), n.min(m), "every row or every column is matched");
+            let mut dedup = matched.clone();
+            dedup.sort_unstable();
+            dedup.dedup();
+            prop_assert_eq!(dedup.len(), matched.len(), "no column twice");
+            let sum: f64 = got.iter().enumerate().filter_map(|(i, j)| j.map(|j| cost[i][j])).sum();
+            prop_assert!((sum - brute_force(&cost)).abs() < 1e-6, "{} vs {}", sum, brute_force(&cost));
+        }
+    }
+
+    #[test]
+    fn the_joint_matching_beats_greedy_where_greedy_is_trapped() {
+        // Two agents south-west of the building: greedy gives the nearer one
+        // the south side it would rather leave to the other, and the other
+        // has to go round; the joint matching costs less.
+        let t = building();
+        let regions = split(&t, 1, 10.0);
+        let open: Vec<&Region<2>> = regions.iter().collect();
+        let agents = [(0, Vector2::new(-30.0, -40.0)), (1, Vector2::new(-30.0, -25.0))];
+        let joint = assign(&agents, &open);
+        let greedy = assign_greedy(&agents, &open);
+        let (j, g) = (total(&agents, &regions, &joint), total(&agents, &regions, &greedy));
+        assert_eq!(joint.len(), 2);
+        assert!(j < g - 1.0, "joint {j} ({joint:?}), greedy {g} ({greedy:?})");
+    }
 
     fn building() -> Target<2> {
         let poly =
             vec![Vector2::new(0.0, 0.0), Vector2::new(30.0, 0.0), Vector2::new(30.0, 15.0), Vector2::new(0.0, 15.0)];
         Target::from_polygons(&[poly], 1.0).unwrap()
+    }
+
+    #[test]
+    fn two_buildings_split_into_their_own_sides() {
+        let square = |x0: f64| {
+            vec![
+                Vector2::new(x0, 0.0),
+                Vector2::new(x0 + 10.0, 0.0),
+                Vector2::new(x0 + 10.0, 10.0),
+                Vector2::new(x0, 10.0),
+            ]
+        };
+        let t = Target::from_polygons(&[square(0.0), square(50.0)], 0.5).unwrap();
+        let regions = split(&t, 1, 10.0);
+        assert_eq!(regions.len(), 8, "four sides each");
+        for r in &regions {
+            let xs: Vec<f64> = r.points.iter().map(|&i| t.points[i as usize][0]).collect();
+            let west = xs.iter().all(|&x| x <= 10.0 + 1e-9);
+            let east = xs.iter().all(|&x| x >= 50.0 - 1e-9);
+            assert!(west || east, "region {} spans both buildings", r.id);
+        }
     }
 
     #[test]

@@ -312,6 +312,7 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
         photos: r.photos,
         path_length_m: r.path_length,
         finished: r.agent.finished_regions().to_vec(),
+        assignment_epoch: r.assignment_epoch,
     }));
     out.push(Message::SimCommand(SimCommand {
         robot: r.id.clone(),

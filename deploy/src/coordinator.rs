@@ -3,10 +3,14 @@
 //!
 //! A loop over fleet events: an agent's state brings its position and the
 //! regions it finished (a grow-only set, so a restarted coordinator learns
-//! what is done from the agents); an agent without a region gets the open
-//! region it reaches soonest per unit of gain; a lost agent's region is
-//! open again. No region is held by two agents at once. Assignments carry
-//! an increasing epoch; agents apply only newer ones.
+//! what is done from the agents). Whenever an agent has no region (it
+//! joined, finished one, or its region closed), the open regions are
+//! matched jointly ([`bestshot_coordinator::assign`]) to it and to every
+//! agent that has not yet taken a photo in the region it holds, so a late
+//! joiner can take over a region a peer is still driving to from afar. A
+//! lost agent's region is open again. No region is held by two agents at
+//! once. Assignments carry an increasing epoch; agents apply only newer
+//! ones.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::{Arc, Mutex};
@@ -23,6 +27,10 @@ use tracing::info;
 use zenoh::Wait;
 
 use crate::agent::AgentConfig;
+
+/// How long a restarted coordinator listens to the agents' states before it
+/// assigns anything (agents publish their state at every step).
+const SETTLE: std::time::Duration = std::time::Duration::from_millis(1500);
 
 /// Runs the coordinator until `shutdown` resolves. Its configuration file
 /// has the agent's schema, with `id = "coordinator"`.
@@ -129,6 +137,20 @@ struct Known<const D: usize> {
     position: Option<Vector<D>>,
     holds: Option<u32>,
     told_none: bool,
+    /// Photos the agent had taken in all when it was given `holds`.
+    photos_at_assign: u32,
+    photos: u32,
+    /// `holds` was learnt from the agent's state (after a restart): its
+    /// photos in the region are unknown, so it is not moved.
+    restored: bool,
+}
+
+impl<const D: usize> Known<D> {
+    /// May the next matching give this agent another region (or take its
+    /// region away)? Yes while it has invested no photo in the one it holds.
+    fn movable(&self) -> bool {
+        self.position.is_some() && (self.holds.is_none() || (!self.restored && self.photos == self.photos_at_assign))
+    }
 }
 
 async fn serve<const D: usize>(
@@ -181,6 +203,7 @@ async fn serve<const D: usize>(
     let mut agents: BTreeMap<Name, Known<D>> = BTreeMap::new();
     let mut done: BTreeSet<u32> = BTreeSet::new();
     let mut epoch = 0u64;
+    let mut settle_until: Option<tokio::time::Instant> = None;
     tokio::pin!(shutdown);
     loop {
         let event = tokio::select! {
@@ -188,52 +211,113 @@ async fn serve<const D: usize>(
             e = events.recv() => match e { Some(e) => e, None => break },
         };
         board.lock().expect("dashboard lock").absorb(&event);
-        let who = match event {
+        let trigger = match event {
             FleetEvent::Message(Message::State(s)) => {
                 done.extend(s.finished.iter().copied());
+                if s.assignment_epoch > epoch {
+                    // Assignments from before a restart: continue above them,
+                    // and let every agent report what it holds first.
+                    if epoch == 0 && settle_until.is_none() {
+                        info!(
+                            "agents report assignments up to epoch {}: rebuilding the fleet's state",
+                            s.assignment_epoch
+                        );
+                        settle_until = Some(tokio::time::Instant::now() + SETTLE);
+                    }
+                    epoch = s.assignment_epoch;
+                }
+                let first = !agents.contains_key(&s.agent);
+                let held_by_others: BTreeSet<u32> =
+                    agents.iter().filter(|(n, _)| **n != s.agent).filter_map(|(_, k)| k.holds).collect();
                 let k = agents.entry(s.agent.clone()).or_default();
                 k.position = Some(Vector::<D>::from_fn(|a, _| s.position.get(a).copied().unwrap_or(0.0)));
+                k.photos = s.photos;
+                if first && s.assignment_epoch > 0 {
+                    // Learn what the agent holds from it (a restarted
+                    // coordinator): kept, never moved, unless another holds it.
+                    if let Some(r) = s.region.filter(|r| (*r as usize) < regions.len() && !held_by_others.contains(r)) {
+                        info!("{} holds region {r} (from its state)", s.agent);
+                        k.holds = Some(r);
+                        k.restored = true;
+                    }
+                }
                 if k.holds.is_some_and(|h| done.contains(&h)) {
                     k.holds = None;
+                    k.restored = false;
                 }
-                s.agent
+                k.position.is_some() && k.holds.is_none()
             }
-            FleetEvent::Lost(who) => {
-                if let Some(k) = agents.get_mut(&who) {
-                    if let Some(r) = k.holds.take() {
-                        info!("{who} lost: region {r} is open again");
-                    }
+            FleetEvent::Lost(who) => match agents.get_mut(&who) {
+                Some(k) => {
                     k.position = None;
+                    k.restored = false;
+                    k.holds.take().inspect(|r| info!("{who} lost: region {r} is open again")).is_some()
                 }
-                continue;
-            }
-            _ => continue,
+                None => false,
+            },
+            _ => false,
         };
-        let Some(k) = agents.get(&who) else { continue };
-        let (Some(position), None) = (k.position, k.holds) else { continue };
-        let held: BTreeSet<u32> = agents.values().filter_map(|a| a.holds).collect();
-        let open: Vec<&Region<D>> = regions.iter().filter(|r| !done.contains(&r.id) && !held.contains(&r.id)).collect();
-        let choice = assign(&[(0, position)], &open).first().map(|&(_, r)| r);
-        let k = agents.get_mut(&who).expect("just seen");
-        if choice.is_none() && k.told_none {
+        if !trigger || settle_until.is_some_and(|t| tokio::time::Instant::now() < t) {
             continue;
         }
-        epoch += 1;
-        let region = choice.map(|r| {
-            let region = &regions[r as usize];
-            bestshot_proto::Region {
-                id: region.id,
-                target_indices: region.points.clone(),
-                centroid: region.centroid.iter().copied().collect(),
+        // Match the open regions, and those held by agents free to move, to
+        // the agents free to move.
+        let pool: Vec<(usize, Name, Vector<D>)> = agents
+            .iter()
+            .filter(|(_, k)| k.movable())
+            .enumerate()
+            .filter_map(|(i, (n, k))| k.position.map(|p| (i, n.clone(), p)))
+            .collect();
+        let fixed: BTreeSet<u32> = agents.values().filter(|k| !k.movable()).filter_map(|k| k.holds).collect();
+        let open: Vec<&Region<D>> =
+            regions.iter().filter(|r| !done.contains(&r.id) && !fixed.contains(&r.id)).collect();
+        let positions: Vec<(usize, Vector<D>)> = pool.iter().map(|(i, _, p)| (*i, *p)).collect();
+        let matched = assign(&positions, &open);
+        let mut changes: Vec<(Name, Option<u32>)> = Vec::new();
+        for (i, name, _) in &pool {
+            let choice = matched.iter().find(|m| m.0 == *i).map(|m| m.1);
+            let k = &agents[name];
+            if choice != k.holds || (choice.is_none() && !k.told_none) {
+                changes.push((name.clone(), choice));
             }
-        });
-        match choice {
-            Some(r) => info!("epoch {epoch}: region {r} to {who}"),
-            None => info!("epoch {epoch}: no open region for {who}"),
         }
-        k.holds = choice;
-        k.told_none = choice.is_none();
-        link.publish(&Message::Assignment(Assignment { agent: who, epoch, region })).await?;
+        // Publish in an order that never lets two agents hold one region: a
+        // region is given only after its holder was moved off it (a cycle of
+        // swaps is broken by releasing one agent first).
+        while !changes.is_empty() {
+            let holder = |r: u32, agents: &BTreeMap<Name, Known<D>>, me: &Name| {
+                agents.iter().any(|(n, k)| n != me && k.holds == Some(r))
+            };
+            let next = changes.iter().position(|(n, c)| c.is_none_or(|r| !holder(r, &agents, n)));
+            let (name, choice, release) = match next {
+                Some(at) => {
+                    let (n, c) = changes.remove(at);
+                    (n, c, false)
+                }
+                None => (changes[0].0.clone(), None, true),
+            };
+            let k = agents.get_mut(&name).expect("in the pool");
+            epoch += 1;
+            let region = choice.map(|r| {
+                let region = &regions[r as usize];
+                bestshot_proto::Region {
+                    id: region.id,
+                    target_indices: region.points.clone(),
+                    centroid: region.centroid.iter().copied().collect(),
+                }
+            });
+            match (choice, k.holds) {
+                (Some(r), None) => info!("epoch {epoch}: region {r} to {name}"),
+                (Some(r), Some(old)) => info!("epoch {epoch}: region {r} to {name} (instead of {old})"),
+                (None, Some(old)) if release => info!("epoch {epoch}: {name} released region {old}"),
+                (None, _) => info!("epoch {epoch}: no open region for {name}"),
+            }
+            k.holds = choice;
+            k.restored = false;
+            k.told_none = choice.is_none() && !release;
+            k.photos_at_assign = k.photos;
+            link.publish(&Message::Assignment(Assignment { agent: name, epoch, region })).await?;
+        }
     }
     link.close().await?;
     Ok(())

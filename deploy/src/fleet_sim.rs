@@ -43,6 +43,121 @@ const TICK_TIMEOUT: Duration = Duration::from_secs(120);
 /// How long the world waits before sending a frame again.
 const RESEND_AFTER: Duration = Duration::from_secs(2);
 
+/// What a [`Fault`] does to a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultAction {
+    /// SIGKILL: the process dies; its Zenoh link drops at once.
+    Kill,
+    /// SIGSTOP: the process hangs; only its lease expiry tells the fleet.
+    Stop,
+    /// SIGKILL, then start the process again (the coordinator only).
+    Restart,
+}
+
+/// A fault injected into the simulation: `ACTION:ID@SECONDS`, e.g.
+/// `kill:r1@20`, `stop:r0@15`, `restart:coordinator@30` (simulated time).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fault {
+    /// What to do.
+    pub action: FaultAction,
+    /// `coordinator` or an agent id (`r0`, `r1`, ...).
+    pub target: String,
+    /// When, in simulated seconds.
+    pub at_s: f64,
+}
+
+impl std::str::FromStr for Fault {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let form = "expected ACTION:ID@SECONDS, e.g. kill:r1@20 (actions: kill, stop, restart)";
+        let (action, rest) = s.split_once(':').ok_or_else(|| format!("{s:?}: {form}"))?;
+        let (target, at) = rest.split_once('@').ok_or_else(|| format!("{s:?}: {form}"))?;
+        let action = match action {
+            "kill" => FaultAction::Kill,
+            "stop" => FaultAction::Stop,
+            "restart" => FaultAction::Restart,
+            other => return Err(format!("{s:?}: unknown action {other:?}; {form}")),
+        };
+        let at_s: f64 = at.parse().map_err(|_| format!("{s:?}: {at:?} is not a number of seconds"))?;
+        if !at_s.is_finite() || at_s < 0.0 {
+            return Err(format!("{s:?}: the time must be a non-negative number of seconds"));
+        }
+        Name::new("fault target", target).map_err(|e| format!("{s:?}: {e}"))?;
+        if action == FaultAction::Restart && target != "coordinator" {
+            return Err(format!("{s:?}: only the coordinator can be restarted"));
+        }
+        Ok(Fault { action, target: target.to_string(), at_s })
+    }
+}
+
+/// Sends `signal` to a child process.
+#[allow(unsafe_code)]
+fn signal(child: &Child, signal: libc::c_int) {
+    let Ok(pid) = libc::pid_t::try_from(child.id()) else { return };
+    // SAFETY: kill(2) on a pid we spawned and have not yet reaped.
+    unsafe {
+        libc::kill(pid, signal);
+    }
+}
+
+/// Asks a child to shut down (SIGTERM, and SIGCONT in case it is
+/// stopped), then kills it if it has not exited within `grace`.
+fn shut_down(child: &mut Child, name: &str, grace: Duration) {
+    if matches!(child.try_wait(), Ok(Some(_))) {
+        return;
+    }
+    signal(child, libc::SIGTERM);
+    signal(child, libc::SIGCONT);
+    let until = Instant::now() + grace;
+    while Instant::now() < until {
+        if matches!(child.try_wait(), Ok(Some(_))) {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    warn!("{name} did not exit within {grace:?} of SIGTERM: killed");
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+impl Control<'_> {
+    /// Injects the faults due at simulated time `t`.
+    fn inject<const D: usize>(&mut self, t: f64, robots: &mut [SimRobot<D>]) -> anyhow::Result<()> {
+        let (due, later): (Vec<Fault>, Vec<Fault>) =
+            std::mem::take(&mut self.faults).into_iter().partition(|f| f.at_s <= t);
+        self.faults = later;
+        for f in due {
+            warn!("t = {t:.1} s: fault {:?} on {}", f.action, f.target);
+            if f.target == "coordinator" {
+                match f.action {
+                    FaultAction::Kill => {
+                        let _ = self.coordinator.kill();
+                        let _ = self.coordinator.wait();
+                    }
+                    FaultAction::Stop => signal(&self.coordinator, libc::SIGSTOP),
+                    FaultAction::Restart => {
+                        let _ = self.coordinator.kill();
+                        let _ = self.coordinator.wait();
+                        self.coordinator = self.launcher.spawn("coordinator", "coordinator", self.seed)?;
+                    }
+                }
+                continue;
+            }
+            let Some(r) = robots.iter_mut().find(|r| r.id.as_str() == f.target) else { continue };
+            match f.action {
+                FaultAction::Kill => {
+                    let _ = r.child.kill();
+                    let _ = r.child.wait();
+                }
+                FaultAction::Stop => signal(&r.child, libc::SIGSTOP),
+                FaultAction::Restart => unreachable!("only the coordinator restarts (checked when parsed)"),
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One photo of the fleet report.
 #[derive(Debug, Clone, Serialize)]
 pub struct FleetPhoto {
@@ -84,6 +199,8 @@ pub struct RobotReport {
     pub fleet_bytes: usize,
     /// `fleet_bytes` per simulated second of the mission.
     pub fleet_bytes_per_s: f64,
+    /// When the world saw its liveliness token go (crash, hang, exit), s.
+    pub lost_at_s: Option<f64>,
 }
 
 /// `report.json` of `bestshot sim`.
@@ -113,8 +230,37 @@ pub struct FleetReport {
     pub end_reason: String,
     /// Photo records the world received over Zenoh from the agents.
     pub photo_records_received: usize,
+    /// Every assignment the coordinator published, in order.
+    pub assignments: Vec<AssignmentRecord>,
     /// Wall-clock time, s.
     pub wall_time_s: f64,
+}
+
+/// One assignment, as the world heard it.
+#[derive(Debug, Clone, Serialize)]
+pub struct AssignmentRecord {
+    /// Simulated time when it arrived, s (0 before the mission starts).
+    pub time_s: f64,
+    /// The coordinator's epoch.
+    pub epoch: u64,
+    /// The agent.
+    pub agent: String,
+    /// The region now held (`None`: no region).
+    pub region: Option<u32>,
+}
+
+impl AssignmentRecord {
+    fn from(m: &Message, time_s: f64) -> Option<Self> {
+        match m {
+            Message::Assignment(a) => Some(AssignmentRecord {
+                time_s,
+                epoch: a.epoch,
+                agent: a.agent.to_string(),
+                region: a.region.as_ref().map(|r| r.id),
+            }),
+            _ => None,
+        }
+    }
 }
 
 struct SimRobot<const D: usize> {
@@ -130,15 +276,17 @@ struct SimRobot<const D: usize> {
     active: bool,
     end_reason: String,
     fleet_bytes: usize,
+    lost_at_s: Option<f64>,
     child: Child,
 }
 
-/// Start positions: the scenario's `robot.starts`, then free points 2 m
-/// apart along x (then y) from its `robot.start`.
-fn starts<const D: usize>(world: &World<D>, n: usize) -> anyhow::Result<Vec<Vector<D>>> {
+/// Start positions: the scenario's `robot.starts` (unless `shared`), then
+/// free points 2 m apart along x (then y) from its `robot.start`.
+fn starts<const D: usize>(world: &World<D>, n: usize, shared: bool) -> anyhow::Result<Vec<Vector<D>>> {
     let first = world.robot_start()?;
     let mut out = Vec::new();
-    for (k, s) in world.scenario.robot.starts.iter().take(n).enumerate() {
+    let staged = if shared { &[][..] } else { &world.scenario.robot.starts[..] };
+    for (k, s) in staged.iter().take(n).enumerate() {
         let key = format!("robot.starts[{k}]");
         anyhow::ensure!(s.len() == D, "{}: {key}: {} coordinates, expected {D}", world.path.display(), s.len());
         let p = Vector::<D>::from_fn(|a, _| s[a]);
@@ -183,11 +331,66 @@ pub struct SimOptions {
     pub out: PathBuf,
     /// Seconds to keep the fleet up after the mission (for dashboards).
     pub hold_s: f64,
+    /// Ignore the scenario's `robot.starts`: every robot starts next to
+    /// `robot.start`.
+    pub shared_start: bool,
+    /// Faults to inject (tests of crash and hang handling).
+    pub faults: Vec<Fault>,
+}
+
+/// Starts the fleet's processes.
+struct Launcher<'a> {
+    exe: &'a Path,
+    out: &'a Path,
+    fleet: &'a Name,
+    endpoint: String,
+    scenario: PathBuf,
+}
+
+impl Launcher<'_> {
+    /// Writes `DIR/agents/<id>.toml` and starts `bestshot <command>` with
+    /// it, its log in `DIR/logs/<id>.log` (appended to: a restarted process
+    /// continues it).
+    fn spawn(&self, command: &str, id: &str, seed: u64) -> anyhow::Result<Child> {
+        let config = self.out.join("agents").join(format!("{id}.toml"));
+        let text = format!(
+            "fleet = \"{}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\n",
+            self.fleet,
+            self.scenario.display().to_string(),
+            self.endpoint,
+        );
+        std::fs::write(&config, text).with_context(|| format!("cannot write {}", config.display()))?;
+        let log_file = self.out.join("logs").join(format!("{id}.log"));
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_file)
+            .with_context(|| format!("cannot open {}", log_file.display()))?;
+        Command::new(self.exe)
+            .arg(command)
+            .arg("--config")
+            .arg(&config)
+            .env_remove("RUST_BACKTRACE")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("cannot start {}", self.exe.display()))
+    }
+}
+
+/// The coordinator's process and the faults still to inject.
+struct Control<'a> {
+    launcher: Launcher<'a>,
+    coordinator: Child,
+    seed: u64,
+    faults: Vec<Fault>,
 }
 
 /// Runs the simulation and writes the outputs under `options.out`.
 pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyhow::Result<FleetReport> {
-    let SimOptions { scenario_file, robots: n_robots, seed, fleet, exe: agent_exe, out, hold_s } = options;
+    let SimOptions { scenario_file, robots: n_robots, seed, fleet, exe: agent_exe, out, hold_s, shared_start, faults } =
+        options;
     let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
     let (scenario_file, agent_exe, out) = (scenario_file.as_path(), agent_exe.as_path(), out.as_path());
     anyhow::ensure!((1..=32).contains(&n_robots), "--robots: {n_robots} is not in 1..=32");
@@ -200,6 +403,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     let router = ZenohParams { mode: "router".into(), ..ZenohParams::default() };
     let (mut link, mut events) = FleetLink::open(&router, fleet.clone(), world_id, Role::Coordinator).await?;
     link.subscribe(bestshot_proto::keys::all_sim_commands(&fleet)).await?;
+    link.subscribe(bestshot_proto::keys::all_assignments(&fleet)).await?;
     link.announce().await?;
     let endpoint = link
         .locators()
@@ -212,32 +416,24 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     std::fs::write(&endpoint_file, format!("{endpoint}\n"))
         .with_context(|| format!("cannot write {}", endpoint_file.display()))?;
 
-    let scenario_abs =
+    let scenario =
         std::fs::canonicalize(scenario_file).with_context(|| format!("cannot resolve {}", scenario_file.display()))?;
-    let spawn = |command: &str, id: &str, seed: u64| -> anyhow::Result<Child> {
-        let config = out.join("agents").join(format!("{id}.toml"));
-        let text = format!(
-            "fleet = \"{fleet}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{endpoint}\"]\n",
-            scenario_abs.display().to_string(),
-        );
-        std::fs::write(&config, text).with_context(|| format!("cannot write {}", config.display()))?;
-        let log = std::fs::File::create(out.join("logs").join(format!("{id}.log")))?;
-        Command::new(agent_exe)
-            .arg(command)
-            .arg("--config")
-            .arg(&config)
-            .env_remove("RUST_BACKTRACE")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("cannot start {}", agent_exe.display()))
-    };
-    let mut coordinator = spawn("coordinator", "coordinator", seed)?;
+    for dir in ["agents", "logs"] {
+        // A fresh log per run (the launcher appends).
+        for f in std::fs::read_dir(out.join(dir))?.flatten() {
+            let _ = std::fs::remove_file(f.path());
+        }
+    }
+    let launcher = Launcher { exe: agent_exe, out, fleet: &fleet, endpoint: endpoint.clone(), scenario };
+    for f in faults {
+        let known = f.target == "coordinator" || (0..n_robots).any(|k| f.target == format!("r{k}"));
+        anyhow::ensure!(known, "--fault: {} is neither the coordinator nor one of r0..r{}", f.target, n_robots - 1);
+    }
+    let coordinator = launcher.spawn("coordinator", "coordinator", seed)?;
     let mut robots: Vec<SimRobot<D>> = Vec::new();
-    for (k, start) in starts(world, n_robots)?.into_iter().enumerate() {
+    for (k, start) in starts(world, n_robots, *shared_start)?.into_iter().enumerate() {
         let id = Name::new("id", &format!("r{k}"))?;
-        let child = spawn("agent", id.as_str(), seed.wrapping_add(k as u64))?;
+        let child = launcher.spawn("agent", id.as_str(), seed.wrapping_add(k as u64))?;
         let look_at = world.target.centroid();
         robots.push(SimRobot {
             id,
@@ -252,20 +448,21 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             active: true,
             end_reason: String::new(),
             fleet_bytes: 0,
+            lost_at_s: None,
             child,
         });
     }
-    let result = simulate(world, &link, &mut events, &mut robots, seed, out, started).await;
+    let mut control = Control { launcher, coordinator, seed, faults: faults.clone() };
+    let result = simulate(world, &link, &mut events, &mut robots, &mut control, out, started).await;
     if hold_s > 0.0 && result.is_ok() {
         info!("holding the fleet {fleet} up for {hold_s} s: bestshot status --fleet {fleet} --connect {endpoint}");
         tokio::time::sleep(Duration::from_secs_f64(hold_s)).await;
     }
-    let _ = coordinator.kill();
-    let _ = coordinator.wait();
+    // Agents first (their links close cleanly), then the coordinator.
     for r in &mut robots {
-        let _ = r.child.kill();
-        let _ = r.child.wait();
+        shut_down(&mut r.child, r.id.as_str(), Duration::from_secs(5));
     }
+    shut_down(&mut control.coordinator, "the coordinator", Duration::from_secs(5));
     link.close().await?;
     result
 }
@@ -275,10 +472,12 @@ async fn simulate<const D: usize>(
     link: &FleetLink,
     events: &mut tokio::sync::mpsc::UnboundedReceiver<FleetEvent>,
     robots: &mut [SimRobot<D>],
-    seed: u64,
+    control: &mut Control<'_>,
     out: &Path,
     started: Instant,
 ) -> anyhow::Result<FleetReport> {
+    let seed = control.seed;
+    let mut assignments = Vec::new();
     // Wait until every agent is up.
     let mut alive: std::collections::BTreeSet<Name> = Default::default();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
@@ -288,6 +487,7 @@ async fn simulate<const D: usize>(
             Ok(Some(FleetEvent::Alive(who))) => {
                 alive.insert(who);
             }
+            Ok(Some(FleetEvent::Message(m))) => assignments.extend(AssignmentRecord::from(&m, 0.0)),
             Ok(Some(_)) => {}
             Ok(None) => anyhow::bail!("the world's link closed"),
             Err(_) => {
@@ -320,6 +520,7 @@ async fn simulate<const D: usize>(
         if robots.iter().all(|r| !r.active) {
             break "every robot is done".to_string();
         }
+        control.inject(t, robots)?;
         if t - last_progress >= 30.0 {
             last_progress = t;
             info!(
@@ -367,6 +568,7 @@ async fn simulate<const D: usize>(
             let event = tokio::time::timeout_at(deadline.min(resend_at), events.recv()).await;
             if let Ok(Some(FleetEvent::Message(m))) = &event {
                 account(robots, m);
+                assignments.extend(AssignmentRecord::from(m, t));
             }
             match event {
                 Ok(Some(FleetEvent::Message(Message::SimCommand(c)))) if c.tick == tick => {
@@ -380,7 +582,8 @@ async fn simulate<const D: usize>(
                     if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
                         warn!("agent {who} was lost at t = {t:.1} s");
                         r.active = false;
-                        r.end_reason = "lost (its process ended)".into();
+                        r.end_reason = "lost (its process ended or hung)".into();
+                        r.lost_at_s = Some(t);
                     }
                 }
                 Ok(Some(_)) => {}
@@ -502,6 +705,7 @@ async fn simulate<const D: usize>(
                 end_reason: r.end_reason.clone(),
                 fleet_bytes: r.fleet_bytes,
                 fleet_bytes_per_s: r.fleet_bytes as f64 / t.max(1e-9),
+                lost_at_s: r.lost_at_s,
             })
             .collect(),
         path_length_m: robots.iter().map(|r| r.path_length).sum(),
@@ -509,6 +713,7 @@ async fn simulate<const D: usize>(
         collisions: robots.iter().map(|r| r.collisions).sum(),
         end_reason,
         photo_records_received: photo_records,
+        assignments,
         wall_time_s: started.elapsed().as_secs_f64(),
         photos,
     })

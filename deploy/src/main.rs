@@ -72,6 +72,15 @@ struct SimArgs {
     /// the mission, for `bestshot status` and other dashboards.
     #[arg(long, default_value_t = 0.0)]
     hold: f64,
+    /// Start every robot next to the scenario's `robot.start` (2 m apart),
+    /// ignoring its staged `robot.starts`.
+    #[arg(long)]
+    shared_start: bool,
+    /// Inject a fault, ACTION:ID@SECONDS (simulated time), repeatable:
+    /// kill:r1@20 (SIGKILL), stop:r0@15 (SIGSTOP: only the lease notices),
+    /// restart:coordinator@30 (SIGKILL and start it again).
+    #[arg(long = "fault", value_name = "ACTION:ID@SECONDS")]
+    faults: Vec<bestshot::fleet_sim::Fault>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -86,6 +95,10 @@ struct StatusArgs {
     /// Print the JSON reply instead of a table.
     #[arg(long)]
     json: bool,
+    /// What to ask for: fleet (a table, or JSON), or coverage, map or
+    /// photos (JSON; see the README for the schemas).
+    #[arg(long, default_value = "fleet", value_parser = ["fleet", "coverage", "map", "photos"])]
+    topic: String,
     /// `watch`: seconds between refreshes.
     #[arg(long, default_value_t = 1.0)]
     interval: f64,
@@ -265,9 +278,11 @@ async fn shutdown_signal() {
 async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
     let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
     anyhow::ensure!(args.interval.is_finite() && args.interval >= 0.1, "--interval: {} is below 0.1 s", args.interval);
+    let topic = bestshot_proto::keys::StatusTopic::parse(&args.topic)
+        .ok_or_else(|| anyhow::anyhow!("--topic: {:?} is not fleet, coverage, map or photos", args.topic))?;
     loop {
-        if args.json {
-            let bytes = bestshot::status::query_json(&fleet, &args.connect).await?;
+        if args.json || topic != bestshot_proto::keys::StatusTopic::Fleet {
+            let bytes = bestshot::status::query_json(&fleet, &args.connect, topic).await?;
             println!("{}", String::from_utf8_lossy(&bytes));
         } else {
             let status = bestshot::status::query(&fleet, &args.connect).await?;
@@ -319,6 +334,8 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         exe: bestshot::fleet_sim::current_exe()?,
         out: args.out.clone(),
         hold_s: args.hold,
+        shared_start: args.shared_start,
+        faults: args.faults.clone(),
     };
     let report = match &world {
         AnyWorld::D2(w) => bestshot::fleet_sim::run(w, &options).await?,

@@ -1,6 +1,6 @@
 //! `bestshot status` and `bestshot watch`: a fleet's state from a Zenoh
-//! query to its coordinator's `status/fleet` queryable (JSON, so any Zenoh
-//! client can do the same).
+//! query to its coordinator's `status/<topic>` queryables (JSON, so any
+//! Zenoh client can do the same).
 
 use std::time::Duration;
 
@@ -8,13 +8,13 @@ use bestshot_agent::fleet::ZenohParams;
 use bestshot_proto::dashboard::{from_json, FleetStatus};
 use bestshot_proto::keys::{self, Name, StatusTopic};
 
-/// Queries `bestshot/<fleet>/status/fleet` through `connect`; returns the
-/// raw JSON reply.
-pub async fn query_json(fleet: &Name, connect: &[String]) -> anyhow::Result<Vec<u8>> {
+/// Queries `bestshot/<fleet>/status/<topic>` through `connect`; returns
+/// the raw JSON reply.
+pub async fn query_json(fleet: &Name, connect: &[String], topic: StatusTopic) -> anyhow::Result<Vec<u8>> {
     let params =
         ZenohParams { mode: "client".into(), listen: Vec::new(), connect: connect.to_vec(), ..Default::default() };
     let session = zenoh::open(params.to_config()?).await.map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let key = keys::status(fleet, StatusTopic::Fleet);
+    let key = keys::status(fleet, topic);
     let replies = session.get(&key).timeout(Duration::from_secs(5)).await.map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let mut answer = None;
     while let Ok(reply) = replies.recv_async().await {
@@ -29,7 +29,7 @@ pub async fn query_json(fleet: &Name, connect: &[String]) -> anyhow::Result<Vec<
 
 /// Queries and decodes the fleet status.
 pub async fn query(fleet: &Name, connect: &[String]) -> anyhow::Result<FleetStatus> {
-    let bytes = query_json(fleet, connect).await?;
+    let bytes = query_json(fleet, connect, StatusTopic::Fleet).await?;
     Ok(from_json(&bytes)?)
 }
 

@@ -17,6 +17,62 @@ fn out_dir(name: &str) -> PathBuf {
     d
 }
 
+/// Runs `bestshot sim` with `args`; returns its report and stderr.
+fn sim(name: &str, robots: usize, args: &[&str]) -> (serde_json::Value, String, PathBuf) {
+    let out = out_dir(name);
+    let fleet = format!("test-{name}-{}", std::process::id());
+    let o = bestshot()
+        .args(["sim", "--robots", &robots.to_string(), "--fleet", &fleet])
+        .args(args)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{stderr}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(r["fleet"], fleet.as_str());
+    (r, stderr, out)
+}
+
+/// Replays the assignment history: no region is ever held by two agents at
+/// once (a lost agent holds nothing from when the world saw it go). Returns
+/// the assignments of regions in order, as (agent, region).
+fn assert_no_region_held_twice(r: &serde_json::Value) -> Vec<(String, u64)> {
+    let history = r["assignments"].as_array().expect("assignments in the report");
+    assert!(!history.is_empty(), "no assignment: {r}");
+    let lost: Vec<(String, f64)> = r["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|x| Some((x["id"].as_str()?.to_string(), x["lost_at_s"].as_f64()?)))
+        .collect();
+    let mut holds: std::collections::BTreeMap<String, Option<u64>> = Default::default();
+    let mut epochs = Vec::new();
+    let mut given = Vec::new();
+    for a in history {
+        let (agent, region) = (a["agent"].as_str().unwrap().to_string(), a["region"].as_u64());
+        for (who, at) in &lost {
+            if *at <= a["time_s"].as_f64().unwrap() {
+                holds.insert(who.clone(), None);
+            }
+        }
+        epochs.push(a["epoch"].as_u64().unwrap());
+        holds.insert(agent.clone(), region);
+        if let Some(g) = region {
+            given.push((agent.clone(), g));
+            let holders: Vec<&String> = holds.iter().filter(|(_, h)| **h == Some(g)).map(|(n, _)| n).collect();
+            assert_eq!(holders.len(), 1, "region {g} held by {holders:?} at once: {history:?}");
+        }
+    }
+    let mut sorted = epochs.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    assert_eq!(sorted, epochs, "epochs not strictly increasing: {history:?}");
+    given
+}
+
 #[test]
 fn three_agent_processes_cover_the_building_together() {
     let out = out_dir("three");
@@ -43,15 +99,8 @@ fn three_agent_processes_cover_the_building_together() {
     // one robot (4 on this scene), and most of them show new target.
     assert!(photos.len() <= 7, "{} photos", photos.len());
     assert!(r["duplicate_photos"].as_u64().unwrap() * 2 <= photos.len() as u64, "{r}");
-    // The coordinator gave each region to one agent only.
-    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
-    let mut given: Vec<&str> =
-        log.lines().filter_map(|l| l.split(": region ").nth(1)).filter_map(|rest| rest.split(" to ").next()).collect();
-    assert!(!given.is_empty(), "no assignment in {log}");
-    let n = given.len();
-    given.sort_unstable();
-    given.dedup();
-    assert_eq!(given.len(), n, "a region was assigned twice: {log}");
+    // The coordinator never gave a region to two agents at once.
+    assert_no_region_held_twice(&r);
     // Each agent merged some peer's photo into its own coverage belief.
     let merged = (0..3)
         .filter(|k| std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap().contains("merged r"))
@@ -59,6 +108,90 @@ fn three_agent_processes_cover_the_building_together() {
     assert!(merged >= 1, "no agent merged a peer's photo");
     assert!(std::fs::read(out.join("map.png")).unwrap().starts_with(b"\x89PNG"));
     std::fs::remove_dir_all(&out).ok();
+}
+
+/// The region `agent` held when it went away, and who holds it afterwards.
+fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>) {
+    let region = given.iter().rev().find(|(a, _)| a == agent).expect("the agent had a region").1;
+    let at = given.iter().rposition(|(a, _)| a == agent).unwrap();
+    (region, given[at + 1..].iter().filter(|(_, g)| *g == region).map(|(a, _)| a.clone()).collect())
+}
+
+#[test]
+fn a_hung_agent_is_noticed_by_its_lease_and_its_region_goes_to_another() {
+    // SIGSTOP: the process keeps its TCP link, so only the lease (3 s)
+    // tells the fleet; the coordinator reopens the agent's region.
+    let (r, stderr, out) = sim("stop", 3, &["--fault", "stop:r1@10"]);
+    assert!(stderr.contains("agent r1 was lost"), "{stderr}");
+    let robots = r["robots"].as_array().unwrap();
+    assert_eq!(robots[1]["lost_at_s"].as_f64(), Some(10.0), "{r}");
+    assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
+    let given = assert_no_region_held_twice(&r);
+    let (region, next) = region_taken_over(&given, "r1");
+    assert!(!next.is_empty() && !next.contains(&"r1".to_string()), "region {region} of r1 not reassigned: {given:?}");
+    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+    assert!(log.contains(&format!("r1 lost: region {region} is open again")), "{log}");
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_killed_agents_region_goes_to_another() {
+    let (r, stderr, out) = sim("kill", 3, &["--fault", "kill:r1@10"]);
+    assert!(stderr.contains("agent r1 was lost"), "{stderr}");
+    assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
+    let given = assert_no_region_held_twice(&r);
+    let (region, next) = region_taken_over(&given, "r1");
+    assert!(!next.is_empty() && !next.contains(&"r1".to_string()), "region {region} of r1 not reassigned: {given:?}");
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_restarted_coordinator_rebuilds_the_fleet_state_from_the_agents() {
+    // Two agents, two buildings: they need more regions after their first.
+    // The coordinator is killed and started again at 8 s; the new one must
+    // learn who holds what from the agents' states and continue the epochs
+    // so that the agents apply its assignments.
+    let campus = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/fleet-campus.toml");
+    let (r, _, out) = sim("restart", 2, &["--scenario", campus, "--fault", "restart:coordinator@8"]);
+    assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
+    assert_eq!(r["collisions"].as_u64(), Some(0));
+    assert_no_region_held_twice(&r);
+    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+    // Both runs of the coordinator share the log; the second one's start:
+    let second = log.rfind("regions: [").expect("a coordinator started");
+    let (first, second) = log.split_at(second);
+    assert!(first.contains("regions: ["), "the coordinator was not restarted: {log}");
+    assert!(second.contains("rebuilding the fleet's state"), "{second}");
+    for id in ["r0", "r1"] {
+        assert!(second.contains(&format!("{id} holds region")), "{id} not recovered: {second}");
+    }
+    // The new coordinator assigned more regions during the mission, above
+    // the old epochs, and the agents applied them.
+    let history = r["assignments"].as_array().unwrap();
+    let before: Vec<u64> =
+        history.iter().filter(|a| a["time_s"].as_f64().unwrap() < 8.0).map(|a| a["epoch"].as_u64().unwrap()).collect();
+    let after: Vec<&serde_json::Value> = history.iter().filter(|a| a["time_s"].as_f64().unwrap() > 8.0).collect();
+    assert!(!before.is_empty() && !after.is_empty(), "{history:?}");
+    assert!(after.iter().all(|a| a["epoch"].as_u64().unwrap() > *before.iter().max().unwrap()), "{history:?}");
+    for a in after.iter().filter(|a| a["region"].is_u64()) {
+        let agent_log =
+            std::fs::read_to_string(out.join("logs").join(format!("{}.log", a["agent"].as_str().unwrap()))).unwrap();
+        assert!(agent_log.contains(&format!("works on region {}", a["region"])), "{a} not applied: {agent_log}");
+    }
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_bad_fault_is_rejected_with_its_form() {
+    for (bad, why) in
+        [("kill:r9@5", "r0..r1"), ("restart:r0@5", "only the coordinator"), ("zap:r0@5", "unknown action")]
+    {
+        let o =
+            bestshot().args(["sim", "--robots", "2", "--fault", bad, "--out"]).arg(out_dir("bad")).output().unwrap();
+        assert!(!o.status.success());
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(why), "{bad}: {e}");
+    }
 }
 
 #[test]
@@ -115,7 +248,7 @@ fn bestshot_status_reads_a_running_simulation() {
     }
     let v = reply.expect("no status reply showed the mission done");
     // The documented schema.
-    assert_eq!(v["protocol_version"], 1);
+    assert_eq!(v["protocol_version"], bestshot_proto::PROTOCOL_VERSION);
     assert_eq!(v["fleet"], fleet.as_str());
     assert_eq!(v["target_points"], 180);
     assert!(v["covered_points"].as_u64().unwrap() >= 171);
@@ -126,6 +259,36 @@ fn bestshot_status_reads_a_running_simulation() {
         assert!(a["id"].is_string() && a["alive"].as_bool().unwrap());
         assert!(a["mode"].is_string() && a["position"].as_array().unwrap().len() == 2);
         assert!(a["photos"].is_u64() && a["path_length_m"].is_f64());
+    }
+    // The other three queryables, through `bestshot status --topic`.
+    let topic = |t: &str| -> serde_json::Value {
+        let endpoint = std::fs::read_to_string(out.join("endpoint.txt")).unwrap();
+        let o = bestshot()
+            .args(["status", "--fleet", &fleet, "--connect", endpoint.trim(), "--topic", t])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{t}: {}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let coverage = topic("coverage");
+    let per_point = coverage["coverage"].as_array().unwrap();
+    assert_eq!(per_point.len(), 180);
+    let covered = per_point.iter().filter(|c| c.as_f64() == Some(1.0)).count();
+    assert!(per_point.iter().all(|c| c.as_f64() == Some(0.0) || c.as_f64() == Some(1.0)));
+    assert!(covered as u64 >= v["covered_points"].as_u64().unwrap(), "{covered} vs {v}");
+    let map = topic("map");
+    assert_eq!((map["dimension"].as_u64(), map["resolution"].as_f64()), (Some(2), Some(1.0)));
+    let known = map["known_cells"].as_u64().unwrap();
+    let occupied = map["occupied_cells"].as_u64().unwrap();
+    assert!(known > 500 && occupied > 10 && occupied < known, "{map}");
+    let sources: Vec<&str> = map["sources"].as_array().unwrap().iter().map(|s| s[0].as_str().unwrap()).collect();
+    assert_eq!(sources, ["r0", "r1"], "{map}");
+    let photos = topic("photos");
+    let list = photos["photos"].as_array().unwrap();
+    assert!(list.len() as u64 >= v["photos"].as_u64().unwrap(), "{photos}");
+    for p in list {
+        assert!(["r0", "r1"].contains(&p["source"].as_str().unwrap()), "{p}");
+        assert!(p["gamma_d"].as_f64().unwrap() > 0.0 && p["image"].as_str().unwrap().ends_with(".png"), "{p}");
     }
     let table = query(false).expect("table");
     assert!(table.contains("fleet ") && table.contains("r0") && table.contains("r1"), "{table}");

@@ -38,7 +38,7 @@ pub use messages::{
 };
 
 /// The wire protocol version every encoded message carries.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// The first two bytes of every binary message.
 pub const MAGIC: [u8; 2] = *b"BS";

@@ -116,6 +116,9 @@ pub struct AgentState {
     /// Regions it has finished (grow-only): how a coordinator, even a
     /// restarted one, learns what is done.
     pub finished: Vec<u32>,
+    /// Epoch of the last assignment it applied (0: none): a restarted
+    /// coordinator continues above the highest one it hears.
+    pub assignment_epoch: u64,
 }
 
 /// One occupancy cell: its integer key (`floor(x / resolution)` per axis)

@@ -27,6 +27,7 @@ fn samples() -> Vec<Message> {
             photos: 2,
             path_length_m: 10.0,
             finished: vec![1],
+            assignment_epoch: 5,
         }),
         Message::Map(MapDelta {
             source: name("a1"),
@@ -69,8 +70,8 @@ fn hex(bytes: &[u8]) -> String {
 fn wire_bytes_are_pinned() {
     // Header "BS" 01 00, then postcard: variant index, fields in order.
     let expected = [
-        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m, finished [1].
-        "42530100\
+        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m, finished [1], epoch 5.
+        "42530200\
          00\
          026131\
          07\
@@ -81,9 +82,10 @@ fn wire_bytes_are_pinned() {
          0103\
          02\
          0000000000002440\
-         0101",
+         0101\
+         05",
         // Map: variant 1, "a1", seq 300 (varint ac 02), dim 2, res 0.5, one cell [-1, 2, 0] zig-zag 01 04 00, 0.5f32.
-        "42530100\
+        "42530200\
          01\
          026131\
          ac02\
@@ -92,7 +94,7 @@ fn wire_bytes_are_pinned() {
          01010400\
          0000003f",
         // Coverage: variant 2, "a1", photo 1, dim 3, one sample [1, -1, 2], 1.0f32, no site.
-        "42530100\
+        "42530200\
          02\
          026131\
          01\
@@ -101,7 +103,7 @@ fn wire_bytes_are_pinned() {
          0000803f\
          00",
         // Photo: variant 3.
-        "42530100\
+        "42530200\
          03\
          026131\
          01\
@@ -114,7 +116,7 @@ fn wire_bytes_are_pinned() {
          00\
          05702e706e67",
         // Assignment: variant 4, "a1", epoch 2, Some(region 1, [0, 5], centroid [1, 2]).
-        "42530100\
+        "42530200\
          04\
          026131\
          02\
@@ -225,6 +227,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 photos: seq as u32,
                 path_length_m: time_s,
                 finished: region.into_iter().collect(),
+                assignment_epoch: seq / 2,
             })
         });
     let map = (
