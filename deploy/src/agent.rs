@@ -2,8 +2,9 @@
 //!
 //! It joins the fleet over Zenoh ([`bestshot_agent::fleet::FleetLink`]),
 //! fuses what its peers publish (map deltas, photos' coverage), and for
-//! every frame of its robot (today: the simulated world's frames from
-//! `bestshot sim`) integrates the depth frame, decides, and answers with a
+//! every depth frame of its robot, which arrives over iceoryx2 shared
+//! memory ([`bestshot_agent::shm`]: from the sensor driver, or from the
+//! world of `bestshot sim`), integrates it, decides, and answers with a
 //! command; it publishes its own map changes, its photos' coverage samples
 //! and records, and its state. The agent reads the scenario for the target
 //! model, camera, metric, GP, mission and planner parameters only; it never
@@ -17,19 +18,19 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
 use bestshot_agent::mission::{Agent, Decision};
+use bestshot_agent::shm::{self, FrameReceiver, SensorFrame, SensorLimits};
 use bestshot_core::bayes::Beam;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::OccupancyQuery;
-use bestshot_proto::keys::{self, Name};
+use bestshot_proto::keys::Name;
 use bestshot_proto::{
     AgentState, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, SimAction, SimCommand,
-    SimFrame,
 };
 use bestshot_sim::{AnyWorld, World};
 use serde::Deserialize;
 use tracing::{info, warn};
 
-use crate::run::{to3, to_vector};
+use crate::run::to3;
 
 /// `bestshot agent`'s configuration file (TOML).
 #[derive(Debug, Clone, Deserialize)]
@@ -48,6 +49,9 @@ pub struct AgentConfig {
     /// How to join the fleet's network.
     #[serde(default)]
     pub zenoh: ZenohParams,
+    /// The depth sensor's shared-memory service limits.
+    #[serde(default)]
+    pub sensor: SensorLimits,
 }
 
 fn one() -> u64 {
@@ -62,6 +66,7 @@ impl AgentConfig {
         Name::new("fleet", &c.fleet).map_err(|e| anyhow::anyhow!("{}: fleet: {e}", path.display()))?;
         Name::new("id", &c.id).map_err(|e| anyhow::anyhow!("{}: id: {e}", path.display()))?;
         c.zenoh.to_config().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        c.sensor.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         if c.scenario.is_relative() {
             c.scenario = path.parent().unwrap_or(Path::new(".")).join(&c.scenario);
         }
@@ -113,7 +118,10 @@ async fn serve<const D: usize>(
     // model (target, camera, parameters) lives in the agent.
     drop(world);
     let (mut link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
-    link.subscribe(keys::sim_frame(&fleet, &id)).await?;
+    // Depth frames: iceoryx2 shared memory, on a thread of their own.
+    let service = shm::depth_service_name(fleet.as_str(), id.as_str());
+    let (receiver, mut frames) =
+        FrameReceiver::spawn::<D>(&format!("bestshot-agent-{fleet}-{id}"), &service, &config.sensor)?;
     link.announce().await?;
     info!("agent {id} joined fleet {fleet} at {:?}", link.locators().await);
     let mut robot = Some(Robot {
@@ -133,42 +141,50 @@ async fn serve<const D: usize>(
     let mut pending: Vec<Message> = Vec::new();
     // The last frame answered, and the answer (re-sent if the world asks again).
     let mut answered: Option<(u64, Message)> = None;
+    let mut busy = std::time::Duration::ZERO;
     tokio::pin!(shutdown);
     loop {
         let event = tokio::select! {
             _ = &mut shutdown => break,
+            f = frames.recv() => match f {
+                Some(frame) => {
+                    // The world re-sends a frame it got no answer to: answer
+                    // it again, never step twice on one tick.
+                    let tick = frame.header.tick;
+                    match &answered {
+                        Some((t, command)) if *t == tick => {
+                            link.publish(command).await?;
+                            continue;
+                        }
+                        Some((t, _)) if *t > tick => continue,
+                        _ => {}
+                    }
+                    let mut r = robot.take().expect("the robot is back between frames");
+                    let peers = std::mem::take(&mut pending);
+                    let (r, outgoing, took) = tokio::task::spawn_blocking(move || {
+                        let started = std::time::Instant::now();
+                        let out = step(&mut r, peers, &frame);
+                        (r, out, started.elapsed())
+                    })
+                    .await?;
+                    busy += took;
+                    robot = Some(r);
+                    for m in outgoing? {
+                        link.publish(&m).await?;
+                        if let Message::SimCommand(c) = &m {
+                            answered = Some((c.tick, m.clone()));
+                        }
+                    }
+                    continue;
+                }
+                None => anyhow::bail!("{service}: the frame receiver stopped"),
+            },
             e = events.recv() => match e {
                 Some(e) => e,
                 None => break,
             },
         };
         match event {
-            FleetEvent::Message(Message::SimFrame(frame)) => {
-                // The world re-sends a frame it got no answer to: answer it
-                // again, never step twice on one tick.
-                match &answered {
-                    Some((tick, command)) if *tick == frame.tick => {
-                        link.publish(command).await?;
-                        continue;
-                    }
-                    Some((tick, _)) if *tick > frame.tick => continue,
-                    _ => {}
-                }
-                let mut r = robot.take().expect("the robot is back between frames");
-                let peers = std::mem::take(&mut pending);
-                let (r, outgoing) = tokio::task::spawn_blocking(move || {
-                    let out = step(&mut r, peers, &frame);
-                    (r, out)
-                })
-                .await?;
-                robot = Some(r);
-                for m in outgoing? {
-                    link.publish(&m).await?;
-                    if let Message::SimCommand(c) = &m {
-                        answered = Some((c.tick, m.clone()));
-                    }
-                }
-            }
             FleetEvent::Message(m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_))) => {
                 pending.push(m)
             }
@@ -192,13 +208,26 @@ async fn serve<const D: usize>(
     }
     let (accepted, rejected) = link.counters().snapshot();
     info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped");
+    let (received, bad, missed, receiving) = receiver.stats().snapshot();
+    let share = 100.0 * receiving.as_secs_f64() / (receiving + busy).as_secs_f64().max(1e-12);
+    info!(
+        "agent {id}: {received} frames received over iceoryx2 service {} ({missed} missed, {bad} rejected); \
+         receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
+        receiver.service(),
+        receiving.as_secs_f64() * 1e3,
+        (receiving + busy).as_secs_f64() * 1e3
+    );
+    drop(receiver);
     link.close().await?;
     Ok(())
 }
 
 /// One frame: merge the peers' messages, integrate the depth frame, decide,
 /// and return what to publish (map delta, photo, state, then the command).
-fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame) -> anyhow::Result<Vec<Message>> {
+fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SensorFrame<D>) -> anyhow::Result<Vec<Message>> {
+    let h = &frame.header;
+    let (tick, time_s, heading, moving) =
+        (h.tick, h.timestamp_ns as f64 * 1e-9, h.heading, h.flags & shm::FLAG_MOVING != 0);
     for m in &peers {
         let merged = match m {
             Message::Map(d) => r.agent.merge_peer_map(d).map(|_| ()),
@@ -226,13 +255,13 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
             warn!("ignored a peer's {} message: {e}", m.kind());
         }
     }
-    let pose = to_vector::<D>(&frame.position);
+    let pose = frame.position;
     if let Some(last) = r.last_position {
         r.path_length += (pose - last).norm();
     }
     r.last_position = Some(pose);
-    let beams: Vec<Beam<D>> = frame.beams.iter().map(|b| Beam { end: to_vector::<D>(&b.end), hit: b.hit }).collect();
-    r.agent.observe(&pose, &beams)?;
+    let beams: &[Beam<D>] = &frame.beams;
+    r.agent.observe(&pose, beams)?;
     let mut out = Vec::new();
     let changes = r.agent.own_map().changes_since(r.published_at);
     r.published_at = r.agent.own_map().map_version();
@@ -252,13 +281,13 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
     let (action, look, mode) = if r.done {
         (SimAction::Done { reason: "finished".into() }, r.agent.look_at(), Mode::Done)
     } else {
-        match r.agent.decide(&pose, frame.heading)? {
+        match r.agent.decide(&pose, heading)? {
             Decision::Move(path) => (
                 SimAction::Move { path: path.iter().map(|p| p.iter().copied().collect()).collect() },
                 r.agent.look_at(),
                 Mode::Moving,
             ),
-            Decision::Capture { look_at, .. } if frame.moving => (SimAction::Turn, look_at, Mode::Capturing),
+            Decision::Capture { look_at, .. } if moving => (SimAction::Turn, look_at, Mode::Capturing),
             Decision::Capture { look_at, predicted } => {
                 let (score, samples) = r.agent.capture(&pose, &look_at)?;
                 let photo = r.photos;
@@ -275,7 +304,7 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
                 out.push(Message::Photo(PhotoRecord {
                     source: r.id.clone(),
                     photo,
-                    time_s: frame.time_s,
+                    time_s,
                     position: pose.iter().copied().collect(),
                     look_at: look_at.iter().copied().collect(),
                     gamma_d: score.gamma_d.clamp(0.0, 1.0),
@@ -304,9 +333,9 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
     out.push(Message::State(AgentState {
         agent: r.id.clone(),
         seq: r.state_seq,
-        time_s: frame.time_s,
+        time_s,
         position: pose.iter().copied().collect(),
-        heading: frame.heading,
+        heading,
         mode,
         region: r.agent.focus(),
         photos: r.photos,
@@ -316,7 +345,7 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SimFrame)
     }));
     out.push(Message::SimCommand(SimCommand {
         robot: r.id.clone(),
-        tick: frame.tick,
+        tick,
         look_at: look.iter().copied().collect(),
         action,
     }));

@@ -14,8 +14,12 @@
 //! real fleet. A robot that does not answer within the tick timeout is
 //! dropped from the simulation (it crashed or hung); the others go on.
 //!
-//! Interim: the frames travel over Zenoh under `sim/<id>/frame`; the sensor
-//! issue moves them to iceoryx2 shared memory.
+//! The depth frames never touch the network: the world publishes each
+//! robot's frames on its iceoryx2 shared-memory service
+//! (`bestshot/<fleet>/<id>/depth`, [`bestshot_agent::shm`]), the way a
+//! sensor driver feeds an agent on a real robot; the lockstep's tick rides
+//! in the frame header. `--record-frames` also writes them to
+//! `DIR/frames/<id>.bsdf` for `examples/replay_frames.rs`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -24,12 +28,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, SensorLimits};
 use bestshot_core::bayes::BayesMap;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
 use bestshot_core::rng::Rng;
 use bestshot_proto::keys::Name;
-use bestshot_proto::{Message, SimAction, SimBeam, SimFrame};
+use bestshot_proto::{Message, SimAction};
 use bestshot_sim::photo;
 use bestshot_sim::World;
 use serde::Serialize;
@@ -201,6 +206,11 @@ pub struct RobotReport {
     pub fleet_bytes_per_s: f64,
     /// When the world saw its liveliness token go (crash, hang, exit), s.
     pub lost_at_s: Option<f64>,
+    /// Depth frames the world published on the robot's iceoryx2 service
+    /// (re-sends included).
+    pub frames_published: u64,
+    /// That service's name.
+    pub frame_service: String,
 }
 
 /// `report.json` of `bestshot sim`.
@@ -277,6 +287,10 @@ struct SimRobot<const D: usize> {
     end_reason: String,
     fleet_bytes: usize,
     lost_at_s: Option<f64>,
+    /// Its depth sensor's shared-memory publisher.
+    sensor: FramePublisher,
+    frame_seq: u64,
+    recorder: Option<std::io::BufWriter<std::fs::File>>,
     child: Child,
 }
 
@@ -336,6 +350,8 @@ pub struct SimOptions {
     pub shared_start: bool,
     /// Faults to inject (tests of crash and hang handling).
     pub faults: Vec<Fault>,
+    /// Also write every robot's depth frames to `DIR/frames/<id>.bsdf`.
+    pub record_frames: bool,
 }
 
 /// Starts the fleet's processes.
@@ -345,6 +361,7 @@ struct Launcher<'a> {
     fleet: &'a Name,
     endpoint: String,
     scenario: PathBuf,
+    sensor: SensorLimits,
 }
 
 impl Launcher<'_> {
@@ -354,10 +371,15 @@ impl Launcher<'_> {
     fn spawn(&self, command: &str, id: &str, seed: u64) -> anyhow::Result<Child> {
         let config = self.out.join("agents").join(format!("{id}.toml"));
         let text = format!(
-            "fleet = \"{}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\n",
+            "fleet = \"{}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\n\n[sensor]\nmax_publishers = {}\nmax_subscribers = {}\nmax_nodes = {}\nbuffer = {}\nmax_rays = {}\n",
             self.fleet,
             self.scenario.display().to_string(),
             self.endpoint,
+            self.sensor.max_publishers,
+            self.sensor.max_subscribers,
+            self.sensor.max_nodes,
+            self.sensor.buffer,
+            self.sensor.max_rays,
         );
         std::fs::write(&config, text).with_context(|| format!("cannot write {}", config.display()))?;
         let log_file = self.out.join("logs").join(format!("{id}.log"));
@@ -389,8 +411,18 @@ struct Control<'a> {
 
 /// Runs the simulation and writes the outputs under `options.out`.
 pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyhow::Result<FleetReport> {
-    let SimOptions { scenario_file, robots: n_robots, seed, fleet, exe: agent_exe, out, hold_s, shared_start, faults } =
-        options;
+    let SimOptions {
+        scenario_file,
+        robots: n_robots,
+        seed,
+        fleet,
+        exe: agent_exe,
+        out,
+        hold_s,
+        shared_start,
+        faults,
+        record_frames,
+    } = options;
     let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
     let (scenario_file, agent_exe, out) = (scenario_file.as_path(), agent_exe.as_path(), out.as_path());
     anyhow::ensure!((1..=32).contains(&n_robots), "--robots: {n_robots} is not in 1..=32");
@@ -424,7 +456,14 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             let _ = std::fs::remove_file(f.path());
         }
     }
-    let launcher = Launcher { exe: agent_exe, out, fleet: &fleet, endpoint: endpoint.clone(), scenario };
+    let launcher = Launcher {
+        exe: agent_exe,
+        out,
+        fleet: &fleet,
+        endpoint: endpoint.clone(),
+        scenario,
+        sensor: SensorLimits::for_fleet(n_robots),
+    };
     for f in faults {
         let known = f.target == "coordinator" || (0..n_robots).any(|k| f.target == format!("r{k}"));
         anyhow::ensure!(known, "--fault: {} is neither the coordinator nor one of r0..r{}", f.target, n_robots - 1);
@@ -433,6 +472,20 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     let mut robots: Vec<SimRobot<D>> = Vec::new();
     for (k, start) in starts(world, n_robots, *shared_start)?.into_iter().enumerate() {
         let id = Name::new("id", &format!("r{k}"))?;
+        let service = shm::depth_service_name(fleet.as_str(), id.as_str());
+        let sensor = FramePublisher::open(&format!("bestshot-world-{fleet}-{id}"), &service, &launcher.sensor)?;
+        let recorder = if *record_frames {
+            let dir = out.join("frames");
+            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            let file = dir.join(format!("{id}.bsdf"));
+            let mut w = std::io::BufWriter::new(
+                std::fs::File::create(&file).with_context(|| format!("cannot create {}", file.display()))?,
+            );
+            shm::write_record_magic(&mut w)?;
+            Some(w)
+        } else {
+            None
+        };
         let child = launcher.spawn("agent", id.as_str(), seed.wrapping_add(k as u64))?;
         let look_at = world.target.centroid();
         robots.push(SimRobot {
@@ -449,6 +502,9 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             end_reason: String::new(),
             fleet_bytes: 0,
             lost_at_s: None,
+            sensor,
+            frame_seq: 0,
+            recorder,
             child,
         });
     }
@@ -457,6 +513,11 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     if hold_s > 0.0 && result.is_ok() {
         info!("holding the fleet {fleet} up for {hold_s} s: bestshot status --fleet {fleet} --connect {endpoint}");
         tokio::time::sleep(Duration::from_secs_f64(hold_s)).await;
+    }
+    for r in &mut robots {
+        if let Some(rec) = r.recorder.as_mut() {
+            std::io::Write::flush(rec).context("cannot write the recorded frames")?;
+        }
     }
     // Agents first (their links close cleanly), then the coordinator.
     for r in &mut robots {
@@ -531,21 +592,32 @@ async fn simulate<const D: usize>(
             );
         }
         let mut frames = Vec::new();
-        for r in robots.iter().filter(|r| r.active) {
+        let [width, height] = sensor.rays();
+        for r in robots.iter_mut().filter(|r| r.active) {
             let forward = r.travel.unwrap_or(r.look_at - r.pose);
-            let beams = sensor.frame(world, &r.pose, &forward, &mut rng);
-            let frame = SimFrame {
-                robot: r.id.clone(),
+            let depths = sensor.depths(world, &r.pose, &forward, &mut rng);
+            r.frame_seq += 1;
+            let header = DepthFrameHeader {
+                magic: shm::MAGIC,
+                layout_version: shm::LAYOUT_VERSION,
+                width: width as u32,
+                height: height as u32,
+                dimension: D as u32,
+                flags: if r.travel.is_some() { shm::FLAG_MOVING } else { 0 },
+                sequence: r.frame_seq,
+                timestamp_ns: (t * 1e9) as u64,
                 tick,
-                time_s: t,
-                position: r.pose.iter().copied().collect(),
+                position: to3(&r.pose),
+                forward: to3(&forward),
                 heading: r.heading,
-                moving: r.travel.is_some(),
-                beams: beams.iter().map(|b| SimBeam { end: to3(&b.end), hit: b.hit }).collect(),
+                fov: sensor.fov(),
+                max_range: sensor.range(),
             };
-            let frame = Message::SimFrame(frame);
-            link.publish(&frame).await?;
-            frames.push((r.id.clone(), frame));
+            r.sensor.publish(&header, &depths)?;
+            if let Some(rec) = r.recorder.as_mut() {
+                shm::write_record(rec, &header, &depths).context("cannot record a frame")?;
+            }
+            frames.push((r.id.clone(), header, depths));
         }
         // Collect this tick's commands.
         let mut commands = BTreeMap::new();
@@ -558,9 +630,11 @@ async fn simulate<const D: usize>(
             if tokio::time::Instant::now() >= resend_at {
                 // A frame can be lost to a subscription still propagating:
                 // ask again (agents answer a repeated tick without stepping).
-                for (id, frame) in &frames {
+                for (id, header, depths) in &frames {
                     if !commands.contains_key(id) {
-                        link.publish(frame).await?;
+                        if let Some(r) = robots.iter_mut().find(|r| r.id == *id) {
+                            r.sensor.publish(header, depths)?;
+                        }
                     }
                 }
                 resend_at = tokio::time::Instant::now() + RESEND_AFTER;
@@ -706,6 +780,8 @@ async fn simulate<const D: usize>(
                 fleet_bytes: r.fleet_bytes,
                 fleet_bytes_per_s: r.fleet_bytes as f64 / t.max(1e-9),
                 lost_at_s: r.lost_at_s,
+                frames_published: r.sensor.sent(),
+                frame_service: r.sensor.service().to_string(),
             })
             .collect(),
         path_length_m: robots.iter().map(|r| r.path_length).sum(),

@@ -81,6 +81,10 @@ struct SimArgs {
     /// restart:coordinator@30 (SIGKILL and start it again).
     #[arg(long = "fault", value_name = "ACTION:ID@SECONDS")]
     faults: Vec<bestshot::fleet_sim::Fault>,
+    /// Also write every robot's depth frames to DIR/frames/<id>.bsdf (for
+    /// `cargo run --example replay_frames`).
+    #[arg(long)]
+    record_frames: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -336,6 +340,7 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         hold_s: args.hold,
         shared_start: args.shared_start,
         faults: args.faults.clone(),
+        record_frames: args.record_frames,
     };
     let report = match &world {
         AnyWorld::D2(w) => bestshot::fleet_sim::run(w, &options).await?,

@@ -12,8 +12,10 @@
 //! | `bestshot/<fleet>/alive/<id>` | liveliness token | agent |
 //! | `bestshot/<fleet>/alive/coordinator` | liveliness token | coordinator |
 //! | `bestshot/<fleet>/status/<what>` | JSON dashboard replies (queryable) | coordinator |
-//! | `bestshot/<fleet>/sim/<id>/frame` | [`crate::SimFrame`] (simulation only) | `bestshot sim` |
 //! | `bestshot/<fleet>/sim/<id>/command` | [`crate::SimCommand`] (simulation only) | agent |
+//!
+//! Depth frames never travel over Zenoh: within a host they use iceoryx2
+//! shared memory (`bestshot_agent::shm`, service `bestshot/<fleet>/<id>/depth`).
 //!
 //! Names (fleets and agent ids) are 1 to 64 characters of `A-Z a-z 0-9 _ -`,
 //! so they can never inject `/`, wildcards (`*`, `$`), or a leading `@`
@@ -199,11 +201,6 @@ pub fn all_status(fleet: &Name) -> String {
     format!("{ROOT}/{fleet}/status/**")
 }
 
-/// `bestshot/<fleet>/sim/<id>/frame`: the simulated world's frames for one robot.
-pub fn sim_frame(fleet: &Name, id: &Name) -> String {
-    format!("{ROOT}/{fleet}/sim/{id}/frame")
-}
-
 /// `bestshot/<fleet>/sim/<id>/command`: one robot's commands to the simulated world.
 pub fn sim_command(fleet: &Name, id: &Name) -> String {
     format!("{ROOT}/{fleet}/sim/{id}/command")
@@ -225,8 +222,6 @@ pub enum Key {
     Alive(Name),
     /// `status/<what>`.
     Status(StatusTopic),
-    /// `sim/<id>/frame`.
-    SimFrame(Name),
     /// `sim/<id>/command`.
     SimCommand(Name),
 }
@@ -241,7 +236,6 @@ pub fn parse(fleet: &Name, key: &str) -> Option<Key> {
         ["coordinator", "assignment", id] => Some(Key::Assignment(Name::new("agent id", id).ok()?)),
         ["alive", id] => Some(Key::Alive(Name::new("agent id", id).ok()?)),
         ["status", what] => Some(Key::Status(StatusTopic::parse(what)?)),
-        ["sim", id, "frame"] => Some(Key::SimFrame(Name::new("agent id", id).ok()?)),
         ["sim", id, "command"] => Some(Key::SimCommand(Name::new("agent id", id).ok()?)),
         _ => None,
     }
@@ -269,7 +263,6 @@ mod tests {
         }
         assert_eq!(parse(&f, &assignment(&f, &a)), Some(Key::Assignment(a.clone())));
         assert_eq!(parse(&f, &alive(&f, &a)), Some(Key::Alive(a.clone())));
-        assert_eq!(parse(&f, &sim_frame(&f, &a)), Some(Key::SimFrame(a.clone())));
         assert_eq!(parse(&f, &sim_command(&f, &a)), Some(Key::SimCommand(a.clone())));
         for what in StatusTopic::ALL {
             assert_eq!(parse(&f, &status(&f, what)), Some(Key::Status(what)));

@@ -33,8 +33,7 @@ mod messages;
 
 pub use messages::{
     AgentState, Assignment, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, Region,
-    SimAction, SimBeam, SimCommand, SimFrame, MAX_BEAMS, MAX_CELLS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT,
-    MAX_WAYPOINTS,
+    SimAction, SimCommand, MAX_CELLS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT, MAX_WAYPOINTS,
 };
 
 /// The wire protocol version every encoded message carries.

@@ -42,8 +42,6 @@ pub enum Message {
     Photo(PhotoRecord),
     /// The coordinator's assignment to one agent.
     Assignment(Assignment),
-    /// Simulation only: the world's frame for one robot.
-    SimFrame(SimFrame),
     /// Simulation only: a robot's command to the world.
     SimCommand(SimCommand),
 }
@@ -57,7 +55,6 @@ impl Message {
             Message::Coverage(_) => "coverage",
             Message::Photo(_) => "photo",
             Message::Assignment(_) => "assignment",
-            Message::SimFrame(_) => "sim_frame",
             Message::SimCommand(_) => "sim_command",
         }
     }
@@ -70,7 +67,6 @@ impl Message {
             Message::Coverage(m) => m.validate(),
             Message::Photo(m) => m.validate(),
             Message::Assignment(m) => m.validate(),
-            Message::SimFrame(m) => m.validate(),
             Message::SimCommand(m) => m.validate(),
         }
     }
@@ -221,42 +217,8 @@ pub struct Assignment {
     pub region: Option<Region>,
 }
 
-/// Most beams in one [`SimFrame`].
-pub const MAX_BEAMS: usize = 1 << 18;
 /// Most waypoints in one [`SimAction::Move`].
 pub const MAX_WAYPOINTS: usize = 1 << 16;
-
-/// One depth beam of a simulated frame: where it stopped, and whether on a
-/// surface (false: at maximum range).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct SimBeam {
-    /// End point (the third coordinate is 0 in 2D).
-    pub end: [f64; 3],
-    /// Whether it hit a surface.
-    pub hit: bool,
-}
-
-/// Simulation only (`bestshot sim`): what the world gives one robot each
-/// control tick: its pose and a depth frame. A real robot gets these from
-/// its localization and its sensor driver instead.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SimFrame {
-    /// The robot.
-    pub robot: Name,
-    /// Control tick, from 0; the robot answers with a [`SimCommand`] of the same tick.
-    pub tick: u64,
-    /// Simulated time, s.
-    pub time_s: f64,
-    /// Position (2 or 3 coordinates).
-    pub position: Vec<f64>,
-    /// Heading, radians.
-    pub heading: f64,
-    /// Whether the sensor faced the direction of travel (the robot moved
-    /// last tick) rather than the robot's requested look-at point.
-    pub moving: bool,
-    /// The depth frame.
-    pub beams: Vec<SimBeam>,
-}
 
 /// What a robot asks the simulated world to do this tick.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -280,7 +242,8 @@ pub enum SimAction {
     },
 }
 
-/// A robot's answer to a [`SimFrame`].
+/// A robot's answer to the simulated world's depth frame of one tick
+/// (the frame itself travels over iceoryx2: `bestshot_agent::shm`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimCommand {
     /// The robot.
@@ -291,19 +254,6 @@ pub struct SimCommand {
     pub look_at: Vec<f64>,
     /// What to do.
     pub action: SimAction,
-}
-
-impl SimFrame {
-    fn validate(&self) -> Result<(), DecodeError> {
-        finite("time_s", self.time_s)?;
-        position("position", &self.position)?;
-        finite("heading", self.heading)?;
-        at_most("beams", self.beams.len(), MAX_BEAMS)?;
-        for b in &self.beams {
-            b.end.iter().try_for_each(|&x| finite("beams.end", x))?;
-        }
-        Ok(())
-    }
 }
 
 impl SimCommand {

@@ -154,7 +154,7 @@ pub fn source_of(m: &Message) -> Option<&Name> {
         Message::Map(d) => Some(&d.source),
         Message::Coverage(c) => Some(&c.source),
         Message::Photo(p) => Some(&p.source),
-        Message::Assignment(_) | Message::SimFrame(_) | Message::SimCommand(_) => None,
+        Message::Assignment(_) | Message::SimCommand(_) => None,
     }
 }
 
@@ -164,7 +164,7 @@ fn topic_of(m: &Message) -> Option<AgentTopic> {
         Message::Map(_) => Some(AgentTopic::Map),
         Message::Coverage(_) => Some(AgentTopic::Coverage),
         Message::Photo(_) => Some(AgentTopic::Photo),
-        Message::Assignment(_) | Message::SimFrame(_) | Message::SimCommand(_) => None,
+        Message::Assignment(_) | Message::SimCommand(_) => None,
     }
 }
 
@@ -190,10 +190,6 @@ fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<O
                 _ => Err("not an assignment".into()),
             }
         }
-        Some(Key::SimFrame(robot)) => match decode_kind(bytes, "sim_frame").map_err(|e| e.to_string())? {
-            Message::SimFrame(f) if f.robot == robot => Ok(Some(Message::SimFrame(f))),
-            _ => Err(format!("a frame for another robot under the key of {robot}")),
-        },
         Some(Key::SimCommand(robot)) => match decode_kind(bytes, "sim_command").map_err(|e| e.to_string())? {
             Message::SimCommand(c) if c.robot == robot => Ok(Some(Message::SimCommand(c))),
             _ => Err(format!("a command of another robot under the key of {robot}")),
@@ -341,7 +337,6 @@ impl FleetLink {
                 (keys::agent(&self.fleet, &self.id, topic), cc)
             }
             (_, _, Message::Assignment(a)) => (keys::assignment(&self.fleet, &a.agent), CongestionControl::Block),
-            (_, _, Message::SimFrame(f)) => (keys::sim_frame(&self.fleet, &f.robot), CongestionControl::Block),
             (_, _, Message::SimCommand(c)) => {
                 if c.robot != self.id {
                     return Err(FleetError::Outgoing {

@@ -46,6 +46,43 @@ impl<const D: usize> DepthSensor<D> {
         self.pattern.range
     }
 
+    /// Field of view per image axis, rad (the second 0 in 2D).
+    pub fn fov(&self) -> [f64; 2] {
+        if D == 2 {
+            [self.pattern.fov[0], 0.0]
+        } else {
+            self.pattern.fov
+        }
+    }
+
+    /// Rays per image axis (width, height; height 1 in 2D).
+    pub fn rays(&self) -> [usize; 2] {
+        if D == 2 {
+            [self.pattern.rays[0], 1]
+        } else {
+            self.pattern.rays
+        }
+    }
+
+    /// One depth image from `origin` looking along `forward`: the range
+    /// along each ray of the pattern (row-major), `+inf` where nothing is
+    /// within range. [`Self::frame`] is the same frame as beams.
+    pub fn depths(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>, rng: &mut Rng) -> Vec<f32> {
+        let Some(frame) = Frame::looking_along(forward) else { return Vec::new() };
+        let mut dirs = Vec::new();
+        self.pattern.ray_directions(&frame, &mut dirs);
+        let range = self.pattern.range;
+        dirs.iter()
+            .map(|d| match world.raycast(origin, d, range) {
+                Some(hit) => {
+                    let noise = if self.noise_std > 0.0 { self.noise_std * gaussian(rng) } else { 0.0 };
+                    (hit.t + noise).clamp(0.0, range) as f32
+                }
+                None => f32::INFINITY,
+            })
+            .collect()
+    }
+
     /// One frame from `origin` looking along `forward`: a beam per ray,
     /// ending at the first true surface (plus noise) or at maximum range.
     pub fn frame(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>, rng: &mut Rng) -> Vec<Beam<D>> {

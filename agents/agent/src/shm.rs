@@ -1,0 +1,759 @@
+//! Depth frames over iceoryx2 shared memory, within one host: the sensor
+//! driver (or, in simulation, the world process) publishes, the agent
+//! subscribes. Frames never cross the network; only their products (map
+//! deltas, coverage samples) do, over Zenoh.
+//!
+//! # Service and layout (version [`LAYOUT_VERSION`])
+//!
+//! One publish-subscribe service per robot and sensor, named by
+//! [`depth_service_name`]: `bestshot/<fleet>/<robot>/depth`, with an event
+//! service of the same name the publisher notifies after every frame. The
+//! payload is a slice of `f32` depths with a [`DepthFrameHeader`] user
+//! header; both are `#[repr(C)]` with fixed-size fields, so a driver in C,
+//! C++ or Python (iceoryx2's bindings of the same version) can publish them.
+//!
+//! - `depths[row * width + column]`: the range along the ray, metres;
+//!   `+inf`: no return within `max_range` (free space up to it); NaN or a
+//!   value <= 0: no measurement (the ray is skipped).
+//! - Ray directions (the pattern of `bestshot_core::camera::Camera`): with
+//!   `f` = `forward`, `right` = `normalize(f x z)` and `up` = `right x f` in
+//!   3D (`right` = `(f.y, -f.x)` in 2D), column `c` is at angle
+//!   `a = -fov[0]/2 + fov[0] c / (width - 1)` and row `r` at
+//!   `b = -fov[1]/2 + fov[1] r / (height - 1)`; the ray is
+//!   `normalize(f + tan(a) right + tan(b) up)` in 3D and
+//!   `cos(a) f + sin(a) right` in 2D (`height` = 1).
+//! - `sequence` increases by one per frame; a publisher that re-sends a
+//!   frame keeps its number. A jump is counted as a gap and logged; a
+//!   smaller number means a new publisher and restarts the count.
+//!
+//! A frame whose `magic`, `layout_version`, dimensions, slice length or pose
+//! is wrong is rejected (counted, logged) and never reaches the agent.
+//!
+//! # Threads
+//!
+//! iceoryx2 ports are not `Send` and have no async API, so
+//! [`FrameReceiver::spawn`] runs the subscriber on a dedicated thread that
+//! sleeps in a `WaitSet` on the event service (woken by each frame, and by
+//! an interval to notice shutdown), validates each sample in place, turns
+//! its depths into beams, and hands them to the async runtime through a
+//! bounded channel: when the agent falls behind, the thread stops taking
+//! samples, the subscriber's buffer overwrites the oldest, and the loss
+//! shows up as a sequence gap.
+//!
+//! # Crash safety
+//!
+//! Every process removes the stale resources of dead nodes (a SIGKILLed
+//! publisher or subscriber) before it opens a service ([`clean_up_dead_nodes`]);
+//! a subscriber keeps waiting through a publisher's crash and receives from
+//! the next publisher that opens the service.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use bestshot_core::bayes::Beam;
+use bestshot_core::camera::{Camera, CameraParams};
+use bestshot_core::math::{Frame, Vector};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use serde::Deserialize;
+use tokio::sync::mpsc;
+
+/// The layout version this build reads and writes.
+pub const LAYOUT_VERSION: u32 = 1;
+/// `b"BSDF"`, little-endian: the first field of every frame header.
+pub const MAGIC: u32 = u32::from_le_bytes(*b"BSDF");
+/// Largest image side accepted.
+pub const MAX_SIDE: u32 = 4096;
+/// `flags` bit: the robot was moving when the frame was taken.
+pub const FLAG_MOVING: u32 = 1;
+
+/// The header of a depth frame (the service's user header).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("bestshot::DepthFrameHeader")]
+#[repr(C)]
+pub struct DepthFrameHeader {
+    /// [`MAGIC`].
+    pub magic: u32,
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// Rays per row.
+    pub width: u32,
+    /// Rows (1 in 2D).
+    pub height: u32,
+    /// 2 or 3: the world the frame lives in.
+    pub dimension: u32,
+    /// Bit set of `FLAG_*`.
+    pub flags: u32,
+    /// Frame number, increasing by one.
+    pub sequence: u64,
+    /// When it was taken, ns (the sensor's clock; simulated time in `bestshot sim`).
+    pub timestamp_ns: u64,
+    /// The simulation's tick (0 on a real robot).
+    pub tick: u64,
+    /// Sensor origin, world frame, m (z = 0 in 2D).
+    pub position: [f64; 3],
+    /// Optical axis, world frame (need not be unit; z = 0 in 2D).
+    pub forward: [f64; 3],
+    /// The vehicle's heading, rad.
+    pub heading: f64,
+    /// Field of view per image axis, rad (the second unused in 2D).
+    pub fov: [f64; 2],
+    /// Maximum range, m.
+    pub max_range: f64,
+}
+
+/// Why a frame was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FrameError {
+    /// Not a bestshot frame.
+    #[error("bad magic {0:#010x} (expected \"BSDF\")")]
+    Magic(u32),
+    /// Another layout version.
+    #[error("layout version {got}, this build reads {LAYOUT_VERSION}")]
+    Version {
+        /// The frame's version.
+        got: u32,
+    },
+    /// A field out of range.
+    #[error("{field}: {reason}")]
+    Invalid {
+        /// The header field.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> FrameError {
+    FrameError::Invalid { field, reason: reason.into() }
+}
+
+impl DepthFrameHeader {
+    /// Checks the header against a world of dimension `D` and a payload of
+    /// `depths` values.
+    pub fn validate<const D: usize>(&self, depths: usize) -> Result<(), FrameError> {
+        if self.magic != MAGIC {
+            return Err(FrameError::Magic(self.magic));
+        }
+        if self.layout_version != LAYOUT_VERSION {
+            return Err(FrameError::Version { got: self.layout_version });
+        }
+        if self.dimension as usize != D {
+            return Err(invalid("dimension", format!("{}, this agent is {D}D", self.dimension)));
+        }
+        if !(2..=MAX_SIDE).contains(&self.width) {
+            return Err(invalid("width", format!("{} is not in 2..={MAX_SIDE}", self.width)));
+        }
+        let height_ok = if D == 2 { self.height == 1 } else { (2..=MAX_SIDE).contains(&self.height) };
+        if !height_ok {
+            let want = if D == 2 { "1 in 2D".to_string() } else { format!("in 2..={MAX_SIDE}") };
+            return Err(invalid("height", format!("{} is not {want}", self.height)));
+        }
+        let n = self.width as usize * self.height as usize;
+        if depths != n {
+            return Err(invalid("depths", format!("{depths} values for {} x {}", self.width, self.height)));
+        }
+        if !self.position.iter().chain(&self.forward).all(|v| v.is_finite()) || !self.heading.is_finite() {
+            return Err(invalid("position", "a coordinate is not finite"));
+        }
+        if self.forward[..D].iter().map(|v| v * v).sum::<f64>() < 1e-18 {
+            return Err(invalid("forward", "the optical axis is zero"));
+        }
+        let max_fov = if D == 2 { std::f64::consts::TAU } else { 179f64.to_radians() };
+        for (k, f) in self.fov.iter().take(D - 1).enumerate() {
+            if !(f.is_finite() && *f > 0.0 && *f < max_fov) {
+                return Err(invalid("fov", format!("fov[{k}] = {f} rad is not in (0, {max_fov:.3})")));
+            }
+        }
+        if !(self.max_range.is_finite() && self.max_range > 0.0) {
+            return Err(invalid("max_range", format!("{} is not a positive length", self.max_range)));
+        }
+        Ok(())
+    }
+}
+
+/// The first bytes of a recorded frame file.
+pub const RECORD_MAGIC: &[u8; 8] = b"BSDFREC1";
+/// Bytes of a [`DepthFrameHeader`] in a record.
+pub const HEADER_BYTES: usize = 6 * 4 + 3 * 8 + 3 * 8 + 3 * 8 + 8 + 2 * 8 + 8;
+
+impl DepthFrameHeader {
+    /// The header's fields in order, little-endian ([`HEADER_BYTES`]).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = Vec::with_capacity(HEADER_BYTES);
+        for v in [self.magic, self.layout_version, self.width, self.height, self.dimension, self.flags] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [self.sequence, self.timestamp_ns, self.tick] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in
+            self.position.iter().chain(&self.forward).chain([&self.heading]).chain(&self.fov).chain([&self.max_range])
+        {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b
+    }
+
+    /// Reads [`Self::to_bytes`]' layout back (not validated).
+    pub fn from_bytes(b: &[u8]) -> Option<Self> {
+        if b.len() != HEADER_BYTES {
+            return None;
+        }
+        let u32_at = |i: usize| u32::from_le_bytes(b[4 * i..4 * i + 4].try_into().expect("4 bytes"));
+        let u64_at = |o: usize| u64::from_le_bytes(b[o..o + 8].try_into().expect("8 bytes"));
+        let f64_at = |k: usize| f64::from_bits(u64_at(48 + 8 * k));
+        Some(DepthFrameHeader {
+            magic: u32_at(0),
+            layout_version: u32_at(1),
+            width: u32_at(2),
+            height: u32_at(3),
+            dimension: u32_at(4),
+            flags: u32_at(5),
+            sequence: u64_at(24),
+            timestamp_ns: u64_at(32),
+            tick: u64_at(40),
+            position: [f64_at(0), f64_at(1), f64_at(2)],
+            forward: [f64_at(3), f64_at(4), f64_at(5)],
+            heading: f64_at(6),
+            fov: [f64_at(7), f64_at(8)],
+            max_range: f64_at(9),
+        })
+    }
+}
+
+/// Starts a recorded frame file: [`RECORD_MAGIC`], then [`write_record`]s.
+pub fn write_record_magic(w: &mut impl std::io::Write) -> std::io::Result<()> {
+    w.write_all(RECORD_MAGIC)
+}
+
+/// Appends one frame to a recorded frame file: the header
+/// ([`DepthFrameHeader::to_bytes`]), a `u32` depth count, the depths (`f32`),
+/// all little-endian.
+pub fn write_record(w: &mut impl std::io::Write, header: &DepthFrameHeader, depths: &[f32]) -> std::io::Result<()> {
+    w.write_all(&header.to_bytes())?;
+    let n = u32::try_from(depths.len()).map_err(|_| std::io::Error::other("too many depths"))?;
+    w.write_all(&n.to_le_bytes())?;
+    for d in depths {
+        w.write_all(&d.to_le_bytes())?;
+    }
+    Ok(())
+}
+
+/// Reads a recorded frame file; errors give the byte offset.
+pub fn read_records(bytes: &[u8]) -> Result<Vec<(DepthFrameHeader, Vec<f32>)>, String> {
+    if !bytes.starts_with(RECORD_MAGIC) {
+        return Err("not a recorded frame file (no BSDFREC1 at offset 0)".into());
+    }
+    let mut at = RECORD_MAGIC.len();
+    let mut out = Vec::new();
+    while at < bytes.len() {
+        let end = at + HEADER_BYTES + 4;
+        if end > bytes.len() {
+            return Err(format!("offset {at}: a truncated frame header"));
+        }
+        let header = DepthFrameHeader::from_bytes(&bytes[at..at + HEADER_BYTES]).expect("length checked");
+        let n = u32::from_le_bytes(bytes[end - 4..end].try_into().expect("4 bytes")) as usize;
+        if n > (MAX_SIDE * MAX_SIDE) as usize || end + 4 * n > bytes.len() {
+            return Err(format!("offset {at}: {n} depths do not fit the file"));
+        }
+        let depths = bytes[end..end + 4 * n]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect();
+        out.push((header, depths));
+        at = end + 4 * n;
+    }
+    Ok(out)
+}
+
+/// `bestshot/<fleet>/<robot>/depth`.
+pub fn depth_service_name(fleet: &str, robot: &str) -> String {
+    format!("bestshot/{fleet}/{robot}/depth")
+}
+
+/// The service's limits (iceoryx2's defaults are 2 publishers, 8
+/// subscribers, 20 nodes and a subscriber buffer of 2). Every process that
+/// opens a robot's service must ask for the same limits: the sim writes its
+/// own into each agent's configuration (`[sensor]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorLimits {
+    /// Publishers per robot service (the driver, a replay, the simulator).
+    pub max_publishers: usize,
+    /// Subscribers per robot service (the agent, recorders, monitors).
+    pub max_subscribers: usize,
+    /// Nodes (processes) that may open one robot's service.
+    pub max_nodes: usize,
+    /// Frames the subscriber buffers before the oldest is overwritten.
+    pub buffer: usize,
+    /// Largest frame (width x height) a publisher pre-allocates for.
+    pub max_rays: usize,
+}
+
+impl Default for SensorLimits {
+    fn default() -> Self {
+        SensorLimits { max_publishers: 4, max_subscribers: 4, max_nodes: 8, buffer: 8, max_rays: 640 * 480 }
+    }
+}
+
+impl SensorLimits {
+    /// Limits for a host running `robots` agents and the simulated world:
+    /// each robot's service is opened by its agent, the world and, at most,
+    /// a few tools (replay, recorder).
+    pub fn for_fleet(robots: usize) -> Self {
+        let d = SensorLimits::default();
+        SensorLimits { max_nodes: d.max_nodes.max(robots + 4), ..d }
+    }
+
+    /// Checks the values; errors name `sensor.<key>`.
+    pub fn validate(&self) -> Result<(), String> {
+        for (key, v, max) in [
+            ("max_publishers", self.max_publishers, 64),
+            ("max_subscribers", self.max_subscribers, 64),
+            ("max_nodes", self.max_nodes, 1024),
+            ("buffer", self.buffer, 1024),
+            ("max_rays", self.max_rays, (MAX_SIDE * MAX_SIDE) as usize),
+        ] {
+            if !(1..=max).contains(&v) {
+                return Err(format!("sensor.{key}: {v} is not in 1..={max}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A failure of the shared-memory transport (names the service).
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 service {service}: {what}")]
+pub struct ShmError {
+    /// The service.
+    pub service: String,
+    /// What failed.
+    pub what: String,
+}
+
+fn shm_err(service: &str, what: impl std::fmt::Display) -> ShmError {
+    ShmError { service: service.to_string(), what: what.to_string() }
+}
+
+/// Removes the stale shared-memory resources of dead nodes on this host
+/// (processes that were killed before they could clean up). Returns how
+/// many dead nodes were cleaned.
+pub fn clean_up_dead_nodes() -> usize {
+    let mut cleaned = 0;
+    let listed = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::<ipc::Service>::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(()) => cleaned += 1,
+                Err(e) => tracing::warn!("could not remove a dead iceoryx2 node's resources: {e:?}"),
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("could not list iceoryx2 nodes: {e:?}");
+    }
+    if cleaned > 0 {
+        tracing::info!("removed the stale resources of {cleaned} dead iceoryx2 node(s)");
+    }
+    cleaned
+}
+
+fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
+    clean_up_dead_nodes();
+    let node_name = NodeName::new(name).map_err(|e| shm_err(name, format!("node name: {e:?}")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        // Signals belong to the process (tokio's handlers), not to iceoryx2.
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| shm_err(name, format!("cannot create node: {e:?}")))
+}
+
+type DepthService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], DepthFrameHeader>;
+type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+fn open_services(
+    node: &Node<ipc::Service>,
+    service: &str,
+    limits: &SensorLimits,
+) -> Result<(DepthService, EventService), ShmError> {
+    let name = ServiceName::new(service).map_err(|e| shm_err(service, format!("bad name: {e:?}")))?;
+    let frames = node
+        .service_builder(&name)
+        .publish_subscribe::<[f32]>()
+        .user_header::<DepthFrameHeader>()
+        .max_publishers(limits.max_publishers)
+        .max_subscribers(limits.max_subscribers)
+        .max_nodes(limits.max_nodes)
+        .subscriber_max_buffer_size(limits.buffer)
+        .history_size(1)
+        .open_or_create()
+        .map_err(|e| shm_err(service, format!("cannot open the frame service: {e:?}")))?;
+    let events = node
+        .service_builder(&name)
+        .event()
+        .max_notifiers(limits.max_publishers)
+        .max_listeners(limits.max_subscribers)
+        .max_nodes(limits.max_nodes)
+        .open_or_create()
+        .map_err(|e| shm_err(service, format!("cannot open the event service: {e:?}")))?;
+    Ok((frames, events))
+}
+
+/// Publishes one robot's depth frames (a driver, a replay, the simulator).
+/// Not `Send`: keep it on the thread that made it.
+pub struct FramePublisher {
+    service: String,
+    publisher: Publisher<ipc::Service, [f32], DepthFrameHeader>,
+    notifier: Notifier<ipc::Service>,
+    _events: EventService,
+    _frames: DepthService,
+    _node: Node<ipc::Service>,
+    sent: u64,
+}
+
+impl std::fmt::Debug for FramePublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FramePublisher").field("service", &self.service).field("sent", &self.sent).finish()
+    }
+}
+
+impl FramePublisher {
+    /// Opens (or creates) `service` as a publisher; `node_name` names this
+    /// process's node (unique per process and service).
+    pub fn open(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Self, ShmError> {
+        let node = node(node_name)?;
+        let (frames, events) = open_services(&node, service, limits)?;
+        let publisher = frames
+            .publisher_builder()
+            .initial_max_slice_len(limits.max_rays.min(4096))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| shm_err(service, format!("cannot create a publisher: {e:?}")))?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(|e| shm_err(service, format!("cannot create a notifier: {e:?}")))?;
+        Ok(FramePublisher {
+            service: service.to_string(),
+            publisher,
+            notifier,
+            _events: events,
+            _frames: frames,
+            _node: node,
+            sent: 0,
+        })
+    }
+
+    /// Writes `depths` straight into a loaned shared-memory sample, sends it
+    /// and wakes the subscribers.
+    pub fn publish(&mut self, header: &DepthFrameHeader, depths: &[f32]) -> Result<(), ShmError> {
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(depths.len())
+            .map_err(|e| shm_err(&self.service, format!("cannot loan a sample: {e:?}")))?;
+        *sample.user_header_mut() = *header;
+        let sample = sample.write_from_slice(depths);
+        sample.send().map_err(|e| shm_err(&self.service, format!("cannot send: {e:?}")))?;
+        self.notifier.notify().map_err(|e| shm_err(&self.service, format!("cannot notify: {e:?}")))?;
+        self.sent += 1;
+        Ok(())
+    }
+
+    /// Frames sent.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+
+    /// The service's name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+/// A depth frame, validated and turned into beams (world frame).
+#[derive(Debug, Clone)]
+pub struct SensorFrame<const D: usize> {
+    /// The header as received.
+    pub header: DepthFrameHeader,
+    /// The sensor origin.
+    pub position: Vector<D>,
+    /// One beam per valid ray.
+    pub beams: Vec<Beam<D>>,
+}
+
+/// What a receiver counted.
+#[derive(Debug, Default)]
+pub struct FrameStats {
+    /// Frames accepted.
+    pub received: AtomicU64,
+    /// Frames rejected (bad header or payload).
+    pub rejected: AtomicU64,
+    /// Frames missing between accepted ones (sequence gaps).
+    pub missed: AtomicU64,
+    /// Time spent receiving: validating and turning depths into beams, ns.
+    pub receive_ns: AtomicU64,
+}
+
+impl FrameStats {
+    /// (received, rejected, missed, receive time).
+    pub fn snapshot(&self) -> (u64, u64, u64, Duration) {
+        (
+            self.received.load(Ordering::Relaxed),
+            self.rejected.load(Ordering::Relaxed),
+            self.missed.load(Ordering::Relaxed),
+            Duration::from_nanos(self.receive_ns.load(Ordering::Relaxed)),
+        )
+    }
+}
+
+/// What a ray pattern depends on: width, height, and the bits of the two
+/// fields of view and of the range.
+type PatternKey = (u32, u32, u64, u64, u64);
+
+/// Turns validated depths into beams, caching the ray pattern.
+#[derive(Debug, Default)]
+pub struct BeamDecoder<const D: usize> {
+    pattern: Option<(PatternKey, Camera<D>)>,
+    dirs: Vec<Vector<D>>,
+}
+
+impl<const D: usize> BeamDecoder<D> {
+    /// Validates `header` and `depths`, then computes the beams.
+    pub fn decode(&mut self, header: &DepthFrameHeader, depths: &[f32]) -> Result<SensorFrame<D>, FrameError> {
+        header.validate::<D>(depths.len())?;
+        let key =
+            (header.width, header.height, header.fov[0].to_bits(), header.fov[1].to_bits(), header.max_range.to_bits());
+        if self.pattern.as_ref().is_none_or(|(k, _)| *k != key) {
+            let params = CameraParams {
+                fov_deg: header.fov.iter().take(D - 1).map(|f| f.to_degrees()).collect(),
+                range: header.max_range,
+                rays: if D == 2 {
+                    vec![header.width as usize]
+                } else {
+                    vec![header.width as usize, header.height as usize]
+                },
+                capture_radius: 1.0,
+                obstacle_radius: None,
+            };
+            let camera = Camera::<D>::new(&params).map_err(|e| invalid("fov", e.to_string()))?;
+            self.pattern = Some((key, camera));
+        }
+        let (_, camera) = self.pattern.as_ref().expect("just set");
+        let forward = Vector::<D>::from_fn(|a, _| header.forward[a]);
+        let frame = Frame::looking_along(&forward).ok_or_else(|| invalid("forward", "the optical axis is zero"))?;
+        camera.ray_directions(&frame, &mut self.dirs);
+        let position = Vector::<D>::from_fn(|a, _| header.position[a]);
+        let range = header.max_range;
+        let beams = self
+            .dirs
+            .iter()
+            .zip(depths)
+            .filter_map(|(d, &t)| {
+                let t = f64::from(t);
+                if t.is_nan() || t <= 0.0 {
+                    None
+                } else if t.is_finite() && t <= range {
+                    Some(Beam { end: position + d * t, hit: true })
+                } else {
+                    Some(Beam { end: position + d * range, hit: false })
+                }
+            })
+            .collect();
+        Ok(SensorFrame { header: *header, position, beams })
+    }
+}
+
+/// Receives one robot's depth frames on a dedicated thread; dropping it
+/// stops the thread.
+#[derive(Debug)]
+pub struct FrameReceiver {
+    service: String,
+    stats: Arc<FrameStats>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// How often the receiving thread wakes without a frame (to notice a stop).
+const WAKE_INTERVAL: Duration = Duration::from_millis(100);
+
+impl FrameReceiver {
+    /// Opens `service` as a subscriber on a new thread and forwards every
+    /// valid frame, in order, into the returned channel (of `limits.buffer`
+    /// frames). Returns once the subscription is up.
+    pub fn spawn<const D: usize>(
+        node_name: &str,
+        service: &str,
+        limits: &SensorLimits,
+    ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
+        let (tx, rx) = mpsc::channel(limits.buffer.max(1));
+        let stats = Arc::new(FrameStats::default());
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), ShmError>>();
+        let thread = {
+            let (node, name, limits) = (node_name.to_string(), service.to_string(), *limits);
+            let (stats, stop) = (stats.clone(), stop.clone());
+            std::thread::Builder::new()
+                .name(format!("frames {service}"))
+                .spawn(move || receive_loop::<D>(&node, &name, &limits, tx, &stats, &stop, ready_tx))
+                .map_err(|e| shm_err(service, format!("cannot start the receiving thread: {e}")))?
+        };
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                let _ = thread.join();
+                return Err(e);
+            }
+            Err(_) => return Err(shm_err(service, "the receiving thread ended before it subscribed")),
+        }
+        Ok((FrameReceiver { service: service.to_string(), stats, stop, thread: Some(thread) }, rx))
+    }
+
+    /// What it counted so far.
+    pub fn stats(&self) -> &FrameStats {
+        &self.stats
+    }
+
+    /// The service's name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+impl Drop for FrameReceiver {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Subscription {
+    subscriber: Subscriber<ipc::Service, [f32], DepthFrameHeader>,
+    listener: Listener<ipc::Service>,
+    _events: EventService,
+    _frames: DepthService,
+    _node: Node<ipc::Service>,
+}
+
+fn subscribe(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Subscription, ShmError> {
+    let node = node(node_name)?;
+    let (frames, events) = open_services(&node, service, limits)?;
+    let subscriber = frames
+        .subscriber_builder()
+        .buffer_size(limits.buffer)
+        .create()
+        .map_err(|e| shm_err(service, format!("cannot create a subscriber: {e:?}")))?;
+    let listener =
+        events.listener_builder().create().map_err(|e| shm_err(service, format!("cannot create a listener: {e:?}")))?;
+    Ok(Subscription { subscriber, listener, _events: events, _frames: frames, _node: node })
+}
+
+fn receive_loop<const D: usize>(
+    node_name: &str,
+    service: &str,
+    limits: &SensorLimits,
+    tx: mpsc::Sender<SensorFrame<D>>,
+    stats: &FrameStats,
+    stop: &AtomicBool,
+    ready: std::sync::mpsc::Sender<Result<(), ShmError>>,
+) {
+    let setup = subscribe(node_name, service, limits).and_then(|s| {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| shm_err(service, format!("cannot create a WaitSet: {e:?}")))?;
+        Ok((s, waitset))
+    });
+    let (sub, waitset) = match setup {
+        Ok(x) => x,
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+    let guards =
+        waitset.attach_notification(&sub.listener).and_then(|n| waitset.attach_interval(WAKE_INTERVAL).map(|i| (n, i)));
+    let _guards = match guards {
+        Ok(g) => g,
+        Err(e) => {
+            let _ = ready.send(Err(shm_err(service, format!("cannot attach to the WaitSet: {e:?}"))));
+            return;
+        }
+    };
+    let _ = ready.send(Ok(()));
+    let mut decoder = BeamDecoder::<D>::default();
+    let mut last: Option<u64> = None;
+    while !stop.load(Ordering::Relaxed) && !tx.is_closed() {
+        let waited = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAKE_INTERVAL);
+        if let Err(e) = waited {
+            tracing::error!("{service}: the WaitSet failed ({e:?}); no more frames");
+            return;
+        }
+        // Consume the notifications, then every sample there is (a frame
+        // may have come before its notification, or with a dropped one).
+        let _ = sub.listener.try_wait(|_| {});
+        loop {
+            let sample = match sub.subscriber.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("{service}: receive failed: {e:?}");
+                    break;
+                }
+            };
+            let started = Instant::now();
+            let decoded = decoder.decode(sample.user_header(), sample.payload());
+            drop(sample);
+            match decoded {
+                Ok(frame) => {
+                    let seq = frame.header.sequence;
+                    match last {
+                        Some(l) if seq > l + 1 => {
+                            stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);
+                            tracing::warn!("{service}: {} frame(s) missed before frame {seq}", seq - l - 1);
+                        }
+                        Some(l) if seq < l => tracing::info!("{service}: a new publisher (frame {seq} after {l})"),
+                        _ => {}
+                    }
+                    last = Some(seq);
+                    stats.received.fetch_add(1, Ordering::Relaxed);
+                    stats.receive_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                    if !hand_over(&tx, frame, stop) {
+                        return;
+                    }
+                }
+                Err(e) => {
+                    stats.rejected.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!("{service}: rejected a frame: {e}");
+                }
+            }
+        }
+    }
+}
+
+/// Hands a frame to the agent, waiting while its channel is full (see the
+/// module docs); false once the agent is gone or a stop was asked for.
+fn hand_over<T>(tx: &mpsc::Sender<T>, mut item: T, stop: &AtomicBool) -> bool {
+    loop {
+        match tx.try_send(item) {
+            Ok(()) => return true,
+            Err(mpsc::error::TrySendError::Closed(_)) => return false,
+            Err(mpsc::error::TrySendError::Full(back)) => {
+                if stop.load(Ordering::Relaxed) {
+                    return false;
+                }
+                item = back;
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+    }
+}
