@@ -101,6 +101,23 @@ fn three_agent_processes_cover_the_building_together() {
     assert!(r["duplicate_photos"].as_u64().unwrap() * 2 <= photos.len() as u64, "{r}");
     // The coordinator never gave a region to two agents at once.
     assert_no_region_held_twice(&r);
+    // Depth frames took iceoryx2 shared memory only (the Zenoh protocol has
+    // no frame message): each agent counted them on its own robot's service,
+    // every one the world published there, none missed or rejected.
+    for (k, robot) in r["robots"].as_array().unwrap().iter().enumerate() {
+        let service = format!("bestshot/{fleet}/r{k}/depth");
+        assert_eq!(robot["frame_service"], service.as_str());
+        let published = robot["frames_published"].as_u64().unwrap();
+        let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
+        let line = log
+            .lines()
+            .find(|l| l.contains("frames received over iceoryx2 service"))
+            .unwrap_or_else(|| panic!("r{k} did not report its frames: {log}"));
+        let tail = &line[line.find(&format!("agent r{k}: ")).unwrap() + format!("agent r{k}: ").len()..];
+        let received: u64 = tail.split(' ').next().unwrap().parse().unwrap();
+        assert!(line.contains(&service) && line.contains("(0 missed, 0 rejected)"), "{line}");
+        assert!(received > 10 && received == published, "r{k}: {received} received, {published} published: {line}");
+    }
     // Each agent merged some peer's photo into its own coverage belief.
     let merged = (0..3)
         .filter(|k| std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap().contains("merged r"))

@@ -54,6 +54,7 @@ use std::time::{Duration, Instant};
 use bestshot_core::bayes::Beam;
 use bestshot_core::camera::{Camera, CameraParams};
 use bestshot_core::math::{Frame, Vector};
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -364,7 +365,25 @@ pub fn clean_up_dead_nodes() -> usize {
     cleaned
 }
 
+/// The iceoryx2 nodes on this host, by name, and whether each is alive
+/// (dead: its process ended without cleaning up).
+pub fn node_names() -> Vec<(String, bool)> {
+    let mut out = Vec::new();
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        let entry = match &state {
+            NodeState::Alive(v) => v.details().as_ref().map(|d| (d.name().to_string(), true)),
+            NodeState::Dead(v) => v.details().as_ref().map(|d| (d.name().to_string(), false)),
+            _ => None,
+        };
+        out.extend(entry);
+        CallbackProgression::Continue
+    });
+    out
+}
+
 fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
+    // iceoryx2 logs to the console itself: errors only, unless IOX2_LOG_LEVEL says otherwise.
+    set_log_level_from_env_or(LogLevel::Error);
     clean_up_dead_nodes();
     let node_name = NodeName::new(name).map_err(|e| shm_err(name, format!("node name: {e:?}")))?;
     NodeBuilder::new()
@@ -586,13 +605,28 @@ const WAKE_INTERVAL: Duration = Duration::from_millis(100);
 
 impl FrameReceiver {
     /// Opens `service` as a subscriber on a new thread and forwards every
-    /// valid frame, in order, into the returned channel (of `limits.buffer`
-    /// frames). Returns once the subscription is up.
+    /// valid frame, in order and as beams of a `D`-dimensional world, into
+    /// the returned channel (of `limits.buffer` frames). Returns once the
+    /// subscription is up.
     pub fn spawn<const D: usize>(
         node_name: &str,
         service: &str,
         limits: &SensorLimits,
     ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
+        let mut decoder = BeamDecoder::<D>::default();
+        Self::spawn_with(node_name, service, limits, move |h, d| decoder.decode(h, d))
+    }
+
+    /// [`Self::spawn`] with another conversion of each frame, run on the
+    /// receiving thread on the sample in shared memory (e.g. a copy of the
+    /// raw depths: `|h, d| Ok((*h, d.to_vec()))`); a conversion error
+    /// rejects the frame. Sequence numbers are checked on the header alone.
+    pub fn spawn_with<T: Send + 'static>(
+        node_name: &str,
+        service: &str,
+        limits: &SensorLimits,
+        convert: impl FnMut(&DepthFrameHeader, &[f32]) -> Result<T, FrameError> + Send + 'static,
+    ) -> Result<(Self, mpsc::Receiver<T>), ShmError> {
         let (tx, rx) = mpsc::channel(limits.buffer.max(1));
         let stats = Arc::new(FrameStats::default());
         let stop = Arc::new(AtomicBool::new(false));
@@ -602,7 +636,7 @@ impl FrameReceiver {
             let (stats, stop) = (stats.clone(), stop.clone());
             std::thread::Builder::new()
                 .name(format!("frames {service}"))
-                .spawn(move || receive_loop::<D>(&node, &name, &limits, tx, &stats, &stop, ready_tx))
+                .spawn(move || receive_loop(&node, &name, &limits, convert, tx, &stats, &stop, ready_tx))
                 .map_err(|e| shm_err(service, format!("cannot start the receiving thread: {e}")))?
         };
         match ready_rx.recv() {
@@ -657,11 +691,13 @@ fn subscribe(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Su
     Ok(Subscription { subscriber, listener, _events: events, _frames: frames, _node: node })
 }
 
-fn receive_loop<const D: usize>(
+#[allow(clippy::too_many_arguments)]
+fn receive_loop<T>(
     node_name: &str,
     service: &str,
     limits: &SensorLimits,
-    tx: mpsc::Sender<SensorFrame<D>>,
+    mut convert: impl FnMut(&DepthFrameHeader, &[f32]) -> Result<T, FrameError>,
+    tx: mpsc::Sender<T>,
     stats: &FrameStats,
     stop: &AtomicBool,
     ready: std::sync::mpsc::Sender<Result<(), ShmError>>,
@@ -690,7 +726,6 @@ fn receive_loop<const D: usize>(
         }
     };
     let _ = ready.send(Ok(()));
-    let mut decoder = BeamDecoder::<D>::default();
     let mut last: Option<u64> = None;
     while !stop.load(Ordering::Relaxed) && !tx.is_closed() {
         let waited = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAKE_INTERVAL);
@@ -711,11 +746,19 @@ fn receive_loop<const D: usize>(
                 }
             };
             let started = Instant::now();
-            let decoded = decoder.decode(sample.user_header(), sample.payload());
+            let header = *sample.user_header();
+            // The layout first, whatever the conversion checks.
+            let decoded = if header.magic != MAGIC {
+                Err(FrameError::Magic(header.magic))
+            } else if header.layout_version != LAYOUT_VERSION {
+                Err(FrameError::Version { got: header.layout_version })
+            } else {
+                convert(&header, sample.payload())
+            };
             drop(sample);
             match decoded {
                 Ok(frame) => {
-                    let seq = frame.header.sequence;
+                    let seq = header.sequence;
                     match last {
                         Some(l) if seq > l + 1 => {
                             stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);

@@ -1,0 +1,273 @@
+//! Depth frames over iceoryx2 between real processes: this test binary
+//! runs itself again as the publisher or the subscriber (the `child_*`
+//! tests, which do nothing unless started that way).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, FrameReceiver, SensorLimits};
+
+const ROLE: &str = "BESTSHOT_SHM_TEST_ROLE";
+const SERVICE: &str = "BESTSHOT_SHM_TEST_SERVICE";
+/// Frames of the test pattern: 64 x 48 depths.
+const W: u32 = 64;
+const H: u32 = 48;
+
+fn service(name: &str) -> String {
+    shm::depth_service_name(&format!("test-{name}-{}", std::process::id()), "r0")
+}
+
+/// A test limit: one publisher only, so a second one can open the service
+/// only once the first one's resources are gone.
+fn limits() -> SensorLimits {
+    SensorLimits { max_publishers: 1, max_subscribers: 2, max_nodes: 4, buffer: 16, max_rays: (W * H) as usize }
+}
+
+fn header(sequence: u64, tag: u64) -> DepthFrameHeader {
+    DepthFrameHeader {
+        magic: shm::MAGIC,
+        layout_version: shm::LAYOUT_VERSION,
+        width: W,
+        height: H,
+        dimension: 3,
+        flags: 0,
+        sequence,
+        timestamp_ns: sequence * 1_000_000,
+        tick: tag,
+        position: [1.0, 2.0, 3.0],
+        forward: [0.0, 1.0, 0.0],
+        heading: 0.0,
+        fov: [1.2, 0.9],
+        max_range: 20.0,
+    }
+}
+
+/// The depths of frame `sequence` from publisher `tag`: every value differs.
+fn depths(sequence: u64, tag: u64) -> Vec<f32> {
+    (0..W * H).map(|i| (tag * 1000 + sequence) as f32 + i as f32 * 1e-3).collect()
+}
+
+fn me(role: &str, service: &str, test: &str) -> Child {
+    Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", test, "--ignored", "--nocapture", "--test-threads", "1"])
+        .env(ROLE, role)
+        .env(SERVICE, service)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap()
+}
+
+/// Publisher process: frames 1, 2, ... tagged with `$BESTSHOT_SHM_TEST_ROLE`'s
+/// number, one per 2 ms, until killed (or 20 000 frames).
+#[test]
+#[ignore = "run by the cross-process tests"]
+fn child_publisher() {
+    let Ok(role) = std::env::var(ROLE) else { return };
+    let tag: u64 = role.trim_start_matches("publisher").parse().unwrap();
+    let service = std::env::var(SERVICE).unwrap();
+    let mut p = FramePublisher::open(&format!("test-publisher-{}", std::process::id()), &service, &limits()).unwrap();
+    println!("up");
+    for seq in 1..=20_000u64 {
+        p.publish(&header(seq, tag), &depths(seq, tag)).unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// Subscriber process: prints "frame <tag> <seq> ok" per frame received
+/// (ok: the depths are the expected ones), until killed.
+#[test]
+#[ignore = "run by the cross-process tests"]
+fn child_subscriber() {
+    let Ok(_) = std::env::var(ROLE) else { return };
+    let service = std::env::var(SERVICE).unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
+    let (_rx_handle, mut rx) =
+        FrameReceiver::spawn_with(&format!("test-subscriber-{}", std::process::id()), &service, &limits(), |h, d| {
+            Ok((*h, d.to_vec()))
+        })
+        .unwrap();
+    println!("up");
+    rt.block_on(async {
+        while let Some((h, d)) = rx.recv().await {
+            let ok = d == depths(h.sequence, h.tick);
+            println!("frame {} {} {}", h.tick, h.sequence, if ok { "ok" } else { "corrupt" });
+        }
+    });
+}
+
+fn kill(child: &mut Child) {
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+type Raw = (DepthFrameHeader, Vec<f32>);
+
+fn raw_receiver(name: &str, service: &str) -> (FrameReceiver, tokio::sync::mpsc::Receiver<Raw>) {
+    FrameReceiver::spawn_with(name, service, &limits(), |h, d| {
+        h.validate::<3>(d.len())?;
+        Ok((*h, d.to_vec()))
+    })
+    .unwrap()
+}
+
+/// Receives until `n` frames came (or 20 s passed).
+fn take(rx: &mut tokio::sync::mpsc::Receiver<Raw>, n: usize) -> Vec<Raw> {
+    let until = Instant::now() + Duration::from_secs(20);
+    let mut got = Vec::new();
+    while got.len() < n && Instant::now() < until {
+        match rx.try_recv() {
+            Ok(f) => got.push(f),
+            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+    got
+}
+
+#[test]
+fn frames_cross_processes_intact_and_in_order_and_survive_a_killed_publisher() {
+    let service = service("cross");
+    let (receiver, mut rx) = raw_receiver(&format!("test-main-{}", std::process::id()), &service);
+    let mut first = me("publisher1", &service, "child_publisher");
+    let got = take(&mut rx, 50);
+    assert_eq!(got.len(), 50, "frames from the first publisher");
+    let mut last = 0;
+    for (h, d) in &got {
+        assert_eq!(h.tick, 1);
+        assert!(h.sequence > last, "out of order: {} after {last}", h.sequence);
+        last = h.sequence;
+        assert_eq!(*d, depths(h.sequence, 1), "frame {} corrupted", h.sequence);
+    }
+    // SIGKILL mid-stream: it cannot clean up. A new publisher (the service
+    // allows one) must remove the dead one's resources to open it, and the
+    // same subscriber, never restarted, receives its frames.
+    let first_node = format!("test-publisher-{}", first.id());
+    assert!(shm::node_names().contains(&(first_node.clone(), true)), "{:?}", shm::node_names());
+    kill(&mut first);
+    // The dead node's resources are removed (every process does this before
+    // it opens a service; another test's process may have done it already).
+    shm::clean_up_dead_nodes();
+    assert!(shm::node_names().iter().all(|(n, _)| *n != first_node), "{:?}", shm::node_names());
+    let mut second = me("publisher2", &service, "child_publisher");
+    let until = Instant::now() + Duration::from_secs(20);
+    let mut from_second = Vec::new();
+    while from_second.len() < 20 && Instant::now() < until {
+        match rx.try_recv() {
+            Ok((h, d)) if h.tick == 2 => {
+                assert_eq!(d, depths(h.sequence, 2));
+                from_second.push(h.sequence);
+            }
+            Ok(_) => {}
+            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+    kill(&mut second);
+    assert_eq!(from_second.len(), 20, "the subscriber did not resume after the publisher was killed");
+    assert!(from_second.windows(2).all(|w| w[0] < w[1]), "{from_second:?}");
+    assert_eq!(receiver.stats().snapshot().1, 0, "no frame rejected");
+}
+
+#[test]
+fn a_killed_subscriber_does_not_wedge_the_publisher_and_a_new_one_receives() {
+    let service = service("subkill");
+    let mut p = FramePublisher::open(&format!("test-main-{}", std::process::id()), &service, &limits()).unwrap();
+    let read_frames = |child: &mut Child, n: usize, p: &mut FramePublisher, seq: &mut u64| -> usize {
+        let stdout = child.stdout.take().unwrap();
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let until = Instant::now() + Duration::from_secs(20);
+        let mut ok = 0;
+        while ok < n && Instant::now() < until {
+            *seq += 1;
+            p.publish(&header(*seq, 7), &depths(*seq, 7)).unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+            while let Ok(line) = lines.try_recv() {
+                assert!(!line.ends_with("corrupt"), "{line}");
+                if line.ends_with(" ok") {
+                    ok += 1;
+                }
+            }
+        }
+        ok
+    };
+    let mut seq = 0;
+    let mut first = me("subscriber", &service, "child_subscriber");
+    assert!(read_frames(&mut first, 20, &mut p, &mut seq) >= 20);
+    kill(&mut first);
+    // The publisher goes on publishing into a dead subscriber's buffer
+    // without blocking or failing...
+    for _ in 0..100 {
+        seq += 1;
+        p.publish(&header(seq, 7), &depths(seq, 7)).unwrap();
+    }
+    // ...and a new subscriber process receives.
+    let mut second = me("subscriber", &service, "child_subscriber");
+    let n = read_frames(&mut second, 20, &mut p, &mut seq);
+    kill(&mut second);
+    assert!(n >= 20, "the new subscriber got {n} frames");
+}
+
+#[test]
+fn a_frame_of_another_layout_version_or_impossible_size_is_rejected() {
+    let service = service("version");
+    let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
+    let mut p = FramePublisher::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut old = header(1, 0);
+    old.layout_version = shm::LAYOUT_VERSION + 1;
+    p.publish(&old, &depths(1, 0)).unwrap();
+    let mut wide = header(2, 0);
+    wide.width = W + 1; // the slice no longer matches width x height
+    p.publish(&wide, &depths(2, 0)).unwrap();
+    let mut bad_magic = header(3, 0);
+    bad_magic.magic = 0;
+    p.publish(&bad_magic, &depths(3, 0)).unwrap();
+    p.publish(&header(4, 0), &depths(4, 0)).unwrap();
+    let got = take(&mut rx, 1);
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].0.sequence, 4, "only the good frame arrives");
+    let (received, rejected, missed, _) = receiver.stats().snapshot();
+    assert_eq!((received, rejected), (1, 3));
+    assert_eq!(missed, 0, "rejected frames are not gaps");
+    // The errors say what is wrong.
+    let e = old.validate::<3>((W * H) as usize).unwrap_err().to_string();
+    assert!(e.contains("layout version"), "{e}");
+    let e = wide.validate::<3>((W * H) as usize).unwrap_err().to_string();
+    assert!(e.contains("depths"), "{e}");
+}
+
+#[test]
+fn a_gap_in_sequence_numbers_is_counted() {
+    let service = service("gap");
+    let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
+    let mut p = FramePublisher::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
+    for seq in [1, 2, 5, 6] {
+        p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
+    }
+    assert_eq!(take(&mut rx, 4).len(), 4);
+    assert_eq!(receiver.stats().snapshot().2, 2, "frames 3 and 4 missed");
+}
+
+#[test]
+fn recorded_frames_read_back_identically() {
+    let mut file = Vec::new();
+    shm::write_record_magic(&mut file).unwrap();
+    for seq in 1..=3 {
+        shm::write_record(&mut file, &header(seq, 1), &depths(seq, 1)).unwrap();
+    }
+    let back = shm::read_records(&file).unwrap();
+    assert_eq!(back.len(), 3);
+    for (k, (h, d)) in back.iter().enumerate() {
+        assert_eq!(*h, header(k as u64 + 1, 1));
+        assert_eq!(*d, depths(k as u64 + 1, 1));
+    }
+    let e = shm::read_records(&file[..file.len() - 1]).unwrap_err();
+    assert!(e.contains("offset"), "{e}");
+    assert!(shm::read_records(b"nonsense").is_err());
+}
