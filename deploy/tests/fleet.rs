@@ -312,3 +312,73 @@ fn bestshot_status_reads_a_running_simulation() {
     assert!(sim.wait().unwrap().success());
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn recorded_frames_replayed_by_the_example_feed_a_running_agent() {
+    // Record one robot's frames...
+    let (r, _, out) = sim("record", 1, &["--record-frames"]);
+    let recorded = out.join("frames").join("r0.bsdf");
+    assert!(std::fs::metadata(&recorded).unwrap().len() > 1000);
+    assert!(r["robots"][0]["frames_published"].as_u64().unwrap() > 20);
+    // ...start an agent on its own (no world, no coordinator)...
+    let fleet = format!("test-replay-{}", std::process::id());
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-2d.toml");
+    let config = out.join("replay-agent.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "fleet = \"{fleet}\"\nid = \"r0\"\nscenario = {scenario:?}\n\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n"
+        ),
+    )
+    .unwrap();
+    let log = out.join("replay-agent.log");
+    /// Kills the agent if the test fails before it is stopped.
+    struct Guard(std::process::Child);
+    impl Drop for Guard {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut agent = Guard(
+        bestshot()
+            .args(["agent", "--config"])
+            .arg(&config)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    // ...and replay 20 frames into it with the example driver (built by
+    // `cargo test` next to this test's binary).
+    let exe = std::env::current_exe().unwrap();
+    let example = exe.parent().unwrap().parent().unwrap().join("examples").join("replay_frames");
+    assert!(
+        example.exists(),
+        "{} was not built: `cargo test --workspace` (or `-p bestshot`) builds the examples, `--test fleet` alone does not",
+        example.display()
+    );
+    let o = Command::new(&example)
+        .args(["--fleet", &fleet, "--robot", "r0", "--rate", "5", "--frames", "20", "--file"])
+        .arg(&recorded)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("sent 20 frames"));
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // SIGTERM: the agent reports what it received and leaves.
+    let pid = libc::pid_t::try_from(agent.0.id()).unwrap();
+    #[allow(unsafe_code)]
+    // SAFETY: kill(2) on the child we spawned and have not reaped.
+    unsafe {
+        libc::kill(pid, libc::SIGTERM);
+    }
+    assert!(agent.0.wait().unwrap().success());
+    let text = std::fs::read_to_string(&log).unwrap();
+    let service = format!("bestshot/{fleet}/r0/depth");
+    assert!(
+        text.contains(&format!("agent r0: 20 frames received over iceoryx2 service {service} (0 missed, 0 rejected)")),
+        "{text}"
+    );
+    std::fs::remove_dir_all(&out).ok();
+}

@@ -486,6 +486,26 @@ impl FramePublisher {
         Ok(())
     }
 
+    /// Loans a frame of `len` depths in shared memory, to be filled in
+    /// place (a driver renders straight into it: zero copies) and sent
+    /// with [`Self::send`].
+    pub fn loan(&mut self, len: usize) -> Result<LoanedFrame, ShmError> {
+        let sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(|e| shm_err(&self.service, format!("cannot loan a sample: {e:?}")))?;
+        Ok(LoanedFrame { sample: sample.write_from_fn(|_| f32::NAN) })
+    }
+
+    /// Sends a loaned frame with `header` and wakes the subscribers.
+    pub fn send(&mut self, mut frame: LoanedFrame, header: &DepthFrameHeader) -> Result<(), ShmError> {
+        *frame.sample.user_header_mut() = *header;
+        frame.sample.send().map_err(|e| shm_err(&self.service, format!("cannot send: {e:?}")))?;
+        self.notifier.notify().map_err(|e| shm_err(&self.service, format!("cannot notify: {e:?}")))?;
+        self.sent += 1;
+        Ok(())
+    }
+
     /// Frames sent.
     pub fn sent(&self) -> u64 {
         self.sent
@@ -494,6 +514,61 @@ impl FramePublisher {
     /// The service's name.
     pub fn service(&self) -> &str {
         &self.service
+    }
+}
+
+/// A frame in shared memory, loaned from a [`FramePublisher`].
+pub struct LoanedFrame {
+    sample: iceoryx2::sample_mut::SampleMut<ipc::Service, [f32], DepthFrameHeader>,
+}
+
+impl std::fmt::Debug for LoanedFrame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoanedFrame").field("len", &self.sample.payload().len()).finish()
+    }
+}
+
+impl std::fmt::Debug for FrameSubscriber {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrameSubscriber").finish_non_exhaustive()
+    }
+}
+
+impl LoanedFrame {
+    /// The depths, to fill in place (NaN until written).
+    pub fn depths_mut(&mut self) -> &mut [f32] {
+        self.sample.payload_mut()
+    }
+}
+
+/// A subscriber that waits on the calling thread (not `Send`): the
+/// building block of [`FrameReceiver`], and for a driver-side tool that
+/// wants no extra thread.
+pub struct FrameSubscriber {
+    sub: Subscription,
+}
+
+impl FrameSubscriber {
+    /// Opens `service` as a subscriber.
+    pub fn open(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Self, ShmError> {
+        Ok(FrameSubscriber { sub: subscribe(node_name, service, limits)? })
+    }
+
+    /// Waits up to `timeout` for the publisher's notification (zero: does
+    /// not wait), then hands every frame there is to `f`, in place;
+    /// returns how many.
+    pub fn wait_and_take(&self, timeout: Duration, mut f: impl FnMut(&DepthFrameHeader, &[f32])) -> usize {
+        let _ = if timeout.is_zero() {
+            self.sub.listener.try_wait(|_| {})
+        } else {
+            self.sub.listener.timed_wait(|_| {}, timeout)
+        };
+        let mut n = 0;
+        while let Ok(Some(sample)) = self.sub.subscriber.receive() {
+            f(sample.user_header(), sample.payload());
+            n += 1;
+        }
+        n
     }
 }
 
