@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use bestshot_agent::shm::{self, FramePublisher, SensorLimits};
+use bestshot_agent::shm::{self, FramePublisher, SensorConfig};
 use clap::Parser;
 
 /// Replay recorded depth frames into an agent's iceoryx2 sensor service.
@@ -56,8 +56,11 @@ fn main() -> anyhow::Result<()> {
     frames.truncate(args.frames.unwrap_or(usize::MAX));
     anyhow::ensure!(!frames.is_empty(), "{}: no frame", args.file.display());
     let service = shm::depth_service_name(&args.fleet, &args.robot);
-    let mut publisher =
-        FramePublisher::open(&format!("bestshot-replay-{}", std::process::id()), &service, &SensorLimits::default())?;
+    let mut publisher = FramePublisher::<shm::Depth>::open(
+        &format!("bestshot-replay-{}", std::process::id()),
+        &service,
+        &SensorConfig::default(),
+    )?;
     // Wait until the agent subscribes (its node shows up on the host).
     let until = Instant::now() + Duration::from_secs_f64(args.wait);
     let agent_node = format!("bestshot-agent-{}-{}", args.fleet, args.robot);

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
 use bestshot_agent::mission::{Agent, Decision};
-use bestshot_agent::shm::{self, FrameReceiver, SensorFrame, SensorLimits};
+use bestshot_agent::shm::{self, FrameReceiver, SensorConfig, SensorFrame, SensorKind};
 use bestshot_core::bayes::Beam;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::OccupancyQuery;
@@ -51,7 +51,7 @@ pub struct AgentConfig {
     pub zenoh: ZenohParams,
     /// The depth sensor's shared-memory service limits.
     #[serde(default)]
-    pub sensor: SensorLimits,
+    pub sensor: SensorConfig,
 }
 
 fn one() -> u64 {
@@ -119,9 +119,18 @@ async fn serve<const D: usize>(
     drop(world);
     let (mut link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
     // Depth frames: iceoryx2 shared memory, on a thread of their own.
-    let service = shm::depth_service_name(fleet.as_str(), id.as_str());
-    let (receiver, mut frames) =
-        FrameReceiver::spawn::<D>(&format!("bestshot-agent-{fleet}-{id}"), &service, &config.sensor)?;
+    let node = format!("bestshot-agent-{fleet}-{id}");
+    let (receiver, mut frames) = match config.sensor.kind {
+        SensorKind::Depth => {
+            FrameReceiver::spawn::<D>(&node, &shm::depth_service_name(fleet.as_str(), id.as_str()), &config.sensor)?
+        }
+        SensorKind::Points => FrameReceiver::spawn_points::<D>(
+            &node,
+            &shm::points_service_name(fleet.as_str(), id.as_str()),
+            &config.sensor,
+        )?,
+    };
+    let service = receiver.service().to_string();
     link.announce().await?;
     info!("agent {id} joined fleet {fleet} at {:?}", link.locators().await);
     let mut robot = Some(Robot {
@@ -150,7 +159,7 @@ async fn serve<const D: usize>(
                 Some(frame) => {
                     // The world re-sends a frame it got no answer to: answer
                     // it again, never step twice on one tick.
-                    let tick = frame.header.tick;
+                    let tick = frame.tick;
                     match &answered {
                         Some((t, command)) if *t == tick => {
                             link.publish(command).await?;
@@ -225,9 +234,7 @@ async fn serve<const D: usize>(
 /// One frame: merge the peers' messages, integrate the depth frame, decide,
 /// and return what to publish (map delta, photo, state, then the command).
 fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SensorFrame<D>) -> anyhow::Result<Vec<Message>> {
-    let h = &frame.header;
-    let (tick, time_s, heading, moving) =
-        (h.tick, h.timestamp_ns as f64 * 1e-9, h.heading, h.flags & shm::FLAG_MOVING != 0);
+    let (tick, time_s, heading, moving) = (frame.tick, frame.time_s, frame.heading, frame.moving);
     for m in &peers {
         let merged = match m {
             Message::Map(d) => r.agent.merge_peer_map(d).map(|_| ()),

@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
-use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, SensorLimits};
+use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, SensorConfig};
 use bestshot_core::bayes::BayesMap;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
@@ -361,7 +361,7 @@ struct Launcher<'a> {
     fleet: &'a Name,
     endpoint: String,
     scenario: PathBuf,
-    sensor: SensorLimits,
+    sensor: SensorConfig,
 }
 
 impl Launcher<'_> {
@@ -462,7 +462,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         fleet: &fleet,
         endpoint: endpoint.clone(),
         scenario,
-        sensor: SensorLimits::for_fleet(n_robots),
+        sensor: SensorConfig::for_fleet(n_robots),
     };
     for f in faults {
         let known = f.target == "coordinator" || (0..n_robots).any(|k| f.target == format!("r{k}"));
@@ -473,7 +473,8 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     for (k, start) in starts(world, n_robots, *shared_start)?.into_iter().enumerate() {
         let id = Name::new("id", &format!("r{k}"))?;
         let service = shm::depth_service_name(fleet.as_str(), id.as_str());
-        let sensor = FramePublisher::open(&format!("bestshot-world-{fleet}-{id}"), &service, &launcher.sensor)?;
+        let sensor =
+            FramePublisher::<shm::Depth>::open(&format!("bestshot-world-{fleet}-{id}"), &service, &launcher.sensor)?;
         let recorder = if *record_frames {
             let dir = out.join("frames");
             std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;

@@ -21,7 +21,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use bestshot_agent::fleet::ZenohParams;
-use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, FrameReceiver, FrameSubscriber, SensorLimits};
+use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, FrameReceiver, FrameSubscriber, SensorConfig};
 use criterion::{criterion_group, Criterion};
 use zenoh::Wait;
 
@@ -34,8 +34,8 @@ fn now_ns() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
 }
 
-fn limits() -> SensorLimits {
-    SensorLimits { buffer: 4, ..SensorLimits::default() }
+fn limits() -> SensorConfig {
+    SensorConfig { buffer: 4, ..SensorConfig::default() }
 }
 
 fn header(sequence: u64, width: u32, height: u32) -> DepthFrameHeader {
@@ -78,10 +78,12 @@ enum Wake {
 /// `pong`.
 fn echo_iceoryx2(wait: Wake) {
     let (ping, pong) = names();
-    let mut out = FramePublisher::open(&format!("bench-echo-out-{}", std::process::id()), &pong, &limits()).unwrap();
+    let mut out =
+        FramePublisher::<shm::Depth>::open(&format!("bench-echo-out-{}", std::process::id()), &pong, &limits())
+            .unwrap();
     let node = format!("bench-echo-in-{}", std::process::id());
     if wait == Wake::Receiver {
-        let (_rx_handle, mut rx) = FrameReceiver::spawn_with(&node, &ping, &limits(), |h, d| {
+        let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<shm::Depth, _>(&node, &ping, &limits(), |h, d| {
             std::hint::black_box(d[d.len() - 1]);
             Ok((h.sequence, h.timestamp_ns))
         })
@@ -94,7 +96,7 @@ fn echo_iceoryx2(wait: Wake) {
             out.publish(&ack, &[0.0; 4]).unwrap();
         }
     } else {
-        let sub = FrameSubscriber::open(&node, &ping, &limits()).unwrap();
+        let sub = FrameSubscriber::<shm::Depth>::open(&node, &ping, &limits()).unwrap();
         println!("ready");
         let timeout = if wait == Wake::Spin { Duration::ZERO } else { Duration::from_secs(1) };
         loop {
@@ -213,8 +215,10 @@ impl Transport for Zenoh {
 
 fn iceoryx(wait: Wake) -> (Iceoryx, Child) {
     let (ping, pong) = names();
-    let acks = FrameSubscriber::open(&format!("bench-main-in-{}", std::process::id()), &pong, &limits()).unwrap();
-    let out = FramePublisher::open(&format!("bench-main-out-{}", std::process::id()), &ping, &limits()).unwrap();
+    let acks = FrameSubscriber::<shm::Depth>::open(&format!("bench-main-in-{}", std::process::id()), &pong, &limits())
+        .unwrap();
+    let out = FramePublisher::<shm::Depth>::open(&format!("bench-main-out-{}", std::process::id()), &ping, &limits())
+        .unwrap();
     let child = spawn_echo(match wait {
         Wake::Event => "iceoryx2",
         Wake::Receiver => "iceoryx2-receiver",

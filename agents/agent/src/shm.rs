@@ -29,6 +29,11 @@
 //! A frame whose `magic`, `layout_version`, dimensions, slice length or pose
 //! is wrong is rejected (counted, logged) and never reaches the agent.
 //!
+//! Point clouds ([`Points`]) travel the same way on
+//! `bestshot/<fleet>/<robot>/points` ([`points_service_name`]): a
+//! [`PointCloudHeader`] over any number of [`CloudPoint`]s, each an offset
+//! from the header's origin (world frame) with a flag for a return.
+//!
 //! # Threads
 //!
 //! iceoryx2 ports are not `Send` and have no async API, so
@@ -272,18 +277,200 @@ pub fn read_records(bytes: &[u8]) -> Result<Vec<(DepthFrameHeader, Vec<f32>)>, S
     Ok(out)
 }
 
+/// `b"BSPC"`, little-endian: the first field of every point cloud header.
+pub const CLOUD_MAGIC: u32 = u32::from_le_bytes(*b"BSPC");
+/// `CloudPoint::flags` bit: the point is a return (a surface); otherwise
+/// it is the free end of a ray that returned nothing.
+pub const POINT_HIT: u32 = 1;
+
+/// One point of a point cloud: its offset from the header's `origin`,
+/// world frame, m (`z` = 0 in 2D).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("bestshot::CloudPoint")]
+#[repr(C)]
+pub struct CloudPoint {
+    /// Offset along x.
+    pub x: f32,
+    /// Offset along y.
+    pub y: f32,
+    /// Offset along z.
+    pub z: f32,
+    /// Bit set of `POINT_*`.
+    pub flags: u32,
+}
+
+/// The header of a point cloud (a variable number of [`CloudPoint`]s).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("bestshot::PointCloudHeader")]
+#[repr(C)]
+pub struct PointCloudHeader {
+    /// [`CLOUD_MAGIC`].
+    pub magic: u32,
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// 2 or 3.
+    pub dimension: u32,
+    /// Bit set of `FLAG_*`.
+    pub flags: u32,
+    /// Number of points (the slice's length).
+    pub points: u32,
+    /// Unused, 0.
+    pub reserved: u32,
+    /// Frame number, increasing by one.
+    pub sequence: u64,
+    /// When it was taken, ns.
+    pub timestamp_ns: u64,
+    /// The simulation's tick (0 on a real robot).
+    pub tick: u64,
+    /// Sensor origin, world frame, m.
+    pub origin: [f64; 3],
+    /// The vehicle's heading, rad.
+    pub heading: f64,
+    /// Maximum range, m: no point lies farther from the origin.
+    pub max_range: f64,
+}
+
+impl PointCloudHeader {
+    /// Checks the header and `points` against a world of dimension `D`.
+    pub fn validate<const D: usize>(&self, points: &[CloudPoint]) -> Result<(), FrameError> {
+        if self.magic != CLOUD_MAGIC {
+            return Err(FrameError::Magic(self.magic));
+        }
+        if self.layout_version != LAYOUT_VERSION {
+            return Err(FrameError::Version { got: self.layout_version });
+        }
+        if self.dimension as usize != D {
+            return Err(invalid("dimension", format!("{}, this agent is {D}D", self.dimension)));
+        }
+        if self.points as usize != points.len() || points.len() > (MAX_SIDE * MAX_SIDE) as usize {
+            return Err(invalid("points", format!("{} announced, {} in the slice", self.points, points.len())));
+        }
+        if !self.origin.iter().all(|v| v.is_finite()) || !self.heading.is_finite() {
+            return Err(invalid("origin", "a coordinate is not finite"));
+        }
+        if !(self.max_range.is_finite() && self.max_range > 0.0) {
+            return Err(invalid("max_range", format!("{} is not a positive length", self.max_range)));
+        }
+        let reach = self.max_range * (1.0 + 1e-6) + 1e-6;
+        for (i, p) in points.iter().enumerate() {
+            let d = [f64::from(p.x), f64::from(p.y), f64::from(p.z)];
+            if !d.iter().all(|v| v.is_finite()) || (D == 2 && d[2] != 0.0) {
+                return Err(invalid("points", format!("point {i} is not a finite {D}D offset")));
+            }
+            if d.iter().map(|v| v * v).sum::<f64>().sqrt() > reach {
+                return Err(invalid("points", format!("point {i} lies beyond max_range {}", self.max_range)));
+            }
+        }
+        Ok(())
+    }
+
+    /// Validates and turns the points into beams from the origin.
+    pub fn beams<const D: usize>(&self, points: &[CloudPoint]) -> Result<SensorFrame<D>, FrameError> {
+        self.validate::<D>(points)?;
+        let position = Vector::<D>::from_fn(|a, _| self.origin[a]);
+        let beams = points
+            .iter()
+            .map(|p| {
+                let d = [p.x, p.y, p.z];
+                Beam { end: position + Vector::<D>::from_fn(|a, _| f64::from(d[a])), hit: p.flags & POINT_HIT != 0 }
+            })
+            .collect();
+        Ok(SensorFrame {
+            sequence: self.sequence,
+            tick: self.tick,
+            time_s: self.timestamp_ns as f64 * 1e-9,
+            position,
+            heading: self.heading,
+            moving: self.flags & FLAG_MOVING != 0,
+            beams,
+        })
+    }
+}
+
+/// What travels on a sensor service: a `repr(C)` header (the service's
+/// user header) over a slice of items. [`Depth`] images and [`Points`].
+pub trait Layout: 'static {
+    /// The header.
+    type Header: std::fmt::Debug + Copy + Default + ZeroCopySend + 'static;
+    /// The slice's element.
+    type Item: std::fmt::Debug + Copy + Default + ZeroCopySend + 'static;
+    /// The header's magic and layout version (checked before anything else).
+    fn check(header: &Self::Header) -> Result<(), FrameError>;
+    /// The header's frame number.
+    fn sequence(header: &Self::Header) -> u64;
+}
+
+/// Depth images: [`DepthFrameHeader`] over `f32` depths.
+#[derive(Debug)]
+pub enum Depth {}
+
+/// Point clouds: [`PointCloudHeader`] over [`CloudPoint`]s.
+#[derive(Debug)]
+pub enum Points {}
+
+fn check_magic(magic: u32, want: u32, version: u32) -> Result<(), FrameError> {
+    if magic != want {
+        Err(FrameError::Magic(magic))
+    } else if version != LAYOUT_VERSION {
+        Err(FrameError::Version { got: version })
+    } else {
+        Ok(())
+    }
+}
+
+impl Layout for Depth {
+    type Header = DepthFrameHeader;
+    type Item = f32;
+    fn check(h: &DepthFrameHeader) -> Result<(), FrameError> {
+        check_magic(h.magic, MAGIC, h.layout_version)
+    }
+    fn sequence(h: &DepthFrameHeader) -> u64 {
+        h.sequence
+    }
+}
+
+impl Layout for Points {
+    type Header = PointCloudHeader;
+    type Item = CloudPoint;
+    fn check(h: &PointCloudHeader) -> Result<(), FrameError> {
+        check_magic(h.magic, CLOUD_MAGIC, h.layout_version)
+    }
+    fn sequence(h: &PointCloudHeader) -> u64 {
+        h.sequence
+    }
+}
+
+/// `bestshot/<fleet>/<robot>/points`.
+pub fn points_service_name(fleet: &str, robot: &str) -> String {
+    format!("bestshot/{fleet}/{robot}/points")
+}
+
 /// `bestshot/<fleet>/<robot>/depth`.
 pub fn depth_service_name(fleet: &str, robot: &str) -> String {
     format!("bestshot/{fleet}/{robot}/depth")
 }
 
-/// The service's limits (iceoryx2's defaults are 2 publishers, 8
-/// subscribers, 20 nodes and a subscriber buffer of 2). Every process that
-/// opens a robot's service must ask for the same limits: the sim writes its
-/// own into each agent's configuration (`[sensor]`).
+/// What a robot's sensor publishes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SensorKind {
+    /// Depth images on `bestshot/<fleet>/<robot>/depth` ([`Depth`]).
+    #[default]
+    Depth,
+    /// Point clouds on `bestshot/<fleet>/<robot>/points` ([`Points`]).
+    Points,
+}
+
+/// An agent's sensor: the kind of frames and the service's limits
+/// (iceoryx2's defaults are 2 publishers, 8 subscribers, 20 nodes and a
+/// subscriber buffer of 2). Every process that opens a robot's service must
+/// ask for the same limits: the sim writes its own into each agent's
+/// configuration (`[sensor]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SensorLimits {
+pub struct SensorConfig {
+    /// Depth images or point clouds.
+    pub kind: SensorKind,
     /// Publishers per robot service (the driver, a replay, the simulator).
     pub max_publishers: usize,
     /// Subscribers per robot service (the agent, recorders, monitors).
@@ -296,19 +483,26 @@ pub struct SensorLimits {
     pub max_rays: usize,
 }
 
-impl Default for SensorLimits {
+impl Default for SensorConfig {
     fn default() -> Self {
-        SensorLimits { max_publishers: 4, max_subscribers: 4, max_nodes: 8, buffer: 8, max_rays: 640 * 480 }
+        SensorConfig {
+            kind: SensorKind::Depth,
+            max_publishers: 4,
+            max_subscribers: 4,
+            max_nodes: 8,
+            buffer: 8,
+            max_rays: 640 * 480,
+        }
     }
 }
 
-impl SensorLimits {
+impl SensorConfig {
     /// Limits for a host running `robots` agents and the simulated world:
     /// each robot's service is opened by its agent, the world and, at most,
     /// a few tools (replay, recorder).
     pub fn for_fleet(robots: usize) -> Self {
-        let d = SensorLimits::default();
-        SensorLimits { max_nodes: d.max_nodes.max(robots + 4), ..d }
+        let d = SensorConfig::default();
+        SensorConfig { max_nodes: d.max_nodes.max(robots + 4), ..d }
     }
 
     /// Checks the values; errors name `sensor.<key>`.
@@ -394,20 +588,23 @@ fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
         .map_err(|e| shm_err(name, format!("cannot create node: {e:?}")))
 }
 
-type DepthService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], DepthFrameHeader>;
+type FrameService<L> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    ipc::Service,
+    [<L as Layout>::Item],
+    <L as Layout>::Header,
+>;
 type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
-fn open_services(
+fn open_services<L: Layout>(
     node: &Node<ipc::Service>,
     service: &str,
-    limits: &SensorLimits,
-) -> Result<(DepthService, EventService), ShmError> {
+    limits: &SensorConfig,
+) -> Result<(FrameService<L>, EventService), ShmError> {
     let name = ServiceName::new(service).map_err(|e| shm_err(service, format!("bad name: {e:?}")))?;
     let frames = node
         .service_builder(&name)
-        .publish_subscribe::<[f32]>()
-        .user_header::<DepthFrameHeader>()
+        .publish_subscribe::<[L::Item]>()
+        .user_header::<L::Header>()
         .max_publishers(limits.max_publishers)
         .max_subscribers(limits.max_subscribers)
         .max_nodes(limits.max_nodes)
@@ -426,30 +623,31 @@ fn open_services(
     Ok((frames, events))
 }
 
-/// Publishes one robot's depth frames (a driver, a replay, the simulator).
-/// Not `Send`: keep it on the thread that made it.
-pub struct FramePublisher {
+/// Publishes one robot's frames (a driver, a replay, the simulator): depth
+/// images by default, point clouds as `FramePublisher<Points>`. Not `Send`:
+/// keep it on the thread that made it.
+pub struct FramePublisher<L: Layout = Depth> {
     service: String,
-    publisher: Publisher<ipc::Service, [f32], DepthFrameHeader>,
+    publisher: Publisher<ipc::Service, [L::Item], L::Header>,
     notifier: Notifier<ipc::Service>,
     _events: EventService,
-    _frames: DepthService,
+    _frames: FrameService<L>,
     _node: Node<ipc::Service>,
     sent: u64,
 }
 
-impl std::fmt::Debug for FramePublisher {
+impl<L: Layout> std::fmt::Debug for FramePublisher<L> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FramePublisher").field("service", &self.service).field("sent", &self.sent).finish()
     }
 }
 
-impl FramePublisher {
+impl<L: Layout> FramePublisher<L> {
     /// Opens (or creates) `service` as a publisher; `node_name` names this
     /// process's node (unique per process and service).
-    pub fn open(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Self, ShmError> {
+    pub fn open(node_name: &str, service: &str, limits: &SensorConfig) -> Result<Self, ShmError> {
         let node = node(node_name)?;
-        let (frames, events) = open_services(&node, service, limits)?;
+        let (frames, events) = open_services::<L>(&node, service, limits)?;
         let publisher = frames
             .publisher_builder()
             .initial_max_slice_len(limits.max_rays.min(4096))
@@ -471,9 +669,9 @@ impl FramePublisher {
         })
     }
 
-    /// Writes `depths` straight into a loaned shared-memory sample, sends it
-    /// and wakes the subscribers.
-    pub fn publish(&mut self, header: &DepthFrameHeader, depths: &[f32]) -> Result<(), ShmError> {
+    /// Writes `depths` (or points) straight into a loaned shared-memory
+    /// sample, sends it and wakes the subscribers.
+    pub fn publish(&mut self, header: &L::Header, depths: &[L::Item]) -> Result<(), ShmError> {
         let mut sample = self
             .publisher
             .loan_slice_uninit(depths.len())
@@ -489,16 +687,16 @@ impl FramePublisher {
     /// Loans a frame of `len` depths in shared memory, to be filled in
     /// place (a driver renders straight into it: zero copies) and sent
     /// with [`Self::send`].
-    pub fn loan(&mut self, len: usize) -> Result<LoanedFrame, ShmError> {
+    pub fn loan(&mut self, len: usize) -> Result<LoanedFrame<L>, ShmError> {
         let sample = self
             .publisher
             .loan_slice_uninit(len)
             .map_err(|e| shm_err(&self.service, format!("cannot loan a sample: {e:?}")))?;
-        Ok(LoanedFrame { sample: sample.write_from_fn(|_| f32::NAN) })
+        Ok(LoanedFrame { sample: sample.write_from_fn(|_| L::Item::default()) })
     }
 
     /// Sends a loaned frame with `header` and wakes the subscribers.
-    pub fn send(&mut self, mut frame: LoanedFrame, header: &DepthFrameHeader) -> Result<(), ShmError> {
+    pub fn send(&mut self, mut frame: LoanedFrame<L>, header: &L::Header) -> Result<(), ShmError> {
         *frame.sample.user_header_mut() = *header;
         frame.sample.send().map_err(|e| shm_err(&self.service, format!("cannot send: {e:?}")))?;
         self.notifier.notify().map_err(|e| shm_err(&self.service, format!("cannot notify: {e:?}")))?;
@@ -518,25 +716,25 @@ impl FramePublisher {
 }
 
 /// A frame in shared memory, loaned from a [`FramePublisher`].
-pub struct LoanedFrame {
-    sample: iceoryx2::sample_mut::SampleMut<ipc::Service, [f32], DepthFrameHeader>,
+pub struct LoanedFrame<L: Layout = Depth> {
+    sample: iceoryx2::sample_mut::SampleMut<ipc::Service, [L::Item], L::Header>,
 }
 
-impl std::fmt::Debug for LoanedFrame {
+impl<L: Layout> std::fmt::Debug for LoanedFrame<L> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("LoanedFrame").field("len", &self.sample.payload().len()).finish()
     }
 }
 
-impl std::fmt::Debug for FrameSubscriber {
+impl<L: Layout> std::fmt::Debug for FrameSubscriber<L> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FrameSubscriber").finish_non_exhaustive()
     }
 }
 
-impl LoanedFrame {
-    /// The depths, to fill in place (NaN until written).
-    pub fn depths_mut(&mut self) -> &mut [f32] {
+impl<L: Layout> LoanedFrame<L> {
+    /// The depths (or points), to fill in place (their default until written).
+    pub fn depths_mut(&mut self) -> &mut [L::Item] {
         self.sample.payload_mut()
     }
 }
@@ -544,20 +742,20 @@ impl LoanedFrame {
 /// A subscriber that waits on the calling thread (not `Send`): the
 /// building block of [`FrameReceiver`], and for a driver-side tool that
 /// wants no extra thread.
-pub struct FrameSubscriber {
-    sub: Subscription,
+pub struct FrameSubscriber<L: Layout = Depth> {
+    sub: Subscription<L>,
 }
 
-impl FrameSubscriber {
+impl<L: Layout> FrameSubscriber<L> {
     /// Opens `service` as a subscriber.
-    pub fn open(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Self, ShmError> {
-        Ok(FrameSubscriber { sub: subscribe(node_name, service, limits)? })
+    pub fn open(node_name: &str, service: &str, limits: &SensorConfig) -> Result<Self, ShmError> {
+        Ok(FrameSubscriber { sub: subscribe::<L>(node_name, service, limits)? })
     }
 
     /// Waits up to `timeout` for the publisher's notification (zero: does
     /// not wait), then hands every frame there is to `f`, in place;
     /// returns how many.
-    pub fn wait_and_take(&self, timeout: Duration, mut f: impl FnMut(&DepthFrameHeader, &[f32])) -> usize {
+    pub fn wait_and_take(&self, timeout: Duration, mut f: impl FnMut(&L::Header, &[L::Item])) -> usize {
         let _ = if timeout.is_zero() {
             self.sub.listener.try_wait(|_| {})
         } else {
@@ -572,13 +770,22 @@ impl FrameSubscriber {
     }
 }
 
-/// A depth frame, validated and turned into beams (world frame).
+/// A frame (depth image or point cloud), validated and turned into beams
+/// (world frame).
 #[derive(Debug, Clone)]
 pub struct SensorFrame<const D: usize> {
-    /// The header as received.
-    pub header: DepthFrameHeader,
+    /// The frame's number.
+    pub sequence: u64,
+    /// The simulation's tick (0 on a real robot).
+    pub tick: u64,
+    /// When it was taken, s.
+    pub time_s: f64,
     /// The sensor origin.
     pub position: Vector<D>,
+    /// The vehicle's heading, rad.
+    pub heading: f64,
+    /// Whether the robot was moving.
+    pub moving: bool,
     /// One beam per valid ray.
     pub beams: Vec<Beam<D>>,
 }
@@ -661,7 +868,15 @@ impl<const D: usize> BeamDecoder<D> {
                 }
             })
             .collect();
-        Ok(SensorFrame { header: *header, position, beams })
+        Ok(SensorFrame {
+            sequence: header.sequence,
+            tick: header.tick,
+            time_s: header.timestamp_ns as f64 * 1e-9,
+            position,
+            heading: header.heading,
+            moving: header.flags & FLAG_MOVING != 0,
+            beams,
+        })
     }
 }
 
@@ -686,21 +901,30 @@ impl FrameReceiver {
     pub fn spawn<const D: usize>(
         node_name: &str,
         service: &str,
-        limits: &SensorLimits,
+        limits: &SensorConfig,
     ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
         let mut decoder = BeamDecoder::<D>::default();
-        Self::spawn_with(node_name, service, limits, move |h, d| decoder.decode(h, d))
+        Self::spawn_with::<Depth, _>(node_name, service, limits, move |h, d| decoder.decode(h, d))
+    }
+
+    /// [`Self::spawn`] for a point cloud service.
+    pub fn spawn_points<const D: usize>(
+        node_name: &str,
+        service: &str,
+        limits: &SensorConfig,
+    ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
+        Self::spawn_with::<Points, _>(node_name, service, limits, |h, p| h.beams::<D>(p))
     }
 
     /// [`Self::spawn`] with another conversion of each frame, run on the
     /// receiving thread on the sample in shared memory (e.g. a copy of the
     /// raw depths: `|h, d| Ok((*h, d.to_vec()))`); a conversion error
     /// rejects the frame. Sequence numbers are checked on the header alone.
-    pub fn spawn_with<T: Send + 'static>(
+    pub fn spawn_with<L: Layout, T: Send + 'static>(
         node_name: &str,
         service: &str,
-        limits: &SensorLimits,
-        convert: impl FnMut(&DepthFrameHeader, &[f32]) -> Result<T, FrameError> + Send + 'static,
+        limits: &SensorConfig,
+        convert: impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError> + Send + 'static,
     ) -> Result<(Self, mpsc::Receiver<T>), ShmError> {
         let (tx, rx) = mpsc::channel(limits.buffer.max(1));
         let stats = Arc::new(FrameStats::default());
@@ -711,7 +935,7 @@ impl FrameReceiver {
             let (stats, stop) = (stats.clone(), stop.clone());
             std::thread::Builder::new()
                 .name(format!("frames {service}"))
-                .spawn(move || receive_loop(&node, &name, &limits, convert, tx, &stats, &stop, ready_tx))
+                .spawn(move || receive_loop::<L, T>(&node, &name, &limits, convert, tx, &stats, &stop, ready_tx))
                 .map_err(|e| shm_err(service, format!("cannot start the receiving thread: {e}")))?
         };
         match ready_rx.recv() {
@@ -745,17 +969,17 @@ impl Drop for FrameReceiver {
     }
 }
 
-struct Subscription {
-    subscriber: Subscriber<ipc::Service, [f32], DepthFrameHeader>,
+struct Subscription<L: Layout> {
+    subscriber: Subscriber<ipc::Service, [L::Item], L::Header>,
     listener: Listener<ipc::Service>,
     _events: EventService,
-    _frames: DepthService,
+    _frames: FrameService<L>,
     _node: Node<ipc::Service>,
 }
 
-fn subscribe(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Subscription, ShmError> {
+fn subscribe<L: Layout>(node_name: &str, service: &str, limits: &SensorConfig) -> Result<Subscription<L>, ShmError> {
     let node = node(node_name)?;
-    let (frames, events) = open_services(&node, service, limits)?;
+    let (frames, events) = open_services::<L>(&node, service, limits)?;
     let subscriber = frames
         .subscriber_builder()
         .buffer_size(limits.buffer)
@@ -767,17 +991,17 @@ fn subscribe(node_name: &str, service: &str, limits: &SensorLimits) -> Result<Su
 }
 
 #[allow(clippy::too_many_arguments)]
-fn receive_loop<T>(
+fn receive_loop<L: Layout, T>(
     node_name: &str,
     service: &str,
-    limits: &SensorLimits,
-    mut convert: impl FnMut(&DepthFrameHeader, &[f32]) -> Result<T, FrameError>,
+    limits: &SensorConfig,
+    mut convert: impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError>,
     tx: mpsc::Sender<T>,
     stats: &FrameStats,
     stop: &AtomicBool,
     ready: std::sync::mpsc::Sender<Result<(), ShmError>>,
 ) {
-    let setup = subscribe(node_name, service, limits).and_then(|s| {
+    let setup = subscribe::<L>(node_name, service, limits).and_then(|s| {
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
@@ -823,17 +1047,11 @@ fn receive_loop<T>(
             let started = Instant::now();
             let header = *sample.user_header();
             // The layout first, whatever the conversion checks.
-            let decoded = if header.magic != MAGIC {
-                Err(FrameError::Magic(header.magic))
-            } else if header.layout_version != LAYOUT_VERSION {
-                Err(FrameError::Version { got: header.layout_version })
-            } else {
-                convert(&header, sample.payload())
-            };
+            let decoded = L::check(&header).and_then(|()| convert(&header, sample.payload()));
             drop(sample);
             match decoded {
                 Ok(frame) => {
-                    let seq = header.sequence;
+                    let seq = L::sequence(&header);
                     match last {
                         Some(l) if seq > l + 1 => {
                             stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);

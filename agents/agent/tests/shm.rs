@@ -6,7 +6,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, FrameReceiver, SensorLimits};
+use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, FrameReceiver, SensorConfig};
 
 const ROLE: &str = "BESTSHOT_SHM_TEST_ROLE";
 const SERVICE: &str = "BESTSHOT_SHM_TEST_SERVICE";
@@ -20,8 +20,15 @@ fn service(name: &str) -> String {
 
 /// A test limit: one publisher only, so a second one can open the service
 /// only once the first one's resources are gone.
-fn limits() -> SensorLimits {
-    SensorLimits { max_publishers: 1, max_subscribers: 2, max_nodes: 4, buffer: 16, max_rays: (W * H) as usize }
+fn limits() -> SensorConfig {
+    SensorConfig {
+        max_publishers: 1,
+        max_subscribers: 2,
+        max_nodes: 4,
+        buffer: 16,
+        max_rays: (W * H) as usize,
+        ..Default::default()
+    }
 }
 
 fn header(sequence: u64, tag: u64) -> DepthFrameHeader {
@@ -67,7 +74,9 @@ fn child_publisher() {
     let Ok(role) = std::env::var(ROLE) else { return };
     let tag: u64 = role.trim_start_matches("publisher").parse().unwrap();
     let service = std::env::var(SERVICE).unwrap();
-    let mut p = FramePublisher::open(&format!("test-publisher-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut p =
+        FramePublisher::<shm::Depth>::open(&format!("test-publisher-{}", std::process::id()), &service, &limits())
+            .unwrap();
     println!("up");
     for seq in 1..=20_000u64 {
         p.publish(&header(seq, tag), &depths(seq, tag)).unwrap();
@@ -83,11 +92,13 @@ fn child_subscriber() {
     let Ok(_) = std::env::var(ROLE) else { return };
     let service = std::env::var(SERVICE).unwrap();
     let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
-    let (_rx_handle, mut rx) =
-        FrameReceiver::spawn_with(&format!("test-subscriber-{}", std::process::id()), &service, &limits(), |h, d| {
-            Ok((*h, d.to_vec()))
-        })
-        .unwrap();
+    let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<shm::Depth, _>(
+        &format!("test-subscriber-{}", std::process::id()),
+        &service,
+        &limits(),
+        |h, d| Ok((*h, d.to_vec())),
+    )
+    .unwrap();
     println!("up");
     rt.block_on(async {
         while let Some((h, d)) = rx.recv().await {
@@ -105,7 +116,7 @@ fn kill(child: &mut Child) {
 type Raw = (DepthFrameHeader, Vec<f32>);
 
 fn raw_receiver(name: &str, service: &str) -> (FrameReceiver, tokio::sync::mpsc::Receiver<Raw>) {
-    FrameReceiver::spawn_with(name, service, &limits(), |h, d| {
+    FrameReceiver::spawn_with::<shm::Depth, _>(name, service, &limits(), |h, d| {
         h.validate::<3>(d.len())?;
         Ok((*h, d.to_vec()))
     })
@@ -171,7 +182,8 @@ fn frames_cross_processes_intact_and_in_order_and_survive_a_killed_publisher() {
 #[test]
 fn a_killed_subscriber_does_not_wedge_the_publisher_and_a_new_one_receives() {
     let service = service("subkill");
-    let mut p = FramePublisher::open(&format!("test-main-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut p =
+        FramePublisher::<shm::Depth>::open(&format!("test-main-{}", std::process::id()), &service, &limits()).unwrap();
     let read_frames = |child: &mut Child, n: usize, p: &mut FramePublisher, seq: &mut u64| -> usize {
         let stdout = child.stdout.take().unwrap();
         let (tx, lines) = std::sync::mpsc::channel();
@@ -218,7 +230,8 @@ fn a_killed_subscriber_does_not_wedge_the_publisher_and_a_new_one_receives() {
 fn a_frame_of_another_layout_version_or_impossible_size_is_rejected() {
     let service = service("version");
     let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
-    let mut p = FramePublisher::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut p =
+        FramePublisher::<shm::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
     let mut old = header(1, 0);
     old.layout_version = shm::LAYOUT_VERSION + 1;
     p.publish(&old, &depths(1, 0)).unwrap();
@@ -246,7 +259,8 @@ fn a_frame_of_another_layout_version_or_impossible_size_is_rejected() {
 fn a_gap_in_sequence_numbers_is_counted() {
     let service = service("gap");
     let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
-    let mut p = FramePublisher::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut p =
+        FramePublisher::<shm::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
     for seq in [1, 2, 5, 6] {
         p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
     }
@@ -270,4 +284,64 @@ fn recorded_frames_read_back_identically() {
     let e = shm::read_records(&file[..file.len() - 1]).unwrap_err();
     assert!(e.contains("offset"), "{e}");
     assert!(shm::read_records(b"nonsense").is_err());
+}
+
+#[test]
+fn point_clouds_of_any_size_arrive_as_beams_and_bad_ones_are_rejected() {
+    use shm::{CloudPoint, PointCloudHeader, Points};
+    let service = shm::points_service_name(&format!("test-points-{}", std::process::id()), "r0");
+    let (receiver, mut rx) =
+        FrameReceiver::spawn_points::<3>(&format!("test-sub-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut p =
+        FramePublisher::<Points>::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
+    let cloud = |seq: u64, n: usize| -> (PointCloudHeader, Vec<CloudPoint>) {
+        let points: Vec<CloudPoint> = (0..n)
+            .map(|i| CloudPoint { x: i as f32 * 0.01, y: 2.0, z: -1.0, flags: (i % 2) as u32 * shm::POINT_HIT })
+            .collect();
+        let header = PointCloudHeader {
+            magic: shm::CLOUD_MAGIC,
+            layout_version: shm::LAYOUT_VERSION,
+            dimension: 3,
+            flags: shm::FLAG_MOVING,
+            points: n as u32,
+            reserved: 0,
+            sequence: seq,
+            timestamp_ns: 2_500_000_000,
+            tick: seq,
+            origin: [10.0, 20.0, 3.0],
+            heading: 0.5,
+            max_range: 25.0,
+        };
+        (header, points)
+    };
+    // Three sizes in a row: the publisher's samples grow as needed.
+    for (seq, n) in [(1u64, 10usize), (2, 1000), (3, 37)] {
+        let (h, pts) = cloud(seq, n);
+        p.publish(&h, &pts).unwrap();
+    }
+    let (mut far_h, mut far) = cloud(4, 5);
+    far[2].x = 30.0; // beyond max_range
+    far_h.sequence = 4;
+    p.publish(&far_h, &far).unwrap();
+    let (mut wrong, pts) = cloud(5, 5);
+    wrong.magic = shm::MAGIC; // a depth header's magic
+    p.publish(&wrong, &pts).unwrap();
+    let until = Instant::now() + Duration::from_secs(10);
+    let mut got = Vec::new();
+    while got.len() < 3 && Instant::now() < until {
+        match rx.try_recv() {
+            Ok(f) => got.push(f),
+            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+    assert_eq!(got.iter().map(|f| f.beams.len()).collect::<Vec<_>>(), [10, 1000, 37]);
+    let f = &got[1];
+    assert_eq!((f.sequence, f.tick, f.moving), (2, 2, true));
+    assert!((f.time_s - 2.5).abs() < 1e-12 && (f.heading - 0.5).abs() < 1e-12);
+    let b = &f.beams[7];
+    assert!(b.hit);
+    assert!((b.end - nalgebra::Vector3::new(10.07, 22.0, 2.0)).norm() < 1e-5, "{:?}", b.end);
+    assert!(!f.beams[8].hit);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(receiver.stats().snapshot().1, 2, "the far point and the wrong magic are rejected");
 }
