@@ -142,12 +142,7 @@ impl DepthFrameHeader {
     /// Checks the header against a world of dimension `D` and a payload of
     /// `depths` values.
     pub fn validate<const D: usize>(&self, depths: usize) -> Result<(), FrameError> {
-        if self.magic != MAGIC {
-            return Err(FrameError::Magic(self.magic));
-        }
-        if self.layout_version != LAYOUT_VERSION {
-            return Err(FrameError::Version { got: self.layout_version });
-        }
+        check_magic(self.magic, MAGIC, self.layout_version)?;
         if self.dimension as usize != D {
             return Err(invalid("dimension", format!("{}, this agent is {D}D", self.dimension)));
         }
@@ -333,12 +328,7 @@ pub struct PointCloudHeader {
 impl PointCloudHeader {
     /// Checks the header and `points` against a world of dimension `D`.
     pub fn validate<const D: usize>(&self, points: &[CloudPoint]) -> Result<(), FrameError> {
-        if self.magic != CLOUD_MAGIC {
-            return Err(FrameError::Magic(self.magic));
-        }
-        if self.layout_version != LAYOUT_VERSION {
-            return Err(FrameError::Version { got: self.layout_version });
-        }
+        check_magic(self.magic, CLOUD_MAGIC, self.layout_version)?;
         if self.dimension as usize != D {
             return Err(invalid("dimension", format!("{}, this agent is {D}D", self.dimension)));
         }

@@ -114,7 +114,7 @@ async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
         .collect();
     other_keys.push(keys::assignment(&fleet, &name("b")));
     let mut other_version = encode(&coverage).unwrap();
-    other_version[2] = 2;
+    other_version[2..4].copy_from_slice(&(bestshot_proto::PROTOCOL_VERSION + 1).to_le_bytes());
     for key in &other_keys {
         a.publish_raw(key, b"\x00\x01garbage".to_vec()).await.unwrap();
         a.publish_raw(key, other_version.clone()).await.unwrap();

@@ -158,8 +158,16 @@ fn frames_cross_processes_intact_and_in_order_and_survive_a_killed_publisher() {
     kill(&mut first);
     // The dead node's resources are removed (every process does this before
     // it opens a service; another test's process may have done it already).
-    shm::clean_up_dead_nodes();
-    assert!(shm::node_names().iter().all(|(n, _)| *n != first_node), "{:?}", shm::node_names());
+    // (Retried briefly: a concurrent cleaner may hold the dead node.)
+    let until = Instant::now() + Duration::from_secs(5);
+    loop {
+        shm::clean_up_dead_nodes();
+        if shm::node_names().iter().all(|(n, _)| *n != first_node) {
+            break;
+        }
+        assert!(Instant::now() < until, "the dead publisher's node stays: {:?}", shm::node_names());
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let mut second = me("publisher2", &service, "child_publisher");
     let until = Instant::now() + Duration::from_secs(20);
     let mut from_second = Vec::new();

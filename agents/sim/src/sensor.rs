@@ -68,35 +68,39 @@ impl<const D: usize> DepthSensor<D> {
     /// along each ray of the pattern (row-major), `+inf` where nothing is
     /// within range. [`Self::frame`] is the same frame as beams.
     pub fn depths(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>, rng: &mut Rng) -> Vec<f32> {
-        let Some(frame) = Frame::looking_along(forward) else { return Vec::new() };
+        self.ranges(world, origin, forward, rng).map(|(_, t)| t.map_or(f32::INFINITY, |t| t as f32)).collect()
+    }
+
+    /// Each ray's direction and the range of its first true surface (plus
+    /// noise, within range), `None` when nothing is within range.
+    fn ranges<'a>(
+        &self,
+        world: &'a World<D>,
+        origin: &'a Vector<D>,
+        forward: &Vector<D>,
+        rng: &'a mut Rng,
+    ) -> impl Iterator<Item = (Vector<D>, Option<f64>)> + 'a {
         let mut dirs = Vec::new();
-        self.pattern.ray_directions(&frame, &mut dirs);
-        let range = self.pattern.range;
-        dirs.iter()
-            .map(|d| match world.raycast(origin, d, range) {
-                Some(hit) => {
-                    let noise = if self.noise_std > 0.0 { self.noise_std * gaussian(rng) } else { 0.0 };
-                    (hit.t + noise).clamp(0.0, range) as f32
-                }
-                None => f32::INFINITY,
-            })
-            .collect()
+        if let Some(frame) = Frame::looking_along(forward) {
+            self.pattern.ray_directions(&frame, &mut dirs);
+        }
+        let (range, noise_std) = (self.pattern.range, self.noise_std);
+        dirs.into_iter().map(move |d| {
+            let t = world.raycast(origin, &d, range).map(|hit| {
+                let noise = if noise_std > 0.0 { noise_std * gaussian(rng) } else { 0.0 };
+                (hit.t + noise).clamp(0.0, range)
+            });
+            (d, t)
+        })
     }
 
     /// One frame from `origin` looking along `forward`: a beam per ray,
     /// ending at the first true surface (plus noise) or at maximum range.
     pub fn frame(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>, rng: &mut Rng) -> Vec<Beam<D>> {
-        let Some(frame) = Frame::looking_along(forward) else { return Vec::new() };
-        let mut dirs = Vec::new();
-        self.pattern.ray_directions(&frame, &mut dirs);
         let range = self.pattern.range;
-        dirs.iter()
-            .map(|d| match world.raycast(origin, d, range) {
-                Some(hit) => {
-                    let noise = if self.noise_std > 0.0 { self.noise_std * gaussian(rng) } else { 0.0 };
-                    let t = (hit.t + noise).clamp(0.0, range);
-                    Beam { end: origin + d * t, hit: true }
-                }
+        self.ranges(world, origin, forward, rng)
+            .map(|(d, t)| match t {
+                Some(t) => Beam { end: origin + d * t, hit: true },
                 None => Beam { end: origin + d * range, hit: false },
             })
             .collect()
