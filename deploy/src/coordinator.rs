@@ -28,6 +28,13 @@ use zenoh::Wait;
 
 use crate::agent::AgentConfig;
 
+/// An agent that holds a region and neither moves [`STALL_MOVE_M`] nor takes
+/// a photo for this long (its own mission clock) has stalled: its region is
+/// given to others and it is told to stand by until it moves again.
+const STALL_S: f64 = 20.0;
+/// See [`STALL_S`].
+const STALL_MOVE_M: f64 = 1.0;
+
 /// How long a restarted coordinator listens to the agents' states before it
 /// assigns anything (agents publish their state at every step).
 const SETTLE: std::time::Duration = std::time::Duration::from_millis(1500);
@@ -143,13 +150,20 @@ struct Known<const D: usize> {
     /// `holds` was learnt from the agent's state (after a restart): its
     /// photos in the region are unknown, so it is not moved.
     restored: bool,
+    /// Where and when (its mission time) the agent last made progress:
+    /// moved [`STALL_MOVE_M`] or took a photo.
+    progress: Option<(Vector<D>, u32, f64)>,
+    /// Stalled: gets no region until it moves again.
+    stalled: bool,
 }
 
 impl<const D: usize> Known<D> {
     /// May the next matching give this agent another region (or take its
     /// region away)? Yes while it has invested no photo in the one it holds.
     fn movable(&self) -> bool {
-        self.position.is_some() && (self.holds.is_none() || (!self.restored && self.photos == self.photos_at_assign))
+        self.position.is_some()
+            && !self.stalled
+            && (self.holds.is_none() || (!self.restored && self.photos == self.photos_at_assign))
     }
 }
 
@@ -230,8 +244,23 @@ async fn serve<const D: usize>(
                 let held_by_others: BTreeSet<u32> =
                     agents.iter().filter(|(n, _)| **n != s.agent).filter_map(|(_, k)| k.holds).collect();
                 let k = agents.entry(s.agent.clone()).or_default();
-                k.position = Some(Vector::<D>::from_fn(|a, _| s.position.get(a).copied().unwrap_or(0.0)));
+                let here = Vector::<D>::from_fn(|a, _| s.position.get(a).copied().unwrap_or(0.0));
+                k.position = Some(here);
                 k.photos = s.photos;
+                let moved = k.progress.is_none_or(|(p, n, _)| (here - p).norm() >= STALL_MOVE_M || s.photos != n);
+                if moved {
+                    k.progress = Some((here, s.photos, s.time_s));
+                    if k.stalled {
+                        info!("{} moves again: it may get a region", s.agent);
+                        k.stalled = false;
+                    }
+                }
+                let stuck_for = k.progress.map_or(0.0, |(_, _, t)| s.time_s - t);
+                let mut stalled_now = None;
+                if !k.stalled && k.holds.is_some() && stuck_for >= STALL_S {
+                    k.stalled = true;
+                    stalled_now = k.holds;
+                }
                 if first && s.assignment_epoch > 0 {
                     // Learn what the agent holds from it (a restarted
                     // coordinator): kept, never moved, unless another holds it.
@@ -245,7 +274,20 @@ async fn serve<const D: usize>(
                     k.holds = None;
                     k.restored = false;
                 }
-                k.position.is_some() && k.holds.is_none()
+                if let Some(r) = stalled_now {
+                    // Take the region back first (so no two agents ever hold
+                    // it), then let the matching give it to someone else.
+                    info!("{} stalled (no progress for {stuck_for:.0} s): region {r} is open again", s.agent);
+                    epoch += 1;
+                    k.holds = None;
+                    k.told_none = true;
+                    k.restored = false;
+                    let release = Assignment { agent: s.agent.clone(), epoch, region: None };
+                    link.publish(&Message::Assignment(release)).await?;
+                    true
+                } else {
+                    k.position.is_some() && k.holds.is_none()
+                }
             }
             FleetEvent::Lost(who) => match agents.get_mut(&who) {
                 Some(k) => {

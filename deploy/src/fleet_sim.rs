@@ -57,10 +57,14 @@ pub enum FaultAction {
     Stop,
     /// SIGKILL, then start the process again (the coordinator only).
     Restart,
+    /// The robot's vehicle stops moving (a stuck wheel); its agent lives on
+    /// and only the coordinator's stall detection notices (agents only).
+    Freeze,
 }
 
 /// A fault injected into the simulation: `ACTION:ID@SECONDS`, e.g.
-/// `kill:r1@20`, `stop:r0@15`, `restart:coordinator@30` (simulated time).
+/// `kill:r1@20`, `stop:r0@15`, `freeze:r2@10`, `restart:coordinator@30`
+/// (simulated time).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fault {
     /// What to do.
@@ -75,13 +79,14 @@ impl std::str::FromStr for Fault {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
-        let form = "expected ACTION:ID@SECONDS, e.g. kill:r1@20 (actions: kill, stop, restart)";
+        let form = "expected ACTION:ID@SECONDS, e.g. kill:r1@20 (actions: kill, stop, freeze, restart)";
         let (action, rest) = s.split_once(':').ok_or_else(|| format!("{s:?}: {form}"))?;
         let (target, at) = rest.split_once('@').ok_or_else(|| format!("{s:?}: {form}"))?;
         let action = match action {
             "kill" => FaultAction::Kill,
             "stop" => FaultAction::Stop,
             "restart" => FaultAction::Restart,
+            "freeze" => FaultAction::Freeze,
             other => return Err(format!("{s:?}: unknown action {other:?}; {form}")),
         };
         let at_s: f64 = at.parse().map_err(|_| format!("{s:?}: {at:?} is not a number of seconds"))?;
@@ -91,6 +96,9 @@ impl std::str::FromStr for Fault {
         Name::new("fault target", target).map_err(|e| format!("{s:?}: {e}"))?;
         if action == FaultAction::Restart && target != "coordinator" {
             return Err(format!("{s:?}: only the coordinator can be restarted"));
+        }
+        if action == FaultAction::Freeze && target == "coordinator" {
+            return Err(format!("{s:?}: only a robot can be frozen"));
         }
         Ok(Fault { action, target: target.to_string(), at_s })
     }
@@ -146,6 +154,7 @@ impl Control<'_> {
                         let _ = self.coordinator.wait();
                         self.coordinator = self.launcher.spawn("coordinator", "coordinator", self.seed)?;
                     }
+                    FaultAction::Freeze => unreachable!("only robots freeze (checked when parsed)"),
                 }
                 continue;
             }
@@ -156,6 +165,7 @@ impl Control<'_> {
                     let _ = r.child.wait();
                 }
                 FaultAction::Stop => signal(&r.child, libc::SIGSTOP),
+                FaultAction::Freeze => r.frozen = true,
                 FaultAction::Restart => unreachable!("only the coordinator restarts (checked when parsed)"),
             }
         }
@@ -287,6 +297,8 @@ struct SimRobot<const D: usize> {
     end_reason: String,
     fleet_bytes: usize,
     lost_at_s: Option<f64>,
+    /// Its vehicle no longer moves (`--fault freeze:...`).
+    frozen: bool,
     /// Its depth sensor's shared-memory publisher.
     sensor: FramePublisher,
     frame_seq: u64,
@@ -503,6 +515,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             end_reason: String::new(),
             fleet_bytes: 0,
             lost_at_s: None,
+            frozen: false,
             sensor,
             frame_seq: 0,
             recorder,
@@ -677,6 +690,7 @@ async fn simulate<const D: usize>(
             let Some(c) = commands.remove(&r.id) else { continue };
             r.look_at = to_vector::<D>(&c.look_at);
             match c.action {
+                SimAction::Move { .. } if r.frozen => r.travel = None,
                 SimAction::Move { path } => {
                     let path: Vec<Vector<D>> = path.iter().map(|p| to_vector::<D>(p)).collect();
                     let start = r.pose;

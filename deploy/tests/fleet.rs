@@ -152,6 +152,25 @@ fn a_hung_agent_is_noticed_by_its_lease_and_its_region_goes_to_another() {
 }
 
 #[test]
+fn a_stalled_agent_loses_its_region_to_another() {
+    // The robot's vehicle stops at 5 s but its agent lives on: only the
+    // coordinator's stall detection (20 s without progress) notices.
+    let (r, _, out) = sim("freeze", 3, &["--fault", "freeze:r1@5"]);
+    assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
+    assert_eq!(r["robots"][1]["lost_at_s"], serde_json::Value::Null, "r1 stays alive");
+    let given = assert_no_region_held_twice(&r);
+    let (region, next) = region_taken_over(&given, "r1");
+    assert!(!next.is_empty() && !next.contains(&"r1".to_string()), "region {region} of r1 not reassigned: {given:?}");
+    // r1 was told to stand by when it stalled, before anyone got its region.
+    let history = r["assignments"].as_array().unwrap();
+    let release = history.iter().position(|a| a["agent"] == "r1" && a["region"].is_null()).expect("r1 released");
+    assert!(history[release]["time_s"].as_f64().unwrap() >= 25.0, "{history:?}");
+    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+    assert!(log.contains(&format!("r1 stalled (no progress for 20 s): region {region} is open again")), "{log}");
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
 fn a_killed_agents_region_goes_to_another() {
     let (r, stderr, out) = sim("kill", 3, &["--fault", "kill:r1@10"]);
     assert!(stderr.contains("agent r1 was lost"), "{stderr}");
