@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
 use bestshot_agent::mission::{Agent, Decision};
-use bestshot_agent::shm::{self, FrameReceiver, SensorConfig, SensorFrame, SensorKind};
+use bestshot_agent::shm::{FrameReceiver, SensorConfig, SensorFrame, SensorKind};
 use bestshot_core::bayes::Beam;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::OccupancyQuery;
@@ -120,17 +120,11 @@ async fn serve<const D: usize>(
     let (mut link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
     // Depth frames: iceoryx2 shared memory, on a thread of their own.
     let node = format!("bestshot-agent-{fleet}-{id}");
+    let service = config.sensor.kind.service_name(fleet.as_str(), id.as_str());
     let (receiver, mut frames) = match config.sensor.kind {
-        SensorKind::Depth => {
-            FrameReceiver::spawn::<D>(&node, &shm::depth_service_name(fleet.as_str(), id.as_str()), &config.sensor)?
-        }
-        SensorKind::Points => FrameReceiver::spawn_points::<D>(
-            &node,
-            &shm::points_service_name(fleet.as_str(), id.as_str()),
-            &config.sensor,
-        )?,
+        SensorKind::Depth => FrameReceiver::spawn::<D>(&node, &service, &config.sensor)?,
+        SensorKind::Points => FrameReceiver::spawn_points::<D>(&node, &service, &config.sensor)?,
     };
-    let service = receiver.service().to_string();
     link.announce().await?;
     info!("agent {id} joined fleet {fleet} at {:?}", link.locators().await);
     let mut robot = Some(Robot {

@@ -14,12 +14,13 @@
 //! real fleet. A robot that does not answer within the tick timeout is
 //! dropped from the simulation (it crashed or hung); the others go on.
 //!
-//! The depth frames never touch the network: the world publishes each
+//! The sensor frames never touch the network: the world publishes each
 //! robot's frames on its iceoryx2 shared-memory service
-//! (`bestshot/<fleet>/<id>/depth`, [`bestshot_agent::shm`]), the way a
-//! sensor driver feeds an agent on a real robot; the lockstep's tick rides
-//! in the frame header. `--record-frames` also writes them to
-//! `DIR/frames/<id>.bsdf` for `examples/replay_frames.rs`.
+//! (`bestshot/<fleet>/<id>/depth`, or `.../points` with `--sensor points`,
+//! [`bestshot_agent::shm`]), the way a sensor driver feeds an agent on a
+//! real robot; the lockstep's tick rides in the frame header.
+//! `--record-frames` also writes the depth frames to `DIR/frames/<id>.bsdf`
+//! for `examples/replay_frames.rs`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,7 +29,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
-use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, SensorConfig};
+use bestshot_agent::shm::{
+    self, CloudPoint, DepthFrameHeader, FramePublisher, PointCloudHeader, SensorConfig, SensorKind, ShmError,
+};
 use bestshot_core::bayes::BayesMap;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
@@ -299,11 +302,56 @@ struct SimRobot<const D: usize> {
     lost_at_s: Option<f64>,
     /// Its vehicle no longer moves (`--fault freeze:...`).
     frozen: bool,
-    /// Its depth sensor's shared-memory publisher.
-    sensor: FramePublisher,
+    /// Its sensor's shared-memory publisher.
+    sensor: SensorOut,
     frame_seq: u64,
     recorder: Option<std::io::BufWriter<std::fs::File>>,
     child: Child,
+}
+
+/// One robot's sensor publisher in the world: depth images or point clouds.
+enum SensorOut {
+    Depth(FramePublisher<shm::Depth>),
+    Points(FramePublisher<shm::Points>),
+}
+
+/// One tick's frame of one robot (kept to publish again).
+enum WorldFrame {
+    Depth(DepthFrameHeader, Vec<f32>),
+    Points(PointCloudHeader, Vec<CloudPoint>),
+}
+
+impl SensorOut {
+    fn open(kind: SensorKind, fleet: &Name, id: &Name, limits: &SensorConfig) -> Result<Self, ShmError> {
+        let node = format!("bestshot-world-{fleet}-{id}");
+        let service = kind.service_name(fleet.as_str(), id.as_str());
+        Ok(match kind {
+            SensorKind::Depth => SensorOut::Depth(FramePublisher::open(&node, &service, limits)?),
+            SensorKind::Points => SensorOut::Points(FramePublisher::open(&node, &service, limits)?),
+        })
+    }
+
+    fn publish(&mut self, frame: &WorldFrame) -> Result<(), ShmError> {
+        match (self, frame) {
+            (SensorOut::Depth(p), WorldFrame::Depth(h, d)) => p.publish(h, d),
+            (SensorOut::Points(p), WorldFrame::Points(h, d)) => p.publish(h, d),
+            (out, _) => Err(ShmError { service: out.service().to_string(), what: "wrong kind of frame".into() }),
+        }
+    }
+
+    fn sent(&self) -> u64 {
+        match self {
+            SensorOut::Depth(p) => p.sent(),
+            SensorOut::Points(p) => p.sent(),
+        }
+    }
+
+    fn service(&self) -> &str {
+        match self {
+            SensorOut::Depth(p) => p.service(),
+            SensorOut::Points(p) => p.service(),
+        }
+    }
 }
 
 /// Start positions: the scenario's `robot.starts` (unless `shared`), then
@@ -364,6 +412,8 @@ pub struct SimOptions {
     pub faults: Vec<Fault>,
     /// Also write every robot's depth frames to `DIR/frames/<id>.bsdf`.
     pub record_frames: bool,
+    /// What the simulated sensors publish: depth images or point clouds.
+    pub sensor: SensorKind,
 }
 
 /// Starts the fleet's processes.
@@ -383,10 +433,11 @@ impl Launcher<'_> {
     fn spawn(&self, command: &str, id: &str, seed: u64) -> anyhow::Result<Child> {
         let config = self.out.join("agents").join(format!("{id}.toml"));
         let text = format!(
-            "fleet = \"{}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\n\n[sensor]\nmax_publishers = {}\nmax_subscribers = {}\nmax_nodes = {}\nbuffer = {}\nmax_rays = {}\n",
+            "fleet = \"{}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\n\n[sensor]\nkind = \"{}\"\nmax_publishers = {}\nmax_subscribers = {}\nmax_nodes = {}\nbuffer = {}\nmax_rays = {}\n",
             self.fleet,
             self.scenario.display().to_string(),
             self.endpoint,
+            self.sensor.kind,
             self.sensor.max_publishers,
             self.sensor.max_subscribers,
             self.sensor.max_nodes,
@@ -434,10 +485,15 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         shared_start,
         faults,
         record_frames,
+        sensor: sensor_kind,
     } = options;
     let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
     let (scenario_file, agent_exe, out) = (scenario_file.as_path(), agent_exe.as_path(), out.as_path());
     anyhow::ensure!((1..=32).contains(&n_robots), "--robots: {n_robots} is not in 1..=32");
+    anyhow::ensure!(
+        !(*record_frames && *sensor_kind == SensorKind::Points),
+        "--record-frames: records depth frames (.bsdf); it cannot be used with --sensor points"
+    );
     let started = Instant::now();
     for dir in ["photos", "agents", "logs"] {
         let d = out.join(dir);
@@ -474,7 +530,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         fleet: &fleet,
         endpoint: endpoint.clone(),
         scenario,
-        sensor: SensorConfig::for_fleet(n_robots),
+        sensor: SensorConfig { kind: *sensor_kind, ..SensorConfig::for_fleet(n_robots) },
     };
     for f in faults {
         let known = f.target == "coordinator" || (0..n_robots).any(|k| f.target == format!("r{k}"));
@@ -484,9 +540,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     let mut robots: Vec<SimRobot<D>> = Vec::new();
     for (k, start) in starts(world, n_robots, *shared_start)?.into_iter().enumerate() {
         let id = Name::new("id", &format!("r{k}"))?;
-        let service = shm::depth_service_name(fleet.as_str(), id.as_str());
-        let sensor =
-            FramePublisher::<shm::Depth>::open(&format!("bestshot-world-{fleet}-{id}"), &service, &launcher.sensor)?;
+        let sensor = SensorOut::open(*sensor_kind, &fleet, &id, &launcher.sensor)?;
         let recorder = if *record_frames {
             let dir = out.join("frames");
             std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -606,32 +660,66 @@ async fn simulate<const D: usize>(
             );
         }
         let mut frames = Vec::new();
-        let [width, height] = sensor.rays();
         for r in robots.iter_mut().filter(|r| r.active) {
             let forward = r.travel.unwrap_or(r.look_at - r.pose);
-            let depths = sensor.depths(world, &r.pose, &forward, &mut rng);
             r.frame_seq += 1;
-            let header = DepthFrameHeader {
-                magic: shm::MAGIC,
-                layout_version: shm::LAYOUT_VERSION,
-                width: width as u32,
-                height: height as u32,
-                dimension: D as u32,
-                flags: if r.travel.is_some() { shm::FLAG_MOVING } else { 0 },
-                sequence: r.frame_seq,
-                timestamp_ns: (t * 1e9) as u64,
-                tick,
-                position: to3(&r.pose),
-                forward: to3(&forward),
-                heading: r.heading,
-                fov: sensor.fov(),
-                max_range: sensor.range(),
+            let flags = if r.travel.is_some() { shm::FLAG_MOVING } else { 0 };
+            let frame = match r.sensor {
+                SensorOut::Depth(_) => {
+                    let [width, height] = sensor.rays();
+                    let depths = sensor.depths(world, &r.pose, &forward, &mut rng);
+                    let header = DepthFrameHeader {
+                        magic: shm::MAGIC,
+                        layout_version: shm::LAYOUT_VERSION,
+                        width: width as u32,
+                        height: height as u32,
+                        dimension: D as u32,
+                        flags,
+                        sequence: r.frame_seq,
+                        timestamp_ns: (t * 1e9) as u64,
+                        tick,
+                        position: to3(&r.pose),
+                        forward: to3(&forward),
+                        heading: r.heading,
+                        fov: sensor.fov(),
+                        max_range: sensor.range(),
+                    };
+                    if let Some(rec) = r.recorder.as_mut() {
+                        shm::write_record(rec, &header, &depths).context("cannot record a frame")?;
+                    }
+                    WorldFrame::Depth(header, depths)
+                }
+                SensorOut::Points(_) => {
+                    // A point per ray: its end, relative to the sensor; a
+                    // ray with no return within range ends at maximum range.
+                    let points: Vec<CloudPoint> = sensor
+                        .frame(world, &r.pose, &forward, &mut rng)
+                        .iter()
+                        .map(|b| {
+                            let [x, y, z] = to3(&(b.end - r.pose));
+                            let flags = if b.hit { shm::POINT_HIT } else { 0 };
+                            CloudPoint { x: x as f32, y: y as f32, z: z as f32, flags }
+                        })
+                        .collect();
+                    let header = PointCloudHeader {
+                        magic: shm::CLOUD_MAGIC,
+                        layout_version: shm::LAYOUT_VERSION,
+                        dimension: D as u32,
+                        flags,
+                        points: points.len() as u32,
+                        reserved: 0,
+                        sequence: r.frame_seq,
+                        timestamp_ns: (t * 1e9) as u64,
+                        tick,
+                        origin: to3(&r.pose),
+                        heading: r.heading,
+                        max_range: sensor.range(),
+                    };
+                    WorldFrame::Points(header, points)
+                }
             };
-            r.sensor.publish(&header, &depths)?;
-            if let Some(rec) = r.recorder.as_mut() {
-                shm::write_record(rec, &header, &depths).context("cannot record a frame")?;
-            }
-            frames.push((r.id.clone(), header, depths));
+            r.sensor.publish(&frame)?;
+            frames.push((r.id.clone(), frame));
         }
         // Collect this tick's commands.
         let mut commands = BTreeMap::new();
@@ -644,10 +732,10 @@ async fn simulate<const D: usize>(
             if tokio::time::Instant::now() >= resend_at {
                 // A frame can be lost to a subscription still propagating:
                 // ask again (agents answer a repeated tick without stepping).
-                for (id, header, depths) in &frames {
+                for (id, frame) in &frames {
                     if !commands.contains_key(id) {
                         if let Some(r) = robots.iter_mut().find(|r| r.id == *id) {
-                            r.sensor.publish(header, depths)?;
+                            r.sensor.publish(frame)?;
                         }
                     }
                 }

@@ -85,6 +85,10 @@ struct SimArgs {
     /// `cargo run --example replay_frames`).
     #[arg(long)]
     record_frames: bool,
+    /// What the simulated sensors publish over iceoryx2: depth images
+    /// (bestshot/<fleet>/<id>/depth) or point clouds (.../points).
+    #[arg(long, default_value = "depth", value_name = "depth|points")]
+    sensor: bestshot_agent::shm::SensorKind,
 }
 
 #[derive(Debug, clap::Args)]
@@ -343,6 +347,7 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         shared_start: args.shared_start,
         faults: args.faults.clone(),
         record_frames: args.record_frames,
+        sensor: args.sensor,
     };
     let report = match &world {
         AnyWorld::D2(w) => bestshot::fleet_sim::run(w, &options).await?,

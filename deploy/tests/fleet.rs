@@ -73,6 +73,25 @@ fn assert_no_region_held_twice(r: &serde_json::Value) -> Vec<(String, u64)> {
     given
 }
 
+/// Each agent counted its frames on its own robot's `kind` service, every
+/// one the world published there, none missed or rejected.
+fn assert_frames_over_iceoryx2_only(r: &serde_json::Value, out: &std::path::Path, fleet: &str, kind: &str) {
+    for (k, robot) in r["robots"].as_array().unwrap().iter().enumerate() {
+        let service = format!("bestshot/{fleet}/r{k}/{kind}");
+        assert_eq!(robot["frame_service"], service.as_str());
+        let published = robot["frames_published"].as_u64().unwrap();
+        let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
+        let line = log
+            .lines()
+            .find(|l| l.contains("frames received over iceoryx2 service"))
+            .unwrap_or_else(|| panic!("r{k} did not report its frames: {log}"));
+        let tail = &line[line.find(&format!("agent r{k}: ")).unwrap() + format!("agent r{k}: ").len()..];
+        let received: u64 = tail.split(' ').next().unwrap().parse().unwrap();
+        assert!(line.contains(&service) && line.contains("(0 missed, 0 rejected)"), "{line}");
+        assert!(received > 10 && received == published, "r{k}: {received} received, {published} published: {line}");
+    }
+}
+
 #[test]
 fn three_agent_processes_cover_the_building_together() {
     let out = out_dir("three");
@@ -102,22 +121,8 @@ fn three_agent_processes_cover_the_building_together() {
     // The coordinator never gave a region to two agents at once.
     assert_no_region_held_twice(&r);
     // Depth frames took iceoryx2 shared memory only (the Zenoh protocol has
-    // no frame message): each agent counted them on its own robot's service,
-    // every one the world published there, none missed or rejected.
-    for (k, robot) in r["robots"].as_array().unwrap().iter().enumerate() {
-        let service = format!("bestshot/{fleet}/r{k}/depth");
-        assert_eq!(robot["frame_service"], service.as_str());
-        let published = robot["frames_published"].as_u64().unwrap();
-        let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
-        let line = log
-            .lines()
-            .find(|l| l.contains("frames received over iceoryx2 service"))
-            .unwrap_or_else(|| panic!("r{k} did not report its frames: {log}"));
-        let tail = &line[line.find(&format!("agent r{k}: ")).unwrap() + format!("agent r{k}: ").len()..];
-        let received: u64 = tail.split(' ').next().unwrap().parse().unwrap();
-        assert!(line.contains(&service) && line.contains("(0 missed, 0 rejected)"), "{line}");
-        assert!(received > 10 && received == published, "r{k}: {received} received, {published} published: {line}");
-    }
+    // no frame message).
+    assert_frames_over_iceoryx2_only(&r, &out, &fleet, "depth");
     // Each agent merged some peer's photo into its own coverage belief.
     let merged = (0..3)
         .filter(|k| std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap().contains("merged r"))
@@ -214,6 +219,35 @@ fn a_restarted_coordinator_rebuilds_the_fleet_state_from_the_agents() {
             std::fs::read_to_string(out.join("logs").join(format!("{}.log", a["agent"].as_str().unwrap()))).unwrap();
         assert!(agent_log.contains(&format!("works on region {}", a["region"])), "{a} not applied: {agent_log}");
     }
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn agents_fed_point_clouds_cover_the_building() {
+    let (r, _, out) = sim("points", 2, &["--sensor", "points"]);
+    let coverage = r["coverage"].as_f64().unwrap();
+    assert!(coverage >= 0.95, "coverage {coverage}: {}", r["end_reason"]);
+    assert_eq!(r["collisions"].as_u64(), Some(0));
+    let fleet = r["fleet"].as_str().unwrap().to_string();
+    assert_frames_over_iceoryx2_only(&r, &out, &fleet, "points");
+    for k in 0..2 {
+        let config = std::fs::read_to_string(out.join("agents").join(format!("r{k}.toml"))).unwrap();
+        assert!(config.contains("kind = \"points\""), "{config}");
+    }
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_bad_sensor_kind_is_rejected() {
+    let out = out_dir("bad-sensor");
+    let o = bestshot().args(["sim", "--sensor", "lidar", "--out"]).arg(&out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("--sensor") && stderr.contains("neither \"depth\" nor \"points\""), "{stderr}");
+    let o = bestshot().args(["sim", "--sensor", "points", "--record-frames", "--out"]).arg(&out).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("--record-frames") && stderr.contains("--sensor points"), "{stderr}");
     std::fs::remove_dir_all(&out).ok();
 }
 

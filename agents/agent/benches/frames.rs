@@ -15,6 +15,13 @@
 //! receiver's hands; both processes read the same system clock, and the
 //! echo returns what it measured in its ack), and a stream of 300 frames
 //! the throughput.
+//!
+//! Two references measured in the same run say where the time goes: the
+//! machine's own cost of waking a sleeping thread on another core and on
+//! the same core (two threads, `park`/`unpark`, which is a futex), and the
+//! event listener and Zenoh rows again with both processes on one core (a
+//! child bench process pinned to CPU 0 before it starts any thread, so
+//! Zenoh's runtime threads and both echo processes are pinned too).
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -325,7 +332,89 @@ fn percentiles(name: &str, t: &mut dyn Transport, seq: &mut u64) -> Duration {
     o50
 }
 
+/// Pins the calling thread (and what it spawns from now on) to one CPU.
+fn pin_to(cpu: usize) {
+    // SAFETY: `cpu_set_t` is plain data; the set is initialised by CPU_ZERO
+    // before use, and pid 0 is the calling thread.
+    #[allow(unsafe_code)]
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_ZERO(&mut set);
+        libc::CPU_SET(cpu, &mut set);
+        assert_eq!(libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set), 0, "pin to CPU {cpu}");
+    }
+}
+
+/// The machine's cost of waking a sleeping thread: one-way p50 from
+/// `unpark` until the parked thread runs, with the two threads on `cpus`.
+fn wake_p50(cpus: (usize, usize)) -> Duration {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::Arc;
+    let sent = Arc::new(AtomicU64::new(0));
+    let (tx, rx) = std::sync::mpsc::sync_channel::<u64>(1);
+    let waker = std::thread::current();
+    let s = Arc::clone(&sent);
+    let sleeper = std::thread::spawn(move || {
+        pin_to(cpus.1);
+        for _ in 0..1000 {
+            // Wait for a new stamp (park can return spuriously).
+            let stamp = loop {
+                let t = s.swap(0, Ordering::AcqRel);
+                if t != 0 {
+                    break t;
+                }
+                std::thread::park();
+            };
+            let _ = tx.send(now_ns().saturating_sub(stamp));
+            waker.unpark();
+        }
+    });
+    pin_to(cpus.0);
+    let mut one_way = Vec::new();
+    for _ in 0..1000 {
+        // Let the sleeper go to sleep (and its core idle) first.
+        std::thread::sleep(Duration::from_micros(200));
+        sent.store(now_ns(), Ordering::Release);
+        sleeper.thread().unpark();
+        let ns = loop {
+            if let Ok(ns) = rx.try_recv() {
+                break ns;
+            }
+            std::thread::park();
+        };
+        one_way.push(Duration::from_nanos(ns));
+    }
+    sleeper.join().unwrap();
+    p50_p99(one_way).0
+}
+
+/// The child bench process: both transports again, with every process on
+/// CPU 0 (pinned before any thread starts, so all inherit it).
+fn one_core() {
+    pin_to(0);
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    let wake = wake_p50((0, 0));
+    eprintln!("one core: waking a sleeping thread on the same core p50 {:.1} us", us(wake));
+    let mut seq = 1_000u64;
+    let (mut ice, mut ice_child) = iceoryx(Wake::Event);
+    let ice_p50 = percentiles("one core: iceoryx2, event listener", &mut ice, &mut seq);
+    let (mut zen, mut zen_child) = zenoh_pair();
+    let zen_p50 = percentiles("one core: zenoh", &mut zen, &mut seq);
+    eprintln!("one core: one-way p50: zenoh / iceoryx2 = {:.1}", zen_p50.as_secs_f64() / ice_p50.as_secs_f64());
+    for child in [&mut ice_child, &mut zen_child] {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
 fn bench(c: &mut Criterion) {
+    // The references first, each in a process of its own.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let roles: &[&str] = if cores > 1 { &["one-core", "wake-across"] } else { &["one-core"] };
+    for role in roles {
+        let status = Command::new(std::env::current_exe().unwrap()).env(ROLE, role).status().unwrap();
+        assert!(status.success(), "the {role} bench process failed: {status}");
+    }
     let mut seq = 1_000u64;
     for (name, wait) in
         [("iceoryx2, agent's FrameReceiver", Wake::Receiver), ("iceoryx2, spinning receiver", Wake::Spin)]
@@ -376,6 +465,11 @@ fn main() {
         Some("iceoryx2") => echo_iceoryx2(Wake::Event),
         Some("iceoryx2-receiver") => echo_iceoryx2(Wake::Receiver),
         Some("iceoryx2-spin") => echo_iceoryx2(Wake::Spin),
+        Some("one-core") => one_core(),
+        Some("wake-across") => {
+            let p50 = wake_p50((0, 1));
+            eprintln!("across cores: waking a sleeping thread on another core p50 {:.1} us", p50.as_secs_f64() * 1e6);
+        }
         Some(z) if z.starts_with("zenoh ") => echo_zenoh(&z["zenoh ".len()..]),
         _ => {
             benches();

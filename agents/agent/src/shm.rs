@@ -451,6 +451,42 @@ pub enum SensorKind {
     Points,
 }
 
+impl SensorKind {
+    /// `depth` or `points`, as in `[sensor] kind` (and the service's last
+    /// name segment).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SensorKind::Depth => "depth",
+            SensorKind::Points => "points",
+        }
+    }
+
+    /// The robot's service for this kind of frame.
+    pub fn service_name(self, fleet: &str, robot: &str) -> String {
+        match self {
+            SensorKind::Depth => depth_service_name(fleet, robot),
+            SensorKind::Points => points_service_name(fleet, robot),
+        }
+    }
+}
+
+impl std::fmt::Display for SensorKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for SensorKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "depth" => Ok(SensorKind::Depth),
+            "points" => Ok(SensorKind::Points),
+            other => Err(format!("{other:?} is neither \"depth\" nor \"points\"")),
+        }
+    }
+}
+
 /// An agent's sensor: the kind of frames and the service's limits
 /// (iceoryx2's defaults are 2 publishers, 8 subscribers, 20 nodes and a
 /// subscriber buffer of 2). Every process that opens a robot's service must
