@@ -23,6 +23,8 @@
 use std::collections::BTreeMap;
 
 use bestshot_core::math::Vector;
+
+pub mod dispatch;
 use bestshot_core::target::Target;
 
 /// A part of the target.

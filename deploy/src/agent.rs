@@ -72,6 +72,20 @@ impl AgentConfig {
         }
         Ok(c)
     }
+
+    /// [`Self::load`] for an agent: its id may not be one of
+    /// [`bestshot_proto::keys::RESERVED_IDS`].
+    pub fn load_agent(path: &Path) -> anyhow::Result<Self> {
+        let c = Self::load(path)?;
+        let reserved = bestshot_proto::keys::RESERVED_IDS;
+        anyhow::ensure!(
+            !reserved.contains(&c.id.as_str()),
+            "{}: id: {:?} is reserved for the fleet's services ({reserved:?}), not an agent",
+            path.display(),
+            c.id
+        );
+        Ok(c)
+    }
 }
 
 /// Runs the agent until `shutdown` resolves or its link closes.

@@ -312,7 +312,7 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
 }
 
 async fn run_agent(args: AgentArgs) -> anyhow::Result<()> {
-    let config = bestshot::agent::AgentConfig::load(&args.config)?;
+    let config = bestshot::agent::AgentConfig::load_agent(&args.config)?;
     bestshot::agent::run(config, shutdown_signal()).await
 }
 

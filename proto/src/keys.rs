@@ -186,6 +186,16 @@ pub fn alive(fleet: &Name, id: &Name) -> String {
     format!("{ROOT}/{fleet}/alive/{id}")
 }
 
+/// Ids that are not agents' (the coordinator's, and the simulated
+/// world's): an agent may not take them, and a coordinator does not wait
+/// for their states.
+pub const RESERVED_IDS: [&str; 2] = ["coordinator", "world"];
+
+/// Whether `id` is one of [`RESERVED_IDS`].
+pub fn is_reserved(id: &Name) -> bool {
+    RESERVED_IDS.contains(&id.as_str())
+}
+
 /// `bestshot/<fleet>/alive/*`: every liveliness token of the fleet.
 pub fn all_alive(fleet: &Name) -> String {
     format!("{ROOT}/{fleet}/alive/*")
