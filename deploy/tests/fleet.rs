@@ -283,6 +283,8 @@ fn a_bad_agent_config_names_the_file_and_key() {
         ("fleet = \"a/b\"\nid = \"r0\"\nscenario = \"x.toml\"\n", "fleet"),
         ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\n[zenoh]\nmode = \"broker\"\n", "zenoh.mode"),
         ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\nsurprise = 1\n", "surprise"),
+        ("fleet = \"f\"\nid = \"world\"\nscenario = \"x.toml\"\n", "id: \"world\" is reserved"),
+        ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\n[sensor]\nkind = \"lidar\"\n", "kind"),
     ];
     for (k, (text, key)) in cases.iter().enumerate() {
         let file = dir.join(format!("bad{k}.toml"));
