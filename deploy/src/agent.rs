@@ -224,7 +224,8 @@ async fn serve<const D: usize>(
         }
     }
     let (accepted, rejected) = link.counters().snapshot();
-    info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped");
+    let overflowed = link.counters().overflowed();
+    info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped as invalid, {overflowed} lost to a full queue");
     let (received, bad, missed, receiving) = receiver.stats().snapshot();
     let share = 100.0 * receiving.as_secs_f64() / (receiving + busy).as_secs_f64().max(1e-12);
     info!(

@@ -599,7 +599,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
 async fn simulate<const D: usize>(
     world: &World<D>,
     link: &FleetLink,
-    events: &mut tokio::sync::mpsc::UnboundedReceiver<FleetEvent>,
+    events: &mut bestshot_agent::fleet::FleetEvents,
     robots: &mut [SimRobot<D>],
     control: &mut Control<'_>,
     out: &Path,

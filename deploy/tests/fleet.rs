@@ -140,7 +140,7 @@ fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>)
 }
 
 #[test]
-fn a_hung_agent_is_noticed_by_its_lease_and_its_region_goes_to_another() {
+fn a_hung_agent_is_noticed_by_its_lease_and_its_region_reopened() {
     // SIGSTOP: the process keeps its TCP link, so only the lease (3 s)
     // tells the fleet; the coordinator reopens the agent's region.
     let (r, stderr, out) = sim("stop", 3, &["--fault", "stop:r1@10"]);
@@ -148,28 +148,33 @@ fn a_hung_agent_is_noticed_by_its_lease_and_its_region_goes_to_another() {
     let robots = r["robots"].as_array().unwrap();
     assert_eq!(robots[1]["lost_at_s"].as_f64(), Some(10.0), "{r}");
     assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
+    // Its region is open again and never given back to it; the others
+    // finish the job (on this small scene their photos may cover the
+    // region before anyone is sent there: the killed-agent test, on the
+    // campus, shows the region going to another).
     let given = assert_no_region_held_twice(&r);
     let (region, next) = region_taken_over(&given, "r1");
-    assert!(!next.is_empty() && !next.contains(&"r1".to_string()), "region {region} of r1 not reassigned: {given:?}");
+    assert!(!next.contains(&"r1".to_string()), "region {region} back to the hung r1: {given:?}");
     let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
     assert!(log.contains(&format!("r1 lost: region {region} is open again")), "{log}");
     std::fs::remove_dir_all(&out).ok();
 }
 
 #[test]
-fn a_stalled_agent_loses_its_region_to_another() {
+fn a_stalled_agent_is_released_and_its_region_reopened() {
     // The robot's vehicle stops at 5 s but its agent lives on: only the
     // coordinator's stall detection (20 s without progress) notices.
     let (r, _, out) = sim("freeze", 3, &["--fault", "freeze:r1@5"]);
     assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
     assert_eq!(r["robots"][1]["lost_at_s"], serde_json::Value::Null, "r1 stays alive");
     let given = assert_no_region_held_twice(&r);
-    let (region, next) = region_taken_over(&given, "r1");
-    assert!(!next.is_empty() && !next.contains(&"r1".to_string()), "region {region} of r1 not reassigned: {given:?}");
-    // r1 was told to stand by when it stalled, before anyone got its region.
+    let (region, _) = region_taken_over(&given, "r1");
+    // r1 was told to stand by when it stalled, before anyone got its
+    // region, and (never moving again) got no region after that.
     let history = r["assignments"].as_array().unwrap();
     let release = history.iter().position(|a| a["agent"] == "r1" && a["region"].is_null()).expect("r1 released");
     assert!(history[release]["time_s"].as_f64().unwrap() >= 25.0, "{history:?}");
+    assert!(history[release..].iter().all(|a| a["agent"] != "r1" || a["region"].is_null()), "{history:?}");
     let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
     assert!(log.contains(&format!("r1 stalled (no progress for 20 s): region {region} is open again")), "{log}");
     std::fs::remove_dir_all(&out).ok();
@@ -177,12 +182,17 @@ fn a_stalled_agent_loses_its_region_to_another() {
 
 #[test]
 fn a_killed_agents_region_goes_to_another() {
-    let (r, stderr, out) = sim("kill", 3, &["--fault", "kill:r1@10"]);
+    // Two robots, two buildings: r1's side of one building is seen from
+    // nowhere else, so with r1 killed before its first photo, r0 must go
+    // there itself.
+    let campus = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/fleet-campus.toml");
+    let (r, stderr, out) = sim("kill", 2, &["--scenario", campus, "--fault", "kill:r1@5"]);
     assert!(stderr.contains("agent r1 was lost"), "{stderr}");
     assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
+    assert!(r["photos"].as_array().unwrap().iter().all(|p| p["robot"] == "r0"), "{r}");
     let given = assert_no_region_held_twice(&r);
     let (region, next) = region_taken_over(&given, "r1");
-    assert!(!next.is_empty() && !next.contains(&"r1".to_string()), "region {region} of r1 not reassigned: {given:?}");
+    assert_eq!(next, ["r0"], "region {region} of r1 not reassigned: {given:?}");
     std::fs::remove_dir_all(&out).ok();
 }
 

@@ -7,11 +7,11 @@
 
 use std::time::{Duration, Instant};
 
+use bestshot_agent::fleet::FleetEvents;
 use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
 use bestshot_proto::keys::Name;
 use bestshot_proto::{Cell, MapDelta, Message};
 use criterion::{criterion_group, criterion_main, Criterion};
-use tokio::sync::mpsc::UnboundedReceiver;
 
 fn name(s: &str) -> Name {
     Name::new("bench", s).unwrap()
@@ -27,7 +27,7 @@ fn delta(source: &str, seq: u64, cells: usize) -> Message {
     })
 }
 
-async fn next_map(rx: &mut UnboundedReceiver<FleetEvent>) -> u64 {
+async fn next_map(rx: &mut FleetEvents) -> u64 {
     loop {
         if let Some(FleetEvent::Message(Message::Map(d))) = rx.recv().await {
             return d.seq;
@@ -37,9 +37,9 @@ async fn next_map(rx: &mut UnboundedReceiver<FleetEvent>) -> u64 {
 
 struct Pair {
     a: FleetLink,
-    a_rx: UnboundedReceiver<FleetEvent>,
+    a_rx: FleetEvents,
     b: FleetLink,
-    b_rx: UnboundedReceiver<FleetEvent>,
+    b_rx: FleetEvents,
     seq: u64,
 }
 

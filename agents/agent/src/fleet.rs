@@ -9,8 +9,11 @@
 //! valid messages reach the agent, as [`FleetEvent`]s on a channel.
 //!
 //! The subscription callbacks run on Zenoh's threads, so they only decode
-//! and forward into an unbounded channel (never blocking Zenoh: a blocked
-//! callback stalls the whole session); the consumer must drain it. Map,
+//! and forward into a bounded channel without waiting (a blocked callback
+//! stalls the whole session). The consumer must drain it: when it falls
+//! [`ZenohParams::event_buffer`] events behind, further events are dropped,
+//! counted in [`Counters::overflowed`] and logged, so memory stays bounded
+//! and the loss is visible. Map,
 //! coverage and photo messages are published with
 //! `CongestionControl::Block` (they must not be lost), state with `Drop`
 //! (the next one supersedes it).
@@ -43,6 +46,9 @@ pub struct ZenohParams {
     /// Link lease, ms: how soon a silent peer (crashed, stopped) is declared
     /// lost and its liveliness token removed.
     pub lease_ms: u64,
+    /// Events (valid messages, tokens) waiting for the consumer at most;
+    /// beyond that they are dropped and counted.
+    pub event_buffer: usize,
 }
 
 impl Default for ZenohParams {
@@ -53,6 +59,7 @@ impl Default for ZenohParams {
             connect: Vec::new(),
             multicast_scouting: false,
             lease_ms: 3000,
+            event_buffer: 1 << 16,
         }
     }
 }
@@ -105,6 +112,9 @@ impl ZenohParams {
         if !(200..=120_000).contains(&self.lease_ms) {
             return Err(bad("lease_ms", format!("{} is not in 200..=120000", self.lease_ms)));
         }
+        if !(1..=1 << 24).contains(&self.event_buffer) {
+            return Err(bad("event_buffer", format!("{} is not in 1..=16777216", self.event_buffer)));
+        }
         let list = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(","));
         let mut c = zenoh::Config::default();
         let mut set = |key: &str, value: String| c.insert_json5(key, &value).map_err(zerr);
@@ -126,12 +136,47 @@ pub struct Counters {
     pub accepted: AtomicU64,
     /// Messages dropped (undecodable, wrong kind, wrong source, bad key).
     pub rejected: AtomicU64,
+    /// Valid events dropped because the consumer was
+    /// [`ZenohParams::event_buffer`] events behind.
+    pub overflowed: AtomicU64,
 }
 
 impl Counters {
     /// `(accepted, rejected)` now.
     pub fn snapshot(&self) -> (u64, u64) {
         (self.accepted.load(Ordering::Relaxed), self.rejected.load(Ordering::Relaxed))
+    }
+
+    /// Events dropped for a full channel so far.
+    pub fn overflowed(&self) -> u64 {
+        self.overflowed.load(Ordering::Relaxed)
+    }
+}
+
+/// The fleet events of one link, in arrival order (bounded: see the module
+/// documentation).
+pub type FleetEvents = mpsc::Receiver<FleetEvent>;
+
+/// Hands `event` to the consumer without waiting; counts and logs (the
+/// first, then every 1000th) what a full channel drops.
+fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent) {
+    match tx.try_send(event) {
+        Ok(()) => {}
+        Err(mpsc::error::TrySendError::Full(e)) => {
+            let n = counters.overflowed.fetch_add(1, Ordering::Relaxed) + 1;
+            if n == 1 || n % 1000 == 0 {
+                tracing::error!(
+                    "the fleet link's consumer is {} events behind: dropped {n} events so far (this one: {})",
+                    tx.max_capacity(),
+                    match &e {
+                        FleetEvent::Message(m) => m.kind(),
+                        FleetEvent::Alive(_) => "alive",
+                        FleetEvent::Lost(_) => "lost",
+                    }
+                );
+            }
+        }
+        Err(mpsc::error::TrySendError::Closed(_)) => {}
     }
 }
 
@@ -140,7 +185,8 @@ impl Counters {
 pub enum FleetEvent {
     /// A peer's (or the coordinator's) message.
     Message(Message),
-    /// A liveliness token appeared (an agent, or `coordinator`).
+    /// Another process's liveliness token appeared (an agent, the
+    /// `coordinator`, the simulated `world`).
     Alive(Name),
     /// A liveliness token went away (left, crashed, or its lease expired).
     Lost(Name),
@@ -205,7 +251,7 @@ async fn subscribe(
     key_expr: String,
     fleet: &Name,
     own: Option<Name>,
-    tx: &mpsc::UnboundedSender<FleetEvent>,
+    tx: &mpsc::Sender<FleetEvent>,
     counters: &Arc<Counters>,
 ) -> Result<(), FleetError> {
     let (tx, counters, fleet) = (tx.clone(), counters.clone(), fleet.clone());
@@ -216,7 +262,7 @@ async fn subscribe(
             match accept(&fleet, own.as_ref(), &key, &sample.payload().to_bytes()) {
                 Ok(Some(m)) => {
                     counters.accepted.fetch_add(1, Ordering::Relaxed);
-                    let _ = tx.send(FleetEvent::Message(m));
+                    forward(&tx, &counters, FleetEvent::Message(m));
                 }
                 Ok(None) => {}
                 Err(why) => {
@@ -236,7 +282,7 @@ pub struct FleetLink {
     fleet: Name,
     id: Name,
     counters: Arc<Counters>,
-    events: mpsc::UnboundedSender<FleetEvent>,
+    events: mpsc::Sender<FleetEvent>,
     token: Option<zenoh::liveliness::LivelinessToken>,
 }
 
@@ -263,10 +309,10 @@ impl FleetLink {
         fleet: Name,
         id: Name,
         role: Role,
-    ) -> Result<(Self, mpsc::UnboundedReceiver<FleetEvent>), FleetError> {
+    ) -> Result<(Self, FleetEvents), FleetError> {
         let session = zenoh::open(params.to_config()?).await.map_err(zerr)?;
         let counters = Arc::new(Counters::default());
-        let (tx, rx) = mpsc::unbounded_channel();
+        let (tx, rx) = mpsc::channel(params.event_buffer);
         let own = (role == Role::Agent).then(|| id.clone());
         let mut key_exprs: Vec<String> = AgentTopic::ALL.iter().map(|t| keys::all_agents(&fleet, *t)).collect();
         if role == Role::Agent {
@@ -276,7 +322,7 @@ impl FleetLink {
             subscribe(&session, ke, &fleet, own.clone(), &tx, &counters).await?;
         }
         {
-            let (tx, fleet) = (tx.clone(), fleet.clone());
+            let (tx, fleet, counters, me) = (tx.clone(), fleet.clone(), counters.clone(), id.clone());
             session
                 .liveliness()
                 .declare_subscriber(keys::all_alive(&fleet))
@@ -287,10 +333,14 @@ impl FleetLink {
                         tracing::warn!("ignored a liveliness token {key}");
                         return;
                     };
-                    let _ = tx.send(match sample.kind() {
+                    if who == me {
+                        return; // this process's own token
+                    }
+                    let event = match sample.kind() {
                         SampleKind::Put => FleetEvent::Alive(who),
                         SampleKind::Delete => FleetEvent::Lost(who),
-                    });
+                    };
+                    forward(&tx, &counters, event);
                 })
                 .background()
                 .await

@@ -6,11 +6,10 @@
 
 use std::time::Duration;
 
-use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+use bestshot_agent::fleet::{FleetEvent, FleetEvents, FleetLink, Role, ZenohParams};
 use bestshot_agent::fusion::{CoverageSet, PeerMaps};
 use bestshot_proto::keys::{self, AgentTopic, Name};
 use bestshot_proto::{encode, Cell, CoverageSample, CoverageSamples, MapDelta, Message};
-use tokio::sync::mpsc::UnboundedReceiver;
 
 fn name(s: &str) -> Name {
     Name::new("test", s).unwrap()
@@ -18,7 +17,7 @@ fn name(s: &str) -> Name {
 
 /// Waits for the first event `pick` accepts; a generous bound keeps a broken
 /// link from hanging the suite (it is not a latency assertion).
-async fn next<T>(rx: &mut UnboundedReceiver<FleetEvent>, mut pick: impl FnMut(FleetEvent) -> Option<T>) -> T {
+async fn next<T>(rx: &mut FleetEvents, mut pick: impl FnMut(FleetEvent) -> Option<T>) -> T {
     tokio::time::timeout(Duration::from_secs(30), async {
         loop {
             let e = rx.recv().await.expect("link closed");
@@ -143,10 +142,54 @@ fn bad_zenoh_parameters_name_the_key() {
         (ZenohParams { listen: vec!["udp/1.2.3.4:1".into()], ..ZenohParams::default() }, "zenoh.listen"),
         (ZenohParams { mode: "client".into(), ..ZenohParams::default() }, "zenoh.connect"),
         (ZenohParams { lease_ms: 5, ..ZenohParams::default() }, "zenoh.lease_ms"),
+        (ZenohParams { event_buffer: 0, ..ZenohParams::default() }, "zenoh.event_buffer"),
     ];
     for (p, key) in cases {
         let e = p.to_config().unwrap_err().to_string();
         assert!(e.starts_with(key), "{e}");
     }
     assert!(ZenohParams::default().to_config().is_ok());
+}
+
+/// A consumer that stops draining: the link keeps at most `event_buffer`
+/// events, drops and counts the rest without stalling Zenoh, and delivers
+/// again once drained.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_consumer_that_falls_behind_loses_counted_events_not_the_link() {
+    let fleet = name(&format!("o{}", std::process::id()));
+    let (mut a, mut a_rx) =
+        FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
+    a.announce().await.unwrap();
+    let params = ZenohParams { connect: a.locators().await, event_buffer: 8, ..ZenohParams::default() };
+    let (mut b, mut b_rx) = FleetLink::open(&params, fleet.clone(), name("b"), Role::Agent).await.unwrap();
+    b.announce().await.unwrap();
+    next(&mut b_rx, |e| (e == FleetEvent::Alive(name("a"))).then_some(())).await;
+    next(&mut a_rx, |e| (e == FleetEvent::Alive(name("b"))).then_some(())).await;
+    // 40 map deltas (published with congestion control Block: none is lost
+    // on the way) while B does not read.
+    for seq in 1..=40 {
+        a.publish(&delta("a", seq, 0.5)).await.unwrap();
+    }
+    let until = tokio::time::Instant::now() + Duration::from_secs(30);
+    while b.counters().snapshot().0 < 40 {
+        assert!(tokio::time::Instant::now() < until, "B accepted {:?}", b.counters().snapshot());
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(b.counters().overflowed(), 40 - 8);
+    let mut got = Vec::new();
+    while let Ok(e) = b_rx.try_recv() {
+        if let FleetEvent::Message(Message::Map(d)) = e {
+            got.push(d.seq);
+        }
+    }
+    assert_eq!(got, (1..=8).collect::<Vec<_>>(), "the first 8, in order");
+    // Drained: the next one arrives.
+    a.publish(&delta("a", 41, 0.5)).await.unwrap();
+    let seq = next(&mut b_rx, |e| match e {
+        FleetEvent::Message(Message::Map(d)) => Some(d.seq),
+        _ => None,
+    })
+    .await;
+    assert_eq!(seq, 41);
+    assert_eq!(b.counters().overflowed(), 32);
 }
