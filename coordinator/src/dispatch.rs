@@ -11,6 +11,10 @@
 //!   ([`crate::assign`]) to it and to every agent that has not yet taken a
 //!   photo in the region it holds, so a late joiner can take over a region
 //!   a peer is still driving to from afar.
+//! - A holder's own region costs it [`KEEP`] times its travel cost in
+//!   every matching, so a region changes hands only for a clearly nearer
+//!   agent (two agents about as near do not swap it back and forth as they
+//!   move: they did, eight times in 1.5 s in one campus run).
 //! - A lost agent's region is open again.
 //! - An agent that holds a region and neither moves [`STALL_MOVE_M`] nor
 //!   takes a photo for [`STALL_S`] of its mission time has stalled: it is
@@ -38,12 +42,17 @@ use bestshot_proto::keys::Name;
 use bestshot_proto::{AgentState, Assignment};
 use tracing::info;
 
-use crate::{assign, Region};
+use crate::{cost, min_cost_matching, Region};
 
 /// See the module documentation.
 pub const STALL_S: f64 = 20.0;
 /// See [`STALL_S`].
 pub const STALL_MOVE_M: f64 = 1.0;
+/// A holder's cost for the region it holds is scaled by this in every
+/// matching: another agent takes the region over only if it is at least
+/// 1 / KEEP - 1 = 25 % cheaper, so two agents about as near do not swap it
+/// back and forth as they move.
+pub const KEEP: f64 = 0.8;
 /// How long a starting coordinator listens for the fleet's tokens and
 /// states before it assigns anything, s (the tokens of a running fleet
 /// arrive within milliseconds on one host).
@@ -281,21 +290,27 @@ impl<const D: usize> Dispatcher<D> {
         if self.settling(now_s) {
             return Vec::new();
         }
-        let pool: Vec<(usize, Name, Vector<D>)> = self
+        let pool: Vec<(Name, Vector<D>)> = self
             .agents
             .iter()
             .filter(|(_, k)| k.movable())
-            .enumerate()
-            .filter_map(|(i, (n, k))| k.position.map(|p| (i, n.clone(), p)))
+            .filter_map(|(n, k)| k.position.map(|p| (n.clone(), p)))
             .collect();
         let fixed: BTreeSet<u32> = self.agents.values().filter(|k| !k.movable()).filter_map(|k| k.holds).collect();
         let open: Vec<&Region<D>> =
             self.regions.iter().filter(|r| !self.done.contains(&r.id) && !fixed.contains(&r.id)).collect();
-        let positions: Vec<(usize, Vector<D>)> = pool.iter().map(|(i, _, p)| (*i, *p)).collect();
-        let matched = assign(&positions, &open);
+        // The joint matching (crate::assign), with the holders' discount.
+        let costs: Vec<Vec<f64>> = pool
+            .iter()
+            .map(|(name, p)| {
+                let holds = self.agents[name].holds;
+                open.iter().map(|r| cost(p, r) * if holds == Some(r.id) { KEEP } else { 1.0 }).collect()
+            })
+            .collect();
+        let matched = min_cost_matching(&costs);
         let mut changes: Vec<(Name, Option<u32>)> = Vec::new();
-        for (i, name, _) in &pool {
-            let choice = matched.iter().find(|m| m.0 == *i).map(|m| m.1);
+        for (row, (name, _)) in pool.iter().enumerate() {
+            let choice = matched[row].map(|j| open[j].id);
             let k = &self.agents[name];
             if choice != k.holds || (choice.is_none() && !k.told_none) {
                 changes.push((name.clone(), choice));
@@ -595,6 +610,29 @@ mod cases {
         let out = again.on_state(&state("r1", 1.0, 0.0, Some(0), 1), 10.2);
         assert_eq!(again.holdings()[&Name::new("a", "r1").unwrap()], Some(0));
         assert!(out.iter().all(|a| a.agent.as_str() == "r0" && a.region.is_none() && a.epoch > 1), "{out:?}");
+    }
+
+    #[test]
+    fn a_holder_keeps_its_region_unless_another_is_much_nearer() {
+        let mut d = Dispatcher::new(one_region());
+        assert_eq!(d.on_state(&state("r0", 0.0, 10.0, None, 0), 0.0).len(), 1);
+        // r1 joins a little nearer to the region (9.5 m against 10): r0
+        // keeps it, r1 is told there is nothing, and it stays so as both
+        // move about.
+        let out = d.on_state(&state("r1", 0.0, 9.5, None, 0), 0.1);
+        assert!(out.iter().all(|a| a.agent.as_str() == "r1" && a.region.is_none()), "{out:?}");
+        for step in 1..10 {
+            let t = f64::from(step);
+            let wobble = if step % 2 == 0 { 0.3 } else { -0.3 };
+            assert!(d.on_state(&state("r0", t, 10.0 + wobble, Some(0), 1), t).is_empty());
+            assert!(d.on_state(&state("r1", t, 9.5 - wobble, None, 2), t).is_empty());
+        }
+        // Much nearer (2 m against 10): the region goes over, r0 released
+        // first.
+        let out = d.on_state(&state("r1", 10.0, 2.0, None, 2), 10.0);
+        let got: Vec<(&str, Option<u32>)> =
+            out.iter().map(|a| (a.agent.as_str(), a.region.as_ref().map(|r| r.id))).collect();
+        assert_eq!(got, [("r0", None), ("r1", Some(0))]);
     }
 
     #[test]
