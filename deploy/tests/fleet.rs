@@ -173,7 +173,11 @@ fn a_stalled_agent_is_released_and_its_region_reopened() {
     // region, and (never moving again) got no region after that.
     let history = r["assignments"].as_array().unwrap();
     let release = history.iter().position(|a| a["agent"] == "r1" && a["region"].is_null()).expect("r1 released");
-    assert!(history[release]["time_s"].as_f64().unwrap() >= 25.0, "{history:?}");
+    // Not before 20 s without progress (its last progress, 1 m of travel,
+    // can be a few ticks before the freeze at 5 s: the log below says how
+    // long it was stuck), and not long after.
+    let released_at = history[release]["time_s"].as_f64().unwrap();
+    assert!((20.0..=40.0).contains(&released_at), "{history:?}");
     assert!(history[release..].iter().all(|a| a["agent"] != "r1" || a["region"].is_null()), "{history:?}");
     let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
     assert!(log.contains(&format!("r1 stalled (no progress for 20 s): region {region} is open again")), "{log}");
