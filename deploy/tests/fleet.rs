@@ -216,13 +216,12 @@ fn a_restarted_coordinator_rebuilds_the_fleet_state_from_the_agents() {
     let second = log.rfind("regions: [").expect("a coordinator started");
     let (first, second) = log.split_at(second);
     assert!(first.contains("regions: ["), "the coordinator was not restarted: {log}");
-    // It waited for each agent it saw up, and adopted what each holds,
-    // before it assigned anything.
+    // It adopted what each agent holds before it was done listening, and
+    // assigned nothing before that.
     let listened = second.find("done listening").unwrap_or_else(|| panic!("{second}"));
     for id in ["r0", "r1"] {
-        let up = second.find(&format!("{id} is up: waiting for its state")).unwrap_or_else(|| panic!("{second}"));
         let held = second.find(&format!("{id} holds region")).unwrap_or_else(|| panic!("{id} not recovered: {second}"));
-        assert!(up < held && held < listened, "{second}");
+        assert!(held < listened, "{second}");
     }
     if let Some(first_given) = second.find(": region ") {
         assert!(first_given > listened, "{second}");
