@@ -8,7 +8,7 @@
 //!   done from the agents).
 //! - Whenever an agent has no region (it joined, finished one, its region
 //!   closed, or a peer was lost), the open regions are matched jointly
-//!   ([`crate::assign`]) to it and to every agent that has not yet taken a
+//!   ([`crate::assign_weighted`]) to it and to every agent that has not yet taken a
 //!   photo in the region it holds, so a late joiner can take over a region
 //!   a peer is still driving to from afar.
 //! - A holder's own region costs it [`KEEP`] times its travel cost in
@@ -42,7 +42,7 @@ use bestshot_proto::keys::Name;
 use bestshot_proto::{AgentState, Assignment};
 use tracing::info;
 
-use crate::{cost, min_cost_matching, Region};
+use crate::{assign_weighted, Region};
 
 /// See the module documentation.
 pub const STALL_S: f64 = 20.0;
@@ -177,16 +177,6 @@ impl<const D: usize> Dispatcher<D> {
         &self.regions
     }
 
-    /// The last epoch given out (or heard from an agent).
-    pub fn epoch(&self) -> u64 {
-        self.epoch
-    }
-
-    /// The regions every agent finished.
-    pub fn done(&self) -> &BTreeSet<u32> {
-        &self.done
-    }
-
     /// Who holds which region, as far as the coordinator knows.
     pub fn holdings(&self) -> BTreeMap<Name, Option<u32>> {
         self.agents.iter().map(|(n, k)| (n.clone(), k.holds)).collect()
@@ -290,30 +280,23 @@ impl<const D: usize> Dispatcher<D> {
         if self.settling(now_s) {
             return Vec::new();
         }
-        let pool: Vec<(Name, Vector<D>)> = self
+        let pool: Vec<(&Name, Vector<D>, Option<u32>)> = self
             .agents
             .iter()
             .filter(|(_, k)| k.movable())
-            .filter_map(|(n, k)| k.position.map(|p| (n.clone(), p)))
+            .filter_map(|(n, k)| k.position.map(|p| (n, p, k.holds)))
             .collect();
         let fixed: BTreeSet<u32> = self.agents.values().filter(|k| !k.movable()).filter_map(|k| k.holds).collect();
         let open: Vec<&Region<D>> =
             self.regions.iter().filter(|r| !self.done.contains(&r.id) && !fixed.contains(&r.id)).collect();
-        // The joint matching (crate::assign), with the holders' discount.
-        let costs: Vec<Vec<f64>> = pool
-            .iter()
-            .map(|(name, p)| {
-                let holds = self.agents[name].holds;
-                open.iter().map(|r| cost(p, r) * if holds == Some(r.id) { KEEP } else { 1.0 }).collect()
-            })
-            .collect();
-        let matched = min_cost_matching(&costs);
+        // The joint matching, with the holders' discount.
+        let positions: Vec<(usize, Vector<D>)> = pool.iter().enumerate().map(|(i, (_, p, _))| (i, *p)).collect();
+        let matched = assign_weighted(&positions, &open, |i, r| if pool[i].2 == Some(r) { KEEP } else { 1.0 });
         let mut changes: Vec<(Name, Option<u32>)> = Vec::new();
-        for (row, (name, _)) in pool.iter().enumerate() {
-            let choice = matched[row].map(|j| open[j].id);
-            let k = &self.agents[name];
-            if choice != k.holds || (choice.is_none() && !k.told_none) {
-                changes.push((name.clone(), choice));
+        for (i, (name, _, holds)) in pool.iter().enumerate() {
+            let choice = matched.iter().find(|m| m.0 == i).map(|m| m.1);
+            if choice != *holds || (choice.is_none() && !self.agents[*name].told_none) {
+                changes.push(((*name).clone(), choice));
             }
         }
         let mut out = Vec::new();

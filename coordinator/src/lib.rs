@@ -149,7 +149,18 @@ pub fn cost<const D: usize>(p: &Vector<D>, r: &Region<D>) -> f64 {
 /// id) pairs, as many as the smaller of the two sets, minimising the total
 /// [`cost`]; each region and each agent appears at most once.
 pub fn assign<const D: usize>(agents: &[(usize, Vector<D>)], open: &[&Region<D>]) -> Vec<(usize, u32)> {
-    let costs: Vec<Vec<f64>> = agents.iter().map(|(_, p)| open.iter().map(|r| cost(p, r)).collect()).collect();
+    assign_weighted(agents, open, |_, _| 1.0)
+}
+
+/// [`assign`] with each [`cost`] scaled by `weight(agent index, region id)`
+/// (e.g. a discount for the region an agent already holds).
+pub fn assign_weighted<const D: usize>(
+    agents: &[(usize, Vector<D>)],
+    open: &[&Region<D>],
+    weight: impl Fn(usize, u32) -> f64,
+) -> Vec<(usize, u32)> {
+    let costs: Vec<Vec<f64>> =
+        agents.iter().map(|(i, p)| open.iter().map(|r| cost(p, r) * weight(*i, r.id)).collect()).collect();
     min_cost_matching(&costs)
         .into_iter()
         .enumerate()
