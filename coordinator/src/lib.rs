@@ -19,12 +19,19 @@
 //! cross the site to each other's nearest region, and no region is held by
 //! two agents at once. [`assign_greedy`] (cheapest pair first) is the
 //! simple reference the joint matching never does worse than.
+//!
+//! The process around them ([`service`]) listens to the fleet over
+//! `bestshot-link`, feeds [`dispatch::Dispatcher`], publishes its
+//! assignments and answers the dashboards ([`dashboard`]). It loads a
+//! mission file only and does not depend on `bestshot-sim`.
 
 use std::collections::BTreeMap;
 
 use bestshot_core::math::Vector;
 
+pub mod dashboard;
 pub mod dispatch;
+pub mod service;
 use bestshot_core::target::Target;
 
 /// A part of the target.

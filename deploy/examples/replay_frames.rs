@@ -9,9 +9,9 @@
 //! ```
 //!
 //! A real driver does the same with its own frames: open the service
-//! `bestshot/<fleet>/<robot>/depth` (`bestshot_agent::shm::depth_service_name`),
+//! `bestshot/<fleet>/<robot>/depth` (`bestshot_proto::sensor::service_name`),
 //! loan a sample, write the depths into it and fill in a `DepthFrameHeader`
-//! (layout in the README and in `bestshot_agent::shm`), send it. The
+//! (layout in the README and in `bestshot_link::shm`), send it. The
 //! replay numbers the frames (sequence and tick) afresh from 1, so an agent
 //! steps once per frame, and keeps everything else as recorded.
 
@@ -19,7 +19,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use bestshot_agent::shm::{self, FramePublisher, SensorConfig};
+use bestshot_link::shm::{self, FramePublisher, SensorConfig};
+use bestshot_proto::keys::Name;
+use bestshot_proto::sensor::{self, SensorKind};
 use clap::Parser;
 
 /// Replay recorded depth frames into an agent's iceoryx2 sensor service.
@@ -52,18 +54,21 @@ fn main() -> anyhow::Result<()> {
     bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
     bestshot_proto::keys::Name::new("--robot", &args.robot)?;
     let bytes = std::fs::read(&args.file).with_context(|| format!("cannot read {}", args.file.display()))?;
-    let mut frames = shm::read_records(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", args.file.display()))?;
+    let mut frames =
+        sensor::record::read_records(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", args.file.display()))?;
     frames.truncate(args.frames.unwrap_or(usize::MAX));
     anyhow::ensure!(!frames.is_empty(), "{}: no frame", args.file.display());
-    let service = shm::depth_service_name(&args.fleet, &args.robot);
-    let mut publisher = FramePublisher::<shm::Depth>::open(
+    let fleet = Name::new("--fleet", &args.fleet)?;
+    let robot = Name::new("--robot", &args.robot)?;
+    let service = sensor::service_name(&fleet, &robot, SensorKind::Depth);
+    let mut publisher = FramePublisher::<sensor::Depth>::open(
         &format!("bestshot-replay-{}", std::process::id()),
         &service,
         &SensorConfig::default(),
     )?;
     // Wait until the agent subscribes (its node shows up on the host).
     let until = Instant::now() + Duration::from_secs_f64(args.wait);
-    let agent_node = format!("bestshot-agent-{}-{}", args.fleet, args.robot);
+    let agent_node = sensor::agent_node_name(&fleet, &robot);
     while !shm::node_names().iter().any(|(n, alive)| *alive && *n == agent_node) {
         anyhow::ensure!(Instant::now() < until, "no agent {agent_node} on this host within {} s", args.wait);
         std::thread::sleep(Duration::from_millis(50));

@@ -17,7 +17,7 @@
 //! The sensor frames never touch the network: the world publishes each
 //! robot's frames on its iceoryx2 shared-memory service
 //! (`bestshot/<fleet>/<id>/depth`, or `.../points` with `--sensor points`,
-//! [`bestshot_agent::shm`]), the way a sensor driver feeds an agent on a
+//! [`bestshot_link::shm`]), the way a sensor driver feeds an agent on a
 //! real robot; the lockstep's tick rides in the frame header.
 //! `--record-frames` also writes the depth frames to `DIR/frames/<id>.bsdf`
 //! for `examples/replay_frames.rs`.
@@ -28,22 +28,25 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
-use bestshot_agent::shm::{
-    self, CloudPoint, DepthFrameHeader, FramePublisher, PointCloudHeader, SensorConfig, SensorKind, ShmError,
-};
 use bestshot_core::bayes::BayesMap;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
 use bestshot_core::rng::Rng;
+use bestshot_link::config::{AgentConfig, CoordinatorConfig};
+use bestshot_link::fleet::{FleetEvent, FleetEvents, FleetLink, Role, ZenohParams};
+use bestshot_link::fusion::PeerMaps;
+use bestshot_link::shm::{FramePublisher, SensorConfig, ShmError};
+use bestshot_link::wire::{to3, to_vector};
 use bestshot_proto::keys::Name;
-use bestshot_proto::{Message, SimAction};
-use bestshot_sim::photo;
+use bestshot_proto::sensor::{self, record, CloudPoint, Depth, DepthFrameHeader, PointCloudHeader, Points, SensorKind};
+use bestshot_proto::{Message, SimAction, SimCommand};
+use bestshot_sim::sensor::DepthSensor;
+use bestshot_sim::vehicle::{report_photo, Judge, SimVehicle};
 use bestshot_sim::World;
 use serde::Serialize;
 use tracing::{info, warn};
 
-use crate::run::{advance, render_map, to3, to_vector, Track};
+use crate::run::{render_map, Track};
 use crate::viz::Canvas;
 
 /// How long the world waits for one robot's command before dropping it.
@@ -119,7 +122,7 @@ fn signal(child: &Child, signal: libc::c_int) {
 
 /// Asks a child to shut down (SIGTERM, and SIGCONT in case it is
 /// stopped), then kills it if it has not exited within `grace`.
-fn shut_down(child: &mut Child, name: &str, grace: Duration) {
+async fn shut_down(child: &mut Child, name: &str, grace: Duration) {
     if matches!(child.try_wait(), Ok(Some(_))) {
         return;
     }
@@ -130,7 +133,7 @@ fn shut_down(child: &mut Child, name: &str, grace: Duration) {
         if matches!(child.try_wait(), Ok(Some(_))) {
             return;
         }
-        std::thread::sleep(Duration::from_millis(20));
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
     warn!("{name} did not exit within {grace:?} of SIGTERM: killed");
     let _ = child.kill();
@@ -139,7 +142,7 @@ fn shut_down(child: &mut Child, name: &str, grace: Duration) {
 
 impl Control<'_> {
     /// Injects the faults due at simulated time `t`.
-    fn inject<const D: usize>(&mut self, t: f64, robots: &mut [SimRobot<D>]) -> anyhow::Result<()> {
+    async fn inject<const D: usize>(&mut self, t: f64, robots: &mut [SimRobot<D>]) -> anyhow::Result<()> {
         let (due, later): (Vec<Fault>, Vec<Fault>) =
             std::mem::take(&mut self.faults).into_iter().partition(|f| f.at_s <= t);
         self.faults = later;
@@ -155,7 +158,7 @@ impl Control<'_> {
                     FaultAction::Restart => {
                         let _ = self.coordinator.kill();
                         let _ = self.coordinator.wait();
-                        self.coordinator = self.launcher.spawn("coordinator", "coordinator", self.seed)?;
+                        self.coordinator = self.launcher.spawn_coordinator()?;
                     }
                     FaultAction::Freeze => unreachable!("only robots freeze (checked when parsed)"),
                 }
@@ -288,13 +291,8 @@ impl AssignmentRecord {
 
 struct SimRobot<const D: usize> {
     id: Name,
-    pose: Vector<D>,
-    heading: f64,
-    travel: Option<Vector<D>>,
+    vehicle: SimVehicle<D>,
     look_at: Vector<D>,
-    track: Track<D>,
-    path_length: f64,
-    collisions: usize,
     photos: usize,
     active: bool,
     end_reason: String,
@@ -309,10 +307,28 @@ struct SimRobot<const D: usize> {
     child: Child,
 }
 
+impl<const D: usize> SimRobot<D> {
+    /// Its row of the report, after `t` simulated seconds.
+    fn report(&self, t: f64) -> RobotReport {
+        RobotReport {
+            id: self.id.to_string(),
+            photos: self.photos,
+            path_length_m: self.vehicle.path_length,
+            collisions: self.vehicle.collisions,
+            end_reason: self.end_reason.clone(),
+            fleet_bytes: self.fleet_bytes,
+            fleet_bytes_per_s: self.fleet_bytes as f64 / t.max(1e-9),
+            lost_at_s: self.lost_at_s,
+            frames_published: self.sensor.sent(),
+            frame_service: self.sensor.service().to_string(),
+        }
+    }
+}
+
 /// One robot's sensor publisher in the world: depth images or point clouds.
 enum SensorOut {
-    Depth(FramePublisher<shm::Depth>),
-    Points(FramePublisher<shm::Points>),
+    Depth(FramePublisher<Depth>),
+    Points(FramePublisher<Points>),
 }
 
 /// One tick's frame of one robot (kept to publish again).
@@ -323,8 +339,8 @@ enum WorldFrame {
 
 impl SensorOut {
     fn open(kind: SensorKind, fleet: &Name, id: &Name, limits: &SensorConfig) -> Result<Self, ShmError> {
-        let node = format!("bestshot-world-{fleet}-{id}");
-        let service = kind.service_name(fleet.as_str(), id.as_str());
+        let node = sensor::world_node_name(fleet, id);
+        let service = sensor::service_name(fleet, id, kind);
         Ok(match kind {
             SensorKind::Depth => SensorOut::Depth(FramePublisher::open(&node, &service, limits)?),
             SensorKind::Points => SensorOut::Points(FramePublisher::open(&node, &service, limits)?),
@@ -359,12 +375,12 @@ impl SensorOut {
 fn starts<const D: usize>(world: &World<D>, n: usize, shared: bool) -> anyhow::Result<Vec<Vector<D>>> {
     let first = world.robot_start()?;
     let mut out = Vec::new();
-    let staged = if shared { &[][..] } else { &world.scenario.robot.starts[..] };
+    let staged = if shared { &[][..] } else { &world.scenario.truth.robot.starts[..] };
     for (k, s) in staged.iter().take(n).enumerate() {
         let key = format!("robot.starts[{k}]");
         anyhow::ensure!(s.len() == D, "{}: {key}: {} coordinates, expected {D}", world.path.display(), s.len());
         let p = Vector::<D>::from_fn(|a, _| s[a]);
-        let inside = (0..D).all(|a| p[a].is_finite() && p[a] >= world.lo[a] && p[a] <= world.hi[a]);
+        let inside = (0..D).all(|a| p[a].is_finite() && p[a] >= world.mission.lo[a] && p[a] <= world.mission.hi[a]);
         anyhow::ensure!(inside, "{}: {key}: outside the world box", world.path.display());
         anyhow::ensure!(
             world.truth.state(&p) != CellState::Occupied && !world.inside_target(&p),
@@ -380,7 +396,7 @@ fn starts<const D: usize>(world: &World<D>, n: usize, shared: bool) -> anyhow::R
         p[0] += 2.0 * (k % 20) as f64;
         p[1] += 2.0 * (k / 20) as f64;
         k += 1;
-        let inside = (0..D).all(|a| p[a] >= world.lo[a] && p[a] <= world.hi[a]);
+        let inside = (0..D).all(|a| p[a] >= world.mission.lo[a] && p[a] <= world.mission.hi[a]);
         if inside && world.truth.state(&p) != CellState::Occupied && !world.inside_target(&p) {
             out.push(p);
         }
@@ -391,8 +407,6 @@ fn starts<const D: usize>(world: &World<D>, n: usize, shared: bool) -> anyhow::R
 /// What `bestshot sim` runs.
 #[derive(Debug, Clone)]
 pub struct SimOptions {
-    /// The scenario file the agents load.
-    pub scenario_file: PathBuf,
     /// Number of robots (agent processes).
     pub robots: usize,
     /// Seed; robot k's agent gets `seed + k`.
@@ -422,29 +436,43 @@ struct Launcher<'a> {
     out: &'a Path,
     fleet: &'a Name,
     endpoint: String,
-    scenario: PathBuf,
+    /// The mission file every process is given (`DIR/mission.toml`).
+    mission: PathBuf,
     sensor: SensorConfig,
 }
 
 impl Launcher<'_> {
-    /// Writes `DIR/agents/<id>.toml` and starts `bestshot <command>` with
-    /// it, its log in `DIR/logs/<id>.log` (appended to: a restarted process
-    /// continues it).
-    fn spawn(&self, command: &str, id: &str, seed: u64) -> anyhow::Result<Child> {
-        let config = self.out.join("agents").join(format!("{id}.toml"));
-        let text = format!(
-            "fleet = \"{}\"\nid = \"{id}\"\nscenario = {:?}\nseed = {seed}\n\n[zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\n\n[sensor]\nkind = \"{}\"\nmax_publishers = {}\nmax_subscribers = {}\nmax_nodes = {}\nbuffer = {}\nmax_rays = {}\n",
-            self.fleet,
-            self.scenario.display().to_string(),
-            self.endpoint,
-            self.sensor.kind,
-            self.sensor.max_publishers,
-            self.sensor.max_subscribers,
-            self.sensor.max_nodes,
-            self.sensor.buffer,
-            self.sensor.max_rays,
-        );
-        std::fs::write(&config, text).with_context(|| format!("cannot write {}", config.display()))?;
+    /// How every process joins: a client of the world's embedded router.
+    fn zenoh(&self) -> ZenohParams {
+        ZenohParams { mode: "client".into(), connect: vec![self.endpoint.clone()], ..ZenohParams::default() }
+    }
+
+    /// Writes `DIR/agents/<id>.toml` and starts `bestshot agent` with it.
+    fn spawn_agent(&self, id: &Name, seed: u64) -> anyhow::Result<Child> {
+        let config = AgentConfig {
+            fleet: self.fleet.clone(),
+            id: id.clone(),
+            mission: self.mission.clone(),
+            seed,
+            zenoh: self.zenoh(),
+            sensor: self.sensor,
+        };
+        self.spawn("agent", id.as_str(), &toml::to_string(&config)?)
+    }
+
+    /// Writes `DIR/agents/coordinator.toml` and starts `bestshot coordinator`.
+    fn spawn_coordinator(&self) -> anyhow::Result<Child> {
+        let config =
+            CoordinatorConfig { fleet: self.fleet.clone(), mission: self.mission.clone(), zenoh: self.zenoh() };
+        self.spawn("coordinator", "coordinator", &toml::to_string(&config)?)
+    }
+
+    /// Writes `config` to `DIR/agents/<id>.toml` and starts `bestshot
+    /// <command>` with it, its log in `DIR/logs/<id>.log` (appended to: a
+    /// restarted process continues it).
+    fn spawn(&self, command: &str, id: &str, config: &str) -> anyhow::Result<Child> {
+        let file = self.out.join("agents").join(format!("{id}.toml"));
+        std::fs::write(&file, config).with_context(|| format!("cannot write {}", file.display()))?;
         let log_file = self.out.join("logs").join(format!("{id}.log"));
         let log = std::fs::OpenOptions::new()
             .create(true)
@@ -454,7 +482,7 @@ impl Launcher<'_> {
         Command::new(self.exe)
             .arg(command)
             .arg("--config")
-            .arg(&config)
+            .arg(&file)
             .env_remove("RUST_BACKTRACE")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -475,7 +503,6 @@ struct Control<'a> {
 /// Runs the simulation and writes the outputs under `options.out`.
 pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyhow::Result<FleetReport> {
     let SimOptions {
-        scenario_file,
         robots: n_robots,
         seed,
         fleet,
@@ -488,7 +515,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         sensor: sensor_kind,
     } = options;
     let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
-    let (scenario_file, agent_exe, out) = (scenario_file.as_path(), agent_exe.as_path(), out.as_path());
+    let (agent_exe, out) = (agent_exe.as_path(), out.as_path());
     anyhow::ensure!((1..=32).contains(&n_robots), "--robots: {n_robots} is not in 1..=32");
     anyhow::ensure!(
         !(*record_frames && *sensor_kind == SensorKind::Points),
@@ -501,7 +528,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     }
     let world_id = Name::new("id", "world")?;
     let router = ZenohParams { mode: "router".into(), ..ZenohParams::default() };
-    let (mut link, mut events) = FleetLink::open(&router, fleet.clone(), world_id, Role::Coordinator).await?;
+    let (mut link, mut events) = FleetLink::open(&router, fleet.clone(), world_id, Role::Observer).await?;
     link.subscribe(bestshot_proto::keys::all_sim_commands(&fleet)).await?;
     link.subscribe(bestshot_proto::keys::all_assignments(&fleet)).await?;
     link.announce().await?;
@@ -516,8 +543,12 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     std::fs::write(&endpoint_file, format!("{endpoint}\n"))
         .with_context(|| format!("cannot write {}", endpoint_file.display()))?;
 
-    let scenario =
-        std::fs::canonicalize(scenario_file).with_context(|| format!("cannot resolve {}", scenario_file.display()))?;
+    // Every process is given the mission, never the scenario: the world's
+    // truth stays in this process (invariant 2).
+    let mission = out.join("mission.toml");
+    std::fs::write(&mission, world.scenario.mission_toml())
+        .with_context(|| format!("cannot write {}", mission.display()))?;
+    let mission = std::fs::canonicalize(&mission).with_context(|| format!("cannot resolve {}", mission.display()))?;
     for dir in ["agents", "logs"] {
         // A fresh log per run (the launcher appends).
         for f in std::fs::read_dir(out.join(dir))?.flatten() {
@@ -529,14 +560,14 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         out,
         fleet: &fleet,
         endpoint: endpoint.clone(),
-        scenario,
+        mission,
         sensor: SensorConfig { kind: *sensor_kind, ..SensorConfig::for_fleet(n_robots) },
     };
     for f in faults {
         let known = f.target == "coordinator" || (0..n_robots).any(|k| f.target == format!("r{k}"));
         anyhow::ensure!(known, "--fault: {} is neither the coordinator nor one of r0..r{}", f.target, n_robots - 1);
     }
-    let coordinator = launcher.spawn("coordinator", "coordinator", seed)?;
+    let coordinator = launcher.spawn_coordinator()?;
     let mut robots: Vec<SimRobot<D>> = Vec::new();
     for (k, start) in starts(world, n_robots, *shared_start)?.into_iter().enumerate() {
         let id = Name::new("id", &format!("r{k}"))?;
@@ -548,22 +579,17 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             let mut w = std::io::BufWriter::new(
                 std::fs::File::create(&file).with_context(|| format!("cannot create {}", file.display()))?,
             );
-            shm::write_record_magic(&mut w)?;
+            record::write_record_magic(&mut w)?;
             Some(w)
         } else {
             None
         };
-        let child = launcher.spawn("agent", id.as_str(), seed.wrapping_add(k as u64))?;
-        let look_at = world.target.centroid();
+        let child = launcher.spawn_agent(&id, seed.wrapping_add(k as u64))?;
+        let look_at = world.mission.target.centroid();
         robots.push(SimRobot {
             id,
-            pose: start,
-            heading: 0.0,
-            travel: None,
+            vehicle: SimVehicle::new(start),
             look_at,
-            track: Track { trajectory: vec![start], viewpoints: Vec::new() },
-            path_length: 0.0,
-            collisions: 0,
             photos: 0,
             active: true,
             end_reason: String::new(),
@@ -589,25 +615,42 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     }
     // Agents first (their links close cleanly), then the coordinator.
     for r in &mut robots {
-        shut_down(&mut r.child, r.id.as_str(), Duration::from_secs(5));
+        shut_down(&mut r.child, r.id.as_str(), Duration::from_secs(5)).await;
     }
-    shut_down(&mut control.coordinator, "the coordinator", Duration::from_secs(5));
+    shut_down(&mut control.coordinator, "the coordinator", Duration::from_secs(5)).await;
     link.close().await?;
     result
 }
 
-async fn simulate<const D: usize>(
-    world: &World<D>,
-    link: &FleetLink,
-    events: &mut bestshot_agent::fleet::FleetEvents,
+/// What the world hears during the mission (beside the commands).
+struct Heard {
+    assignments: Vec<AssignmentRecord>,
+    photo_records: usize,
+    fused_maps: PeerMaps,
+}
+
+impl Heard {
+    /// Accounts and records one fleet message heard at time `t`.
+    fn absorb<const D: usize>(&mut self, robots: &mut [SimRobot<D>], m: &Message, t: f64) {
+        account(robots, m);
+        self.assignments.extend(AssignmentRecord::from(m, t));
+        match m {
+            Message::Photo(_) => self.photo_records += 1,
+            Message::Map(d) => {
+                self.fused_maps.apply(d);
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Waits until every agent and the coordinator are up.
+async fn wait_for_fleet<const D: usize>(
+    events: &mut FleetEvents,
     robots: &mut [SimRobot<D>],
-    control: &mut Control<'_>,
+    heard: &mut Heard,
     out: &Path,
-    started: Instant,
-) -> anyhow::Result<FleetReport> {
-    let seed = control.seed;
-    let mut assignments = Vec::new();
-    // Wait until every agent is up.
+) -> anyhow::Result<()> {
     let mut alive: std::collections::BTreeSet<Name> = Default::default();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
     let coordinator = Name::new("id", "coordinator")?;
@@ -616,7 +659,7 @@ async fn simulate<const D: usize>(
             Ok(Some(FleetEvent::Alive(who))) => {
                 alive.insert(who);
             }
-            Ok(Some(FleetEvent::Message(m))) => assignments.extend(AssignmentRecord::from(&m, 0.0)),
+            Ok(Some(FleetEvent::Message(m))) => heard.assignments.extend(AssignmentRecord::from(&m, 0.0)),
             Ok(Some(_)) => {}
             Ok(None) => anyhow::bail!("the world's link closed"),
             Err(_) => {
@@ -630,16 +673,238 @@ async fn simulate<const D: usize>(
         }
     }
     info!("all {} agents and the coordinator are up", robots.len());
-    let spec = &world.scenario.robot;
+    Ok(())
+}
+
+/// Casts every active robot's sensor frame for `tick` (ray casting: a
+/// blocking section, off the async executor's hands) and publishes it.
+fn publish_frames<const D: usize>(
+    world: &World<D>,
+    sensor: &DepthSensor<D>,
+    rng: &mut Rng,
+    robots: &mut [SimRobot<D>],
+    t: f64,
+    tick: u64,
+) -> anyhow::Result<Vec<(Name, WorldFrame)>> {
+    tokio::task::block_in_place(|| {
+        let mut frames = Vec::new();
+        for r in robots.iter_mut().filter(|r| r.active) {
+            let frame = sensor_frame(world, sensor, rng, r, t, tick)?;
+            r.sensor.publish(&frame)?;
+            frames.push((r.id.clone(), frame));
+        }
+        Ok(frames)
+    })
+}
+
+/// One robot's frame for this tick: a depth image or a point cloud.
+fn sensor_frame<const D: usize>(
+    world: &World<D>,
+    sensor: &DepthSensor<D>,
+    rng: &mut Rng,
+    r: &mut SimRobot<D>,
+    t: f64,
+    tick: u64,
+) -> anyhow::Result<WorldFrame> {
+    let v = &r.vehicle;
+    let forward = v.sensor_forward(&r.look_at);
+    r.frame_seq += 1;
+    let flags = if v.travel.is_some() { sensor::FLAG_MOVING } else { 0 };
+    Ok(match r.sensor {
+        SensorOut::Depth(_) => {
+            let [width, height] = sensor.rays();
+            let depths = sensor.depths(world, &v.pose, &forward, rng);
+            let header = DepthFrameHeader {
+                magic: sensor::MAGIC,
+                layout_version: sensor::LAYOUT_VERSION,
+                width: width as u32,
+                height: height as u32,
+                dimension: D as u32,
+                flags,
+                sequence: r.frame_seq,
+                timestamp_ns: (t * 1e9) as u64,
+                tick,
+                position: to3(&v.pose),
+                forward: to3(&forward),
+                heading: v.heading,
+                fov: sensor.fov(),
+                max_range: sensor.range(),
+            };
+            if let Some(rec) = r.recorder.as_mut() {
+                record::write_record(rec, &header, &depths).context("cannot record a frame")?;
+            }
+            WorldFrame::Depth(header, depths)
+        }
+        SensorOut::Points(_) => {
+            // A point per ray: its end, relative to the sensor; a ray with
+            // no return within range ends at maximum range.
+            let points: Vec<CloudPoint> = sensor
+                .frame(world, &v.pose, &forward, rng)
+                .iter()
+                .map(|b| {
+                    let [x, y, z] = to3(&(b.end - v.pose));
+                    let flags = if b.hit { sensor::POINT_HIT } else { 0 };
+                    CloudPoint { x: x as f32, y: y as f32, z: z as f32, flags }
+                })
+                .collect();
+            let header = PointCloudHeader {
+                magic: sensor::CLOUD_MAGIC,
+                layout_version: sensor::LAYOUT_VERSION,
+                dimension: D as u32,
+                flags,
+                points: points.len() as u32,
+                reserved: 0,
+                sequence: r.frame_seq,
+                timestamp_ns: (t * 1e9) as u64,
+                tick,
+                origin: to3(&v.pose),
+                heading: v.heading,
+                max_range: sensor.range(),
+            };
+            WorldFrame::Points(header, points)
+        }
+    })
+}
+
+/// Collects every active robot's command for `tick`, re-sending frames
+/// that got no answer; a robot lost or silent past [`TICK_TIMEOUT`] is
+/// dropped from the simulation.
+async fn collect_commands<const D: usize>(
+    events: &mut FleetEvents,
+    robots: &mut [SimRobot<D>],
+    frames: &[(Name, WorldFrame)],
+    heard: &mut Heard,
+    t: f64,
+    tick: u64,
+) -> anyhow::Result<BTreeMap<Name, SimCommand>> {
+    let mut commands = BTreeMap::new();
+    let waiting = |commands: &BTreeMap<Name, SimCommand>, robots: &[SimRobot<D>]| {
+        robots.iter().filter(|r| r.active && !commands.contains_key(&r.id)).count()
+    };
+    let deadline = tokio::time::Instant::now() + TICK_TIMEOUT;
+    let mut resend_at = tokio::time::Instant::now() + RESEND_AFTER;
+    while waiting(&commands, robots) > 0 {
+        if tokio::time::Instant::now() >= resend_at {
+            // A frame can be lost to a subscription still propagating: ask
+            // again (agents answer a repeated tick without stepping).
+            for (id, frame) in frames {
+                if !commands.contains_key(id) {
+                    if let Some(r) = robots.iter_mut().find(|r| r.id == *id) {
+                        r.sensor.publish(frame)?;
+                    }
+                }
+            }
+            resend_at = tokio::time::Instant::now() + RESEND_AFTER;
+        }
+        match tokio::time::timeout_at(deadline.min(resend_at), events.recv()).await {
+            Ok(Some(FleetEvent::Message(m))) => {
+                heard.absorb(robots, &m, t);
+                if let Message::SimCommand(c) = m {
+                    if c.tick == tick {
+                        commands.insert(c.robot.clone(), c);
+                    }
+                }
+            }
+            Ok(Some(FleetEvent::Lost(who))) => {
+                if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
+                    warn!("agent {who} was lost at t = {t:.1} s");
+                    r.active = false;
+                    r.end_reason = "lost (its process ended or hung)".into();
+                    r.lost_at_s = Some(t);
+                }
+            }
+            Ok(Some(_)) => {}
+            Ok(None) => anyhow::bail!("the world's link closed"),
+            Err(_) if tokio::time::Instant::now() < deadline => {}
+            Err(_) => {
+                for r in robots.iter_mut().filter(|r| r.active && !commands.contains_key(&r.id)) {
+                    warn!("agent {} did not answer tick {tick} within {TICK_TIMEOUT:?}; dropped", r.id);
+                    r.active = false;
+                    r.end_reason = "no answer".into();
+                }
+            }
+        }
+    }
+    Ok(commands)
+}
+
+/// Carries out one robot's command: moves its vehicle, or judges and
+/// renders its photo (a blocking section, off the async executor's hands).
+fn apply_command<const D: usize>(
+    world: &World<D>,
+    judge: &mut Judge,
+    r: &mut SimRobot<D>,
+    c: SimCommand,
+    t: f64,
+    out: &Path,
+) -> anyhow::Result<Option<FleetPhoto>> {
+    let spec = &world.scenario.truth.robot;
+    r.look_at = to_vector::<D>(&c.look_at);
+    match c.action {
+        SimAction::Move { .. } if r.frozen => r.vehicle.stop(),
+        SimAction::Move { path } => {
+            let path: Vec<Vector<D>> = path.iter().map(|p| to_vector::<D>(p)).collect();
+            if r.vehicle.drive(world, &path, spec.speed * spec.tick) {
+                warn!("{} collided at {:?}, t = {t:.1} s", r.id, r.vehicle.pose.as_slice());
+            }
+        }
+        SimAction::Turn => r.vehicle.stop(),
+        SimAction::Capture { photo: n } => {
+            let shot = judge.photograph(world, robots_index(&r.id), &mut r.vehicle, &r.look_at);
+            let pose = r.vehicle.pose;
+            let image = format!("photos/{}_{n:03}.png", r.id);
+            tokio::task::block_in_place(|| -> anyhow::Result<()> {
+                let p = report_photo(world, &pose, &r.look_at);
+                Canvas::from_rgb(p.width, p.height, p.rgb)?.save_png(&out.join(&image))
+            })?;
+            info!(
+                "{} photo {n} at {:?}: shows {} target points, {} new",
+                r.id,
+                pose.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
+                shot.captured.len(),
+                shot.new_points
+            );
+            r.photos += 1;
+            return Ok(Some(FleetPhoto {
+                robot: r.id.to_string(),
+                photo: n,
+                position: pose.iter().copied().collect(),
+                look_at: r.look_at.iter().copied().collect(),
+                time_s: t,
+                captured_points: shot.captured.len(),
+                new_points: shot.new_points,
+                already_by_others: shot.already_by_others,
+                image,
+            }));
+        }
+        SimAction::Done { reason } => {
+            info!("{} is done: {reason}", r.id);
+            r.active = false;
+            r.end_reason = reason;
+        }
+    }
+    Ok(None)
+}
+
+async fn simulate<const D: usize>(
+    world: &World<D>,
+    link: &FleetLink,
+    events: &mut FleetEvents,
+    robots: &mut [SimRobot<D>],
+    control: &mut Control<'_>,
+    out: &Path,
+    started: Instant,
+) -> anyhow::Result<FleetReport> {
+    let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
+    wait_for_fleet(events, robots, &mut heard, out).await?;
+    let spec = &world.scenario.truth.robot;
     let sensor = world.depth_sensor()?;
-    let mut rng = Rng::new(seed ^ 0x5eed);
-    let mut covered_by: Vec<Option<usize>> = vec![None; world.target.len()];
+    let mut rng = Rng::new(control.seed ^ 0x5eed);
+    let mut judge = Judge::new(world.mission.target.len());
     let mut photos: Vec<FleetPhoto> = Vec::new();
-    let mut photo_records = 0usize;
-    let mut fused_maps = bestshot_agent::fusion::PeerMaps::default();
     let (mut t, mut tick, mut last_progress) = (0.0, 0u64, 0.0);
     let end_reason = loop {
-        let coverage = covered_by.iter().filter(|c| c.is_some()).count() as f64 / covered_by.len() as f64;
+        let coverage = judge.coverage();
         if coverage >= spec.coverage_goal {
             break format!("target covered ({:.1} %)", 100.0 * coverage);
         }
@@ -649,7 +914,7 @@ async fn simulate<const D: usize>(
         if robots.iter().all(|r| !r.active) {
             break "every robot is done".to_string();
         }
-        control.inject(t, robots)?;
+        control.inject(t, robots).await?;
         if t - last_progress >= 30.0 {
             last_progress = t;
             info!(
@@ -659,178 +924,11 @@ async fn simulate<const D: usize>(
                 robots.iter().filter(|r| r.active).count()
             );
         }
-        let mut frames = Vec::new();
-        for r in robots.iter_mut().filter(|r| r.active) {
-            let forward = r.travel.unwrap_or(r.look_at - r.pose);
-            r.frame_seq += 1;
-            let flags = if r.travel.is_some() { shm::FLAG_MOVING } else { 0 };
-            let frame = match r.sensor {
-                SensorOut::Depth(_) => {
-                    let [width, height] = sensor.rays();
-                    let depths = sensor.depths(world, &r.pose, &forward, &mut rng);
-                    let header = DepthFrameHeader {
-                        magic: shm::MAGIC,
-                        layout_version: shm::LAYOUT_VERSION,
-                        width: width as u32,
-                        height: height as u32,
-                        dimension: D as u32,
-                        flags,
-                        sequence: r.frame_seq,
-                        timestamp_ns: (t * 1e9) as u64,
-                        tick,
-                        position: to3(&r.pose),
-                        forward: to3(&forward),
-                        heading: r.heading,
-                        fov: sensor.fov(),
-                        max_range: sensor.range(),
-                    };
-                    if let Some(rec) = r.recorder.as_mut() {
-                        shm::write_record(rec, &header, &depths).context("cannot record a frame")?;
-                    }
-                    WorldFrame::Depth(header, depths)
-                }
-                SensorOut::Points(_) => {
-                    // A point per ray: its end, relative to the sensor; a
-                    // ray with no return within range ends at maximum range.
-                    let points: Vec<CloudPoint> = sensor
-                        .frame(world, &r.pose, &forward, &mut rng)
-                        .iter()
-                        .map(|b| {
-                            let [x, y, z] = to3(&(b.end - r.pose));
-                            let flags = if b.hit { shm::POINT_HIT } else { 0 };
-                            CloudPoint { x: x as f32, y: y as f32, z: z as f32, flags }
-                        })
-                        .collect();
-                    let header = PointCloudHeader {
-                        magic: shm::CLOUD_MAGIC,
-                        layout_version: shm::LAYOUT_VERSION,
-                        dimension: D as u32,
-                        flags,
-                        points: points.len() as u32,
-                        reserved: 0,
-                        sequence: r.frame_seq,
-                        timestamp_ns: (t * 1e9) as u64,
-                        tick,
-                        origin: to3(&r.pose),
-                        heading: r.heading,
-                        max_range: sensor.range(),
-                    };
-                    WorldFrame::Points(header, points)
-                }
-            };
-            r.sensor.publish(&frame)?;
-            frames.push((r.id.clone(), frame));
-        }
-        // Collect this tick's commands.
-        let mut commands = BTreeMap::new();
-        let waiting = |commands: &BTreeMap<Name, bestshot_proto::SimCommand>, robots: &[SimRobot<D>]| {
-            robots.iter().filter(|r| r.active && !commands.contains_key(&r.id)).count()
-        };
-        let deadline = tokio::time::Instant::now() + TICK_TIMEOUT;
-        let mut resend_at = tokio::time::Instant::now() + RESEND_AFTER;
-        while waiting(&commands, robots) > 0 {
-            if tokio::time::Instant::now() >= resend_at {
-                // A frame can be lost to a subscription still propagating:
-                // ask again (agents answer a repeated tick without stepping).
-                for (id, frame) in &frames {
-                    if !commands.contains_key(id) {
-                        if let Some(r) = robots.iter_mut().find(|r| r.id == *id) {
-                            r.sensor.publish(frame)?;
-                        }
-                    }
-                }
-                resend_at = tokio::time::Instant::now() + RESEND_AFTER;
-            }
-            let event = tokio::time::timeout_at(deadline.min(resend_at), events.recv()).await;
-            if let Ok(Some(FleetEvent::Message(m))) = &event {
-                account(robots, m);
-                assignments.extend(AssignmentRecord::from(m, t));
-            }
-            match event {
-                Ok(Some(FleetEvent::Message(Message::SimCommand(c)))) if c.tick == tick => {
-                    commands.insert(c.robot.clone(), c);
-                }
-                Ok(Some(FleetEvent::Message(Message::Photo(_)))) => photo_records += 1,
-                Ok(Some(FleetEvent::Message(Message::Map(d)))) => {
-                    fused_maps.apply(&d);
-                }
-                Ok(Some(FleetEvent::Lost(who))) => {
-                    if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
-                        warn!("agent {who} was lost at t = {t:.1} s");
-                        r.active = false;
-                        r.end_reason = "lost (its process ended or hung)".into();
-                        r.lost_at_s = Some(t);
-                    }
-                }
-                Ok(Some(_)) => {}
-                Ok(None) => anyhow::bail!("the world's link closed"),
-                Err(_) if tokio::time::Instant::now() < deadline => {}
-                Err(_) => {
-                    for r in robots.iter_mut().filter(|r| r.active && !commands.contains_key(&r.id)) {
-                        warn!("agent {} did not answer tick {tick} within {TICK_TIMEOUT:?}; dropped", r.id);
-                        r.active = false;
-                        r.end_reason = "no answer".into();
-                    }
-                }
-            }
-        }
+        let frames = publish_frames(world, &sensor, &mut rng, robots, t, tick)?;
+        let mut commands = collect_commands(events, robots, &frames, &mut heard, t, tick).await?;
         for r in robots.iter_mut().filter(|r| r.active) {
             let Some(c) = commands.remove(&r.id) else { continue };
-            r.look_at = to_vector::<D>(&c.look_at);
-            match c.action {
-                SimAction::Move { .. } if r.frozen => r.travel = None,
-                SimAction::Move { path } => {
-                    let path: Vec<Vector<D>> = path.iter().map(|p| to_vector::<D>(p)).collect();
-                    let start = r.pose;
-                    r.path_length += advance(&mut r.pose, &mut r.heading, &path, spec.speed * spec.tick);
-                    r.travel = ((r.pose - start).norm() > 1e-6).then(|| r.pose - start);
-                    r.track.trajectory.push(r.pose);
-                    if world.truth.state(&r.pose) == CellState::Occupied || world.inside_target(&r.pose) {
-                        r.collisions += 1;
-                        warn!("{} collided at {:?}, t = {t:.1} s", r.id, r.pose.as_slice());
-                    }
-                }
-                SimAction::Turn => r.travel = None,
-                SimAction::Capture { photo: n } => {
-                    r.travel = None;
-                    let robot_index = robots_index(&r.id);
-                    let captured = world.captured_points(&r.pose, &r.look_at);
-                    let new_points = captured.iter().filter(|&&j| covered_by[j].is_none()).count();
-                    let already_by_others =
-                        captured.iter().filter(|&&j| covered_by[j].is_some_and(|o| o != robot_index)).count();
-                    for &j in &captured {
-                        covered_by[j].get_or_insert(robot_index);
-                    }
-                    let image = format!("photos/{}_{n:03}.png", r.id);
-                    let (w, h) = if D == 2 { (480, 270) } else { (480, 360) };
-                    let p = photo::render(world, &r.pose, &r.look_at, &world.scenario.camera.fov_deg, w, h);
-                    Canvas::from_rgb(p.width, p.height, p.rgb)?.save_png(&out.join(&image))?;
-                    info!(
-                        "{} photo {n} at {:?}: shows {} target points, {new_points} new",
-                        r.id,
-                        r.pose.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
-                        captured.len()
-                    );
-                    photos.push(FleetPhoto {
-                        robot: r.id.to_string(),
-                        photo: n,
-                        position: r.pose.iter().copied().collect(),
-                        look_at: r.look_at.iter().copied().collect(),
-                        time_s: t,
-                        captured_points: captured.len(),
-                        new_points,
-                        already_by_others,
-                        image,
-                    });
-                    r.track.viewpoints.push((r.pose, r.look_at));
-                    r.photos += 1;
-                }
-                SimAction::Done { reason } => {
-                    info!("{} is done: {reason}", r.id);
-                    r.active = false;
-                    r.end_reason = reason;
-                }
-            }
+            photos.extend(apply_command(world, &mut judge, r, c, t, out)?);
         }
         t += spec.tick;
         tick += 1;
@@ -839,27 +937,18 @@ async fn simulate<const D: usize>(
     while let Ok(Some(e)) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
         if let FleetEvent::Message(m) = &e {
             account(robots, m);
-        }
-        match e {
-            FleetEvent::Message(Message::Photo(_)) => photo_records += 1,
-            FleetEvent::Message(Message::Map(d)) => {
-                fused_maps.apply(&d);
+            match m {
+                Message::Photo(_) => heard.photo_records += 1,
+                Message::Map(d) => {
+                    heard.fused_maps.apply(d);
+                }
+                _ => {}
             }
-            _ => {}
         }
     }
-    let coverage = covered_by.iter().filter(|c| c.is_some()).count() as f64 / covered_by.len() as f64;
+    let coverage = judge.coverage();
     info!("simulation ended: {end_reason}; {} photos, coverage {:.1} %", photos.len(), 100.0 * coverage);
-    // The fleet's map, as its members published it.
-    let mut map = BayesMap::<D>::new(world.scenario.world.map_resolution, Default::default())?;
-    let params = map.params();
-    for k3 in fused_maps.cells() {
-        let key: [i32; D] = std::array::from_fn(|a| k3[a]);
-        map.set_log_odds(&key, fused_maps.fused(&k3, params.min, params.max))?;
-    }
-    let tracks: Vec<Track<D>> = robots.iter().map(|r| r.track.clone()).collect();
-    let covered: Vec<bool> = covered_by.iter().map(|c| c.is_some()).collect();
-    render_map(world, &map, &tracks, &covered, &out.join("map.png"))?;
+    draw_fleet_map(world, &heard.fused_maps, robots, &judge.covered(), out)?;
     let duplicate_photos = photos.iter().filter(|p| 2 * p.already_by_others > p.captured_points).count();
     for r in robots.iter_mut() {
         if r.end_reason.is_empty() {
@@ -870,37 +959,45 @@ async fn simulate<const D: usize>(
         scenario: world.scenario.name.clone(),
         fleet: link.fleet().to_string(),
         coverage,
-        target_points: world.target.len(),
+        target_points: world.mission.target.len(),
         duplicate_photos,
-        robots: robots
-            .iter()
-            .map(|r| RobotReport {
-                id: r.id.to_string(),
-                photos: r.photos,
-                path_length_m: r.path_length,
-                collisions: r.collisions,
-                end_reason: r.end_reason.clone(),
-                fleet_bytes: r.fleet_bytes,
-                fleet_bytes_per_s: r.fleet_bytes as f64 / t.max(1e-9),
-                lost_at_s: r.lost_at_s,
-                frames_published: r.sensor.sent(),
-                frame_service: r.sensor.service().to_string(),
-            })
-            .collect(),
-        path_length_m: robots.iter().map(|r| r.path_length).sum(),
+        robots: robots.iter().map(|r| r.report(t)).collect(),
+        path_length_m: robots.iter().map(|r| r.vehicle.path_length).sum(),
         mission_time_s: t,
-        collisions: robots.iter().map(|r| r.collisions).sum(),
+        collisions: robots.iter().map(|r| r.vehicle.collisions).sum(),
         end_reason,
-        photo_records_received: photo_records,
-        assignments,
+        photo_records_received: heard.photo_records,
+        assignments: heard.assignments,
         wall_time_s: started.elapsed().as_secs_f64(),
         photos,
     })
 }
 
+/// `map.png`: the fleet's map as its members published it, every robot's
+/// track and photos.
+fn draw_fleet_map<const D: usize>(
+    world: &World<D>,
+    fused_maps: &PeerMaps,
+    robots: &[SimRobot<D>],
+    covered: &[bool],
+    out: &Path,
+) -> anyhow::Result<()> {
+    let mut map = BayesMap::<D>::new(world.mission.spec.world.map_resolution, Default::default())?;
+    let params = map.params();
+    for k3 in fused_maps.cells() {
+        let key: [i32; D] = std::array::from_fn(|a| k3[a]);
+        map.set_log_odds(&key, fused_maps.fused(&k3, params.min, params.max))?;
+    }
+    let tracks: Vec<Track<D>> = robots
+        .iter()
+        .map(|r| Track { trajectory: r.vehicle.trajectory.clone(), viewpoints: r.vehicle.viewpoints.clone() })
+        .collect();
+    tokio::task::block_in_place(|| render_map(world, &map, &tracks, covered, &out.join("map.png")))
+}
+
 /// Counts a fleet message's encoded bytes against the robot that sent it.
 fn account<const D: usize>(robots: &mut [SimRobot<D>], m: &Message) {
-    let Some(source) = bestshot_agent::fleet::source_of(m) else { return };
+    let Some(source) = bestshot_link::fleet::source_of(m) else { return };
     if let (Some(r), Ok(bytes)) = (robots.iter_mut().find(|r| r.id == *source), bestshot_proto::encode(m)) {
         r.fleet_bytes += bytes.len();
     }

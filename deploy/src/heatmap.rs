@@ -72,18 +72,18 @@ pub fn compute<const D: usize>(
     let mut n = [0usize; 2];
     for k in 0..2 {
         let a = axes[k];
-        n[k] = ((world.hi[a] - world.lo[a]) / options.step).floor() as usize;
+        n[k] = ((world.mission.hi[a] - world.mission.lo[a]) / options.step).floor() as usize;
         anyhow::ensure!(n[k] >= 1 && n[k] <= 4000, "heatmap step {} gives {} cells on axis {a}", options.step, n[k]);
     }
     let mut positions = Vec::with_capacity(n[0] * n[1]);
     for iv in 0..n[1] {
         for iu in 0..n[0] {
-            let mut p = (world.lo + world.hi) / 2.0;
+            let mut p = (world.mission.lo + world.mission.hi) / 2.0;
             if D == 3 {
                 p[options.slice_axis] = options.slice_at;
             }
-            p[axes[0]] = world.lo[axes[0]] + (iu as f64 + 0.5) * options.step;
-            p[axes[1]] = world.lo[axes[1]] + (iv as f64 + 0.5) * options.step;
+            p[axes[0]] = world.mission.lo[axes[0]] + (iu as f64 + 0.5) * options.step;
+            p[axes[1]] = world.mission.lo[axes[1]] + (iv as f64 + 0.5) * options.step;
             positions.push(p);
         }
     }
@@ -146,8 +146,8 @@ pub fn render_png<const D: usize>(map: &Heatmap<D>, world: &World<D>, path: &Pat
     let step = map.options.step;
     let [au, av] = map.axes;
     let to_px = |u: f64, v: f64| -> (f64, f64) {
-        let x = margin as f64 + (u - world.lo[au]) / step * scale as f64;
-        let y = (top + h) as f64 - (v - world.lo[av]) / step * scale as f64;
+        let x = margin as f64 + (u - world.mission.lo[au]) / step * scale as f64;
+        let y = (top + h) as f64 - (v - world.mission.lo[av]) / step * scale as f64;
         (x, y)
     };
     for iv in 0..nv {
@@ -172,9 +172,9 @@ pub fn render_png<const D: usize>(map: &Heatmap<D>, world: &World<D>, path: &Pat
         c.fill_rect(x0.floor() as i64, y0.floor() as i64, x1.ceil() as i64, y1.ceil() as i64, colors::OBSTACLE);
     }
     // Target points near the plane.
-    let t_res = world.target.resolution;
+    let t_res = world.mission.target.resolution;
     let dot = (scale as f64 * t_res / step / 2.0).clamp(1.0, 3.0);
-    for p in &world.target.points {
+    for p in &world.mission.target.points {
         if D == 3 && (p[map.options.slice_axis] - map.options.slice_at).abs() > t_res {
             continue;
         }

@@ -1,11 +1,12 @@
 //! `bestshot`: autonomous photography planning (see README.md).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
 use bestshot::heatmap::{self, HeatmapOptions};
-use bestshot::{DEFAULT_SCENARIO, DEFAULT_SCENARIO_NAME};
+use bestshot::load_world;
+use bestshot_agent::strategy::Strategy;
 use bestshot_core::scorer::Method;
 use bestshot_sim::{AnyWorld, World};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -40,7 +41,7 @@ enum Command {
     /// Run one robot's agent: join the fleet over Zenoh and serve its robot.
     Agent(AgentArgs),
     /// Run the coordinator: split the target into regions and assign them.
-    Coordinator(AgentArgs),
+    Coordinator(CoordinatorArgs),
     /// Print a fleet's state (agents, modes, regions, coverage, photos) from
     /// a Zenoh query to its coordinator.
     Status(StatusArgs),
@@ -88,7 +89,7 @@ struct SimArgs {
     /// What the simulated sensors publish over iceoryx2: depth images
     /// (bestshot/<fleet>/<id>/depth) or point clouds (.../points).
     #[arg(long, default_value = "depth", value_name = "depth|points")]
-    sensor: bestshot_agent::shm::SensorKind,
+    sensor: bestshot_proto::sensor::SensorKind,
 }
 
 #[derive(Debug, clap::Args)]
@@ -114,7 +115,14 @@ struct StatusArgs {
 
 #[derive(Debug, clap::Args)]
 struct AgentArgs {
-    /// Configuration (TOML): fleet, id, scenario, seed, [zenoh].
+    /// Configuration (TOML): fleet, id, mission, seed, [zenoh], [sensor].
+    #[arg(long)]
+    config: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+struct CoordinatorArgs {
+    /// Configuration (TOML): fleet, mission, [zenoh].
     #[arg(long)]
     config: PathBuf,
 }
@@ -147,16 +155,16 @@ struct RunArgs {
     /// Output directory (created if missing).
     #[arg(long)]
     out: PathBuf,
-    /// Viewpoint planner.
-    #[arg(long, value_enum, default_value_t = PlannerArg::Bestshot)]
-    planner: PlannerArg,
+    /// The photographing strategy (`--planner` is an older name of it).
+    #[arg(long, alias = "planner", value_enum, default_value_t = StrategyArg::Bestshot)]
+    strategy: StrategyArg,
     /// Random seed (PSO, planners, sensor noise).
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
-enum PlannerArg {
+enum StrategyArg {
     /// The paper's method: PSO over G, photos only at the best viewpoints.
     Bestshot,
     /// Baseline: sampling-based frontier next-best-view exploration, a photo at every step.
@@ -241,21 +249,14 @@ fn main() -> anyhow::Result<()> {
         Command::Status(args) => runtime()?.block_on(run_status(args, false)),
         Command::Watch(args) => runtime()?.block_on(run_status(args, true)),
         Command::Coordinator(args) => runtime()?.block_on(async {
-            let config = bestshot::agent::AgentConfig::load(&args.config)?;
-            bestshot::coordinator::run(config, shutdown_signal()).await
+            let config = bestshot_link::config::CoordinatorConfig::load(&args.config)?;
+            bestshot_coordinator::service::run(config, shutdown_signal()).await
         }),
     }
 }
 
-fn load_world(scenario: &Option<PathBuf>) -> anyhow::Result<AnyWorld> {
-    Ok(match scenario {
-        Some(path) => AnyWorld::load(path)?,
-        None => AnyWorld::parse(Path::new(DEFAULT_SCENARIO_NAME), DEFAULT_SCENARIO)?,
-    })
-}
-
 fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
-    let world = load_world(&args.scenario)?;
+    let world = load_world(args.scenario.as_deref())?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
     let method = match args.method {
@@ -312,32 +313,22 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
 }
 
 async fn run_agent(args: AgentArgs) -> anyhow::Result<()> {
-    let config = bestshot::agent::AgentConfig::load_agent(&args.config)?;
-    bestshot::agent::run(config, shutdown_signal()).await
+    let config = bestshot_link::config::AgentConfig::load(&args.config)?;
+    bestshot_agent::service::run(config, shutdown_signal()).await
 }
 
 async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-    // Agents load the scenario from a file: the built-in one is written out.
-    let scenario_file = match &args.scenario {
-        Some(p) => p.clone(),
-        None => {
-            let p = args.out.join("scenario.toml");
-            std::fs::write(&p, DEFAULT_SCENARIO).with_context(|| format!("cannot write {}", p.display()))?;
-            p
-        }
-    };
     anyhow::ensure!(
         args.hold.is_finite() && (0.0..=3600.0).contains(&args.hold),
         "--hold: {} is not in [0, 3600] s",
         args.hold
     );
-    let world = AnyWorld::load(&scenario_file)?;
+    let world = load_world(args.scenario.as_deref())?;
     let fleet_name = args.fleet.clone().unwrap_or_else(bestshot::fleet_sim::default_fleet_name);
     let fleet = bestshot_proto::keys::Name::new("--fleet", &fleet_name)?;
     let options = bestshot::fleet_sim::SimOptions {
-        scenario_file,
         robots: args.robots,
         seed: args.seed,
         fleet,
@@ -370,13 +361,13 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
 }
 
 fn run_study(args: StudyArgs) -> anyhow::Result<()> {
-    let world = match load_world(&args.scenario)? {
+    let world = match load_world(args.scenario.as_deref())? {
         AnyWorld::D2(w) => w,
         AnyWorld::D3(w) => anyhow::bail!("{}: pso-study takes a 2D scenario", w.path.display()),
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-    let pso = bestshot::run::mission_params(&world)?.pso;
+    let pso = world.mission.spec.mission.pso;
     let progress = |done: usize, total: usize| info!("brute-force grid: {done}/{total} viewpoints");
     let report = bestshot::study::run(&world, pso, 1..args.seeds + 1, args.step, args.equivalent, &progress)?;
     info!(
@@ -404,23 +395,17 @@ fn run_study(args: StudyArgs) -> anyhow::Result<()> {
 }
 
 fn run_mission(args: RunArgs) -> anyhow::Result<()> {
-    let world = load_world(&args.scenario)?;
+    let world = load_world(args.scenario.as_deref())?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-    let policy = match args.planner {
-        PlannerArg::Bestshot => bestshot::run::Policy::Bestshot,
-        PlannerArg::Frontier => bestshot::run::Policy::Frontier,
-        PlannerArg::Orbit => bestshot::run::Policy::Orbit,
+    let strategy = match args.strategy {
+        StrategyArg::Bestshot => Strategy::Bestshot,
+        StrategyArg::Frontier => Strategy::Frontier,
+        StrategyArg::Orbit => Strategy::Orbit,
     };
     let report = match &world {
-        AnyWorld::D2(w) => {
-            let planner = Box::new(bestshot::run::hybrid_astar_for(w)?);
-            bestshot::run::run(w, planner, policy, args.seed, &args.out)?
-        }
-        AnyWorld::D3(w) => {
-            let planner = Box::new(bestshot::run::rrt_star_for(w)?);
-            bestshot::run::run(w, planner, policy, args.seed, &args.out)?
-        }
+        AnyWorld::D2(w) => bestshot::run::run(w, strategy, args.seed, &args.out)?,
+        AnyWorld::D3(w) => bestshot::run::run(w, strategy, args.seed, &args.out)?,
     };
     info!(
         "{} photos, coverage {:.1} %, path {:.1} m, {:.0} s simulated in {:.2} s; wrote {}",
@@ -453,7 +438,7 @@ fn run_photo(args: PhotoArgs) -> anyhow::Result<()> {
         args.width,
         args.height
     );
-    let world = load_world(&args.scenario)?;
+    let world = load_world(args.scenario.as_deref())?;
     let photo = match &world {
         AnyWorld::D2(w) => photo_for(w, &args)?,
         AnyWorld::D3(w) => photo_for(w, &args)?,
@@ -467,15 +452,15 @@ fn photo_for<const D: usize>(world: &World<D>, args: &PhotoArgs) -> anyhow::Resu
     let from = parse_point::<D>("from", &args.from)?;
     let look_at = match &args.look_at {
         Some(t) => parse_point::<D>("look-at", t)?,
-        None => world.target.centroid(),
+        None => world.mission.target.centroid(),
     };
     anyhow::ensure!((look_at - from).norm() > 1e-9, "--look-at: coincides with --from");
-    let fov = &world.scenario.camera.fov_deg;
+    let fov = &world.mission.spec.camera.fov_deg;
     Ok(bestshot_sim::photo::render(world, &from, &look_at, fov, args.width, args.height))
 }
 
 fn heatmap_for<const D: usize>(world: &World<D>, args: &HeatmapArgs, method: Method) -> anyhow::Result<()> {
-    let spec = &world.scenario.heatmap;
+    let spec = &world.scenario.truth.heatmap;
     let step = args.step.unwrap_or(spec.step);
     anyhow::ensure!(step.is_finite() && step > 0.0, "--step: {step} is not a positive length");
     let slice_axis = match args.slice_axis {
@@ -485,12 +470,15 @@ fn heatmap_for<const D: usize>(world: &World<D>, args: &HeatmapArgs, method: Met
         None => ["x", "y", "z"].iter().position(|a| *a == spec.slice_axis).unwrap_or(2),
     };
     let slice_at = if D == 3 {
-        let v = args.slice_at.or(spec.slice_at).unwrap_or((world.lo[slice_axis] + world.hi[slice_axis]) / 2.0);
+        let v = args
+            .slice_at
+            .or(spec.slice_at)
+            .unwrap_or((world.mission.lo[slice_axis] + world.mission.hi[slice_axis]) / 2.0);
         anyhow::ensure!(
-            v.is_finite() && v >= world.lo[slice_axis] && v <= world.hi[slice_axis],
+            v.is_finite() && v >= world.mission.lo[slice_axis] && v <= world.mission.hi[slice_axis],
             "--slice-at: {v} is outside the world [{}, {}]",
-            world.lo[slice_axis],
-            world.hi[slice_axis]
+            world.mission.lo[slice_axis],
+            world.mission.hi[slice_axis]
         );
         v
     } else {
@@ -500,7 +488,7 @@ fn heatmap_for<const D: usize>(world: &World<D>, args: &HeatmapArgs, method: Met
     scorer.set_obstacles(&world.truth);
     info!(
         scenario = %world.scenario.name,
-        target_points = world.target.len(),
+        target_points = world.mission.target.len(),
         rays = scorer.camera().n_rays(),
         ?method,
         "scoring heatmap"
@@ -524,7 +512,7 @@ fn heatmap_for<const D: usize>(world: &World<D>, args: &HeatmapArgs, method: Met
             s.gamma_d,
             s.gamma_s,
             s.gain,
-            world.target.len()
+            world.mission.target.len()
         );
     }
     info!("wrote {} and {}", png.display(), csv.display());

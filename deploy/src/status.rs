@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use bestshot_agent::fleet::ZenohParams;
+use bestshot_link::fleet::ZenohParams;
 use bestshot_proto::dashboard::{from_json, FleetStatus};
 use bestshot_proto::keys::{self, Name, StatusTopic};
 

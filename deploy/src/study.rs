@@ -162,7 +162,7 @@ pub fn run(
     let mut swarm_results = Vec::new();
     let mut evaluations = 0usize;
     for seed in seeds {
-        let mut swarm = Swarm::new(pso, world.lo, world.hi, seed, &feasible, &score)?;
+        let mut swarm = Swarm::new(pso, world.mission.lo, world.mission.hi, seed, &feasible, &score)?;
         swarm.solve(&feasible, &score);
         evaluations += swarm.evaluations();
         swarm_results.push((seed, swarm.best()));

@@ -3,9 +3,10 @@
 //! an agent decodes from the same frame's shared-memory layout (ranges along
 //! the documented ray pattern) are the same beams, to f32 precision.
 
-use bestshot_agent::shm::{self, BeamDecoder, DepthFrameHeader};
 use bestshot_core::math::Vector;
 use bestshot_core::rng::Rng;
+use bestshot_link::shm::BeamDecoder;
+use bestshot_proto::sensor::{self, DepthFrameHeader};
 use bestshot_sim::{AnyWorld, World};
 
 fn check<const D: usize>(world: &World<D>, poses: &[(Vector<D>, Vector<D>)]) {
@@ -17,8 +18,8 @@ fn check<const D: usize>(world: &World<D>, poses: &[(Vector<D>, Vector<D>)]) {
         let depths = sensor.depths(world, origin, forward, &mut Rng::new(7));
         let pad = |v: &Vector<D>| std::array::from_fn(|a| if a < D { v[a] } else { 0.0 });
         let header = DepthFrameHeader {
-            magic: shm::MAGIC,
-            layout_version: shm::LAYOUT_VERSION,
+            magic: sensor::MAGIC,
+            layout_version: sensor::LAYOUT_VERSION,
             width: w as u32,
             height: h as u32,
             dimension: D as u32,
@@ -62,7 +63,7 @@ fn decoded_frames_are_the_sensors_beams_in_2d() {
 #[test]
 fn decoded_frames_are_the_sensors_beams_in_3d() {
     let AnyWorld::D3(w) = world("paper-3d.toml") else { panic!("3D") };
-    let c = w.target.centroid();
+    let c = w.mission.target.centroid();
     let poses = [
         (c + Vector::<3>::new(0.0, -12.0, 1.0), Vector::<3>::new(0.0, 1.0, 0.0)),
         (c + Vector::<3>::new(9.0, 9.0, 3.0), Vector::<3>::new(-1.0, -1.0, -0.2)),

@@ -15,7 +15,7 @@
 //! | `bestshot/<fleet>/sim/<id>/command` | [`crate::SimCommand`] (simulation only) | agent |
 //!
 //! Depth frames never travel over Zenoh: within a host they use iceoryx2
-//! shared memory (`bestshot_agent::shm`, service `bestshot/<fleet>/<id>/depth`).
+//! shared memory (`bestshot_link::shm`, service `bestshot/<fleet>/<id>/depth`).
 //!
 //! Names (fleets and agent ids) are 1 to 64 characters of `A-Z a-z 0-9 _ -`,
 //! so they can never inject `/`, wildcards (`*`, `$`), or a leading `@`

@@ -30,6 +30,7 @@
 pub mod dashboard;
 pub mod keys;
 mod messages;
+pub mod sensor;
 
 pub use messages::{
     AgentState, Assignment, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, Region,

@@ -243,7 +243,7 @@ pub enum SimAction {
 }
 
 /// A robot's answer to the simulated world's depth frame of one tick
-/// (the frame itself travels over iceoryx2: `bestshot_agent::shm`).
+/// (the frame itself travels over iceoryx2: `bestshot_link::shm`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimCommand {
     /// The robot.

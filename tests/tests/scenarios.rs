@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
 use bestshot_core::scorer::{Method, Score};
-use bestshot_sim::{AnyWorld, ScenarioError, World};
+use bestshot_sim::{AnyWorld, SpecError, World};
 use nalgebra::Vector2;
 
 fn scenario(name: &str) -> PathBuf {
@@ -24,16 +24,16 @@ fn best_view<const D: usize>(world: &World<D>, step: f64, fixed: Option<(usize, 
         Some(_) => (1, 2),
     };
     let mut best: Option<(Vector<D>, Score)> = None;
-    let nu = ((world.hi[u] - world.lo[u]) / step) as usize;
-    let nv = ((world.hi[v] - world.lo[v]) / step) as usize;
+    let nu = ((world.mission.hi[u] - world.mission.lo[u]) / step) as usize;
+    let nv = ((world.mission.hi[v] - world.mission.lo[v]) / step) as usize;
     for i in 0..nu {
         for j in 0..nv {
-            let mut p = (world.lo + world.hi) / 2.0;
+            let mut p = (world.mission.lo + world.mission.hi) / 2.0;
             if let Some((axis, at)) = fixed {
                 p[axis] = at;
             }
-            p[u] = world.lo[u] + (i as f64 + 0.5) * step;
-            p[v] = world.lo[v] + (j as f64 + 0.5) * step;
+            p[u] = world.mission.lo[u] + (i as f64 + 0.5) * step;
+            p[v] = world.mission.lo[v] + (j as f64 + 0.5) * step;
             if world.truth.state(&p) == CellState::Occupied || world.inside_target(&p) {
                 continue;
             }
@@ -61,7 +61,7 @@ fn every_shipped_scenario_loads_and_has_a_good_view() {
         let (g, gamma_d, gamma_s) = match &world {
             AnyWorld::D2(w) => {
                 assert!(w.truth.occupied_centers().len() > 10, "{name}: obstacles were not rasterized");
-                let (_, s) = best_view(w, w.scenario.heatmap.step * 2.0, None);
+                let (_, s) = best_view(w, w.scenario.truth.heatmap.step * 2.0, None);
                 (s.g, s.gamma_d, s.gamma_s)
             }
             AnyWorld::D3(w) => {
@@ -98,7 +98,7 @@ fn the_slash_obstacle_is_best_seen_edge_on() {
 fn expect_invalid(text: &str, key: &str) {
     let path = Path::new("bad.toml");
     match AnyWorld::parse(path, text) {
-        Err(ScenarioError::Invalid { file, key: k, reason }) => {
+        Err(SpecError::Invalid { file, key: k, reason }) => {
             assert_eq!(file, path);
             assert_eq!(k, key, "reason: {reason}");
         }
@@ -167,10 +167,10 @@ fn a_malformed_mesh_file_is_an_error_naming_it() {
     let msg = e.to_string();
     assert!(msg.contains("target.meshes[0].file") && msg.contains("broken.obj") && msg.contains("line 3"), "{msg}");
     let e = AnyWorld::parse(&scenario_path, &text("missing.stl")).unwrap_err();
-    assert!(matches!(e, ScenarioError::Io { .. }) && e.to_string().contains("missing.stl"), "{e}");
+    assert!(matches!(e, SpecError::Io { .. }) && e.to_string().contains("missing.stl"), "{e}");
     // A good mesh becomes a target: a 4 x 3 m wall facing -y (winding 1-2-3-4).
     let AnyWorld::D3(w) = AnyWorld::parse(&scenario_path, &text("house.obj")).unwrap() else { panic!() };
-    assert!(w.target.len() > 40);
-    assert!(w.target.normals.iter().all(|n| n.y < -0.99));
+    assert!(w.mission.target.len() > 40);
+    assert!(w.mission.target.normals.iter().all(|n| n.y < -0.99));
     std::fs::remove_dir_all(&dir).ok();
 }

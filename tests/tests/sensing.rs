@@ -19,7 +19,7 @@ fn near_truth<const D: usize>(world: &World<D>, p: &Vector<D>, res: f64) -> bool
             near = true;
         }
     }
-    near || world.target.points.iter().any(|t| (t - p).norm() <= 1.5 * res * (D as f64).sqrt())
+    near || world.mission.target.points.iter().any(|t| (t - p).norm() <= 1.5 * res * (D as f64).sqrt())
 }
 
 #[test]
@@ -30,7 +30,7 @@ fn frames_build_a_map_of_what_is_really_there() {
     let mut map = BayesMap::<2>::new(w.truth.resolution(), LogOddsParams::default()).unwrap();
     let mut rng = Rng::new(1);
     // Walk around the building, looking at it.
-    let centre = w.target.centroid();
+    let centre = w.mission.target.centroid();
     for k in 0..24 {
         let a = k as f64 / 24.0 * std::f64::consts::TAU;
         let p = centre + Vector::<2>::new(a.cos(), a.sin()) * 24.0;
@@ -92,14 +92,14 @@ fn photos_show_the_target_when_the_camera_faces_it() {
         let world = AnyWorld::load(&dir.join(name)).unwrap();
         let (facing, away) = match &world {
             AnyWorld::D2(w) => {
-                let c = w.target.centroid();
+                let c = w.mission.target.centroid();
                 let p = c + Vector::<2>::new(-30.0, 0.0);
                 let f = bestshot_sim::photo::render(w, &p, &c, &[90.0], 160, 90);
                 let a = bestshot_sim::photo::render(w, &p, &(p * 2.0 - c), &[90.0], 160, 90);
                 (f, a)
             }
             AnyWorld::D3(w) => {
-                let c = w.target.centroid();
+                let c = w.mission.target.centroid();
                 let p = c + Vector::<3>::new(0.0, 9.0, 0.0);
                 let f = bestshot_sim::photo::render(w, &p, &c, &[90.0, 70.0], 160, 120);
                 let a = bestshot_sim::photo::render(w, &p, &(p * 2.0 - c), &[90.0, 70.0], 160, 120);

@@ -1,13 +1,21 @@
-//! `bestshot-agent`: the robot runtime around `bestshot-core`.
+//! `bestshot-agent`: one robot's agent.
 //!
-//! One robot's mission loop ([`mission::Agent`]), the paper's planners
-//! behind a common trait ([`planners`]), its link to the fleet over Zenoh
-//! ([`fleet`]), the fusion of peers' map deltas and coverage ([`fusion`]),
-//! and its depth frames over iceoryx2 shared memory ([`shm`]). It knows the
-//! world only through its pose and sensor frames (invariant 2).
+//! - [`planning`]: the robot's planning state ([`planning::Agent`]): its
+//!   occupancy map, its coverage belief and swarm, the strategy that
+//!   chooses photos, and each tick's decision to move or capture;
+//! - [`planners`]: the paper's path planners behind one trait (hybrid A* in
+//!   2D, RRT* in 3D);
+//! - [`strategy`]: which photographing strategy flies (bestshot, orbit,
+//!   frontier) and how an agent is built for a mission;
+//! - [`service`]: the agent process (`bestshot agent`): a loop over one
+//!   closed event type (sensor frame, fleet message, shutdown) that feeds
+//!   the planning state and publishes what it decides.
+//!
+//! It knows the world only through its mission file, its sensor frames
+//! and its peers' messages (invariant 2): it does not depend on
+//! `bestshot-sim` (guarded by `tests/tests/tidy.rs`).
 
-pub mod fleet;
-pub mod fusion;
-pub mod mission;
 pub mod planners;
-pub mod shm;
+pub mod planning;
+pub mod service;
+pub mod strategy;

@@ -5,7 +5,7 @@ use bestshot_core::bayes::BayesMap;
 use bestshot_core::math::Vector;
 use bestshot_core::plan::{hybrid_astar, rrt_star, Collision, HybridAStarParams, PlanError, RrtStarParams};
 
-use crate::mission::PathPlanner;
+use crate::planning::PathPlanner;
 
 /// Hybrid A* (2D, heading-constrained).
 #[derive(Debug, Clone, Default)]

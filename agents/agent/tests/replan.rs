@@ -1,8 +1,8 @@
 //! When a new obstacle appears on the robot's path, the agent replans and
 //! its new path keeps clear of it.
 
-use bestshot_agent::mission::{Agent, Decision, MissionParams};
 use bestshot_agent::planners::HybridAStarPlanner;
+use bestshot_agent::planning::{Agent, Decision};
 use bestshot_core::bayes::Beam;
 use bestshot_core::camera::CameraParams;
 use bestshot_core::gp::GpParams;
@@ -10,6 +10,7 @@ use bestshot_core::metric::MetricParams;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
 use bestshot_core::scorer::{Method, Scorer};
 use bestshot_core::target::Target;
+use bestshot_mission::MissionParams;
 use nalgebra::Vector2;
 
 #[test]

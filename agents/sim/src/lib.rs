@@ -11,7 +11,9 @@ pub mod photo;
 pub mod scenario;
 pub mod sensor;
 pub mod truth;
+pub mod vehicle;
 pub mod world;
 
-pub use scenario::{Scenario, ScenarioError};
-pub use world::{AnyWorld, Shape, World};
+pub use bestshot_mission::{Shape, SpecError};
+pub use scenario::{Scenario, WorldTruth};
+pub use world::{AnyWorld, World};

@@ -60,7 +60,7 @@ pub fn render<const D: usize>(
 ) -> Photo {
     let mut photo = Photo { width, height, rgb: vec![0; 3 * width * height], target_pixels: 0 };
     let Some(frame) = Frame::looking_along(&(look_at - origin)) else { return photo };
-    let range = (world.hi - world.lo).norm();
+    let range = (world.mission.hi - world.mission.lo).norm();
     let tan_h = (fov_deg[0].to_radians() / 2.0).tan();
     let mut put = |x: usize, y: usize, c: [f64; 3], target: bool| {
         let i = 3 * (y * width + x);
@@ -99,7 +99,7 @@ pub fn render<const D: usize>(
     } else {
         let focal = (height as f64 / 2.0) / tan_h;
         let horizon = height as f64 / 2.0;
-        let (lo, hi) = world.target.bounds();
+        let (lo, hi) = world.mission.target.bounds();
         let wall = WALL_HEIGHT_OF_EXTENT * (hi - lo).amax().max(1e-3);
         let eye = wall / 2.0;
         for x in 0..width {

@@ -1,125 +1,69 @@
-//! Scenario files: the schema, loading and validation.
+//! Scenario files: a simulated world is a mission plus the truth only the
+//! simulator holds (DESIGN.md, "On real robots").
 //!
-//! A scenario is a TOML file (see `deploy/scenarios/`); the schema is the
-//! [`Scenario`] struct. Unknown keys are rejected, and every semantic check
-//! names the key, e.g. `camera.fov_deg[0]: 0 is not in (0, 360) degrees`.
+//! A scenario file either names its mission file,
+//!
+//! ```toml
+//! mission_file = "../missions/paper-2d.toml"   # relative to this file
+//! [[obstacles]]
+//! ...
+//! ```
+//!
+//! or holds the mission's keys itself, beside its own (one file with both;
+//! [`bestshot_mission::spec::MISSION_KEYS`]). The shipped scenarios name
+//! theirs, so `deploy/missions/` is the one copy of each mission, and the
+//! file an agent is given. The scenario's own keys are the truth:
+//! `[[obstacles]]`, `[robot]` (start positions, the simulated vehicle, when
+//! the simulation ends), `[sensor]` (the simulated depth sensor and its
+//! noise) and `[heatmap]` (defaults of `bestshot heatmap`), plus an
+//! optional `name` and `description` that override the mission's. Unknown
+//! keys are rejected, and every error names the file and the key.
 
 use std::path::{Path, PathBuf};
 
-use bestshot_core::camera::CameraParams;
-use bestshot_core::gp::{FitBounds, GpParams};
-use bestshot_core::metric::MetricParams;
-use bestshot_core::CoreError;
+use bestshot_mission::spec::{absolutize_meshes, parse_error, MeshSpec, MISSION_KEYS};
+use bestshot_mission::{MissionSpec, SpecError};
 use serde::Deserialize;
-use thiserror::Error;
 
-/// A scenario that could not be loaded.
-#[derive(Debug, Error)]
-pub enum ScenarioError {
-    /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
-    Io {
-        /// The scenario (or mesh) file.
-        file: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// The file is not valid TOML or does not match the schema.
-    #[error("{file}: {message}")]
-    Parse {
-        /// The scenario file.
-        file: PathBuf,
-        /// The parser's message (it names the line and key).
-        message: String,
-    },
-    /// A value is out of its domain.
-    #[error("{file}: {key}: {reason}")]
-    Invalid {
-        /// The scenario file.
-        file: PathBuf,
-        /// The offending key.
-        key: String,
-        /// What is wrong with it.
-        reason: String,
-    },
+/// The keys of a scenario file besides its mission's.
+pub const TRUTH_KEYS: [&str; 5] = ["mission_file", "obstacles", "robot", "sensor", "heatmap"];
+
+/// A parsed scenario: the mission and the world's truth.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// The scenario's name: its own `name`, else the mission's.
+    pub name: String,
+    /// What it reproduces.
+    pub description: String,
+    /// The mission the robots are given.
+    pub mission: MissionSpec,
+    /// The file the mission came from: the named mission file, or the
+    /// scenario itself when it holds its mission inline (mesh paths are
+    /// relative to it).
+    pub mission_path: PathBuf,
+    /// The mission's raw table (to write the mission file a simulated
+    /// robot is given).
+    mission_table: toml::Table,
+    /// The world's truth.
+    pub truth: WorldTruth,
 }
 
-impl ScenarioError {
-    pub(crate) fn invalid(file: &Path, key: impl Into<String>, reason: impl Into<String>) -> Self {
-        ScenarioError::Invalid { file: file.to_path_buf(), key: key.into(), reason: reason.into() }
-    }
-
-    pub(crate) fn from_core(file: &Path, e: CoreError) -> Self {
-        match e {
-            CoreError::Invalid { field, reason } => {
-                ScenarioError::Invalid { file: file.to_path_buf(), key: field, reason }
-            }
-            other => {
-                ScenarioError::Invalid { file: file.to_path_buf(), key: "target".into(), reason: other.to_string() }
-            }
-        }
-    }
-}
-
-/// The root of a scenario file.
+/// What only a simulator knows.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Scenario {
-    /// Short name, used in output file names and logs.
-    pub name: String,
-    /// What the scenario reproduces.
-    #[serde(default)]
-    pub description: String,
-    /// 2 or 3.
-    pub dimension: usize,
-    /// The world box and map resolution.
-    pub world: WorldSpec,
-    /// The target to photograph.
-    pub target: TargetSpec,
-    /// Ground-truth obstacles (unknown to the robot until sensed).
+pub struct WorldTruth {
+    /// Ground-truth obstacles (unknown to the robots until sensed).
     #[serde(default)]
     pub obstacles: Vec<ObstacleSpec>,
-    /// Camera and ray pattern.
-    pub camera: CameraParams,
-    /// Metric parameters; the paper's by default.
+    /// The simulated robots: starts, vehicle, end of the simulation.
     #[serde(default)]
-    pub metric: MetricParams,
-    /// GP parameters.
+    pub robot: RobotSpec,
+    /// The simulated depth sensor (defaults follow the camera).
     #[serde(default)]
-    pub gp: GpSpec,
+    pub sensor: SensorSpec,
     /// Heatmap defaults.
     #[serde(default)]
     pub heatmap: HeatmapSpec,
-    /// The robot of a mission.
-    #[serde(default)]
-    pub robot: RobotSpec,
-    /// The depth sensor (defaults follow the camera).
-    #[serde(default)]
-    pub sensor: SensorSpec,
-    /// `[mission]`: the agent's mission parameters. The agent crate owns
-    /// their schema, so the table is kept raw here and read with
-    /// [`Scenario::section`].
-    #[serde(default)]
-    pub mission: toml::Table,
-    /// `[planner]`: path planner parameters (hybrid A* in 2D, RRT* in 3D),
-    /// kept raw like `[mission]`.
-    #[serde(default)]
-    pub planner: toml::Table,
-}
-
-impl Scenario {
-    /// Reads a raw section (`mission` or `planner`) as `T`; absent keys take
-    /// `T`'s defaults. An error names the file and the section.
-    pub fn section<T: serde::de::DeserializeOwned>(&self, file: &Path, name: &str) -> Result<T, ScenarioError> {
-        let table = match name {
-            "mission" => &self.mission,
-            "planner" => &self.planner,
-            other => return Err(ScenarioError::invalid(file, other, "not a raw section of the scenario")),
-        };
-        toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| {
-            ScenarioError::invalid(file, name, e.message().trim_end_matches('.').to_string())
-        })
-    }
 }
 
 /// `[robot]`: the simulated vehicle of `bestshot run`.
@@ -161,108 +105,6 @@ pub struct SensorSpec {
     pub noise_std: f64,
 }
 
-/// `[world]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WorldSpec {
-    /// Lower corner.
-    pub min: Vec<f64>,
-    /// Upper corner.
-    pub max: Vec<f64>,
-    /// Occupancy cell edge, metres.
-    pub map_resolution: f64,
-}
-
-/// `[target]`: any mix of shapes of the scenario's dimension.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TargetSpec {
-    /// Spacing of target points, metres.
-    pub resolution: f64,
-    /// 2D polygons (vertex lists).
-    #[serde(default)]
-    pub polygons: Vec<Vec<Vec<f64>>>,
-    /// 2D open polylines (facades); normals on the right-hand side of
-    /// travel: list vertices left to right as seen from the front.
-    #[serde(default)]
-    pub facades: Vec<Vec<Vec<f64>>>,
-    /// 3D axis-aligned boxes.
-    #[serde(default)]
-    pub boxes: Vec<BoxSpec>,
-    /// 3D triangle meshes (OBJ or STL).
-    #[serde(default)]
-    pub meshes: Vec<MeshSpec>,
-    /// 3D: height of the ground; downward faces at or below it are dropped.
-    #[serde(default)]
-    pub ground: Option<f64>,
-}
-
-/// An axis-aligned box.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct BoxSpec {
-    /// Lower corner.
-    pub min: Vec<f64>,
-    /// Upper corner.
-    pub max: Vec<f64>,
-    /// Target boxes only: the faces to photograph, by outward normal
-    /// (`"-x"`, `"+x"`, `"-y"`, `"+y"`, `"-z"`, `"+z"`); all of them if
-    /// absent. The box stays solid either way: faces left out still block
-    /// rays and the robot, they just carry no target points.
-    #[serde(default)]
-    pub faces: Option<Vec<String>>,
-}
-
-impl BoxSpec {
-    /// The outward normals the `faces` list names, or `None` for all.
-    pub fn face_normals(&self, file: &Path, key: &str) -> Result<Option<Vec<[f64; 3]>>, ScenarioError> {
-        let Some(faces) = &self.faces else { return Ok(None) };
-        let mut normals = Vec::new();
-        for (k, f) in faces.iter().enumerate() {
-            let (sign, axis) = match f.as_str() {
-                "-x" => (-1.0, 0),
-                "+x" => (1.0, 0),
-                "-y" => (-1.0, 1),
-                "+y" => (1.0, 1),
-                "-z" => (-1.0, 2),
-                "+z" => (1.0, 2),
-                other => {
-                    return Err(ScenarioError::invalid(
-                        file,
-                        format!("{key}.faces[{k}]"),
-                        format!("{other:?} is not one of \"-x\", \"+x\", \"-y\", \"+y\", \"-z\", \"+z\""),
-                    ))
-                }
-            };
-            let mut n = [0.0; 3];
-            n[axis] = sign;
-            normals.push(n);
-        }
-        if normals.is_empty() {
-            return Err(ScenarioError::invalid(file, format!("{key}.faces"), "lists no face"));
-        }
-        Ok(Some(normals))
-    }
-}
-
-/// A mesh file, resolved relative to the scenario file.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MeshSpec {
-    /// Path to an `.obj` or `.stl` file.
-    pub file: PathBuf,
-    /// Uniform scale applied first.
-    #[serde(default = "one")]
-    pub scale: f64,
-    /// Translation applied after scaling.
-    #[serde(default)]
-    pub offset: Option<Vec<f64>>,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
 /// One ground-truth obstacle.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(tag = "shape", rename_all = "lowercase", deny_unknown_fields)]
@@ -293,21 +135,6 @@ pub enum ObstacleSpec {
     Mesh(MeshSpec),
 }
 
-/// `[gp]`: hyperparameters and whether to fit them.
-#[derive(Debug, Clone, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-pub struct GpSpec {
-    /// Hyperparameters (`sigma_n`, `sigma_l`, `sigma_f`, `cutoff`).
-    #[serde(flatten)]
-    pub params: GpParams,
-    /// Refit `sigma_l`, `sigma_f` by NLL after each capture.
-    #[serde(default)]
-    pub fit: bool,
-    /// Bounds of the fit.
-    #[serde(default)]
-    pub fit_bounds: FitBounds,
-}
-
 /// `[heatmap]`: defaults for `bestshot heatmap`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -327,20 +154,94 @@ impl Default for HeatmapSpec {
 }
 
 impl Scenario {
-    /// Parses scenario text; `path` is used in messages.
-    pub fn parse(path: &Path, text: &str) -> Result<Scenario, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            file: path.to_path_buf(),
-            message: e.to_string().trim_end().replace('\n', " | "),
-        })?;
-        if s.dimension != 2 && s.dimension != 3 {
-            return Err(ScenarioError::invalid(path, "dimension", format!("{} is not 2 or 3", s.dimension)));
+    /// Reads and validates a scenario file (and the mission file it names).
+    pub fn load(path: &Path) -> Result<Scenario, SpecError> {
+        let text = read(path)?;
+        Self::parse_with(path, &text, &read)
+    }
+
+    /// Parses scenario text (`path` names it in messages and anchors a
+    /// named mission file, read from disk).
+    pub fn parse(path: &Path, text: &str) -> Result<Scenario, SpecError> {
+        Self::parse_with(path, text, &read)
+    }
+
+    /// Parses scenario text; `path` names it in messages and anchors the
+    /// mission file's path, which `read_mission` reads (the built-in
+    /// scenario reads its mission from the binary).
+    pub fn parse_with(
+        path: &Path,
+        text: &str,
+        read_mission: &dyn Fn(&Path) -> Result<String, SpecError>,
+    ) -> Result<Scenario, SpecError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| parse_error(path, e))?;
+        let name = take_string(path, &mut table, "name")?;
+        let description = take_string(path, &mut table, "description")?;
+        let mission_file = match table.remove("mission_file") {
+            None => None,
+            Some(toml::Value::String(f)) => Some(path.parent().unwrap_or(Path::new(".")).join(f)),
+            Some(other) => {
+                return Err(SpecError::invalid(path, "mission_file", format!("{other} is not a file name")));
+            }
+        };
+        let mut truth_table = toml::Table::new();
+        let mut mission_table = toml::Table::new();
+        for (key, value) in table {
+            if TRUTH_KEYS.contains(&key.as_str()) {
+                truth_table.insert(key, value);
+            } else if MISSION_KEYS.contains(&key.as_str()) {
+                if let Some(f) = &mission_file {
+                    return Err(SpecError::invalid(
+                        path,
+                        key,
+                        format!("belongs to the mission file {}, which mission_file names", f.display()),
+                    ));
+                }
+                mission_table.insert(key, value);
+            } else {
+                return Err(SpecError::Parse {
+                    file: path.to_path_buf(),
+                    message: format!(
+                        "unknown field `{key}`, expected one of the scenario's {TRUTH_KEYS:?} or a mission's {MISSION_KEYS:?}"
+                    ),
+                });
+            }
         }
-        s.metric.validate().map_err(|e| ScenarioError::from_core(path, e))?;
-        s.gp.params.validate().map_err(|e| ScenarioError::from_core(path, e))?;
-        s.gp.fit_bounds.validate().map_err(|e| ScenarioError::from_core(path, e))?;
+        let mission_path = match &mission_file {
+            Some(f) => {
+                let text = read_mission(f)?;
+                mission_table = toml::from_str(&text).map_err(|e| parse_error(f, e))?;
+                f.clone()
+            }
+            None => {
+                // One file with both: the name and description are the mission's.
+                if let Some(n) = &name {
+                    mission_table.insert("name".into(), toml::Value::String(n.clone()));
+                }
+                if let Some(d) = &description {
+                    mission_table.insert("description".into(), toml::Value::String(d.clone()));
+                }
+                path.to_path_buf()
+            }
+        };
+        let mission = MissionSpec::from_table(&mission_path, mission_table.clone())?;
+        let truth: WorldTruth = toml::Value::Table(truth_table).try_into().map_err(|e| parse_error(path, e))?;
+        let s = Scenario {
+            name: name.unwrap_or_else(|| mission.name.clone()),
+            description: description.unwrap_or_else(|| mission.description.clone()),
+            mission,
+            mission_path,
+            mission_table,
+            truth,
+        };
+        s.validate(path)?;
+        Ok(s)
+    }
+
+    fn validate(&self, path: &Path) -> Result<(), SpecError> {
+        let s = &self.truth;
         if !(s.heatmap.step.is_finite() && s.heatmap.step > 0.0) {
-            return Err(ScenarioError::invalid(
+            return Err(SpecError::invalid(
                 path,
                 "heatmap.step",
                 format!("{} is not a positive length", s.heatmap.step),
@@ -349,30 +250,48 @@ impl Scenario {
         let r = &s.robot;
         for (key, v) in [("robot.speed", r.speed), ("robot.tick", r.tick), ("robot.max_time", r.max_time)] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(ScenarioError::invalid(path, key, format!("{v} is not positive")));
+                return Err(SpecError::invalid(path, key, format!("{v} is not positive")));
             }
         }
         if !(r.coverage_goal > 0.0 && r.coverage_goal <= 1.0) {
-            return Err(ScenarioError::invalid(
+            return Err(SpecError::invalid(
                 path,
                 "robot.coverage_goal",
                 format!("{} is not in (0, 1]", r.coverage_goal),
             ));
         }
         if !(s.sensor.noise_std.is_finite() && s.sensor.noise_std >= 0.0) {
-            return Err(ScenarioError::invalid(
-                path,
-                "sensor.noise_std",
-                format!("{} is negative", s.sensor.noise_std),
-            ));
+            return Err(SpecError::invalid(path, "sensor.noise_std", format!("{} is negative", s.sensor.noise_std)));
         }
         if !["x", "y", "z"].contains(&s.heatmap.slice_axis.as_str()) {
-            return Err(ScenarioError::invalid(
+            return Err(SpecError::invalid(
                 path,
                 "heatmap.slice_axis",
                 format!("{:?} is not one of \"x\", \"y\", \"z\"", s.heatmap.slice_axis),
             ));
         }
-        Ok(s)
+        Ok(())
+    }
+
+    /// The mission as a file a simulated robot is given (TOML, mesh paths
+    /// made absolute so it can be written anywhere).
+    pub fn mission_toml(&self) -> String {
+        let mut table = self.mission_table.clone();
+        let base = self.mission_path.parent().unwrap_or(Path::new("."));
+        let base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
+        absolutize_meshes(&mut table, &base);
+        toml::to_string(&table).expect("a parsed TOML table serialises")
+    }
+}
+
+fn read(path: &Path) -> Result<String, SpecError> {
+    std::fs::read_to_string(path).map_err(|source| SpecError::Io { file: path.to_path_buf(), source })
+}
+
+fn take_string(path: &Path, table: &mut toml::Table, key: &str) -> Result<Option<String>, SpecError> {
+    match table.remove(key) {
+        None => Ok(None),
+        Some(toml::Value::String(s)) => Ok(Some(s)),
+        Some(other) => Err(SpecError::invalid(path, key, format!("{other} is not a string"))),
     }
 }

@@ -9,7 +9,8 @@
 use bestshot_core::math::Vector;
 use nalgebra::{Vector2, Vector3};
 
-use crate::world::{Shape, World};
+use crate::world::World;
+use bestshot_mission::Shape;
 
 /// What a ground-truth ray met.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,7 +20,7 @@ pub enum Surface {
     Target,
     /// Obstacle `k` of `World::obstacles`.
     Obstacle(usize),
-    /// The ground plane `z = world.lo.z` (3D only).
+    /// The ground plane `z = world.mission.lo.z` (3D only).
     Ground,
 }
 
@@ -251,14 +252,14 @@ impl<const D: usize> World<D> {
     /// `t <= max`: target, obstacle or (3D) ground.
     pub fn raycast(&self, origin: &Vector<D>, dir: &Vector<D>, max: f64) -> Option<TruthHit<D>> {
         let mut best = None;
-        for s in &self.target_shapes {
+        for s in &self.mission.target_shapes {
             closer(&mut best, ray_shape(s, origin, dir, max), Surface::Target);
         }
         for (k, s) in self.obstacles.iter().enumerate() {
             closer(&mut best, ray_shape(s, origin, dir, max), Surface::Obstacle(k));
         }
         if D == 3 && dir[2] < -1e-12 {
-            let t = (self.lo[2] - origin[2]) / dir[2];
+            let t = (self.mission.lo[2] - origin[2]) / dir[2];
             if t >= 0.0 && t <= max {
                 let mut n = Vector::<D>::zeros();
                 n[2] = 1.0;

@@ -1,5 +1,5 @@
 //! Handing a 640 x 480 depth frame (f32, 1.2 MB) from one process to
-//! another: iceoryx2 shared memory (`bestshot_agent::shm`) against a Zenoh
+//! another: iceoryx2 shared memory (`bestshot_link::shm`) against a Zenoh
 //! put/subscribe of the same bytes on loopback. This bench runs itself
 //! again as the echo process: it receives each frame and answers with a
 //! small acknowledgement over the same transport, so one clock measures the
@@ -27,8 +27,10 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bestshot_agent::fleet::ZenohParams;
-use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, FrameReceiver, FrameSubscriber, SensorConfig};
+use bestshot_link::fleet::ZenohParams;
+use bestshot_link::shm::{self, FramePublisher, FrameReceiver, FrameSubscriber, SensorConfig};
+use bestshot_proto::keys::Name;
+use bestshot_proto::sensor::{self, DepthFrameHeader, SensorKind};
 use criterion::{criterion_group, Criterion};
 use zenoh::Wait;
 
@@ -47,8 +49,8 @@ fn limits() -> SensorConfig {
 
 fn header(sequence: u64, width: u32, height: u32) -> DepthFrameHeader {
     DepthFrameHeader {
-        magic: shm::MAGIC,
-        layout_version: shm::LAYOUT_VERSION,
+        magic: sensor::MAGIC,
+        layout_version: sensor::LAYOUT_VERSION,
         width,
         height,
         dimension: 3,
@@ -66,7 +68,12 @@ fn header(sequence: u64, width: u32, height: u32) -> DepthFrameHeader {
 
 fn names() -> (String, String) {
     let tag = std::env::var("BESTSHOT_BENCH_TAG").unwrap_or_else(|_| std::process::id().to_string());
-    (format!("bestshot/bench{tag}/ping/depth"), format!("bestshot/bench{tag}/pong/depth"))
+    let fleet = Name::new("fleet", &format!("bench{tag}")).expect("a valid fleet name");
+    let robot = |id| Name::new("robot", id).expect("a valid robot id");
+    (
+        sensor::service_name(&fleet, &robot("ping"), SensorKind::Depth),
+        sensor::service_name(&fleet, &robot("pong"), SensorKind::Depth),
+    )
 }
 
 /// How the iceoryx2 echo waits for a frame.
@@ -86,11 +93,11 @@ enum Wake {
 fn echo_iceoryx2(wait: Wake) {
     let (ping, pong) = names();
     let mut out =
-        FramePublisher::<shm::Depth>::open(&format!("bench-echo-out-{}", std::process::id()), &pong, &limits())
+        FramePublisher::<sensor::Depth>::open(&format!("bench-echo-out-{}", std::process::id()), &pong, &limits())
             .unwrap();
     let node = format!("bench-echo-in-{}", std::process::id());
     if wait == Wake::Receiver {
-        let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<shm::Depth, _>(&node, &ping, &limits(), |h, d| {
+        let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<sensor::Depth, _>(&node, &ping, &limits(), |h, d| {
             std::hint::black_box(d[d.len() - 1]);
             Ok((h.sequence, h.timestamp_ns))
         })
@@ -103,7 +110,7 @@ fn echo_iceoryx2(wait: Wake) {
             out.publish(&ack, &[0.0; 4]).unwrap();
         }
     } else {
-        let sub = FrameSubscriber::<shm::Depth>::open(&node, &ping, &limits()).unwrap();
+        let sub = FrameSubscriber::<sensor::Depth>::open(&node, &ping, &limits()).unwrap();
         println!("ready");
         let timeout = if wait == Wake::Spin { Duration::ZERO } else { Duration::from_secs(1) };
         loop {
@@ -222,10 +229,12 @@ impl Transport for Zenoh {
 
 fn iceoryx(wait: Wake) -> (Iceoryx, Child) {
     let (ping, pong) = names();
-    let acks = FrameSubscriber::<shm::Depth>::open(&format!("bench-main-in-{}", std::process::id()), &pong, &limits())
-        .unwrap();
-    let out = FramePublisher::<shm::Depth>::open(&format!("bench-main-out-{}", std::process::id()), &ping, &limits())
-        .unwrap();
+    let acks =
+        FrameSubscriber::<sensor::Depth>::open(&format!("bench-main-in-{}", std::process::id()), &pong, &limits())
+            .unwrap();
+    let out =
+        FramePublisher::<sensor::Depth>::open(&format!("bench-main-out-{}", std::process::id()), &ping, &limits())
+            .unwrap();
     let child = spawn_echo(match wait {
         Wake::Event => "iceoryx2",
         Wake::Receiver => "iceoryx2-receiver",

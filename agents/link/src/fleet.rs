@@ -1,4 +1,4 @@
-//! The agent's link to its fleet over Zenoh: one session, a liveliness
+//! A process's link to its fleet over Zenoh: one session, a liveliness
 //! token, publications of its own state, map deltas, coverage and photos,
 //! and subscriptions to its peers' and to its assignment.
 //!
@@ -23,13 +23,13 @@ use std::sync::Arc;
 
 use bestshot_proto::keys::{self, AgentTopic, Key, Name};
 use bestshot_proto::{decode_kind, encode, DecodeError, Message};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 /// How an agent (or the coordinator) joins the fleet's Zenoh network.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohParams {
     /// `"peer"` (default; processes on one host), `"client"` (through a
@@ -297,8 +297,8 @@ impl std::fmt::Debug for FleetLink {
 pub enum Role {
     /// An agent: its peers' topics (not its own) and its assignment.
     Agent,
-    /// The coordinator: every agent's topics.
-    Coordinator,
+    /// Every agent's topics: the coordinator, the simulated world, recorders.
+    Observer,
 }
 
 impl FleetLink {

@@ -7,8 +7,8 @@
 
 use std::time::{Duration, Instant};
 
-use bestshot_agent::fleet::FleetEvents;
-use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+use bestshot_link::fleet::FleetEvents;
+use bestshot_link::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
 use bestshot_proto::keys::Name;
 use bestshot_proto::{Cell, MapDelta, Message};
 use criterion::{criterion_group, criterion_main, Criterion};

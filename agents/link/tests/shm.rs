@@ -6,7 +6,9 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bestshot_agent::shm::{self, DepthFrameHeader, FramePublisher, FrameReceiver, SensorConfig};
+use bestshot_link::shm::{self, FramePublisher, FrameReceiver, SensorConfig};
+use bestshot_proto::keys::Name;
+use bestshot_proto::sensor::{self, DepthFrameHeader, SensorKind};
 
 const ROLE: &str = "BESTSHOT_SHM_TEST_ROLE";
 const SERVICE: &str = "BESTSHOT_SHM_TEST_SERVICE";
@@ -15,7 +17,7 @@ const W: u32 = 64;
 const H: u32 = 48;
 
 fn service(name: &str) -> String {
-    shm::depth_service_name(&format!("test-{name}-{}", std::process::id()), "r0")
+    sensor::service_name(&fleet(&format!("test-{name}-{}", std::process::id())), &fleet("r0"), SensorKind::Depth)
 }
 
 /// A test limit: one publisher only, so a second one can open the service
@@ -31,10 +33,15 @@ fn limits() -> SensorConfig {
     }
 }
 
+/// A name for tests (fleet or robot).
+fn fleet(name: &str) -> Name {
+    Name::new("name", name).unwrap()
+}
+
 fn header(sequence: u64, tag: u64) -> DepthFrameHeader {
     DepthFrameHeader {
-        magic: shm::MAGIC,
-        layout_version: shm::LAYOUT_VERSION,
+        magic: sensor::MAGIC,
+        layout_version: sensor::LAYOUT_VERSION,
         width: W,
         height: H,
         dimension: 3,
@@ -75,7 +82,7 @@ fn child_publisher() {
     let tag: u64 = role.trim_start_matches("publisher").parse().unwrap();
     let service = std::env::var(SERVICE).unwrap();
     let mut p =
-        FramePublisher::<shm::Depth>::open(&format!("test-publisher-{}", std::process::id()), &service, &limits())
+        FramePublisher::<sensor::Depth>::open(&format!("test-publisher-{}", std::process::id()), &service, &limits())
             .unwrap();
     println!("up");
     for seq in 1..=20_000u64 {
@@ -92,7 +99,7 @@ fn child_subscriber() {
     let Ok(_) = std::env::var(ROLE) else { return };
     let service = std::env::var(SERVICE).unwrap();
     let rt = tokio::runtime::Builder::new_current_thread().build().unwrap();
-    let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<shm::Depth, _>(
+    let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<sensor::Depth, _>(
         &format!("test-subscriber-{}", std::process::id()),
         &service,
         &limits(),
@@ -116,7 +123,7 @@ fn kill(child: &mut Child) {
 type Raw = (DepthFrameHeader, Vec<f32>);
 
 fn raw_receiver(name: &str, service: &str) -> (FrameReceiver, tokio::sync::mpsc::Receiver<Raw>) {
-    FrameReceiver::spawn_with::<shm::Depth, _>(name, service, &limits(), |h, d| {
+    FrameReceiver::spawn_with::<sensor::Depth, _>(name, service, &limits(), |h, d| {
         h.validate::<3>(d.len())?;
         Ok((*h, d.to_vec()))
     })
@@ -191,7 +198,8 @@ fn frames_cross_processes_intact_and_in_order_and_survive_a_killed_publisher() {
 fn a_killed_subscriber_does_not_wedge_the_publisher_and_a_new_one_receives() {
     let service = service("subkill");
     let mut p =
-        FramePublisher::<shm::Depth>::open(&format!("test-main-{}", std::process::id()), &service, &limits()).unwrap();
+        FramePublisher::<sensor::Depth>::open(&format!("test-main-{}", std::process::id()), &service, &limits())
+            .unwrap();
     let read_frames = |child: &mut Child, n: usize, p: &mut FramePublisher, seq: &mut u64| -> usize {
         let stdout = child.stdout.take().unwrap();
         let (tx, lines) = std::sync::mpsc::channel();
@@ -238,10 +246,10 @@ fn a_killed_subscriber_does_not_wedge_the_publisher_and_a_new_one_receives() {
 fn a_frame_of_another_layout_version_or_impossible_size_is_rejected() {
     let service = service("version");
     let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
-    let mut p =
-        FramePublisher::<shm::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut p = FramePublisher::<sensor::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits())
+        .unwrap();
     let mut old = header(1, 0);
-    old.layout_version = shm::LAYOUT_VERSION + 1;
+    old.layout_version = sensor::LAYOUT_VERSION + 1;
     p.publish(&old, &depths(1, 0)).unwrap();
     let mut wide = header(2, 0);
     wide.width = W + 1; // the slice no longer matches width x height
@@ -267,8 +275,8 @@ fn a_frame_of_another_layout_version_or_impossible_size_is_rejected() {
 fn a_gap_in_sequence_numbers_is_counted() {
     let service = service("gap");
     let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
-    let mut p =
-        FramePublisher::<shm::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
+    let mut p = FramePublisher::<sensor::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits())
+        .unwrap();
     for seq in [1, 2, 5, 6] {
         p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
     }
@@ -279,38 +287,39 @@ fn a_gap_in_sequence_numbers_is_counted() {
 #[test]
 fn recorded_frames_read_back_identically() {
     let mut file = Vec::new();
-    shm::write_record_magic(&mut file).unwrap();
+    sensor::record::write_record_magic(&mut file).unwrap();
     for seq in 1..=3 {
-        shm::write_record(&mut file, &header(seq, 1), &depths(seq, 1)).unwrap();
+        sensor::record::write_record(&mut file, &header(seq, 1), &depths(seq, 1)).unwrap();
     }
-    let back = shm::read_records(&file).unwrap();
+    let back = sensor::record::read_records(&file).unwrap();
     assert_eq!(back.len(), 3);
     for (k, (h, d)) in back.iter().enumerate() {
         assert_eq!(*h, header(k as u64 + 1, 1));
         assert_eq!(*d, depths(k as u64 + 1, 1));
     }
-    let e = shm::read_records(&file[..file.len() - 1]).unwrap_err();
+    let e = sensor::record::read_records(&file[..file.len() - 1]).unwrap_err();
     assert!(e.contains("offset"), "{e}");
-    assert!(shm::read_records(b"nonsense").is_err());
+    assert!(sensor::record::read_records(b"nonsense").is_err());
 }
 
 #[test]
 fn point_clouds_of_any_size_arrive_as_beams_and_bad_ones_are_rejected() {
-    use shm::{CloudPoint, PointCloudHeader, Points};
-    let service = shm::points_service_name(&format!("test-points-{}", std::process::id()), "r0");
+    use sensor::{CloudPoint, PointCloudHeader, Points};
+    let service =
+        sensor::service_name(&fleet(&format!("test-points-{}", std::process::id())), &fleet("r0"), SensorKind::Points);
     let (receiver, mut rx) =
         FrameReceiver::spawn_points::<3>(&format!("test-sub-{}", std::process::id()), &service, &limits()).unwrap();
     let mut p =
         FramePublisher::<Points>::open(&format!("test-pub-{}", std::process::id()), &service, &limits()).unwrap();
     let cloud = |seq: u64, n: usize| -> (PointCloudHeader, Vec<CloudPoint>) {
         let points: Vec<CloudPoint> = (0..n)
-            .map(|i| CloudPoint { x: i as f32 * 0.01, y: 2.0, z: -1.0, flags: (i % 2) as u32 * shm::POINT_HIT })
+            .map(|i| CloudPoint { x: i as f32 * 0.01, y: 2.0, z: -1.0, flags: (i % 2) as u32 * sensor::POINT_HIT })
             .collect();
         let header = PointCloudHeader {
-            magic: shm::CLOUD_MAGIC,
-            layout_version: shm::LAYOUT_VERSION,
+            magic: sensor::CLOUD_MAGIC,
+            layout_version: sensor::LAYOUT_VERSION,
             dimension: 3,
-            flags: shm::FLAG_MOVING,
+            flags: sensor::FLAG_MOVING,
             points: n as u32,
             reserved: 0,
             sequence: seq,
@@ -332,7 +341,7 @@ fn point_clouds_of_any_size_arrive_as_beams_and_bad_ones_are_rejected() {
     far_h.sequence = 4;
     p.publish(&far_h, &far).unwrap();
     let (mut wrong, pts) = cloud(5, 5);
-    wrong.magic = shm::MAGIC; // a depth header's magic
+    wrong.magic = sensor::MAGIC; // a depth header's magic
     p.publish(&wrong, &pts).unwrap();
     let until = Instant::now() + Duration::from_secs(10);
     let mut got = Vec::new();

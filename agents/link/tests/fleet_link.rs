@@ -6,8 +6,8 @@
 
 use std::time::Duration;
 
-use bestshot_agent::fleet::{FleetEvent, FleetEvents, FleetLink, Role, ZenohParams};
-use bestshot_agent::fusion::{CoverageSet, PeerMaps};
+use bestshot_link::fleet::{FleetEvent, FleetEvents, FleetLink, Role, ZenohParams};
+use bestshot_link::fusion::{CoverageSet, PeerMaps};
 use bestshot_proto::keys::{self, AgentTopic, Name};
 use bestshot_proto::{encode, Cell, CoverageSample, CoverageSamples, MapDelta, Message};
 

@@ -2,7 +2,7 @@
 //! permutation of a message sequence, with duplicates, yields the same map
 //! and the same coverage.
 
-use bestshot_agent::fusion::{CoverageSet, PeerMaps};
+use bestshot_link::fusion::{CoverageSet, PeerMaps};
 use bestshot_proto::keys::Name;
 use bestshot_proto::{Cell, CoverageSample, CoverageSamples, MapDelta};
 use proptest::prelude::*;

@@ -8,20 +8,17 @@
 //! along its path or take the photo. The caller (a simulator, or a robot's
 //! runtime) moves the vehicle and feeds frames back.
 
-use bestshot_core::bayes::{BayesMap, Beam, LogOddsParams};
+use bestshot_core::bayes::{BayesMap, Beam};
 use bestshot_core::gp::Sample;
 use bestshot_core::math::{for_each_offset, Vector};
 use bestshot_core::occupancy::{cell_key, cells_near, CellState, OccupancyQuery};
-use bestshot_core::plan::{Collision, CollisionParams, PlanError};
-use bestshot_core::pso::{PsoParams, Swarm};
+use bestshot_core::plan::{Collision, PlanError};
+use bestshot_core::pso::Swarm;
 use bestshot_core::scorer::{Score, Scorer};
 use bestshot_core::CoreError;
-use serde::Deserialize;
-
-/// A cell key widened to the wire's three indices.
-fn key3<const D: usize>(key: &[i32; D]) -> [i32; 3] {
-    std::array::from_fn(|a| if a < D { key[a] } else { 0 })
-}
+use bestshot_link::fusion::{CoverageSet, PeerMaps};
+use bestshot_link::wire::key3;
+use bestshot_mission::MissionParams;
 
 /// Plans a path on the agent's map (hybrid A* in 2D, RRT* in 3D).
 pub trait PathPlanner<const D: usize>: Send + Sync {
@@ -37,96 +34,10 @@ pub trait PathPlanner<const D: usize>: Send + Sync {
     ) -> Result<Vec<Vector<D>>, PlanError>;
 }
 
-/// Mission parameters.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MissionParams {
-    /// PSO parameters (20 particles by default, as in the paper).
-    pub pso: PsoParams,
-    /// PSO steps run each control tick (the swarm persists across ticks).
-    pub pso_steps_per_tick: usize,
-    /// Keep particles out of never-observed space.
-    pub particles_avoid_unknown: bool,
-    /// Collision checking for planning.
-    pub collision: CollisionParams,
-    /// Distance from the chosen viewpoint at which the photo is taken.
-    pub arrive_tolerance: f64,
-    /// Replan when the best viewpoint moves farther than this from the goal.
-    pub replan_distance: f64,
-    /// A view is worth a photo only if its `G` is at least this fraction of
-    /// the number of target points (the gain is counted in target points).
-    pub min_score_fraction: f64,
-    /// Fresh-seeded PSO solves tried before concluding that no view is
-    /// worth a photo.
-    pub pso_restarts: usize,
-    /// Consecutive planning failures before the viewpoint is given up.
-    pub max_plan_failures: usize,
-    /// Occupancy map update parameters.
-    pub map: LogOddsParams,
-    /// After a photo, its coverage enters the belief through a ray pattern
-    /// this many times denser per axis than the one candidates are scored
-    /// with: the photo shows everything in its frame, not only the sparse
-    /// rays' targets.
-    pub capture_ray_factor: usize,
-}
-
-impl Default for MissionParams {
-    fn default() -> Self {
-        MissionParams {
-            pso: PsoParams::default(),
-            pso_steps_per_tick: 3,
-            particles_avoid_unknown: false,
-            collision: CollisionParams::default(),
-            arrive_tolerance: 0.75,
-            replan_distance: 1.5,
-            min_score_fraction: 0.02,
-            pso_restarts: 3,
-            max_plan_failures: 3,
-            map: LogOddsParams::default(),
-            capture_ray_factor: 4,
-        }
-    }
-}
-
-impl MissionParams {
-    /// Checks every parameter; errors name the key under `mission.`.
-    pub fn validate(&self) -> Result<(), CoreError> {
-        let prefixed = |e: CoreError| match e {
-            CoreError::Invalid { field, reason } => CoreError::Invalid { field: format!("mission.{field}"), reason },
-            other => other,
-        };
-        self.pso.validate().map_err(prefixed)?;
-        self.map.validate().map_err(prefixed)?;
-        self.collision.validate().map_err(prefixed)?;
-        for (name, v) in
-            [("mission.arrive_tolerance", self.arrive_tolerance), ("mission.replan_distance", self.replan_distance)]
-        {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(CoreError::invalid(name, format!("{v} is not positive")));
-            }
-        }
-        if !(self.min_score_fraction.is_finite() && (0.0..=1.0).contains(&self.min_score_fraction)) {
-            return Err(CoreError::invalid(
-                "mission.min_score_fraction",
-                format!("{} is not in [0, 1]", self.min_score_fraction),
-            ));
-        }
-        if self.max_plan_failures == 0 {
-            return Err(CoreError::invalid("mission.max_plan_failures", "must be at least 1"));
-        }
-        if !(1..=16).contains(&self.capture_ray_factor) {
-            return Err(CoreError::invalid(
-                "mission.capture_ray_factor",
-                format!("{} is not in 1..=16", self.capture_ray_factor),
-            ));
-        }
-        Ok(())
-    }
-}
-
-/// How the agent chooses where to take photos.
+/// The state of the strategy that chooses where to take photos
+/// ([`crate::strategy::Strategy`] names the choice).
 #[derive(Debug, Clone, PartialEq)]
-pub enum Strategy<const D: usize> {
+pub enum StrategyState<const D: usize> {
     /// The paper's method: PSO over `G`, a photo only at the best viewpoint.
     Bestshot,
     /// The "traditional approach" of the paper's introduction: fly a
@@ -152,7 +63,7 @@ pub enum Strategy<const D: usize> {
     },
 }
 
-impl<const D: usize> Strategy<D> {
+impl<const D: usize> StrategyState<D> {
     /// An orbit of `n` photo positions on a circle of `radius` around
     /// `centre` (in 3D, horizontal, at the centre's height).
     pub fn orbit(centre: &Vector<D>, radius: f64, n: usize) -> Self {
@@ -172,15 +83,15 @@ impl<const D: usize> Strategy<D> {
                 p
             })
             .collect();
-        Strategy::Orbit { waypoints, next: 0 }
+        StrategyState::Orbit { waypoints, next: 0 }
     }
 
     /// The name used in reports.
     pub fn name(&self) -> &'static str {
         match self {
-            Strategy::Bestshot => "bestshot",
-            Strategy::Orbit { .. } => "orbit",
-            Strategy::Frontier { .. } => "frontier",
+            StrategyState::Bestshot => "bestshot",
+            StrategyState::Orbit { .. } => "orbit",
+            StrategyState::Frontier { .. } => "frontier",
         }
     }
 }
@@ -211,9 +122,9 @@ pub struct Agent<const D: usize> {
     /// The map version of `own_map` already fused into `map`.
     fused_at: u64,
     /// Peers' occupancy evidence.
-    peers: crate::fusion::PeerMaps,
+    peers: PeerMaps,
     /// Peers' photos already in the coverage belief.
-    peer_photos: crate::fusion::CoverageSet,
+    peer_photos: CoverageSet,
     scorer: Scorer<D>,
     planner: Box<dyn PathPlanner<D>>,
     lo: Vector<D>,
@@ -230,7 +141,7 @@ pub struct Agent<const D: usize> {
     keep_out: std::collections::HashSet<[i64; D]>,
     keep_out_res: f64,
     replans: usize,
-    strategy: Strategy<D>,
+    strategy: StrategyState<D>,
     /// Mixed into a fresh swarm's seed by the restarts of `decide`.
     restart_salt: u64,
     /// The frontier explorer's viewing direction at its current goal.
@@ -273,8 +184,8 @@ impl<const D: usize> Agent<D> {
             map,
             own_map,
             fused_at: 0,
-            peers: crate::fusion::PeerMaps::default(),
-            peer_photos: crate::fusion::CoverageSet::default(),
+            peers: PeerMaps::default(),
+            peer_photos: CoverageSet::default(),
             scorer,
             planner,
             lo,
@@ -290,7 +201,7 @@ impl<const D: usize> Agent<D> {
             keep_out,
             keep_out_res: res,
             replans: 0,
-            strategy: Strategy::Bestshot,
+            strategy: StrategyState::Bestshot,
             restart_salt: 0,
             frontier_view: None,
             path_progress: 0,
@@ -300,7 +211,7 @@ impl<const D: usize> Agent<D> {
     }
 
     /// Chooses photo positions with `strategy` instead of the paper's PSO.
-    pub fn with_strategy(mut self, strategy: Strategy<D>) -> Self {
+    pub fn with_strategy(mut self, strategy: StrategyState<D>) -> Self {
         self.strategy = strategy;
         self
     }
@@ -330,7 +241,7 @@ impl<const D: usize> Agent<D> {
     /// viewing direction.
     pub fn look_at(&self) -> Vector<D> {
         match (&self.strategy, self.goal, self.frontier_view) {
-            (Strategy::Frontier { .. }, Some(goal), Some(dir)) => goal + dir * 5.0,
+            (StrategyState::Frontier { .. }, Some(goal), Some(dir)) => goal + dir * 5.0,
             _ => match &self.focus {
                 // The uncovered part of the assigned region.
                 Some((_, points)) => {
@@ -514,7 +425,7 @@ impl<const D: usize> Agent<D> {
             self.scorer.set_obstacles(&self.map);
         }
         let (best, bestshot) = match &self.strategy {
-            Strategy::Bestshot => {
+            StrategyState::Bestshot => {
                 let min_score = self.min_score();
                 let (mut best, mut best_g) = self.advance_swarm(&look, map_changed)?;
                 // A swarm converges on one basin; before concluding that
@@ -545,11 +456,11 @@ impl<const D: usize> Agent<D> {
                 }
                 (best, true)
             }
-            Strategy::Orbit { waypoints, next } => match waypoints.get(*next) {
+            StrategyState::Orbit { waypoints, next } => match waypoints.get(*next) {
                 Some(w) => (*w, false),
                 None => return Ok(Decision::Done("orbit complete".into())),
             },
-            Strategy::Frontier { view_radius, centre, region } => match self.goal {
+            StrategyState::Frontier { view_radius, centre, region } => match self.goal {
                 Some(g) => (g, false),
                 None => match self.frontier_goal(position, *view_radius, centre, *region) {
                     Some((g, dir)) => {
@@ -605,7 +516,7 @@ impl<const D: usize> Agent<D> {
                 tracing::debug!("planning to {:?} failed: {e}", best.as_slice());
                 if self.plan_failures >= self.params.max_plan_failures {
                     // Give this viewpoint up and let the swarm look elsewhere.
-                    if let Strategy::Orbit { next, .. } = &mut self.strategy {
+                    if let StrategyState::Orbit { next, .. } = &mut self.strategy {
                         *next += 1;
                     }
                     self.rejected.push(best);
@@ -780,7 +691,7 @@ impl<const D: usize> Agent<D> {
         let mut samples = sparse.samples;
         samples.extend(dense.samples.into_iter().filter(|s| s.y > 0.0));
         self.scorer.capture(&samples)?;
-        if let Strategy::Orbit { next, .. } = &mut self.strategy {
+        if let StrategyState::Orbit { next, .. } = &mut self.strategy {
             *next += 1;
         }
         self.frontier_view = None;

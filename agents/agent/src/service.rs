@@ -1,105 +1,57 @@
 //! `bestshot agent --config FILE`: one robot's agent as its own process.
 //!
-//! It joins the fleet over Zenoh ([`bestshot_agent::fleet::FleetLink`]),
+//! It joins the fleet over Zenoh ([`bestshot_link::fleet::FleetLink`]),
 //! fuses what its peers publish (map deltas, photos' coverage), and for
 //! every depth frame of its robot, which arrives over iceoryx2 shared
-//! memory ([`bestshot_agent::shm`]: from the sensor driver, or from the
+//! memory ([`bestshot_link::shm`]: from the sensor driver, or from the
 //! world of `bestshot sim`), integrates it, decides, and answers with a
 //! command; it publishes its own map changes, its photos' coverage samples
-//! and records, and its state. The agent reads the scenario for the target
-//! model, camera, metric, GP, mission and planner parameters only; it never
-//! looks at the scenario's obstacles (invariant 2).
+//! and records, and its state. It loads a mission file only: the target
+//! model, camera, metric, GP, mission and planner parameters (invariant 2).
 //!
-//! Heavy compute (map update, PSO, GP, planning) runs on tokio's blocking
-//! pool, never on the async executor; the async side only moves messages.
+//! The service is one loop over [`Event`]: every input (a sensor frame, a
+//! fleet event, the shutdown) becomes an event, and [`Service::handle`] is
+//! the one place that decides what each does. Heavy compute (map update,
+//! PSO, GP, planning) runs on tokio's blocking pool, never on the async
+//! executor; the async side only moves messages.
 
-use std::path::{Path, PathBuf};
-
-use anyhow::Context;
-use bestshot_agent::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
-use bestshot_agent::mission::{Agent, Decision};
-use bestshot_agent::shm::{FrameReceiver, SensorConfig, SensorFrame, SensorKind};
 use bestshot_core::bayes::Beam;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::OccupancyQuery;
+use bestshot_link::config::AgentConfig;
+use bestshot_link::fleet::{FleetEvent, FleetEvents, FleetLink, Role};
+use bestshot_link::shm::{FrameReceiver, SensorFrame};
+use bestshot_link::wire::to3;
+use bestshot_mission::{AnyMission, Mission};
 use bestshot_proto::keys::Name;
+use bestshot_proto::sensor::{self, SensorKind};
 use bestshot_proto::{
     AgentState, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, SimAction, SimCommand,
 };
-use bestshot_sim::{AnyWorld, World};
-use serde::Deserialize;
+use tokio::sync::mpsc;
 use tracing::{info, warn};
 
-use crate::run::to3;
-
-/// `bestshot agent`'s configuration file (TOML).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AgentConfig {
-    /// The fleet's name (the root of its key space).
-    pub fleet: String,
-    /// This agent's id.
-    pub id: String,
-    /// The scenario whose target, camera and parameters the fleet shares
-    /// (relative paths are relative to this file).
-    pub scenario: PathBuf,
-    /// PSO and planner seed.
-    #[serde(default = "one")]
-    pub seed: u64,
-    /// How to join the fleet's network.
-    #[serde(default)]
-    pub zenoh: ZenohParams,
-    /// The depth sensor's shared-memory service limits.
-    #[serde(default)]
-    pub sensor: SensorConfig,
-}
-
-fn one() -> u64 {
-    1
-}
-
-impl AgentConfig {
-    /// Reads and validates a configuration file; errors name the file and key.
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let mut c: AgentConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e))?;
-        Name::new("fleet", &c.fleet).map_err(|e| anyhow::anyhow!("{}: fleet: {e}", path.display()))?;
-        Name::new("id", &c.id).map_err(|e| anyhow::anyhow!("{}: id: {e}", path.display()))?;
-        c.zenoh.to_config().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        c.sensor.validate().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        if c.scenario.is_relative() {
-            c.scenario = path.parent().unwrap_or(Path::new(".")).join(&c.scenario);
-        }
-        Ok(c)
-    }
-
-    /// [`Self::load`] for an agent: its id may not be one of
-    /// [`bestshot_proto::keys::RESERVED_IDS`].
-    pub fn load_agent(path: &Path) -> anyhow::Result<Self> {
-        let c = Self::load(path)?;
-        let reserved = bestshot_proto::keys::RESERVED_IDS;
-        anyhow::ensure!(
-            !reserved.contains(&c.id.as_str()),
-            "{}: id: {:?} is reserved for the fleet's services ({reserved:?}), not an agent",
-            path.display(),
-            c.id
-        );
-        Ok(c)
-    }
-}
+use crate::planning::{Agent, Decision};
+use crate::strategy::{BuildAgent, Strategy};
 
 /// Runs the agent until `shutdown` resolves or its link closes.
 pub async fn run(config: AgentConfig, shutdown: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
-    match AnyWorld::load(&config.scenario)? {
-        AnyWorld::D2(w) => {
-            let planner = Box::new(crate::run::hybrid_astar_for(&w)?);
-            serve(config, w, planner, shutdown).await
-        }
-        AnyWorld::D3(w) => {
-            let planner = Box::new(crate::run::rrt_star_for(&w)?);
-            serve(config, w, planner, shutdown).await
-        }
+    match AnyMission::load(&config.mission)? {
+        AnyMission::D2(m) => serve(config, m, shutdown).await,
+        AnyMission::D3(m) => serve(config, m, shutdown).await,
     }
+}
+
+/// Every input of the agent process.
+#[derive(Debug)]
+pub enum Event<const D: usize> {
+    /// A frame of the robot's sensor (its header carries the simulation's
+    /// tick in lockstep, 0 on a real robot).
+    Frame(SensorFrame<D>),
+    /// A valid message or liveliness change from the fleet.
+    Fleet(FleetEvent),
+    /// Asked to stop (a signal), or the fleet link closed.
+    Shutdown,
 }
 
 /// The agent's state between frames (moved to the blocking pool and back).
@@ -119,114 +71,86 @@ struct Robot<const D: usize> {
     no_region_left: bool,
 }
 
+impl<const D: usize> Robot<D> {
+    fn new(agent: Agent<D>, id: Name) -> Self {
+        Robot {
+            agent,
+            id,
+            dimension: D as u8,
+            map_seq: 0,
+            published_at: 0,
+            photos: 0,
+            state_seq: 0,
+            path_length: 0.0,
+            last_position: None,
+            done: false,
+            assignment_epoch: 0,
+            no_region_left: false,
+        }
+    }
+}
+
+/// The agent process's state: its planning state (moved to the blocking
+/// pool and back for each frame), its link, and what it queued.
+struct Service<const D: usize> {
+    robot: Option<Robot<D>>,
+    link: FleetLink,
+    /// Peers' messages since the last frame, merged before the next.
+    pending: Vec<Message>,
+    /// The last frame answered, and the answer (re-sent if the world asks again).
+    answered: Option<(u64, Message)>,
+    busy: std::time::Duration,
+}
+
+/// What [`Service::handle`] says next.
+enum Next {
+    Continue,
+    Stop,
+}
+
 async fn serve<const D: usize>(
     config: AgentConfig,
-    world: World<D>,
-    planner: Box<dyn bestshot_agent::mission::PathPlanner<D>>,
+    mission: Mission<D>,
     shutdown: impl std::future::Future<Output = ()>,
-) -> anyhow::Result<()> {
-    let fleet = Name::new("fleet", &config.fleet)?;
-    let id = Name::new("id", &config.id)?;
-    let agent = crate::run::build_agent(&world, planner, crate::run::Policy::Bestshot, config.seed)?;
-    // Ground truth is not the agent's: drop the world now that the shared
-    // model (target, camera, parameters) lives in the agent.
-    drop(world);
-    let (mut link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
+) -> anyhow::Result<()>
+where
+    Mission<D>: BuildAgent<D>,
+{
+    let (fleet, id) = (config.fleet.clone(), config.id.clone());
+    let agent = mission.build_agent(Strategy::Bestshot, config.seed)?;
+    let (link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
     // Depth frames: iceoryx2 shared memory, on a thread of their own.
-    let node = format!("bestshot-agent-{fleet}-{id}");
-    let service = config.sensor.kind.service_name(fleet.as_str(), id.as_str());
+    let node = sensor::agent_node_name(&fleet, &id);
+    let service = sensor::service_name(&fleet, &id, config.sensor.kind);
     let (receiver, mut frames) = match config.sensor.kind {
         SensorKind::Depth => FrameReceiver::spawn::<D>(&node, &service, &config.sensor)?,
         SensorKind::Points => FrameReceiver::spawn_points::<D>(&node, &service, &config.sensor)?,
     };
-    link.announce().await?;
-    info!("agent {id} joined fleet {fleet} at {:?}", link.locators().await);
-    let mut robot = Some(Robot {
-        agent,
-        id: id.clone(),
-        dimension: D as u8,
-        map_seq: 0,
-        published_at: 0,
-        photos: 0,
-        state_seq: 0,
-        path_length: 0.0,
-        last_position: None,
-        done: false,
-        assignment_epoch: 0,
-        no_region_left: false,
-    });
-    let mut pending: Vec<Message> = Vec::new();
-    // The last frame answered, and the answer (re-sent if the world asks again).
-    let mut answered: Option<(u64, Message)> = None;
-    let mut busy = std::time::Duration::ZERO;
+    let mut me = Service {
+        robot: Some(Robot::new(agent, id.clone())),
+        link,
+        pending: Vec::new(),
+        answered: None,
+        busy: std::time::Duration::ZERO,
+    };
+    me.link.announce().await?;
+    info!("agent {id} joined fleet {fleet} at {:?}", me.link.locators().await);
     tokio::pin!(shutdown);
     loop {
-        let event = tokio::select! {
-            _ = &mut shutdown => break,
-            f = frames.recv() => match f {
-                Some(frame) => {
-                    // The world re-sends a frame it got no answer to: answer
-                    // it again, never step twice on one tick.
-                    let tick = frame.tick;
-                    match &answered {
-                        Some((t, command)) if *t == tick => {
-                            link.publish(command).await?;
-                            continue;
-                        }
-                        Some((t, _)) if *t > tick => continue,
-                        _ => {}
-                    }
-                    let mut r = robot.take().expect("the robot is back between frames");
-                    let peers = std::mem::take(&mut pending);
-                    let (r, outgoing, took) = tokio::task::spawn_blocking(move || {
-                        let started = std::time::Instant::now();
-                        let out = step(&mut r, peers, &frame);
-                        (r, out, started.elapsed())
-                    })
-                    .await?;
-                    busy += took;
-                    robot = Some(r);
-                    for m in outgoing? {
-                        link.publish(&m).await?;
-                        if let Message::SimCommand(c) = &m {
-                            answered = Some((c.tick, m.clone()));
-                        }
-                    }
-                    continue;
-                }
-                None => anyhow::bail!("{service}: the frame receiver stopped"),
-            },
-            e = events.recv() => match e {
-                Some(e) => e,
-                None => break,
-            },
+        let event = next_event(&mut shutdown, &mut frames, &mut events).await;
+        let event = match event {
+            Some(e) => e,
+            None => anyhow::bail!("{service}: the frame receiver stopped"),
         };
-        match event {
-            FleetEvent::Message(m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_))) => {
-                pending.push(m)
-            }
-            FleetEvent::Message(_) => {}
-            FleetEvent::Alive(who) => info!("{who} is up"),
-            FleetEvent::Lost(who) if who.as_str() == "world" => {
-                // A simulated robot does not outlive its world.
-                info!("the simulated world is gone: stopping");
-                break;
-            }
-            FleetEvent::Lost(who) if who.as_str() == "coordinator" => {
-                // Without a coordinator, work on alone: the current region,
-                // then whatever the shared belief says is still uncovered.
-                info!("the coordinator is gone: working on alone");
-                if let Some(r) = robot.as_mut() {
-                    r.no_region_left = true;
-                }
-            }
-            FleetEvent::Lost(who) => info!("{who} is gone"),
+        if let Next::Stop = me.handle(event).await? {
+            break;
         }
     }
-    let (accepted, rejected) = link.counters().snapshot();
-    let overflowed = link.counters().overflowed();
+    let (accepted, rejected) = me.link.counters().snapshot();
+    let overflowed = me.link.counters().overflowed();
     info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped as invalid, {overflowed} lost to a full queue");
     let (received, bad, missed, receiving) = receiver.stats().snapshot();
+    let busy = me.busy;
     let share = 100.0 * receiving.as_secs_f64() / (receiving + busy).as_secs_f64().max(1e-12);
     info!(
         "agent {id}: {received} frames received over iceoryx2 service {} ({missed} missed, {bad} rejected); \
@@ -236,8 +160,80 @@ async fn serve<const D: usize>(
         (receiving + busy).as_secs_f64() * 1e3
     );
     drop(receiver);
-    link.close().await?;
+    me.link.close().await?;
     Ok(())
+}
+
+/// The next input as an [`Event`]; `None` when the frame receiver stopped.
+async fn next_event<const D: usize>(
+    shutdown: &mut std::pin::Pin<&mut impl std::future::Future<Output = ()>>,
+    frames: &mut mpsc::Receiver<SensorFrame<D>>,
+    events: &mut FleetEvents,
+) -> Option<Event<D>> {
+    tokio::select! {
+        _ = shutdown => Some(Event::Shutdown),
+        f = frames.recv() => f.map(Event::Frame),
+        e = events.recv() => Some(e.map_or(Event::Shutdown, Event::Fleet)),
+    }
+}
+
+impl<const D: usize> Service<D> {
+    /// The one place that decides what an input does.
+    async fn handle(&mut self, event: Event<D>) -> anyhow::Result<Next> {
+        match event {
+            Event::Shutdown => return Ok(Next::Stop),
+            Event::Frame(frame) => self.on_frame(frame).await?,
+            Event::Fleet(FleetEvent::Message(
+                m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_)),
+            )) => self.pending.push(m),
+            Event::Fleet(FleetEvent::Message(_)) => {}
+            Event::Fleet(FleetEvent::Alive(who)) => info!("{who} is up"),
+            Event::Fleet(FleetEvent::Lost(who)) if who.as_str() == "world" => {
+                // A simulated robot does not outlive its world.
+                info!("the simulated world is gone: stopping");
+                return Ok(Next::Stop);
+            }
+            Event::Fleet(FleetEvent::Lost(who)) if who.as_str() == "coordinator" => {
+                // Without a coordinator, work on alone: the current region,
+                // then whatever the shared belief says is still uncovered.
+                info!("the coordinator is gone: working on alone");
+                if let Some(r) = self.robot.as_mut() {
+                    r.no_region_left = true;
+                }
+            }
+            Event::Fleet(FleetEvent::Lost(who)) => info!("{who} is gone"),
+        }
+        Ok(Next::Continue)
+    }
+
+    /// Integrates a frame, decides, and publishes the outcome.
+    async fn on_frame(&mut self, frame: SensorFrame<D>) -> anyhow::Result<()> {
+        // The world re-sends a frame it got no answer to: answer it again,
+        // never step twice on one tick.
+        let tick = frame.tick;
+        match &self.answered {
+            Some((t, command)) if *t == tick => return Ok(self.link.publish(command).await?),
+            Some((t, _)) if *t > tick => return Ok(()),
+            _ => {}
+        }
+        let mut r = self.robot.take().expect("the robot is back between frames");
+        let peers = std::mem::take(&mut self.pending);
+        let (r, outgoing, took) = tokio::task::spawn_blocking(move || {
+            let started = std::time::Instant::now();
+            let out = step(&mut r, peers, &frame);
+            (r, out, started.elapsed())
+        })
+        .await?;
+        self.busy += took;
+        self.robot = Some(r);
+        for m in outgoing? {
+            self.link.publish(&m).await?;
+            if let Message::SimCommand(c) = &m {
+                self.answered = Some((c.tick, m.clone()));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// One frame: merge the peers' messages, integrate the depth frame, decide,

@@ -1,0 +1,292 @@
+//! Receiving a robot's frames: on the calling thread ([`FrameSubscriber`])
+//! or on a thread of its own that hands them to the async runtime
+//! ([`FrameReceiver`]).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use bestshot_proto::sensor::{Depth, FrameError, Layout, Points};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use tokio::sync::mpsc;
+
+use super::decode::{points_to_frame, BeamDecoder, SensorFrame};
+use super::{node, open_services, shm_err, EventService, FrameService, SensorConfig, ShmError};
+
+impl<L: Layout> std::fmt::Debug for FrameSubscriber<L> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrameSubscriber").finish_non_exhaustive()
+    }
+}
+
+/// A subscriber that waits on the calling thread (not `Send`): the
+/// building block of [`FrameReceiver`], and for a driver-side tool that
+/// wants no extra thread.
+pub struct FrameSubscriber<L: Layout = Depth> {
+    sub: Subscription<L>,
+}
+
+impl<L: Layout> FrameSubscriber<L> {
+    /// Opens `service` as a subscriber.
+    pub fn open(node_name: &str, service: &str, limits: &SensorConfig) -> Result<Self, ShmError> {
+        Ok(FrameSubscriber { sub: subscribe::<L>(node_name, service, limits)? })
+    }
+
+    /// Waits up to `timeout` for the publisher's notification (zero: does
+    /// not wait), then hands every frame there is to `f`, in place;
+    /// returns how many.
+    pub fn wait_and_take(&self, timeout: Duration, mut f: impl FnMut(&L::Header, &[L::Item])) -> usize {
+        let _ = if timeout.is_zero() {
+            self.sub.listener.try_wait(|_| {})
+        } else {
+            self.sub.listener.timed_wait(|_| {}, timeout)
+        };
+        let mut n = 0;
+        while let Ok(Some(sample)) = self.sub.subscriber.receive() {
+            f(sample.user_header(), sample.payload());
+            n += 1;
+        }
+        n
+    }
+}
+
+/// What a receiver counted.
+#[derive(Debug, Default)]
+pub struct FrameStats {
+    /// Frames accepted.
+    pub received: AtomicU64,
+    /// Frames rejected (bad header or payload).
+    pub rejected: AtomicU64,
+    /// Frames missing between accepted ones (sequence gaps).
+    pub missed: AtomicU64,
+    /// Time spent receiving: validating and turning depths into beams, ns.
+    pub receive_ns: AtomicU64,
+}
+
+impl FrameStats {
+    /// (received, rejected, missed, receive time).
+    pub fn snapshot(&self) -> (u64, u64, u64, Duration) {
+        (
+            self.received.load(Ordering::Relaxed),
+            self.rejected.load(Ordering::Relaxed),
+            self.missed.load(Ordering::Relaxed),
+            Duration::from_nanos(self.receive_ns.load(Ordering::Relaxed)),
+        )
+    }
+}
+
+/// Receives one robot's depth frames on a dedicated thread; dropping it
+/// stops the thread.
+#[derive(Debug)]
+pub struct FrameReceiver {
+    service: String,
+    stats: Arc<FrameStats>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// How often the receiving thread wakes without a frame (to notice a stop).
+const WAKE_INTERVAL: Duration = Duration::from_millis(100);
+
+impl FrameReceiver {
+    /// Opens `service` as a subscriber on a new thread and forwards every
+    /// valid frame, in order and as beams of a `D`-dimensional world, into
+    /// the returned channel (of `limits.buffer` frames). Returns once the
+    /// subscription is up.
+    pub fn spawn<const D: usize>(
+        node_name: &str,
+        service: &str,
+        limits: &SensorConfig,
+    ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
+        let mut decoder = BeamDecoder::<D>::default();
+        Self::spawn_with::<Depth, _>(node_name, service, limits, move |h, d| decoder.decode(h, d))
+    }
+
+    /// [`Self::spawn`] for a point cloud service.
+    pub fn spawn_points<const D: usize>(
+        node_name: &str,
+        service: &str,
+        limits: &SensorConfig,
+    ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
+        Self::spawn_with::<Points, _>(node_name, service, limits, points_to_frame::<D>)
+    }
+
+    /// [`Self::spawn`] with another conversion of each frame, run on the
+    /// receiving thread on the sample in shared memory (e.g. a copy of the
+    /// raw depths: `|h, d| Ok((*h, d.to_vec()))`); a conversion error
+    /// rejects the frame. Sequence numbers are checked on the header alone.
+    pub fn spawn_with<L: Layout, T: Send + 'static>(
+        node_name: &str,
+        service: &str,
+        limits: &SensorConfig,
+        convert: impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError> + Send + 'static,
+    ) -> Result<(Self, mpsc::Receiver<T>), ShmError> {
+        let (tx, rx) = mpsc::channel(limits.buffer.max(1));
+        let stats = Arc::new(FrameStats::default());
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), ShmError>>();
+        let thread = {
+            let (node, name, limits) = (node_name.to_string(), service.to_string(), *limits);
+            let (stats, stop) = (stats.clone(), stop.clone());
+            std::thread::Builder::new()
+                .name(format!("frames {service}"))
+                .spawn(move || receive_loop::<L, T>(&node, &name, &limits, convert, tx, &stats, &stop, ready_tx))
+                .map_err(|e| shm_err(service, format!("cannot start the receiving thread: {e}")))?
+        };
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                let _ = thread.join();
+                return Err(e);
+            }
+            Err(_) => return Err(shm_err(service, "the receiving thread ended before it subscribed")),
+        }
+        Ok((FrameReceiver { service: service.to_string(), stats, stop, thread: Some(thread) }, rx))
+    }
+
+    /// What it counted so far.
+    pub fn stats(&self) -> &FrameStats {
+        &self.stats
+    }
+
+    /// The service's name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+impl Drop for FrameReceiver {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Subscription<L: Layout> {
+    subscriber: Subscriber<ipc::Service, [L::Item], L::Header>,
+    listener: Listener<ipc::Service>,
+    _events: EventService,
+    _frames: FrameService<L>,
+    _node: Node<ipc::Service>,
+}
+
+fn subscribe<L: Layout>(node_name: &str, service: &str, limits: &SensorConfig) -> Result<Subscription<L>, ShmError> {
+    let node = node(node_name)?;
+    let (frames, events) = open_services::<L>(&node, service, limits)?;
+    let subscriber = frames
+        .subscriber_builder()
+        .buffer_size(limits.buffer)
+        .create()
+        .map_err(|e| shm_err(service, format!("cannot create a subscriber: {e:?}")))?;
+    let listener =
+        events.listener_builder().create().map_err(|e| shm_err(service, format!("cannot create a listener: {e:?}")))?;
+    Ok(Subscription { subscriber, listener, _events: events, _frames: frames, _node: node })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn receive_loop<L: Layout, T>(
+    node_name: &str,
+    service: &str,
+    limits: &SensorConfig,
+    mut convert: impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError>,
+    tx: mpsc::Sender<T>,
+    stats: &FrameStats,
+    stop: &AtomicBool,
+    ready: std::sync::mpsc::Sender<Result<(), ShmError>>,
+) {
+    let setup = subscribe::<L>(node_name, service, limits).and_then(|s| {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| shm_err(service, format!("cannot create a WaitSet: {e:?}")))?;
+        Ok((s, waitset))
+    });
+    let (sub, waitset) = match setup {
+        Ok(x) => x,
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+    let guards =
+        waitset.attach_notification(&sub.listener).and_then(|n| waitset.attach_interval(WAKE_INTERVAL).map(|i| (n, i)));
+    let _guards = match guards {
+        Ok(g) => g,
+        Err(e) => {
+            let _ = ready.send(Err(shm_err(service, format!("cannot attach to the WaitSet: {e:?}"))));
+            return;
+        }
+    };
+    let _ = ready.send(Ok(()));
+    let mut last: Option<u64> = None;
+    while !stop.load(Ordering::Relaxed) && !tx.is_closed() {
+        let waited = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAKE_INTERVAL);
+        if let Err(e) = waited {
+            tracing::error!("{service}: the WaitSet failed ({e:?}); no more frames");
+            return;
+        }
+        // Consume the notifications, then every sample there is (a frame
+        // may have come before its notification, or with a dropped one).
+        let _ = sub.listener.try_wait(|_| {});
+        loop {
+            let sample = match sub.subscriber.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("{service}: receive failed: {e:?}");
+                    break;
+                }
+            };
+            let started = Instant::now();
+            let header = *sample.user_header();
+            // The layout first, whatever the conversion checks.
+            let decoded = L::check(&header).and_then(|()| convert(&header, sample.payload()));
+            drop(sample);
+            match decoded {
+                Ok(frame) => {
+                    let seq = L::sequence(&header);
+                    match last {
+                        Some(l) if seq > l + 1 => {
+                            stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);
+                            tracing::warn!("{service}: {} frame(s) missed before frame {seq}", seq - l - 1);
+                        }
+                        Some(l) if seq < l => tracing::info!("{service}: a new publisher (frame {seq} after {l})"),
+                        _ => {}
+                    }
+                    last = Some(seq);
+                    stats.received.fetch_add(1, Ordering::Relaxed);
+                    stats.receive_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                    if !hand_over(&tx, frame, stop) {
+                        return;
+                    }
+                }
+                Err(e) => {
+                    stats.rejected.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!("{service}: rejected a frame: {e}");
+                }
+            }
+        }
+    }
+}
+
+/// Hands a frame to the agent, waiting while its channel is full (see the
+/// module docs); false once the agent is gone or a stop was asked for.
+fn hand_over<T>(tx: &mpsc::Sender<T>, mut item: T, stop: &AtomicBool) -> bool {
+    loop {
+        match tx.try_send(item) {
+            Ok(()) => return true,
+            Err(mpsc::error::TrySendError::Closed(_)) => return false,
+            Err(mpsc::error::TrySendError::Full(back)) => {
+                if stop.load(Ordering::Relaxed) {
+                    return false;
+                }
+                item = back;
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+    }
+}

@@ -1,0 +1,124 @@
+//! The agent's `[mission]` parameters and the coordinator's `[regions]`.
+
+use bestshot_core::bayes::LogOddsParams;
+use bestshot_core::plan::CollisionParams;
+use bestshot_core::pso::PsoParams;
+use bestshot_core::CoreError;
+use serde::Deserialize;
+
+/// `[mission]`: how an agent searches, moves and photographs.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionParams {
+    /// PSO parameters (20 particles by default, as in the paper).
+    pub pso: PsoParams,
+    /// PSO steps run each control tick (the swarm persists across ticks).
+    pub pso_steps_per_tick: usize,
+    /// Keep particles out of never-observed space.
+    pub particles_avoid_unknown: bool,
+    /// Collision checking for planning.
+    pub collision: CollisionParams,
+    /// Distance from the chosen viewpoint at which the photo is taken.
+    pub arrive_tolerance: f64,
+    /// Replan when the best viewpoint moves farther than this from the goal.
+    pub replan_distance: f64,
+    /// A view is worth a photo only if its `G` is at least this fraction of
+    /// the number of target points (the gain is counted in target points).
+    pub min_score_fraction: f64,
+    /// Fresh-seeded PSO solves tried before concluding that no view is
+    /// worth a photo.
+    pub pso_restarts: usize,
+    /// Consecutive planning failures before the viewpoint is given up.
+    pub max_plan_failures: usize,
+    /// Occupancy map update parameters.
+    pub map: LogOddsParams,
+    /// After a photo, its coverage enters the belief through a ray pattern
+    /// this many times denser per axis than the one candidates are scored
+    /// with: the photo shows everything in its frame, not only the sparse
+    /// rays' targets.
+    pub capture_ray_factor: usize,
+}
+
+impl Default for MissionParams {
+    fn default() -> Self {
+        MissionParams {
+            pso: PsoParams::default(),
+            pso_steps_per_tick: 3,
+            particles_avoid_unknown: false,
+            collision: CollisionParams::default(),
+            arrive_tolerance: 0.75,
+            replan_distance: 1.5,
+            min_score_fraction: 0.02,
+            pso_restarts: 3,
+            max_plan_failures: 3,
+            map: LogOddsParams::default(),
+            capture_ray_factor: 4,
+        }
+    }
+}
+
+impl MissionParams {
+    /// Checks every parameter; errors name the key under `mission.`.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        let prefixed = |e: CoreError| match e {
+            CoreError::Invalid { field, reason } => CoreError::Invalid { field: format!("mission.{field}"), reason },
+            other => other,
+        };
+        self.pso.validate().map_err(prefixed)?;
+        self.map.validate().map_err(prefixed)?;
+        self.collision.validate().map_err(prefixed)?;
+        for (name, v) in
+            [("mission.arrive_tolerance", self.arrive_tolerance), ("mission.replan_distance", self.replan_distance)]
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(CoreError::invalid(name, format!("{v} is not positive")));
+            }
+        }
+        if !(self.min_score_fraction.is_finite() && (0.0..=1.0).contains(&self.min_score_fraction)) {
+            return Err(CoreError::invalid(
+                "mission.min_score_fraction",
+                format!("{} is not in [0, 1]", self.min_score_fraction),
+            ));
+        }
+        if self.max_plan_failures == 0 {
+            return Err(CoreError::invalid("mission.max_plan_failures", "must be at least 1"));
+        }
+        if !(1..=16).contains(&self.capture_ray_factor) {
+            return Err(CoreError::invalid(
+                "mission.capture_ray_factor",
+                format!("{} is not in 1..=16", self.capture_ray_factor),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `[regions]`: how the coordinator splits the target among the fleet.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegionParams {
+    /// Regions at least (the largest is halved until there are this many).
+    pub min_regions: usize,
+    /// A region's viewpoint guess stands this fraction of the camera's
+    /// range in front of it (the travel cost is measured to it).
+    pub standoff: f64,
+}
+
+impl Default for RegionParams {
+    fn default() -> Self {
+        RegionParams { min_regions: 1, standoff: 0.4 }
+    }
+}
+
+impl RegionParams {
+    /// Checks the values; errors name the key under `regions.`.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if !(1..=1024).contains(&self.min_regions) {
+            return Err(CoreError::invalid("regions.min_regions", format!("{} is not in 1..=1024", self.min_regions)));
+        }
+        if !(self.standoff.is_finite() && self.standoff > 0.0 && self.standoff <= 1.0) {
+            return Err(CoreError::invalid("regions.standoff", format!("{} is not in (0, 1]", self.standoff)));
+        }
+        Ok(())
+    }
+}

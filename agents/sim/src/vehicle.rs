@@ -1,0 +1,161 @@
+//! The simulated robot and the judge, one implementation for `bestshot run`
+//! (one robot, in process) and `bestshot sim` (a fleet, over the network):
+//! how a vehicle follows the path it is sent, when it collides, where its
+//! sensor faces, and what a photo really shows.
+
+use bestshot_core::math::Vector;
+use bestshot_core::occupancy::{CellState, OccupancyQuery};
+
+use crate::photo::{self, Photo};
+use crate::World;
+
+/// Moves the vehicle along `path` (its first point is the current
+/// position) by at most `budget` metres; returns the distance travelled.
+/// The heading follows the direction of travel, except that a segment
+/// pointing backwards is driven in reverse (the vehicle keeps facing the
+/// other way).
+pub fn advance<const D: usize>(pose: &mut Vector<D>, heading: &mut f64, path: &[Vector<D>], mut budget: f64) -> f64 {
+    let mut travelled = 0.0;
+    let mut i = 1;
+    while budget > 1e-9 && i < path.len() {
+        let seg = path[i] - *pose;
+        let len = seg.norm();
+        if len <= budget {
+            *pose = path[i];
+            budget -= len;
+            travelled += len;
+            i += 1;
+        } else {
+            *pose += seg * (budget / len);
+            travelled += budget;
+            budget = 0.0;
+        }
+        if len > 1e-9 {
+            let along = seg[1].atan2(seg[0]);
+            *heading = if (along - *heading).cos() < 0.0 { along + std::f64::consts::PI } else { along };
+        }
+    }
+    travelled
+}
+
+/// One simulated vehicle: its pose, what it did, where it went.
+#[derive(Debug, Clone)]
+pub struct SimVehicle<const D: usize> {
+    /// Position.
+    pub pose: Vector<D>,
+    /// Heading, rad.
+    pub heading: f64,
+    /// The last tick's displacement while moving (`None`: standing).
+    pub travel: Option<Vector<D>>,
+    /// Distance travelled, m.
+    pub path_length: f64,
+    /// Ticks spent inside a true obstacle or the target.
+    pub collisions: usize,
+    /// Positions, in order.
+    pub trajectory: Vec<Vector<D>>,
+    /// Photo viewpoints and where they looked.
+    pub viewpoints: Vec<(Vector<D>, Vector<D>)>,
+}
+
+impl<const D: usize> SimVehicle<D> {
+    /// A vehicle standing at `start`, heading 0.
+    pub fn new(start: Vector<D>) -> Self {
+        SimVehicle {
+            pose: start,
+            heading: 0.0,
+            travel: None,
+            path_length: 0.0,
+            collisions: 0,
+            trajectory: vec![start],
+            viewpoints: Vec::new(),
+        }
+    }
+
+    /// Where the depth sensor faces: the direction of travel while moving
+    /// (so the robot sees what is ahead of it), `look_at` otherwise.
+    pub fn sensor_forward(&self, look_at: &Vector<D>) -> Vector<D> {
+        self.travel.unwrap_or(look_at - self.pose)
+    }
+
+    /// Follows `path` for one tick of `budget` metres; returns whether the
+    /// vehicle now stands in a true obstacle or the target (counted).
+    pub fn drive(&mut self, world: &World<D>, path: &[Vector<D>], budget: f64) -> bool {
+        let start = self.pose;
+        self.path_length += advance(&mut self.pose, &mut self.heading, path, budget);
+        self.travel = ((self.pose - start).norm() > 1e-6).then(|| self.pose - start);
+        self.trajectory.push(self.pose);
+        let collided = world.truth.state(&self.pose) == CellState::Occupied || world.inside_target(&self.pose);
+        if collided {
+            self.collisions += 1;
+        }
+        collided
+    }
+
+    /// Stands still this tick (turning to the target, or photographing).
+    pub fn stop(&mut self) {
+        self.travel = None;
+    }
+}
+
+/// What a photo really shows (ground truth), judged against what earlier
+/// photos showed.
+#[derive(Debug, Clone)]
+pub struct Shot {
+    /// Target points it shows.
+    pub captured: Vec<usize>,
+    /// Of those, points no earlier photo showed.
+    pub new_points: usize,
+    /// Of those it shows, points another robot had already photographed.
+    pub already_by_others: usize,
+}
+
+/// The judge: which target points some photo shows, and whose photo
+/// showed each first.
+#[derive(Debug, Clone)]
+pub struct Judge {
+    covered_by: Vec<Option<usize>>,
+}
+
+impl Judge {
+    /// Nothing photographed yet, for a target of `points` points.
+    pub fn new(points: usize) -> Self {
+        Judge { covered_by: vec![None; points] }
+    }
+
+    /// Judges the photo robot `robot` takes from `vehicle`'s pose looking
+    /// at `look_at`, records it, and notes the viewpoint on the vehicle.
+    pub fn photograph<const D: usize>(
+        &mut self,
+        world: &World<D>,
+        robot: usize,
+        vehicle: &mut SimVehicle<D>,
+        look_at: &Vector<D>,
+    ) -> Shot {
+        vehicle.stop();
+        let captured = world.captured_points(&vehicle.pose, look_at);
+        let new_points = captured.iter().filter(|&&j| self.covered_by[j].is_none()).count();
+        let already_by_others = captured.iter().filter(|&&j| self.covered_by[j].is_some_and(|o| o != robot)).count();
+        for &j in &captured {
+            self.covered_by[j].get_or_insert(robot);
+        }
+        vehicle.viewpoints.push((vehicle.pose, *look_at));
+        Shot { captured, new_points, already_by_others }
+    }
+
+    /// The fraction of target points some photo shows.
+    pub fn coverage(&self) -> f64 {
+        self.covered_by.iter().filter(|c| c.is_some()).count() as f64 / self.covered_by.len().max(1) as f64
+    }
+
+    /// Per target point, whether some photo shows it.
+    pub fn covered(&self) -> Vec<bool> {
+        self.covered_by.iter().map(|c| c.is_some()).collect()
+    }
+}
+
+/// Renders the photo a camera at `from` looking at `look_at` takes, at the
+/// size reports use (480 x 270 in 2D, 480 x 360 in 3D).
+pub fn report_photo<const D: usize>(world: &World<D>, from: &Vector<D>, look_at: &Vector<D>) -> Photo {
+    let (w, h) = if D == 2 { (480, 270) } else { (480, 360) };
+    photo::render(world, from, look_at, &world.mission.spec.camera.fov_deg, w, h)
+}
