@@ -20,6 +20,15 @@ fn scenario(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name)
 }
 
+/// A shipped scenario as one file with its mission inline (the mission's
+/// keys, then the scenario's own), to edit either part in one place.
+fn inline_scenario(name: &str) -> String {
+    let mission = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("missions").join(name)).unwrap();
+    let world = std::fs::read_to_string(scenario(name)).unwrap();
+    let world: String = world.lines().filter(|l| !l.starts_with("mission_file")).map(|l| format!("{l}\n")).collect();
+    format!("{mission}\n{world}")
+}
+
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
@@ -106,8 +115,7 @@ fn bad_input_is_a_clear_error() {
     assert!(e.contains("/nonexistent/s.toml") && e.contains("cannot read"), "{e}");
 
     let bad = std::env::temp_dir().join(format!("bestshot-bad-{}.toml", std::process::id()));
-    let text =
-        std::fs::read_to_string(scenario("paper-2d.toml")).unwrap().replace("fov_deg = [90.0]", "fov_deg = [0.0]");
+    let text = inline_scenario("paper-2d.toml").replace("fov_deg = [90.0]", "fov_deg = [0.0]");
     std::fs::write(&bad, text).unwrap();
     let o = bestshot().args(["heatmap", "--scenario"]).arg(&bad).arg("--out").arg(&out).output().unwrap();
     assert!(!o.status.success());
@@ -171,7 +179,7 @@ fn bad_mission_planner_and_face_keys_name_the_file_and_key() {
         ("paper-3d.toml", "faces = [\"-y\", \"+y\"]", "faces = [\"-y\", \"up\"]", "target.boxes[0].faces[1]"),
     ];
     for (k, (base, from, to, key)) in cases.iter().enumerate() {
-        let text = std::fs::read_to_string(scenario(base)).unwrap();
+        let text = inline_scenario(base);
         assert!(text.contains(from), "{base} has no {from}");
         let bad = std::env::temp_dir().join(format!("bestshot-bad-section-{k}-{}.toml", std::process::id()));
         std::fs::write(&bad, text.replacen(from, to, 1)).unwrap();

@@ -293,11 +293,13 @@ fn a_bad_agent_config_names_the_file_and_key() {
     let dir = out_dir("config");
     std::fs::create_dir_all(&dir).unwrap();
     let cases = [
-        ("fleet = \"a/b\"\nid = \"r0\"\nscenario = \"x.toml\"\n", "fleet"),
-        ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\n[zenoh]\nmode = \"broker\"\n", "zenoh.mode"),
-        ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\nsurprise = 1\n", "surprise"),
-        ("fleet = \"f\"\nid = \"world\"\nscenario = \"x.toml\"\n", "id: \"world\" is reserved"),
-        ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\n[sensor]\nkind = \"lidar\"\n", "kind"),
+        ("fleet = \"a/b\"\nid = \"r0\"\nmission = \"x.toml\"\n", "fleet"),
+        ("fleet = \"f\"\nid = \"r0\"\nmission = \"x.toml\"\n[zenoh]\nmode = \"broker\"\n", "zenoh.mode"),
+        ("fleet = \"f\"\nid = \"r0\"\nmission = \"x.toml\"\nsurprise = 1\n", "surprise"),
+        ("fleet = \"f\"\nid = \"world\"\nmission = \"x.toml\"\n", "id: \"world\" is reserved"),
+        ("fleet = \"f\"\nid = \"r0\"\nmission = \"x.toml\"\n[sensor]\nkind = \"lidar\"\n", "kind"),
+        // A process is given a mission, never a scenario with the world's truth.
+        ("fleet = \"f\"\nid = \"r0\"\nscenario = \"x.toml\"\n", "never a scenario"),
     ];
     for (k, (text, key)) in cases.iter().enumerate() {
         let file = dir.join(format!("bad{k}.toml"));
@@ -401,13 +403,11 @@ fn recorded_frames_replayed_by_the_example_feed_a_running_agent() {
     assert!(r["robots"][0]["frames_published"].as_u64().unwrap() > 20);
     // ...start an agent on its own (no world, no coordinator)...
     let fleet = format!("test-replay-{}", std::process::id());
-    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-2d.toml");
+    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/missions/paper-2d.toml");
     let config = out.join("replay-agent.toml");
     std::fs::write(
         &config,
-        format!(
-            "fleet = \"{fleet}\"\nid = \"r0\"\nscenario = {scenario:?}\n\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n"
-        ),
+        format!("fleet = \"{fleet}\"\nid = \"r0\"\nmission = {mission:?}\n\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n"),
     )
     .unwrap();
     let log = out.join("replay-agent.log");

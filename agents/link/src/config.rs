@@ -80,7 +80,8 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
              never a scenario with the world's ground truth",
         ));
     }
-    toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| error(path, e.message().trim_end()))
+    // From the text, not the table: the error then shows the line and key.
+    toml::from_str(&text).map_err(|e| error(path, e.to_string().trim_end().replace('\n', " | ")))
 }
 
 fn resolve(config: &Path, file: &Path) -> PathBuf {
