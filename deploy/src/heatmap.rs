@@ -2,14 +2,16 @@
 //! Figs. 7 and 8, and write `heatmap.csv` and `heatmap.png`.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::Context;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
-use bestshot_core::scorer::{Score, Scorer};
+use bestshot_core::scorer::{Method, Score, Scorer};
 use bestshot_sim::World;
 use rayon::prelude::*;
+use tracing::info;
 
 use crate::viz::{colors, viridis, Canvas};
 
@@ -206,4 +208,80 @@ pub fn render_png<const D: usize>(map: &Heatmap<D>, world: &World<D>, path: &Pat
     c.text(bx + 26, top + h - 7, "0", 1, colors::BLACK);
     c.text(bx, top + h + 8, "G", 2, colors::BLACK);
     c.save_png(path)
+}
+
+/// What `bestshot heatmap` was asked for (the scenario's `[heatmap]`
+/// fills in what is `None`).
+#[derive(Debug, Clone)]
+pub struct Request {
+    /// Grid step, metres.
+    pub step: Option<f64>,
+    /// 3D: the axis held fixed (0 = x, 1 = y, 2 = z).
+    pub slice_axis: Option<usize>,
+    /// 3D: the fixed coordinate.
+    pub slice_at: Option<f64>,
+    /// The fast path or the paper's reference.
+    pub method: Method,
+    /// Output directory.
+    pub out: PathBuf,
+}
+
+/// Scores the grid, writes `heatmap.png` and `heatmap.csv`, and logs the best view.
+pub fn run<const D: usize>(world: &World<D>, args: &Request) -> anyhow::Result<()> {
+    let method = args.method;
+    let spec = &world.scenario.truth.heatmap;
+    let step = args.step.unwrap_or(spec.step);
+    anyhow::ensure!(step.is_finite() && step > 0.0, "--step: {step} is not a positive length");
+    let slice_axis = match args.slice_axis {
+        Some(a) => a,
+        None => ["x", "y", "z"].iter().position(|a| *a == spec.slice_axis).unwrap_or(2),
+    };
+    let slice_at = if D == 3 {
+        let v = args
+            .slice_at
+            .or(spec.slice_at)
+            .unwrap_or((world.mission.lo[slice_axis] + world.mission.hi[slice_axis]) / 2.0);
+        anyhow::ensure!(
+            v.is_finite() && v >= world.mission.lo[slice_axis] && v <= world.mission.hi[slice_axis],
+            "--slice-at: {v} is outside the world [{}, {}]",
+            world.mission.lo[slice_axis],
+            world.mission.hi[slice_axis]
+        );
+        v
+    } else {
+        0.0
+    };
+    let mut scorer = world.scorer(method)?;
+    scorer.set_obstacles(&world.truth);
+    info!(
+        scenario = %world.scenario.name,
+        target_points = world.mission.target.len(),
+        rays = scorer.camera().n_rays(),
+        ?method,
+        "scoring heatmap"
+    );
+    let start = Instant::now();
+    let progress = |done: usize, total: usize| {
+        let secs = start.elapsed().as_secs_f64();
+        info!("heatmap {done}/{total} cells ({:.0}%), {:.1} s", 100.0 * done as f64 / total as f64, secs);
+    };
+    let map = compute(world, &scorer, HeatmapOptions { step, slice_axis, slice_at }, &progress)?;
+    let csv = args.out.join("heatmap.csv");
+    let png = args.out.join("heatmap.png");
+    write_csv(&map, &csv)?;
+    render_png(&map, world, &png)?;
+    if let Some((i, s)) = map.best() {
+        let p: Vec<String> = map.positions[i].iter().map(|v| format!("{v:.2}")).collect();
+        info!(
+            "best viewpoint ({}) G={:.3} gamma_d={:.3} gamma_s={:.3} gain={:.1} of {} target points",
+            p.join(", "),
+            s.g,
+            s.gamma_d,
+            s.gamma_s,
+            s.gain,
+            world.mission.target.len()
+        );
+    }
+    info!("wrote {} and {}", png.display(), csv.display());
+    Ok(())
 }

@@ -1,14 +1,13 @@
 //! `bestshot`: autonomous photography planning (see README.md).
 
 use std::path::PathBuf;
-use std::time::Instant;
 
 use anyhow::Context;
-use bestshot::heatmap::{self, HeatmapOptions};
+use bestshot::heatmap;
 use bestshot::load_world;
 use bestshot_agent::strategy::Strategy;
 use bestshot_core::scorer::Method;
-use bestshot_sim::{AnyWorld, World};
+use bestshot_sim::AnyWorld;
 use clap::{Parser, Subcommand, ValueEnum};
 use tracing::info;
 
@@ -263,9 +262,20 @@ fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
         MethodArg::Fast => Method::Fast,
         MethodArg::Reference => Method::Reference,
     };
+    let request = heatmap::Request {
+        step: args.step,
+        slice_axis: args.slice_axis.map(|a| match a {
+            Axis::X => 0,
+            Axis::Y => 1,
+            Axis::Z => 2,
+        }),
+        slice_at: args.slice_at,
+        method,
+        out: args.out.clone(),
+    };
     match &world {
-        AnyWorld::D2(w) => heatmap_for(w, &args, method),
-        AnyWorld::D3(w) => heatmap_for(w, &args, method),
+        AnyWorld::D2(w) => heatmap::run(w, &request),
+        AnyWorld::D3(w) => heatmap::run(w, &request),
     }
 }
 
@@ -419,18 +429,6 @@ fn run_mission(args: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Parses `x,y[,z]` for option `--name`.
-fn parse_point<const D: usize>(name: &str, text: &str) -> anyhow::Result<nalgebra::SVector<f64, D>> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    anyhow::ensure!(parts.len() == D, "--{name}: expected {D} comma-separated coordinates, got {:?}", text);
-    let mut v = nalgebra::SVector::<f64, D>::zeros();
-    for (i, p) in parts.iter().enumerate() {
-        v[i] = p.parse::<f64>().map_err(|_| anyhow::anyhow!("--{name}: {p:?} is not a number"))?;
-        anyhow::ensure!(v[i].is_finite(), "--{name}: {p:?} is not finite");
-    }
-    Ok(v)
-}
-
 fn run_photo(args: PhotoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
         (1..=8192).contains(&args.width) && (1..=8192).contains(&args.height),
@@ -440,81 +438,10 @@ fn run_photo(args: PhotoArgs) -> anyhow::Result<()> {
     );
     let world = load_world(args.scenario.as_deref())?;
     let photo = match &world {
-        AnyWorld::D2(w) => photo_for(w, &args)?,
-        AnyWorld::D3(w) => photo_for(w, &args)?,
+        AnyWorld::D2(w) => bestshot::photo::render(w, &args.from, args.look_at.as_deref(), args.width, args.height)?,
+        AnyWorld::D3(w) => bestshot::photo::render(w, &args.from, args.look_at.as_deref(), args.width, args.height)?,
     };
     bestshot::viz::Canvas::from_rgb(photo.width, photo.height, photo.rgb)?.save_png(&args.out)?;
     info!("wrote {} ({} target pixels)", args.out.display(), photo.target_pixels);
-    Ok(())
-}
-
-fn photo_for<const D: usize>(world: &World<D>, args: &PhotoArgs) -> anyhow::Result<bestshot_sim::photo::Photo> {
-    let from = parse_point::<D>("from", &args.from)?;
-    let look_at = match &args.look_at {
-        Some(t) => parse_point::<D>("look-at", t)?,
-        None => world.mission.target.centroid(),
-    };
-    anyhow::ensure!((look_at - from).norm() > 1e-9, "--look-at: coincides with --from");
-    let fov = &world.mission.spec.camera.fov_deg;
-    Ok(bestshot_sim::photo::render(world, &from, &look_at, fov, args.width, args.height))
-}
-
-fn heatmap_for<const D: usize>(world: &World<D>, args: &HeatmapArgs, method: Method) -> anyhow::Result<()> {
-    let spec = &world.scenario.truth.heatmap;
-    let step = args.step.unwrap_or(spec.step);
-    anyhow::ensure!(step.is_finite() && step > 0.0, "--step: {step} is not a positive length");
-    let slice_axis = match args.slice_axis {
-        Some(Axis::X) => 0,
-        Some(Axis::Y) => 1,
-        Some(Axis::Z) => 2,
-        None => ["x", "y", "z"].iter().position(|a| *a == spec.slice_axis).unwrap_or(2),
-    };
-    let slice_at = if D == 3 {
-        let v = args
-            .slice_at
-            .or(spec.slice_at)
-            .unwrap_or((world.mission.lo[slice_axis] + world.mission.hi[slice_axis]) / 2.0);
-        anyhow::ensure!(
-            v.is_finite() && v >= world.mission.lo[slice_axis] && v <= world.mission.hi[slice_axis],
-            "--slice-at: {v} is outside the world [{}, {}]",
-            world.mission.lo[slice_axis],
-            world.mission.hi[slice_axis]
-        );
-        v
-    } else {
-        0.0
-    };
-    let mut scorer = world.scorer(method)?;
-    scorer.set_obstacles(&world.truth);
-    info!(
-        scenario = %world.scenario.name,
-        target_points = world.mission.target.len(),
-        rays = scorer.camera().n_rays(),
-        ?method,
-        "scoring heatmap"
-    );
-    let start = Instant::now();
-    let progress = |done: usize, total: usize| {
-        let secs = start.elapsed().as_secs_f64();
-        info!("heatmap {done}/{total} cells ({:.0}%), {:.1} s", 100.0 * done as f64 / total as f64, secs);
-    };
-    let map = heatmap::compute(world, &scorer, HeatmapOptions { step, slice_axis, slice_at }, &progress)?;
-    let csv = args.out.join("heatmap.csv");
-    let png = args.out.join("heatmap.png");
-    heatmap::write_csv(&map, &csv)?;
-    heatmap::render_png(&map, world, &png)?;
-    if let Some((i, s)) = map.best() {
-        let p: Vec<String> = map.positions[i].iter().map(|v| format!("{v:.2}")).collect();
-        info!(
-            "best viewpoint ({}) G={:.3} gamma_d={:.3} gamma_s={:.3} gain={:.1} of {} target points",
-            p.join(", "),
-            s.g,
-            s.gamma_d,
-            s.gamma_s,
-            s.gain,
-            world.mission.target.len()
-        );
-    }
-    info!("wrote {} and {}", png.display(), csv.display());
     Ok(())
 }

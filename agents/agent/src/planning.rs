@@ -8,9 +8,10 @@
 //! along its path or take the photo. The caller (a simulator, or a robot's
 //! runtime) moves the vehicle and feeds frames back.
 
+use bestshot_core::baselines;
 use bestshot_core::bayes::{BayesMap, Beam};
 use bestshot_core::gp::Sample;
-use bestshot_core::math::{for_each_offset, Vector};
+use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{cell_key, cells_near, CellState, OccupancyQuery};
 use bestshot_core::plan::{Collision, PlanError};
 use bestshot_core::pso::Swarm;
@@ -64,25 +65,8 @@ pub enum StrategyState<const D: usize> {
 }
 
 impl<const D: usize> StrategyState<D> {
-    /// An orbit of `n` photo positions on a circle of `radius` around
-    /// `centre` (in 3D, horizontal, at the centre's height).
-    pub fn orbit(centre: &Vector<D>, radius: f64, n: usize) -> Self {
-        Self::orbit_arc(centre, radius, n, 0.0, std::f64::consts::TAU * (1.0 - 1.0 / n.max(1) as f64))
-    }
-
-    /// `n` photo positions on the arc of `radius` around `centre` from
-    /// angle `from` to angle `to` (radians, counter-clockwise from +x,
-    /// both ends included; in 3D horizontal, at the centre's height).
-    pub fn orbit_arc(centre: &Vector<D>, radius: f64, n: usize, from: f64, to: f64) -> Self {
-        let waypoints = (0..n)
-            .map(|k| {
-                let a = if n > 1 { from + (to - from) * k as f64 / (n - 1) as f64 } else { from };
-                let mut p = *centre;
-                p[0] += radius * a.cos();
-                p[1] += radius * a.sin();
-                p
-            })
-            .collect();
+    /// The orbit baseline over `waypoints` ([`baselines::orbit_around`]).
+    pub fn orbit(waypoints: Vec<Vector<D>>) -> Self {
         StrategyState::Orbit { waypoints, next: 0 }
     }
 
@@ -424,52 +408,9 @@ impl<const D: usize> Agent<D> {
             self.seen_map_version = self.map.version();
             self.scorer.set_obstacles(&self.map);
         }
-        let (best, bestshot) = match &self.strategy {
-            StrategyState::Bestshot => {
-                let min_score = self.min_score();
-                let (mut best, mut best_g) = self.advance_swarm(&look, map_changed)?;
-                // A swarm converges on one basin; before concluding that
-                // nothing is worth a photo, search again from fresh seeds.
-                for restart in 1..=self.params.pso_restarts {
-                    if best_g >= min_score {
-                        break;
-                    }
-                    self.swarm = None;
-                    self.restart_salt = restart as u64;
-                    (best, best_g) = self.advance_swarm(&look, map_changed)?;
-                }
-                self.restart_salt = 0;
-                if best_g < min_score {
-                    if let Some((id, _)) = self.focus.take() {
-                        // The region is done: note it and go on with the
-                        // whole target until the coordinator says otherwise.
-                        if !self.finished.contains(&id) {
-                            self.finished.push(id);
-                        }
-                        self.search_afresh();
-                        return Ok(Decision::Move(vec![*position]));
-                    }
-                    return Ok(Decision::Done(format!(
-                        "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?})",
-                        best.as_slice()
-                    )));
-                }
-                (best, true)
-            }
-            StrategyState::Orbit { waypoints, next } => match waypoints.get(*next) {
-                Some(w) => (*w, false),
-                None => return Ok(Decision::Done("orbit complete".into())),
-            },
-            StrategyState::Frontier { view_radius, centre, region } => match self.goal {
-                Some(g) => (g, false),
-                None => match self.frontier_goal(position, *view_radius, centre, *region) {
-                    Some((g, dir)) => {
-                        self.frontier_view = Some(dir);
-                        (g, false)
-                    }
-                    None => return Ok(Decision::Done("no frontier left to explore".into())),
-                },
-            },
+        let (best, bestshot) = match self.next_viewpoint(position, &look, map_changed)? {
+            Ok(v) => v,
+            Err(decided) => return Ok(decided),
         };
         // The frontier explorer may just have chosen its view.
         let look = if bestshot { look } else { self.look_at() };
@@ -569,6 +510,67 @@ impl<const D: usize> Agent<D> {
         Ok(Decision::Move(ahead))
     }
 
+    /// Where the strategy wants to go next: `Ok((viewpoint, bestshot))`,
+    /// or the decision already taken (`Err`: nothing is left, or a region
+    /// was finished). The paper's method searches with the swarm (and fresh
+    /// restarts before it gives up); the baselines take the next orbit
+    /// waypoint or frontier view ([`baselines`]).
+    #[allow(clippy::type_complexity)]
+    fn next_viewpoint(
+        &mut self,
+        position: &Vector<D>,
+        look: &Vector<D>,
+        map_changed: bool,
+    ) -> Result<Result<(Vector<D>, bool), Decision<D>>, CoreError> {
+        Ok(Ok(match &self.strategy {
+            StrategyState::Bestshot => {
+                let min_score = self.min_score();
+                let (mut best, mut best_g) = self.advance_swarm(look, map_changed)?;
+                // A swarm converges on one basin; before concluding that
+                // nothing is worth a photo, search again from fresh seeds.
+                for restart in 1..=self.params.pso_restarts {
+                    if best_g >= min_score {
+                        break;
+                    }
+                    self.swarm = None;
+                    self.restart_salt = restart as u64;
+                    (best, best_g) = self.advance_swarm(look, map_changed)?;
+                }
+                self.restart_salt = 0;
+                if best_g < min_score {
+                    if let Some((id, _)) = self.focus.take() {
+                        // The region is done: note it and go on with the
+                        // whole target until the coordinator says otherwise.
+                        if !self.finished.contains(&id) {
+                            self.finished.push(id);
+                        }
+                        self.search_afresh();
+                        return Ok(Err(Decision::Move(vec![*position])));
+                    }
+                    return Ok(Err(Decision::Done(format!(
+                        "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?})",
+                        best.as_slice()
+                    ))));
+                }
+                (best, true)
+            }
+            StrategyState::Orbit { waypoints, next } => match waypoints.get(*next) {
+                Some(w) => (*w, false),
+                None => return Ok(Err(Decision::Done("orbit complete".into()))),
+            },
+            StrategyState::Frontier { view_radius, centre, region } => match self.goal {
+                Some(g) => (g, false),
+                None => match self.frontier_goal(position, *view_radius, centre, *region) {
+                    Some((g, dir)) => {
+                        self.frontier_view = Some(dir);
+                        (g, false)
+                    }
+                    None => return Ok(Err(Decision::Done("no frontier left to explore".into()))),
+                },
+            },
+        }))
+    }
+
     /// Advances the persistent swarm (a fresh one gets a full solve) and
     /// returns its global best.
     fn advance_swarm(&mut self, look: &Vector<D>, map_changed: bool) -> Result<(Vector<D>, f64), CoreError> {
@@ -605,78 +607,32 @@ impl<const D: usize> Agent<D> {
         Ok(best)
     }
 
-    /// The frontier explorer's next view: among sampled free positions and
-    /// eight horizontal viewing directions each, the one whose camera
-    /// frustum (the horizontal field of view, and in 3D the vertical one,
-    /// out to `radius`) holds the most unknown cells within `region` of the
-    /// target's `centre`, discounted by the distance to travel
-    /// (`gain * exp(-0.05 d)`). Returns the position and the unit viewing
-    /// direction; `None` once no sample sees unknown space. Like the
-    /// explorers the paper compares against, it looks where the unknown is,
-    /// not at the target.
+    /// The frontier explorer's next view ([`baselines::frontier_goal`]) from
+    /// `position`: positions near the target or near a view given up on are
+    /// not sampled.
     fn frontier_goal(
         &self,
         position: &Vector<D>,
-        radius: f64,
+        view_radius: f64,
         centre: &Vector<D>,
         region: f64,
     ) -> Option<(Vector<D>, Vector<D>)> {
-        const DIRECTIONS: usize = 8;
-        let mut rng = bestshot_core::rng::Rng::new(self.seed ^ self.ticks.wrapping_mul(0x9e37_79b9));
-        let res = self.map.resolution();
-        let spacing = (2.0 * res).max(radius / if D == 2 { 8.0 } else { 5.0 });
-        let n = (radius / spacing).ceil() as i64;
-        let fov = self.scorer.camera().fov;
-        let half_h = 0.5 * fov[0];
-        let half_v = 0.5 * fov[1];
-        let mut best: Option<(Vector<D>, Vector<D>, f64)> = None;
-        for _ in 0..if D == 2 { 200 } else { 100 } {
-            let p = Vector::<D>::from_fn(|a, _| self.lo[a] + (self.hi[a] - self.lo[a]) * rng.next_f64());
-            if self.map.state(&p) != CellState::Free
-                || self.near_target(&p)
-                || self.rejected.iter().any(|r| (r - p).norm() < 1.0)
-            {
-                continue;
-            }
-            let mut unknown = [0usize; DIRECTIONS];
-            for_each_offset::<D>(n, |off| {
-                let d = Vector::<D>::from_fn(|a, _| off[a] as f64 * spacing);
-                let q = p + d;
-                let dist = d.norm();
-                if dist <= radius
-                    && dist > 0.0
-                    && (q - centre).norm() <= region
-                    && (0..D).all(|a| q[a] >= self.lo[a] && q[a] <= self.hi[a])
-                    && self.map.state(&q) == CellState::Unknown
-                {
-                    let horizontal = d[0].hypot(d[1]);
-                    let vertical_ok = D == 2 || d[D - 1].atan2(horizontal).abs() <= half_v;
-                    let yaw = d[1].atan2(d[0]);
-                    for (k, count) in unknown.iter_mut().enumerate() {
-                        let dir = k as f64 * std::f64::consts::TAU / DIRECTIONS as f64;
-                        let off_axis =
-                            (yaw - dir + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-                        if vertical_ok && off_axis.abs() <= half_h {
-                            *count += 1;
-                        }
-                    }
-                }
-                true
-            });
-            let (k, &count) =
-                unknown.iter().enumerate().max_by_key(|(k, c)| (**c, usize::MAX - k)).expect("8 directions");
-            let utility = count as f64 * (-0.05 * (p - position).norm()).exp();
-            if count > 0 && best.as_ref().is_none_or(|b| utility > b.2) {
-                let yaw = k as f64 * std::f64::consts::TAU / DIRECTIONS as f64;
-                let dir = Vector::<D>::from_fn(|a, _| match a {
-                    0 => yaw.cos(),
-                    1 => yaw.sin(),
-                    _ => 0.0,
-                });
-                best = Some((p, dir, utility));
-            }
-        }
-        best.map(|b| (b.0, b.1))
+        let search = baselines::FrontierSearch {
+            lo: self.lo,
+            hi: self.hi,
+            view_radius,
+            centre: *centre,
+            region,
+            fov: self.scorer.camera().fov,
+        };
+        let allowed = |p: &Vector<D>| !self.near_target(p) && !self.rejected.iter().any(|r| (r - p).norm() < 1.0);
+        baselines::frontier_goal(
+            &self.map,
+            &search,
+            position,
+            self.seed ^ self.ticks.wrapping_mul(0x9e37_79b9),
+            allowed,
+        )
     }
 
     /// Records the photo taken at `position` looking at `look_at`: its

@@ -239,8 +239,43 @@ impl<const D: usize> Service<D> {
 /// One frame: merge the peers' messages, integrate the depth frame, decide,
 /// and return what to publish (map delta, photo, state, then the command).
 fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SensorFrame<D>) -> anyhow::Result<Vec<Message>> {
-    let (tick, time_s, heading, moving) = (frame.tick, frame.time_s, frame.heading, frame.moving);
-    for m in &peers {
+    merge_peers(r, &peers);
+    let pose = frame.position;
+    if let Some(last) = r.last_position {
+        r.path_length += (pose - last).norm();
+    }
+    r.last_position = Some(pose);
+    let beams: &[Beam<D>] = &frame.beams;
+    r.agent.observe(&pose, beams)?;
+    let mut out = Vec::new();
+    out.extend(own_map_delta(r));
+    let (action, look, mode) = act(r, frame, &mut out)?;
+    r.state_seq += 1;
+    out.push(Message::State(AgentState {
+        agent: r.id.clone(),
+        seq: r.state_seq,
+        time_s: frame.time_s,
+        position: pose.iter().copied().collect(),
+        heading: frame.heading,
+        mode,
+        region: r.agent.focus(),
+        photos: r.photos,
+        path_length_m: r.path_length,
+        finished: r.agent.finished_regions().to_vec(),
+        assignment_epoch: r.assignment_epoch,
+    }));
+    out.push(Message::SimCommand(SimCommand {
+        robot: r.id.clone(),
+        tick: frame.tick,
+        look_at: look.iter().copied().collect(),
+        action,
+    }));
+    Ok(out)
+}
+
+/// Merges what the peers and the coordinator sent since the last frame.
+fn merge_peers<const D: usize>(r: &mut Robot<D>, peers: &[Message]) {
+    for m in peers {
         let merged = match m {
             Message::Map(d) => r.agent.merge_peer_map(d).map(|_| ()),
             Message::Coverage(c) => r.agent.merge_peer_coverage(c).map(|new| {
@@ -267,99 +302,94 @@ fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SensorFra
             warn!("ignored a peer's {} message: {e}", m.kind());
         }
     }
-    let pose = frame.position;
-    if let Some(last) = r.last_position {
-        r.path_length += (pose - last).norm();
-    }
-    r.last_position = Some(pose);
-    let beams: &[Beam<D>] = &frame.beams;
-    r.agent.observe(&pose, beams)?;
-    let mut out = Vec::new();
+}
+
+/// The agent's own map changes since it last published, as a delta.
+fn own_map_delta<const D: usize>(r: &mut Robot<D>) -> Option<Message> {
     let changes = r.agent.own_map().changes_since(r.published_at);
     r.published_at = r.agent.own_map().map_version();
-    if !changes.is_empty() {
-        r.map_seq += 1;
-        out.push(Message::Map(MapDelta {
-            source: r.id.clone(),
-            seq: r.map_seq,
-            dimension: r.dimension,
-            resolution: r.agent.map().resolution(),
-            cells: changes
-                .into_iter()
-                .map(|(k, v)| Cell { key: std::array::from_fn(|a| if a < D { k[a] } else { 0 }), log_odds: v })
-                .collect(),
-        }));
+    if changes.is_empty() {
+        return None;
     }
-    let (action, look, mode) = if r.done {
-        (SimAction::Done { reason: "finished".into() }, r.agent.look_at(), Mode::Done)
-    } else {
-        match r.agent.decide(&pose, heading)? {
-            Decision::Move(path) => (
-                SimAction::Move { path: path.iter().map(|p| p.iter().copied().collect()).collect() },
-                r.agent.look_at(),
-                Mode::Moving,
-            ),
-            Decision::Capture { look_at, .. } if moving => (SimAction::Turn, look_at, Mode::Capturing),
-            Decision::Capture { look_at, predicted } => {
-                let (score, samples) = r.agent.capture(&pose, &look_at)?;
-                let photo = r.photos;
-                r.photos += 1;
-                out.push(Message::Coverage(CoverageSamples {
-                    source: r.id.clone(),
-                    photo,
-                    dimension: r.dimension,
-                    samples: samples
-                        .iter()
-                        .map(|s| CoverageSample { point: to3(&s.x), value: s.y as f32, site: s.site })
-                        .collect(),
-                }));
-                out.push(Message::Photo(PhotoRecord {
-                    source: r.id.clone(),
-                    photo,
-                    time_s,
-                    position: pose.iter().copied().collect(),
-                    look_at: look_at.iter().copied().collect(),
-                    gamma_d: score.gamma_d.clamp(0.0, 1.0),
-                    gamma_s: score.gamma_s.clamp(0.0, 1.0),
-                    predicted_gain: predicted.gain,
-                    region: r.agent.focus(),
-                    image: format!("photos/{}_{photo:03}.png", r.id),
-                }));
-                info!("{} photo {photo}: G {:.2}, predicted gain {:.1}", r.id, score.g, predicted.gain);
-                (SimAction::Capture { photo }, look_at, Mode::Capturing)
-            }
-            Decision::Done(reason) if r.assignment_epoch > 0 && !r.no_region_left => {
-                // A coordinator is splitting the work and has not said that
-                // nothing is left: wait (idle) for its next assignment.
-                tracing::debug!("{} idle: {reason}", r.id);
-                (SimAction::Move { path: vec![pose.iter().copied().collect()] }, r.agent.look_at(), Mode::Idle)
-            }
-            Decision::Done(reason) => {
-                info!("{} done: {reason}", r.id);
-                r.done = true;
-                (SimAction::Done { reason }, r.agent.look_at(), Mode::Done)
-            }
+    r.map_seq += 1;
+    Some(Message::Map(MapDelta {
+        source: r.id.clone(),
+        seq: r.map_seq,
+        dimension: r.dimension,
+        resolution: r.agent.map().resolution(),
+        cells: changes
+            .into_iter()
+            .map(|(k, v)| Cell { key: std::array::from_fn(|a| if a < D { k[a] } else { 0 }), log_odds: v })
+            .collect(),
+    }))
+}
+
+/// Decides this frame's action; a photo's coverage and record go to `out`.
+fn act<const D: usize>(
+    r: &mut Robot<D>,
+    frame: &SensorFrame<D>,
+    out: &mut Vec<Message>,
+) -> anyhow::Result<(SimAction, Vector<D>, Mode)> {
+    let pose = frame.position;
+    if r.done {
+        return Ok((SimAction::Done { reason: "finished".into() }, r.agent.look_at(), Mode::Done));
+    }
+    Ok(match r.agent.decide(&pose, frame.heading)? {
+        Decision::Move(path) => (
+            SimAction::Move { path: path.iter().map(|p| p.iter().copied().collect()).collect() },
+            r.agent.look_at(),
+            Mode::Moving,
+        ),
+        Decision::Capture { look_at, .. } if frame.moving => (SimAction::Turn, look_at, Mode::Capturing),
+        Decision::Capture { look_at, predicted } => {
+            let photo = capture(r, &pose, &look_at, predicted.gain, frame.time_s, out)?;
+            (SimAction::Capture { photo }, look_at, Mode::Capturing)
         }
-    };
-    r.state_seq += 1;
-    out.push(Message::State(AgentState {
-        agent: r.id.clone(),
-        seq: r.state_seq,
+        Decision::Done(reason) if r.assignment_epoch > 0 && !r.no_region_left => {
+            // A coordinator is splitting the work and has not said that
+            // nothing is left: wait (idle) for its next assignment.
+            tracing::debug!("{} idle: {reason}", r.id);
+            (SimAction::Move { path: vec![pose.iter().copied().collect()] }, r.agent.look_at(), Mode::Idle)
+        }
+        Decision::Done(reason) => {
+            info!("{} done: {reason}", r.id);
+            r.done = true;
+            (SimAction::Done { reason }, r.agent.look_at(), Mode::Done)
+        }
+    })
+}
+
+/// Takes the photo: its samples enter the belief, its coverage and record
+/// go to `out`. Returns its number.
+fn capture<const D: usize>(
+    r: &mut Robot<D>,
+    pose: &Vector<D>,
+    look_at: &Vector<D>,
+    predicted_gain: f64,
+    time_s: f64,
+    out: &mut Vec<Message>,
+) -> anyhow::Result<u32> {
+    let (score, samples) = r.agent.capture(pose, look_at)?;
+    let photo = r.photos;
+    r.photos += 1;
+    out.push(Message::Coverage(CoverageSamples {
+        source: r.id.clone(),
+        photo,
+        dimension: r.dimension,
+        samples: samples.iter().map(|s| CoverageSample { point: to3(&s.x), value: s.y as f32, site: s.site }).collect(),
+    }));
+    out.push(Message::Photo(PhotoRecord {
+        source: r.id.clone(),
+        photo,
         time_s,
         position: pose.iter().copied().collect(),
-        heading,
-        mode,
+        look_at: look_at.iter().copied().collect(),
+        gamma_d: score.gamma_d.clamp(0.0, 1.0),
+        gamma_s: score.gamma_s.clamp(0.0, 1.0),
+        predicted_gain,
         region: r.agent.focus(),
-        photos: r.photos,
-        path_length_m: r.path_length,
-        finished: r.agent.finished_regions().to_vec(),
-        assignment_epoch: r.assignment_epoch,
+        image: format!("photos/{}_{photo:03}.png", r.id),
     }));
-    out.push(Message::SimCommand(SimCommand {
-        robot: r.id.clone(),
-        tick,
-        look_at: look.iter().copied().collect(),
-        action,
-    }));
-    Ok(out)
+    info!("{} photo {photo}: G {:.2}, predicted gain {:.1}", r.id, score.g, predicted_gain);
+    Ok(photo)
 }

@@ -5,6 +5,7 @@
 //! [`Strategy::Orbit`] and [`Strategy::Frontier`] are its baselines. The
 //! path planner (hybrid A*, RRT*) is another thing: [`crate::planners`].
 
+use bestshot_core::baselines;
 use bestshot_core::scorer::Method;
 use bestshot_mission::{Mission, SpecError};
 
@@ -55,28 +56,14 @@ impl std::str::FromStr for Strategy {
     }
 }
 
-/// The orbit baseline: 12 photo positions at the distance where the
-/// target's largest horizontal extent spans `beta` of the horizontal field
-/// of view, plus half its smaller extent. A closed target (a building) gets
-/// the whole circle; a target that faces one way (a facade against a wall,
-/// whose outward normals do not cancel) gets the half circle in front of
-/// it, as an operator would fly it.
+/// The orbit baseline's state for `mission` ([`baselines::orbit_around`]).
 fn orbit_for<const D: usize>(mission: &Mission<D>) -> StrategyState<D> {
-    let target = &mission.target;
-    let (lo, hi) = target.bounds();
-    let (ex, ey) = (hi[0] - lo[0], hi[1] - lo[1]);
-    let half_fov = mission.spec.metric.beta * mission.spec.camera.fov_deg[0].to_radians() / 2.0;
-    let radius = (ex.max(ey) / 2.0) / half_fov.tan() + ex.min(ey) / 2.0;
-    let n = target.len() as f64;
-    let facing = target.normals.iter().fold((0.0, 0.0), |(x, y), v| (x + v[0] / n, y + v[1] / n));
-    let centre = target.centroid();
-    if facing.0.hypot(facing.1) > 0.3 {
-        let toward = facing.1.atan2(facing.0);
-        let half = 80f64.to_radians();
-        StrategyState::orbit_arc(&centre, radius, 12, toward - half, toward + half)
-    } else {
-        StrategyState::orbit(&centre, radius, 12)
-    }
+    let spec = &mission.spec;
+    StrategyState::orbit(baselines::orbit_around(
+        &mission.target,
+        spec.metric.beta,
+        spec.camera.fov_deg[0].to_radians(),
+    ))
 }
 
 /// The agent for `mission`: its `[mission]` parameters, the fast scorer,

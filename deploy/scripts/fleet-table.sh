@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# Re-measures the fleet table of docs/results.md ("Fleet on one host"):
+# for each row, `bestshot sim` over seeds 1..5, REPS repetitions each
+# (fleet runs are not deterministic: message order varies), and prints
+# one markdown row per configuration.
+#
+#   deploy/scripts/fleet-table.sh OUT [REPS] [BIN]
+#
+# REPS defaults to 3 (15 runs per row), BIN to target/release/bestshot.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+out=$1
+reps=${2:-3}
+bin=${3:-target/release/bestshot}
+rows="paper-2d:1: paper-2d:4: paper-2d:4:--shared-start fleet-campus:1: fleet-campus:4:"
+mkdir -p "$out"
+for row in $rows; do
+    IFS=: read -r scenario robots flag <<<"$row"
+    for rep in $(seq 1 "$reps"); do
+        for seed in 1 2 3 4 5; do
+            dir="$out/$scenario-$robots${flag:+-shared}-s$seed-r$rep"
+            "$bin" sim --scenario "deploy/scenarios/$scenario.toml" --robots "$robots" --seed "$seed" $flag \
+                --out "$dir" >/dev/null 2>"$dir.log" || { echo "failed: $dir.log" >&2; exit 1; }
+        done
+    done
+    echo "== $scenario $robots $flag done" >&2
+done
+python3 - "$out" <<'PY'
+import glob, json, os, sys
+out = sys.argv[1]
+groups = {}
+for f in sorted(glob.glob(f"{out}/*/report.json")):
+    name = os.path.basename(os.path.dirname(f))
+    key = name.rsplit("-s", 1)[0]
+    groups.setdefault(key, []).append(json.load(open(f)))
+def held_twice(r):
+    # Replays the assignment history: a region held by two agents at once.
+    holder = {}
+    for a in r["assignments"]:
+        for agent, region in list(holder.items()):
+            if agent == a["agent"]:
+                del holder[agent]
+        if a["region"] is not None:
+            if a["region"] in holder.values():
+                return 1
+            holder[a["agent"]] = a["region"]
+    return 0
+print("| scenario | starts | robots | runs | mission time (s), mean (min-max) | photos, mean | duplicate photos, mean | total path (m), mean | coverage, min | collisions | regions held twice |")
+print("|---|---|---|---|---|---|---|---|---|---|---|")
+for key, rs in groups.items():
+    shared = key.endswith("-shared")
+    parts = key.replace("-shared", "").rsplit("-", 1)
+    scenario, robots = parts[0], int(parts[1])
+    starts = "-" if robots == 1 else ("shared" if shared else "staged")
+    t = [r["mission_time_s"] for r in rs]
+    mean = lambda xs: sum(xs) / len(xs)
+    print(f"| {scenario} | {starts} | {robots} | {len(rs)} | {mean(t):.1f} ({min(t):.1f}-{max(t):.1f}) | "
+          f"{mean([len(r['photos']) for r in rs]):.1f} | {mean([r['duplicate_photos'] for r in rs]):.1f} | "
+          f"{mean([r['path_length_m'] for r in rs]):.0f} | {min(r['coverage'] for r in rs):.3f} | "
+          f"{sum(r['collisions'] for r in rs)} | {sum(held_twice(r) for r in rs)} |")
+PY
