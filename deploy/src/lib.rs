@@ -7,6 +7,7 @@
 
 pub mod fleet_sim;
 pub mod heatmap;
+pub mod map;
 pub mod photo;
 pub mod run;
 pub mod status;

@@ -46,7 +46,7 @@ use bestshot_sim::World;
 use serde::Serialize;
 use tracing::{info, warn};
 
-use crate::run::{render_map, Track};
+use crate::map::{render_map, Track};
 use crate::viz::Canvas;
 
 mod faults;
