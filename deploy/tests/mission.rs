@@ -55,18 +55,19 @@ fn the_default_mission_covers_the_building_with_few_good_photos() {
 fn the_baselines_run_and_take_more_photos_of_worse_quality() {
     let mut photos = Vec::new();
     let mut quality = Vec::new();
-    for planner in ["bestshot", "orbit", "frontier"] {
+    // The orbit runs under the older option name, which stays an alias.
+    for (option, planner) in [("--strategy", "bestshot"), ("--planner", "orbit"), ("--strategy", "frontier")] {
         let out = out_dir(planner);
         let o = Command::new(env!("CARGO_BIN_EXE_bestshot"))
             .env_remove("RUST_BACKTRACE")
-            .args(["run", "--planner", planner, "--out"])
+            .args(["run", option, planner, "--out"])
             .arg(&out)
             .output()
             .unwrap();
         assert!(o.status.success(), "{planner}: {}", String::from_utf8_lossy(&o.stderr));
         let r: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-        assert_eq!(r["planner"], planner);
+        assert_eq!(r["strategy"], planner);
         assert_eq!(r["collisions"].as_u64(), Some(0), "{planner}");
         let ph = r["photos"].as_array().unwrap();
         assert!(!ph.is_empty(), "{planner} took no photo");

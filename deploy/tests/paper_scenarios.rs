@@ -13,7 +13,7 @@ fn mission(scenario: &str, planner: &str) -> serde_json::Value {
     let _ = std::fs::remove_dir_all(&out);
     let o = Command::new(env!("CARGO_BIN_EXE_bestshot"))
         .env_remove("RUST_BACKTRACE")
-        .args(["run", "--seed", "1", "--planner", planner, "--scenario"])
+        .args(["run", "--seed", "1", "--strategy", planner, "--scenario"])
         .arg(&file)
         .arg("--out")
         .arg(&out)
