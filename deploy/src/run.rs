@@ -95,11 +95,8 @@ where
         let beams = sensor.frame(world, &pose, &vehicle.sensor_forward(&agent.look_at()), &mut rng);
         agent.observe(&pose, &beams)?;
         let coverage = judge.coverage();
-        if coverage >= spec.coverage_goal {
-            break format!("target covered ({:.1} %)", 100.0 * coverage);
-        }
-        if t >= spec.max_time {
-            break format!("time limit of {} s reached", spec.max_time);
+        if let Some(why) = spec.end_reason(coverage, t) {
+            break why;
         }
         if t - last_progress >= 30.0 {
             last_progress = t;

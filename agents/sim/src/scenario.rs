@@ -91,6 +91,20 @@ impl Default for RobotSpec {
     }
 }
 
+impl RobotSpec {
+    /// Why a simulation ends at time `t` with ground-truth `coverage`: the
+    /// coverage goal reached, or the time limit; `None` while it goes on.
+    pub fn end_reason(&self, coverage: f64, t: f64) -> Option<String> {
+        if coverage >= self.coverage_goal {
+            Some(format!("target covered ({:.1} %)", 100.0 * coverage))
+        } else if t >= self.max_time {
+            Some(format!("time limit of {} s reached", self.max_time))
+        } else {
+            None
+        }
+    }
+}
+
 /// `[sensor]`: the simulated depth sensor.
 #[derive(Debug, Clone, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]

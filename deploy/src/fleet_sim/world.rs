@@ -373,11 +373,8 @@ pub(super) async fn simulate<const D: usize>(
     let (mut t, mut tick, mut last_progress) = (0.0, 0u64, 0.0);
     let end_reason = loop {
         let coverage = judge.coverage();
-        if coverage >= spec.coverage_goal {
-            break format!("target covered ({:.1} %)", 100.0 * coverage);
-        }
-        if t >= spec.max_time {
-            break format!("time limit of {} s reached", spec.max_time);
+        if let Some(why) = spec.end_reason(coverage, t) {
+            break why;
         }
         if robots.iter().all(|r| !r.active) {
             break "every robot is done".to_string();

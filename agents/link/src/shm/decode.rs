@@ -29,6 +29,29 @@ pub struct SensorFrame<const D: usize> {
     pub beams: Vec<Beam<D>>,
 }
 
+impl<const D: usize> SensorFrame<D> {
+    /// A frame from its header's fields (either layout) and its beams.
+    fn new(
+        sequence: u64,
+        tick: u64,
+        timestamp_ns: u64,
+        position: Vector<D>,
+        heading: f64,
+        flags: u32,
+        beams: Vec<Beam<D>>,
+    ) -> Self {
+        SensorFrame {
+            sequence,
+            tick,
+            time_s: timestamp_ns as f64 * 1e-9,
+            position,
+            heading,
+            moving: flags & FLAG_MOVING != 0,
+            beams,
+        }
+    }
+}
+
 /// What a ray pattern depends on: width, height, and the bits of the two
 /// fields of view and of the range.
 type PatternKey = (u32, u32, u64, u64, u64);
@@ -82,15 +105,15 @@ impl<const D: usize> BeamDecoder<D> {
                 }
             })
             .collect();
-        Ok(SensorFrame {
-            sequence: header.sequence,
-            tick: header.tick,
-            time_s: header.timestamp_ns as f64 * 1e-9,
+        Ok(SensorFrame::new(
+            header.sequence,
+            header.tick,
+            header.timestamp_ns,
             position,
-            heading: header.heading,
-            moving: header.flags & FLAG_MOVING != 0,
+            header.heading,
+            header.flags,
             beams,
-        })
+        ))
     }
 }
 
@@ -108,13 +131,13 @@ pub fn points_to_frame<const D: usize>(
             Beam { end: position + Vector::<D>::from_fn(|a, _| f64::from(d[a])), hit: p.flags & POINT_HIT != 0 }
         })
         .collect();
-    Ok(SensorFrame {
-        sequence: header.sequence,
-        tick: header.tick,
-        time_s: header.timestamp_ns as f64 * 1e-9,
+    Ok(SensorFrame::new(
+        header.sequence,
+        header.tick,
+        header.timestamp_ns,
         position,
-        heading: header.heading,
-        moving: header.flags & FLAG_MOVING != 0,
+        header.heading,
+        header.flags,
         beams,
-    })
+    ))
 }
