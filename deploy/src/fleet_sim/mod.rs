@@ -21,6 +21,12 @@
 //! real robot; the lockstep's tick rides in the frame header.
 //! `--record-frames` also writes the depth frames to `DIR/frames/<id>.bsdf`
 //! for `examples/replay_frames.rs`.
+//!
+//! Every process it starts is given the mission (`DIR/mission.toml`), never
+//! the scenario: the world's truth stays here. `launcher` starts them,
+//! `world` is the lockstep loop around the shared vehicle and judge of
+//! `bestshot_sim::vehicle`, `faults` injects `--fault`s, `report` is
+//! `report.json`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
