@@ -75,7 +75,7 @@ impl Dashboard {
                     a.alive = matches!(event, FleetEvent::Alive(_));
                 }
             }
-            FleetEvent::Message(_) => {}
+            FleetEvent::Message(_) | FleetEvent::Robot(_) => {}
         }
     }
 

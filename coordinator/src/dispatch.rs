@@ -498,6 +498,8 @@ mod tests {
                             path_length_m: 0.0,
                             finished: a.finished.clone(),
                             assignment_epoch: a.epoch,
+                            frame: 0,
+                            note: String::new(),
                         };
                         (coordinator.on_state(&s, now), Some(who))
                     }
@@ -566,6 +568,8 @@ mod cases {
             path_length_m: 0.0,
             finished: Vec::new(),
             assignment_epoch: epoch,
+            frame: 0,
+            note: String::new(),
         }
     }
 

@@ -37,6 +37,10 @@ enum Command {
     /// `bestshot agent` process per robot joins over Zenoh (embedded, on
     /// loopback); writes DIR/report.json, DIR/photos/*.png, DIR/map.png.
     Sim(SimArgs),
+    /// Run one simulated robot (vehicle, depth sensor, camera) on a clock of
+    /// its own, speaking the robot-side contract: what `bestshot sim
+    /// --free-running` starts per robot.
+    SimRobot(SimRobotArgs),
     /// Run one robot's agent: join the fleet over Zenoh and serve its robot.
     Agent(AgentArgs),
     /// Run the coordinator: split the target into regions and assign them.
@@ -89,6 +93,14 @@ struct SimArgs {
     /// (bestshot/<fleet>/<id>/depth) or point clouds (.../points).
     #[arg(long, default_value = "depth", value_name = "depth|points")]
     sensor: bestshot_proto::sensor::SensorKind,
+    /// Free-running instead of lockstep: each robot's vehicle, sensor and
+    /// camera run as a process of their own (`bestshot sim-robot`) on a
+    /// clock of their own, as real robots do, and nothing waits for anyone.
+    #[arg(long)]
+    free_running: bool,
+    /// Free-running: simulated seconds per real second (1: real time).
+    #[arg(long, default_value_t = 1.0, requires = "free_running")]
+    time_scale: f64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -115,6 +127,14 @@ struct StatusArgs {
 #[derive(Debug, clap::Args)]
 struct AgentArgs {
     /// Configuration (TOML): fleet, id, mission, seed, [zenoh], [sensor].
+    #[arg(long)]
+    config: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+struct SimRobotArgs {
+    /// Configuration (TOML): fleet, id, scenario, start, time_scale,
+    /// epoch_ns, photos, seed, [zenoh], [sensor].
     #[arg(long)]
     config: PathBuf,
 }
@@ -245,6 +265,7 @@ fn main() -> anyhow::Result<()> {
         Command::PsoStudy(args) => run_study(args),
         Command::Sim(args) => runtime()?.block_on(run_sim(args)),
         Command::Agent(args) => runtime()?.block_on(run_agent(args)),
+        Command::SimRobot(args) => runtime()?.block_on(run_sim_robot(args)),
         Command::Status(args) => runtime()?.block_on(run_status(args, false)),
         Command::Watch(args) => runtime()?.block_on(run_status(args, true)),
         Command::Coordinator(args) => runtime()?.block_on(async {
@@ -322,6 +343,11 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
     }
 }
 
+async fn run_sim_robot(args: SimRobotArgs) -> anyhow::Result<()> {
+    let config = bestshot::fleet_sim::SimRobotConfig::load(&args.config)?;
+    bestshot::fleet_sim::run_robot(config, shutdown_signal()).await
+}
+
 async fn run_agent(args: AgentArgs) -> anyhow::Result<()> {
     let config = bestshot_link::config::AgentConfig::load(&args.config)?;
     bestshot_agent::service::run(config, shutdown_signal()).await
@@ -349,6 +375,7 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         faults: args.faults.clone(),
         record_frames: args.record_frames,
         sensor: args.sensor,
+        free_running: args.free_running.then_some(args.time_scale),
     };
     let report = match &world {
         AnyWorld::D2(w) => bestshot::fleet_sim::run(w, &options).await?,

@@ -87,7 +87,7 @@ fn assert_frames_over_iceoryx2_only(r: &serde_json::Value, out: &std::path::Path
             .unwrap_or_else(|| panic!("r{k} did not report its frames: {log}"));
         let tail = &line[line.find(&format!("agent r{k}: ")).unwrap() + format!("agent r{k}: ").len()..];
         let received: u64 = tail.split(' ').next().unwrap().parse().unwrap();
-        assert!(line.contains(&service) && line.contains("(0 missed, 0 rejected)"), "{line}");
+        assert!(line.contains(&service) && line.contains("(0 missed, 0 rejected, 0 superseded"), "{line}");
         assert!(received > 10 && received == published, "r{k}: {received} received, {published} published: {line}");
     }
 }

@@ -12,7 +12,14 @@
 //! | `bestshot/<fleet>/alive/<id>` | liveliness token | agent |
 //! | `bestshot/<fleet>/alive/coordinator` | liveliness token | coordinator |
 //! | `bestshot/<fleet>/status/<what>` | JSON dashboard replies (queryable) | coordinator |
-//! | `bestshot/<fleet>/sim/<id>/command` | [`crate::SimCommand`] (simulation only) | agent |
+//! | `bestshot/<fleet>/robot/<id>/pose` | [`crate::robot::Pose`], JSON | the robot's vehicle |
+//! | `bestshot/<fleet>/robot/<id>/motion/goal` | [`crate::robot::Goal`], JSON | agent |
+//! | `bestshot/<fleet>/robot/<id>/motion/status` | [`crate::robot::MotionStatus`], JSON | the robot's vehicle |
+//! | `bestshot/<fleet>/robot/<id>/camera/trigger` | [`crate::robot::PhotoRequest`], JSON | agent |
+//! | `bestshot/<fleet>/robot/<id>/camera/photo` | [`crate::robot::PhotoTaken`], JSON | the robot's camera |
+//!
+//! The `robot/<id>/**` keys are the robot-side contract ([`crate::robot`]):
+//! a real robot's drivers and the simulator implement the same.
 //!
 //! Depth frames never travel over Zenoh: within a host they use iceoryx2
 //! shared memory (`bestshot_link::shm`, service `bestshot/<fleet>/<id>/depth`).
@@ -24,6 +31,8 @@
 use std::fmt;
 
 use serde::{Deserialize, Serialize};
+
+use crate::robot::RobotTopic;
 
 /// The first chunk of every key.
 pub const ROOT: &str = "bestshot";
@@ -211,14 +220,14 @@ pub fn all_status(fleet: &Name) -> String {
     format!("{ROOT}/{fleet}/status/**")
 }
 
-/// `bestshot/<fleet>/sim/<id>/command`: one robot's commands to the simulated world.
-pub fn sim_command(fleet: &Name, id: &Name) -> String {
-    format!("{ROOT}/{fleet}/sim/{id}/command")
+/// `bestshot/<fleet>/robot/<id>/<topic>`: one message of the robot-side contract.
+pub fn robot(fleet: &Name, id: &Name, topic: RobotTopic) -> String {
+    format!("{ROOT}/{fleet}/robot/{id}/{}", topic.as_str())
 }
 
-/// `bestshot/<fleet>/sim/*/command`: every robot's commands.
-pub fn all_sim_commands(fleet: &Name) -> String {
-    format!("{ROOT}/{fleet}/sim/*/command")
+/// `bestshot/<fleet>/robot/*/<topic>`: one topic of every robot.
+pub fn all_robots(fleet: &Name, topic: RobotTopic) -> String {
+    format!("{ROOT}/{fleet}/robot/*/{}", topic.as_str())
 }
 
 /// A parsed concrete key of a fleet.
@@ -232,8 +241,8 @@ pub enum Key {
     Alive(Name),
     /// `status/<what>`.
     Status(StatusTopic),
-    /// `sim/<id>/command`.
-    SimCommand(Name),
+    /// `robot/<id>/<topic>`: the robot-side contract.
+    Robot(Name, RobotTopic),
 }
 
 /// Parses a concrete key of `fleet`; `None` for anything else (another
@@ -246,7 +255,10 @@ pub fn parse(fleet: &Name, key: &str) -> Option<Key> {
         ["coordinator", "assignment", id] => Some(Key::Assignment(Name::new("agent id", id).ok()?)),
         ["alive", id] => Some(Key::Alive(Name::new("agent id", id).ok()?)),
         ["status", what] => Some(Key::Status(StatusTopic::parse(what)?)),
-        ["sim", id, "command"] => Some(Key::SimCommand(Name::new("agent id", id).ok()?)),
+        ["robot", id, a, b] => {
+            Some(Key::Robot(Name::new("robot id", id).ok()?, RobotTopic::parse(&format!("{a}/{b}"))?))
+        }
+        ["robot", id, a] => Some(Key::Robot(Name::new("robot id", id).ok()?, RobotTopic::parse(a)?)),
         _ => None,
     }
 }
@@ -273,7 +285,11 @@ mod tests {
         }
         assert_eq!(parse(&f, &assignment(&f, &a)), Some(Key::Assignment(a.clone())));
         assert_eq!(parse(&f, &alive(&f, &a)), Some(Key::Alive(a.clone())));
-        assert_eq!(parse(&f, &sim_command(&f, &a)), Some(Key::SimCommand(a.clone())));
+        for topic in RobotTopic::ALL {
+            assert_eq!(parse(&f, &robot(&f, &a, topic)), Some(Key::Robot(a.clone(), topic)));
+        }
+        assert_eq!(robot(&f, &a, RobotTopic::Goal), "bestshot/site-7/robot/uav_2/motion/goal");
+        assert_eq!(parse(&f, "bestshot/site-7/robot/uav_2/motion/photo"), None);
         for what in StatusTopic::ALL {
             assert_eq!(parse(&f, &status(&f, what)), Some(Key::Status(what)));
         }

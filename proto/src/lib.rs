@@ -25,20 +25,22 @@
 //!
 //! Dashboard replies are JSON ([`dashboard`]), so any Zenoh client (the
 //! Python binding, the command-line tools) can read them; each carries the
-//! protocol version.
+//! protocol version. So is the robot-side contract ([`robot`]: pose,
+//! motion, camera), so a robot's bridge in any language can implement it.
 
 pub mod dashboard;
 pub mod keys;
 mod messages;
+pub mod robot;
 pub mod sensor;
 
 pub use messages::{
     AgentState, Assignment, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, Region,
-    SimAction, SimCommand, MAX_CELLS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT, MAX_WAYPOINTS,
+    MAX_CELLS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT,
 };
 
 /// The wire protocol version every encoded message carries.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// The first two bytes of every binary message.
 pub const MAGIC: [u8; 2] = *b"BS";

@@ -42,8 +42,6 @@ pub enum Message {
     Photo(PhotoRecord),
     /// The coordinator's assignment to one agent.
     Assignment(Assignment),
-    /// Simulation only: a robot's command to the world.
-    SimCommand(SimCommand),
 }
 
 impl Message {
@@ -55,7 +53,6 @@ impl Message {
             Message::Coverage(_) => "coverage",
             Message::Photo(_) => "photo",
             Message::Assignment(_) => "assignment",
-            Message::SimCommand(_) => "sim_command",
         }
     }
 
@@ -67,7 +64,6 @@ impl Message {
             Message::Coverage(m) => m.validate(),
             Message::Photo(m) => m.validate(),
             Message::Assignment(m) => m.validate(),
-            Message::SimCommand(m) => m.validate(),
         }
     }
 }
@@ -115,6 +111,11 @@ pub struct AgentState {
     /// Epoch of the last assignment it applied (0: none): a restarted
     /// coordinator continues above the highest one it hears.
     pub assignment_epoch: u64,
+    /// The sequence number of the newest sensor frame it decided on (0:
+    /// none yet). In lockstep the simulated world waits for it.
+    pub frame: u64,
+    /// Why it is done (empty unless `mode` is [`Mode::Done`]).
+    pub note: String,
 }
 
 /// One occupancy cell: its integer key (`floor(x / resolution)` per axis)
@@ -217,71 +218,6 @@ pub struct Assignment {
     pub region: Option<Region>,
 }
 
-/// Most waypoints in one [`SimAction::Move`].
-pub const MAX_WAYPOINTS: usize = 1 << 16;
-
-/// What a robot asks the simulated world to do this tick.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum SimAction {
-    /// Follow these waypoints (the first is the current position).
-    Move {
-        /// Waypoints (2 or 3 coordinates each).
-        path: Vec<Vec<f64>>,
-    },
-    /// Stay, and point the sensor at `look_at` (before a photo).
-    Turn,
-    /// Take the photo now, looking at the command's `look_at`.
-    Capture {
-        /// The robot's number for the photo.
-        photo: u32,
-    },
-    /// The robot's mission is over.
-    Done {
-        /// Why.
-        reason: String,
-    },
-}
-
-/// A robot's answer to the simulated world's depth frame of one tick
-/// (the frame itself travels over iceoryx2: `bestshot_link::shm`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SimCommand {
-    /// The robot.
-    pub robot: Name,
-    /// The tick of the frame it answers.
-    pub tick: u64,
-    /// Where the camera (and, when not moving, the sensor) should look.
-    pub look_at: Vec<f64>,
-    /// What to do.
-    pub action: SimAction,
-}
-
-impl SimCommand {
-    fn validate(&self) -> Result<(), DecodeError> {
-        position("look_at", &self.look_at)?;
-        match &self.action {
-            SimAction::Move { path } => {
-                at_most("action.path", path.len(), MAX_WAYPOINTS)?;
-                if path.is_empty() {
-                    return Err(DecodeError::Invalid { field: "action.path", reason: "no waypoint".into() });
-                }
-                for p in path {
-                    position("action.path", p)?;
-                    if p.len() != self.look_at.len() {
-                        return Err(DecodeError::Invalid {
-                            field: "action.path",
-                            reason: "a waypoint not of the look-at's dimension".into(),
-                        });
-                    }
-                }
-                Ok(())
-            }
-            SimAction::Done { reason } => at_most("action.reason", reason.len(), MAX_TEXT),
-            SimAction::Turn | SimAction::Capture { .. } => Ok(()),
-        }
-    }
-}
-
 fn finite(field: &'static str, v: f64) -> Result<(), DecodeError> {
     if v.is_finite() {
         Ok(())
@@ -327,7 +263,8 @@ impl AgentState {
         position("position", &self.position)?;
         finite("heading", self.heading)?;
         finite("path_length_m", self.path_length_m)?;
-        at_most("finished", self.finished.len(), 4096)
+        at_most("finished", self.finished.len(), 4096)?;
+        at_most("note", self.note.len(), MAX_TEXT)
     }
 }
 

@@ -28,6 +28,8 @@ fn samples() -> Vec<Message> {
             path_length_m: 10.0,
             finished: vec![1],
             assignment_epoch: 5,
+            frame: 9,
+            note: String::new(),
         }),
         Message::Map(MapDelta {
             source: name("a1"),
@@ -68,10 +70,11 @@ fn hex(bytes: &[u8]) -> String {
 
 #[test]
 fn wire_bytes_are_pinned() {
-    // Header "BS" 01 00, then postcard: variant index, fields in order.
+    // Header "BS" 03 00, then postcard: variant index, fields in order.
     let expected = [
-        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m, finished [1], epoch 5.
-        "42530200\
+        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m,
+        // finished [1], epoch 5, frame 9, note "".
+        "42530300\
          00\
          026131\
          07\
@@ -83,9 +86,11 @@ fn wire_bytes_are_pinned() {
          02\
          0000000000002440\
          0101\
-         05",
+         05\
+         09\
+         00",
         // Map: variant 1, "a1", seq 300 (varint ac 02), dim 2, res 0.5, one cell [-1, 2, 0] zig-zag 01 04 00, 0.5f32.
-        "42530200\
+        "42530300\
          01\
          026131\
          ac02\
@@ -94,7 +99,7 @@ fn wire_bytes_are_pinned() {
          01010400\
          0000003f",
         // Coverage: variant 2, "a1", photo 1, dim 3, one sample [1, -1, 2], 1.0f32, no site.
-        "42530200\
+        "42530300\
          02\
          026131\
          01\
@@ -103,7 +108,7 @@ fn wire_bytes_are_pinned() {
          0000803f\
          00",
         // Photo: variant 3.
-        "42530200\
+        "42530300\
          03\
          026131\
          01\
@@ -116,7 +121,7 @@ fn wire_bytes_are_pinned() {
          00\
          05702e706e67",
         // Assignment: variant 4, "a1", epoch 2, Some(region 1, [0, 5], centroid [1, 2]).
-        "42530200\
+        "42530300\
          04\
          026131\
          02\
@@ -228,6 +233,8 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 path_length_m: time_s,
                 finished: region.into_iter().collect(),
                 assignment_epoch: seq / 2,
+                frame: seq / 3,
+                note: if mode == Mode::Done { "done".into() } else { String::new() },
             })
         });
     let map = (

@@ -635,6 +635,12 @@ impl<const D: usize> Agent<D> {
         )
     }
 
+    /// Forgets the current path (the vehicle reported it could not follow
+    /// it): the next decision plans afresh.
+    pub fn drop_path(&mut self) {
+        self.path.clear();
+    }
+
     /// Records the photo taken at `position` looking at `look_at`: its
     /// samples enter the coverage belief. Returns them (for the fleet to
     /// share) with the score the view had.

@@ -2,12 +2,32 @@
 //!
 //! It joins the fleet over Zenoh ([`bestshot_link::fleet::FleetLink`]),
 //! fuses what its peers publish (map deltas, photos' coverage), and for
-//! every depth frame of its robot, which arrives over iceoryx2 shared
-//! memory ([`bestshot_link::shm`]: from the sensor driver, or from the
-//! world of `bestshot sim`), integrates it, decides, and answers with a
-//! command; it publishes its own map changes, its photos' coverage samples
-//! and records, and its state. It loads a mission file only: the target
-//! model, camera, metric, GP, mission and planner parameters (invariant 2).
+//! the depth frames of its robot, which arrive over iceoryx2 shared memory
+//! ([`bestshot_link::shm`]: from the sensor driver, or from the simulator),
+//! integrates them, decides, and tells its robot what to do through the
+//! robot-side contract ([`bestshot_proto::robot`]: motion goals and camera
+//! triggers out; poses, motion status and photos in). It publishes its own
+//! map changes, its photos' coverage samples and records, and its state.
+//! It loads a mission file only: the target model, camera, metric, GP,
+//! mission and planner parameters (invariant 2).
+//!
+//! # Frames come when they come
+//!
+//! A robot's sensor runs on its own clock. The agent integrates every
+//! frame that arrived since it last decided into its map, then decides
+//! once, on the newest: a slow agent keeps up with a fast sensor by
+//! deciding less often, never by falling behind. A frame whose `tick`
+//! repeats the last one decided on (not 0) is the lockstep simulator asking
+//! again: the agent answers it again without stepping. Any other frame,
+//! of any tick or sequence (a robot's tick 0, a restarted driver), is new.
+//!
+//! # Photos
+//!
+//! At a viewpoint, standing, the agent sends a camera trigger and holds.
+//! The photo enters its coverage belief, and the fleet's, when the camera
+//! answers that it was taken, with the pose the camera reports. A failure,
+//! or no answer within [`PHOTO_TIMEOUT_S`] of the robot's time, is logged
+//! and the agent decides afresh.
 //!
 //! The service is one loop over [`Event`]: every input (a sensor frame, a
 //! fleet event, the shutdown) becomes an event, and [`Service::handle`] is
@@ -20,19 +40,22 @@ use bestshot_core::math::Vector;
 use bestshot_core::occupancy::OccupancyQuery;
 use bestshot_link::config::AgentConfig;
 use bestshot_link::fleet::{FleetEvent, FleetEvents, FleetLink, Role};
-use bestshot_link::shm::{FrameReceiver, SensorFrame};
-use bestshot_link::wire::to3;
+use bestshot_link::shm::{FrameQueue, FrameReceiver, SensorFrame};
+use bestshot_link::wire::{to3, to_vector};
 use bestshot_mission::{AnyMission, Mission};
 use bestshot_proto::keys::Name;
-use bestshot_proto::sensor::{self, SensorKind};
-use bestshot_proto::{
-    AgentState, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, SimAction, SimCommand,
+use bestshot_proto::robot::{
+    Goal, MotionState, PhotoRequest, PhotoStatus, PhotoTaken, RobotMessage, CONTRACT_VERSION, MISSION_FRAME,
 };
-use tokio::sync::mpsc;
+use bestshot_proto::sensor::{self, SensorKind};
+use bestshot_proto::{AgentState, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord};
 use tracing::{info, warn};
 
 use crate::planning::{Agent, Decision};
 use crate::strategy::{BuildAgent, Strategy};
+
+/// How long the agent waits for the camera's answer, s of the robot's clock.
+pub const PHOTO_TIMEOUT_S: f64 = 10.0;
 
 /// Runs the agent until `shutdown` resolves or its link closes.
 pub async fn run(config: AgentConfig, shutdown: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
@@ -45,13 +68,22 @@ pub async fn run(config: AgentConfig, shutdown: impl std::future::Future<Output 
 /// Every input of the agent process.
 #[derive(Debug)]
 pub enum Event<const D: usize> {
-    /// A frame of the robot's sensor (its header carries the simulation's
-    /// tick in lockstep, 0 on a real robot).
-    Frame(SensorFrame<D>),
-    /// A valid message or liveliness change from the fleet.
+    /// The frames of the robot's sensor that arrived since the last
+    /// decision, oldest first (never empty).
+    Frames(Vec<SensorFrame<D>>),
+    /// A valid message or liveliness change from the fleet, or a message
+    /// from its robot (pose, motion status, photo).
     Fleet(FleetEvent),
     /// Asked to stop (a signal), or the fleet link closed.
     Shutdown,
+}
+
+/// A photo asked for and not answered yet.
+#[derive(Debug, Clone)]
+struct Awaited {
+    request: u64,
+    predicted_gain: f64,
+    asked_at_s: f64,
 }
 
 /// The agent's state between frames (moved to the blocking pool and back).
@@ -65,10 +97,21 @@ struct Robot<const D: usize> {
     state_seq: u64,
     path_length: f64,
     last_position: Option<Vector<D>>,
-    done: bool,
+    /// Why it is done, once it is.
+    done: Option<String>,
     assignment_epoch: u64,
     /// The coordinator said no region is left for this agent.
     no_region_left: bool,
+    /// The last goal sent.
+    goal: Option<SentGoal>,
+    /// Camera triggers sent.
+    requests: u64,
+    awaited: Option<Awaited>,
+    /// The newest pose the vehicle reported: stamp, position, heading, moving.
+    pose: Option<(u64, Vector<D>, f64, bool)>,
+    /// The newest frame decided on: sequence, stamp, time.
+    frame: (u64, u64, f64),
+    mode: Mode,
 }
 
 impl<const D: usize> Robot<D> {
@@ -83,11 +126,40 @@ impl<const D: usize> Robot<D> {
             state_seq: 0,
             path_length: 0.0,
             last_position: None,
-            done: false,
+            done: None,
             assignment_epoch: 0,
             no_region_left: false,
+            goal: None,
+            requests: 0,
+            awaited: None,
+            pose: None,
+            frame: (0, 0, 0.0),
+            mode: Mode::Starting,
         }
     }
+}
+
+/// A goal sent to the vehicle: its number, path and face.
+type SentGoal = (u64, Vec<[f64; 3]>, Option<[f64; 3]>);
+
+/// What the agent sends, in order: fleet messages and its robot's.
+#[derive(Debug, Clone)]
+enum Out {
+    Fleet(Message),
+    Robot(RobotMessage),
+}
+
+/// What the agent counted about its frames and its robot.
+#[derive(Debug, Default, Clone, Copy)]
+struct Tally {
+    /// Frames integrated into the map.
+    integrated: u64,
+    /// Decisions taken (one per batch of frames).
+    decisions: u64,
+    /// Frames that repeated the tick last decided on (lockstep re-sends).
+    repeated: u64,
+    /// Photos the camera reported failed, or never answered.
+    photos_failed: u64,
 }
 
 /// The agent process's state: its planning state (moved to the blocking
@@ -97,9 +169,11 @@ struct Service<const D: usize> {
     link: FleetLink,
     /// Peers' messages since the last frame, merged before the next.
     pending: Vec<Message>,
-    /// The last frame answered, and the answer (re-sent if the world asks again).
-    answered: Option<(u64, Message)>,
+    /// The last tick decided on (not 0), and the goal, trigger and state
+    /// that answered it (sent again if the simulator asks again).
+    answered: Option<(u64, Vec<Out>)>,
     busy: std::time::Duration,
+    tally: Tally,
 }
 
 /// What [`Service::handle`] says next.
@@ -132,6 +206,7 @@ where
         pending: Vec::new(),
         answered: None,
         busy: std::time::Duration::ZERO,
+        tally: Tally::default(),
     };
     me.link.announce().await?;
     info!("agent {id} joined fleet {fleet} at {:?}", me.link.locators().await);
@@ -149,15 +224,25 @@ where
     let (accepted, rejected) = me.link.counters().snapshot();
     let overflowed = me.link.counters().overflowed();
     info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped as invalid, {overflowed} lost to a full queue");
-    let (received, bad, missed, receiving) = receiver.stats().snapshot();
+    let stats = receiver.stats().snapshot();
     let busy = me.busy;
-    let share = 100.0 * receiving.as_secs_f64() / (receiving + busy).as_secs_f64().max(1e-12);
+    let share = 100.0 * stats.receiving.as_secs_f64() / (stats.receiving + busy).as_secs_f64().max(1e-12);
+    let t = me.tally;
     info!(
-        "agent {id}: {received} frames received over iceoryx2 service {} ({missed} missed, {bad} rejected); \
-         receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
+        "agent {id}: {} frames received over iceoryx2 service {} ({} missed, {} rejected, {} superseded by newer \
+         frames before the agent took them); {} integrated, {} decisions, {} repeated ticks answered again, \
+         {} photos failed; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
+        stats.received,
         receiver.service(),
-        receiving.as_secs_f64() * 1e3,
-        (receiving + busy).as_secs_f64() * 1e3
+        stats.missed,
+        stats.rejected,
+        stats.superseded,
+        t.integrated,
+        t.decisions,
+        t.repeated,
+        t.photos_failed,
+        stats.receiving.as_secs_f64() * 1e3,
+        (stats.receiving + busy).as_secs_f64() * 1e3
     );
     drop(receiver);
     me.link.close().await?;
@@ -165,15 +250,18 @@ where
 }
 
 /// The next input as an [`Event`]; `None` when the frame receiver stopped.
+/// Fleet events come first when both are ready (a photo's answer before
+/// the next frame).
 async fn next_event<const D: usize>(
     shutdown: &mut std::pin::Pin<&mut impl std::future::Future<Output = ()>>,
-    frames: &mut mpsc::Receiver<SensorFrame<D>>,
+    frames: &mut FrameQueue<SensorFrame<D>>,
     events: &mut FleetEvents,
 ) -> Option<Event<D>> {
     tokio::select! {
+        biased;
         _ = shutdown => Some(Event::Shutdown),
-        f = frames.recv() => f.map(Event::Frame),
         e = events.recv() => Some(e.map_or(Event::Shutdown, Event::Fleet)),
+        f = frames.recv() => f.map(Event::Frames),
     }
 }
 
@@ -182,11 +270,12 @@ impl<const D: usize> Service<D> {
     async fn handle(&mut self, event: Event<D>) -> anyhow::Result<Next> {
         match event {
             Event::Shutdown => return Ok(Next::Stop),
-            Event::Frame(frame) => self.on_frame(frame).await?,
+            Event::Frames(frames) => self.on_frames(frames).await?,
             Event::Fleet(FleetEvent::Message(
                 m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_)),
             )) => self.pending.push(m),
             Event::Fleet(FleetEvent::Message(_)) => {}
+            Event::Fleet(FleetEvent::Robot(m)) => self.on_robot(m).await?,
             Event::Fleet(FleetEvent::Alive(who)) => info!("{who} is up"),
             Event::Fleet(FleetEvent::Lost(who)) if who.as_str() == "world" => {
                 // A simulated robot does not outlive its world.
@@ -206,71 +295,145 @@ impl<const D: usize> Service<D> {
         Ok(Next::Continue)
     }
 
-    /// Integrates a frame, decides, and publishes the outcome.
-    async fn on_frame(&mut self, frame: SensorFrame<D>) -> anyhow::Result<()> {
-        // The world re-sends a frame it got no answer to: answer it again,
-        // never step twice on one tick.
-        let tick = frame.tick;
-        match &self.answered {
-            Some((t, command)) if *t == tick => return Ok(self.link.publish(command).await?),
-            Some((t, _)) if *t > tick => return Ok(()),
-            _ => {}
+    async fn send(&self, out: &[Out]) -> anyhow::Result<()> {
+        for m in out {
+            match m {
+                Out::Fleet(m) => self.link.publish(m).await?,
+                Out::Robot(m) => self.link.publish_robot(m).await?,
+            }
         }
-        let mut r = self.robot.take().expect("the robot is back between frames");
+        Ok(())
+    }
+
+    /// Integrates a batch of frames, decides on the newest, and sends the
+    /// outcome.
+    async fn on_frames(&mut self, frames: Vec<SensorFrame<D>>) -> anyhow::Result<()> {
+        let Some(newest) = frames.last() else { return Ok(()) };
+        let tick = newest.tick;
+        if frames.len() == 1 && tick != 0 {
+            if let Some((t, answer)) = &self.answered {
+                if *t == tick {
+                    // The lockstep world asks again: answer again, never
+                    // step twice on one tick.
+                    self.tally.repeated += 1;
+                    return self.send(answer).await;
+                }
+            }
+        }
+        let mut r = self.robot.take().expect("the robot is back between events");
         let peers = std::mem::take(&mut self.pending);
         let (r, outgoing, took) = tokio::task::spawn_blocking(move || {
             let started = std::time::Instant::now();
-            let out = step(&mut r, peers, &frame);
+            let out = step(&mut r, peers, &frames);
             (r, out, started.elapsed())
         })
         .await?;
         self.busy += took;
         self.robot = Some(r);
-        for m in outgoing? {
-            self.link.publish(&m).await?;
-            if let Message::SimCommand(c) = &m {
-                self.answered = Some((c.tick, m.clone()));
+        let (integrated, outgoing) = outgoing?;
+        self.tally.integrated += integrated;
+        self.tally.decisions += 1;
+        self.send(&outgoing).await?;
+        if tick != 0 {
+            let answer = outgoing.into_iter().filter(|o| matches!(o, Out::Robot(_) | Out::Fleet(Message::State(_))));
+            self.answered = Some((tick, answer.collect()));
+        }
+        Ok(())
+    }
+
+    /// A message from its robot: a pose, a motion status, a photo.
+    async fn on_robot(&mut self, m: RobotMessage) -> anyhow::Result<()> {
+        let r = self.robot.as_mut().expect("the robot is back between events");
+        match m {
+            RobotMessage::Pose(p) => {
+                if r.pose.as_ref().is_none_or(|(stamp, ..)| p.stamp_ns >= *stamp) {
+                    r.pose = Some((p.stamp_ns, to_vector::<D>(&p.position[..D]), p.heading, p.moving));
+                }
             }
+            RobotMessage::Status(s) => {
+                let current = r.goal.as_ref().map(|g| g.0);
+                if s.state == MotionState::Failed && Some(s.goal) == current {
+                    warn!("{}'s vehicle could not follow goal {}: {}; planning afresh", r.id, s.goal, s.reason);
+                    r.agent.drop_path();
+                    r.goal = None;
+                }
+            }
+            RobotMessage::Photo(p) => {
+                let Some(awaited) = r.awaited.clone().filter(|a| a.request == p.request) else {
+                    warn!("{}: the camera answered request {}, which is not awaited", r.id, p.request);
+                    return Ok(());
+                };
+                r.awaited = None;
+                if p.status == PhotoStatus::Failed {
+                    self.tally.photos_failed += 1;
+                    warn!("{}: photo request {} failed: {}", r.id, p.request, p.reason);
+                    return Ok(());
+                }
+                let mut r = self.robot.take().expect("the robot is back between events");
+                let (r, out) = tokio::task::spawn_blocking(move || {
+                    let out = photo_taken(&mut r, &awaited, &p);
+                    (r, out)
+                })
+                .await?;
+                self.robot = Some(r);
+                self.send(&out?).await?;
+            }
+            RobotMessage::Goal(_) | RobotMessage::Trigger(_) => {}
         }
         Ok(())
     }
 }
 
-/// One frame: merge the peers' messages, integrate the depth frame, decide,
-/// and return what to publish (map delta, photo, state, then the command).
-fn step<const D: usize>(r: &mut Robot<D>, peers: Vec<Message>, frame: &SensorFrame<D>) -> anyhow::Result<Vec<Message>> {
+/// One batch of frames: merge the peers' messages, integrate every frame,
+/// decide on the newest, and return how many frames were integrated and
+/// what to send (map delta, goal or trigger, state).
+fn step<const D: usize>(
+    r: &mut Robot<D>,
+    peers: Vec<Message>,
+    frames: &[SensorFrame<D>],
+) -> anyhow::Result<(u64, Vec<Out>)> {
     merge_peers(r, &peers);
-    let pose = frame.position;
-    if let Some(last) = r.last_position {
-        r.path_length += (pose - last).norm();
+    for frame in frames {
+        let pose = frame.position;
+        if let Some(last) = r.last_position {
+            r.path_length += (pose - last).norm();
+        }
+        r.last_position = Some(pose);
+        let beams: &[Beam<D>] = &frame.beams;
+        r.agent.observe(&pose, beams)?;
     }
-    r.last_position = Some(pose);
-    let beams: &[Beam<D>] = &frame.beams;
-    r.agent.observe(&pose, beams)?;
+    let frame = frames.last().expect("a batch is never empty");
+    r.frame = (frame.sequence, frame.timestamp_ns, frame.time_s);
     let mut out = Vec::new();
-    out.extend(own_map_delta(r));
-    let (action, look, mode) = act(r, frame, &mut out)?;
+    out.extend(own_map_delta(r).map(Out::Fleet));
+    act(r, frame, &mut out)?;
+    out.push(Out::Fleet(state(r)));
+    Ok((frames.len() as u64, out))
+}
+
+/// The agent's state now.
+fn state<const D: usize>(r: &mut Robot<D>) -> Message {
     r.state_seq += 1;
-    out.push(Message::State(AgentState {
+    let (position, heading) = match (r.pose, r.last_position) {
+        (Some((stamp, p, h, _)), _) if stamp >= r.frame.1 => (p, h),
+        (_, Some(p)) => (p, r.pose.map_or(0.0, |x| x.2)),
+        _ => (Vector::<D>::zeros(), 0.0),
+    };
+    Message::State(AgentState {
         agent: r.id.clone(),
         seq: r.state_seq,
-        time_s: frame.time_s,
-        position: pose.iter().copied().collect(),
-        heading: frame.heading,
-        mode,
+        time_s: r.frame.2,
+        position: position.iter().copied().collect(),
+        heading,
+        mode: r.mode,
         region: r.agent.focus(),
         photos: r.photos,
         path_length_m: r.path_length,
         finished: r.agent.finished_regions().to_vec(),
         assignment_epoch: r.assignment_epoch,
-    }));
-    out.push(Message::SimCommand(SimCommand {
-        robot: r.id.clone(),
-        tick: frame.tick,
-        look_at: look.iter().copied().collect(),
-        action,
-    }));
-    Ok(out)
+        frame: r.frame.0,
+        note: r.done.clone().unwrap_or_default(),
+    })
 }
 
 /// Merges what the peers and the coordinator sent since the last frame.
@@ -324,72 +487,121 @@ fn own_map_delta<const D: usize>(r: &mut Robot<D>) -> Option<Message> {
     }))
 }
 
-/// Decides this frame's action; a photo's coverage and record go to `out`.
-fn act<const D: usize>(
-    r: &mut Robot<D>,
-    frame: &SensorFrame<D>,
-    out: &mut Vec<Message>,
-) -> anyhow::Result<(SimAction, Vector<D>, Mode)> {
-    let pose = frame.position;
-    if r.done {
-        return Ok((SimAction::Done { reason: "finished".into() }, r.agent.look_at(), Mode::Done));
+/// A goal for the vehicle, unless it only repeats the last one (the same
+/// path, or what is left of it as the vehicle follows it, and face).
+fn goal<const D: usize>(r: &mut Robot<D>, path: &[Vector<D>], face: &Vector<D>) -> Option<Out> {
+    let path: Vec<[f64; 3]> = path.iter().map(to3).collect();
+    let face = Some(to3(face));
+    if let Some((_, last, last_face)) = &r.goal {
+        if *last_face == face && last.ends_with(&path) && (!path.is_empty() || last.is_empty()) {
+            return None;
+        }
     }
-    Ok(match r.agent.decide(&pose, frame.heading)? {
-        Decision::Move(path) => (
-            SimAction::Move { path: path.iter().map(|p| p.iter().copied().collect()).collect() },
-            r.agent.look_at(),
-            Mode::Moving,
-        ),
-        Decision::Capture { look_at, .. } if frame.moving => (SimAction::Turn, look_at, Mode::Capturing),
+    let number = r.goal.as_ref().map_or(1, |g| g.0 + 1);
+    r.goal = Some((number, path.clone(), face));
+    Some(Out::Robot(RobotMessage::Goal(Goal {
+        contract: CONTRACT_VERSION,
+        robot: r.id.clone(),
+        goal: number,
+        stamp_ns: r.frame.1,
+        frame: MISSION_FRAME.into(),
+        path,
+        face,
+    })))
+}
+
+/// Decides on the newest frame: a goal for the vehicle, a trigger for the
+/// camera, or nothing (waiting for a photo, done).
+fn act<const D: usize>(r: &mut Robot<D>, frame: &SensorFrame<D>, out: &mut Vec<Out>) -> anyhow::Result<()> {
+    // Plan from the newest pose there is: the vehicle's, if newer than the frame's.
+    let (pose, heading, moving) = match r.pose {
+        Some((stamp, p, h, m)) if stamp > frame.timestamp_ns => (p, h, m),
+        _ => (frame.position, frame.heading, frame.moving),
+    };
+    if r.done.is_some() {
+        r.mode = Mode::Done;
+        return Ok(());
+    }
+    if let Some(a) = &r.awaited {
+        if frame.time_s - a.asked_at_s <= PHOTO_TIMEOUT_S {
+            return Ok(()); // holding for the camera
+        }
+        warn!("{}: the camera did not answer photo request {} within {PHOTO_TIMEOUT_S} s", r.id, a.request);
+        r.awaited = None;
+    }
+    match r.agent.decide(&pose, heading)? {
+        Decision::Move(path) => {
+            r.mode = Mode::Moving;
+            out.extend(goal(r, &path[1..], &r.agent.look_at()));
+        }
+        Decision::Capture { look_at, .. } if moving => {
+            // Stop and turn the sensor to the target, then confirm the shot
+            // on what it sees.
+            r.mode = Mode::Capturing;
+            out.extend(goal(r, &[], &look_at));
+        }
         Decision::Capture { look_at, predicted } => {
-            let photo = capture(r, &pose, &look_at, predicted.gain, frame.time_s, out)?;
-            (SimAction::Capture { photo }, look_at, Mode::Capturing)
+            r.mode = Mode::Capturing;
+            out.extend(goal(r, &[], &look_at));
+            r.requests += 1;
+            r.awaited = Some(Awaited { request: r.requests, predicted_gain: predicted.gain, asked_at_s: frame.time_s });
+            out.push(Out::Robot(RobotMessage::Trigger(PhotoRequest {
+                contract: CONTRACT_VERSION,
+                robot: r.id.clone(),
+                request: r.requests,
+                stamp_ns: frame.timestamp_ns,
+                frame: MISSION_FRAME.into(),
+                position: to3(&pose),
+                look_at: to3(&look_at),
+            })));
         }
         Decision::Done(reason) if r.assignment_epoch > 0 && !r.no_region_left => {
             // A coordinator is splitting the work and has not said that
             // nothing is left: wait (idle) for its next assignment.
             tracing::debug!("{} idle: {reason}", r.id);
-            (SimAction::Move { path: vec![pose.iter().copied().collect()] }, r.agent.look_at(), Mode::Idle)
+            r.mode = Mode::Idle;
+            out.extend(goal(r, &[], &r.agent.look_at()));
         }
         Decision::Done(reason) => {
             info!("{} done: {reason}", r.id);
-            r.done = true;
-            (SimAction::Done { reason }, r.agent.look_at(), Mode::Done)
+            r.mode = Mode::Done;
+            r.done = Some(reason);
+            out.extend(goal(r, &[], &r.agent.look_at()));
         }
-    })
+    }
+    Ok(())
 }
 
-/// Takes the photo: its samples enter the belief, its coverage and record
-/// go to `out`. Returns its number.
-fn capture<const D: usize>(
-    r: &mut Robot<D>,
-    pose: &Vector<D>,
-    look_at: &Vector<D>,
-    predicted_gain: f64,
-    time_s: f64,
-    out: &mut Vec<Message>,
-) -> anyhow::Result<u32> {
-    let (score, samples) = r.agent.capture(pose, look_at)?;
+/// The camera took the awaited photo: its samples enter the belief, its
+/// coverage and record (and the agent's state) are returned to send.
+fn photo_taken<const D: usize>(r: &mut Robot<D>, awaited: &Awaited, p: &PhotoTaken) -> anyhow::Result<Vec<Out>> {
+    let pose = to_vector::<D>(&p.position[..D]);
+    let look_at = to_vector::<D>(&p.look_at[..D]);
+    let (score, samples) = r.agent.capture(&pose, &look_at)?;
     let photo = r.photos;
     r.photos += 1;
-    out.push(Message::Coverage(CoverageSamples {
+    let mut out = vec![Out::Fleet(Message::Coverage(CoverageSamples {
         source: r.id.clone(),
         photo,
         dimension: r.dimension,
         samples: samples.iter().map(|s| CoverageSample { point: to3(&s.x), value: s.y as f32, site: s.site }).collect(),
-    }));
-    out.push(Message::Photo(PhotoRecord {
+    }))];
+    out.push(Out::Fleet(Message::Photo(PhotoRecord {
         source: r.id.clone(),
         photo,
-        time_s,
+        time_s: p.stamp_ns as f64 * 1e-9,
         position: pose.iter().copied().collect(),
         look_at: look_at.iter().copied().collect(),
         gamma_d: score.gamma_d.clamp(0.0, 1.0),
         gamma_s: score.gamma_s.clamp(0.0, 1.0),
-        predicted_gain,
+        predicted_gain: awaited.predicted_gain,
         region: r.agent.focus(),
-        image: format!("photos/{}_{photo:03}.png", r.id),
-    }));
-    info!("{} photo {photo}: G {:.2}, predicted gain {:.1}", r.id, score.g, predicted_gain);
-    Ok(photo)
+        image: p.image.clone(),
+    })));
+    info!(
+        "{} photo {photo} (camera's {:?}, request {}): G {:.2}, predicted gain {:.1}",
+        r.id, p.id, p.request, score.g, awaited.predicted_gain
+    );
+    out.push(Out::Fleet(state(r)));
+    Ok(out)
 }

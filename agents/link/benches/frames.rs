@@ -103,11 +103,13 @@ fn echo_iceoryx2(wait: Wake) {
         })
         .unwrap();
         println!("ready");
-        while let Some((seq, sent)) = rx.blocking_recv() {
-            // In the agent's hands: through the thread and the channel.
-            let mut ack = header(seq, 2, 2);
-            ack.tick = now_ns().saturating_sub(sent);
-            out.publish(&ack, &[0.0; 4]).unwrap();
+        while let Some(batch) = rx.blocking_recv() {
+            // In the agent's hands: through the thread and the queue.
+            for (seq, sent) in batch {
+                let mut ack = header(seq, 2, 2);
+                ack.tick = now_ns().saturating_sub(sent);
+                out.publish(&ack, &[0.0; 4]).unwrap();
+            }
         }
     } else {
         let sub = FrameSubscriber::<sensor::Depth>::open(&node, &ping, &limits()).unwrap();

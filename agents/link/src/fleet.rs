@@ -22,6 +22,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use bestshot_proto::keys::{self, AgentTopic, Key, Name};
+use bestshot_proto::robot::{self, ContractError, RobotMessage, RobotTopic};
 use bestshot_proto::{decode_kind, encode, DecodeError, Message};
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
@@ -86,6 +87,9 @@ pub enum FleetError {
         /// Why.
         source: DecodeError,
     },
+    /// An outgoing robot-side message is invalid.
+    #[error("outgoing robot message: {0}")]
+    OutgoingRobot(ContractError),
 }
 
 fn zerr(e: impl std::fmt::Display) -> FleetError {
@@ -170,6 +174,7 @@ fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent
                     tx.max_capacity(),
                     match &e {
                         FleetEvent::Message(m) => m.kind(),
+                        FleetEvent::Robot(m) => m.topic().as_str(),
                         FleetEvent::Alive(_) => "alive",
                         FleetEvent::Lost(_) => "lost",
                     }
@@ -185,6 +190,9 @@ fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent
 pub enum FleetEvent {
     /// A peer's (or the coordinator's) message.
     Message(Message),
+    /// A message of the robot-side contract (from a robot's vehicle or
+    /// camera, or from an agent to them).
+    Robot(RobotMessage),
     /// Another process's liveliness token appeared (an agent, the
     /// `coordinator`, the simulated `world`).
     Alive(Name),
@@ -200,7 +208,7 @@ pub fn source_of(m: &Message) -> Option<&Name> {
         Message::Map(d) => Some(&d.source),
         Message::Coverage(c) => Some(&c.source),
         Message::Photo(p) => Some(&p.source),
-        Message::Assignment(_) | Message::SimCommand(_) => None,
+        Message::Assignment(_) => None,
     }
 }
 
@@ -210,12 +218,18 @@ fn topic_of(m: &Message) -> Option<AgentTopic> {
         Message::Map(_) => Some(AgentTopic::Map),
         Message::Coverage(_) => Some(AgentTopic::Coverage),
         Message::Photo(_) => Some(AgentTopic::Photo),
-        Message::Assignment(_) | Message::SimCommand(_) => None,
+        Message::Assignment(_) => None,
     }
 }
 
+/// What arrived under a key, valid.
+enum Accepted {
+    Fleet(Message),
+    Robot(RobotMessage),
+}
+
 /// Decodes one sample under `key`; the error says why it was dropped.
-fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<Option<Message>, String> {
+fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<Option<Accepted>, String> {
     match keys::parse(fleet, key) {
         Some(Key::Agent(src, topic)) => {
             if own == Some(&src) {
@@ -223,7 +237,7 @@ fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<O
             }
             let m = decode_kind(bytes, topic.as_str()).map_err(|e| e.to_string())?;
             match source_of(&m) {
-                Some(s) if *s == src => Ok(Some(m)),
+                Some(s) if *s == src => Ok(Some(Accepted::Fleet(m))),
                 Some(s) => Err(format!("source {s} does not match the key's agent {src}")),
                 None => Err("no source".into()),
             }
@@ -231,15 +245,18 @@ fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<O
         Some(Key::Assignment(agent)) => {
             let m = decode_kind(bytes, "assignment").map_err(|e| e.to_string())?;
             match &m {
-                Message::Assignment(a) if a.agent == agent => Ok(Some(m)),
+                Message::Assignment(a) if a.agent == agent => Ok(Some(Accepted::Fleet(m))),
                 Message::Assignment(a) => Err(format!("assignment for {} under the key of {agent}", a.agent)),
                 _ => Err("not an assignment".into()),
             }
         }
-        Some(Key::SimCommand(robot)) => match decode_kind(bytes, "sim_command").map_err(|e| e.to_string())? {
-            Message::SimCommand(c) if c.robot == robot => Ok(Some(Message::SimCommand(c))),
-            _ => Err(format!("a command of another robot under the key of {robot}")),
-        },
+        Some(Key::Robot(id, topic)) => {
+            let m = robot::decode(topic, bytes).map_err(|e| e.to_string())?;
+            if *m.robot() != id {
+                return Err(format!("robot {} does not match the key's robot {id}", m.robot()));
+            }
+            Ok(Some(Accepted::Robot(m)))
+        }
         _ => Err("not a key of this fleet".into()),
     }
 }
@@ -262,7 +279,11 @@ async fn subscribe(
             match accept(&fleet, own.as_ref(), &key, &sample.payload().to_bytes()) {
                 Ok(Some(m)) => {
                     counters.accepted.fetch_add(1, Ordering::Relaxed);
-                    forward(&tx, &counters, FleetEvent::Message(m));
+                    let event = match m {
+                        Accepted::Fleet(m) => FleetEvent::Message(m),
+                        Accepted::Robot(m) => FleetEvent::Robot(m),
+                    };
+                    forward(&tx, &counters, event);
                 }
                 Ok(None) => {}
                 Err(why) => {
@@ -299,6 +320,10 @@ pub enum Role {
     Agent,
     /// Every agent's topics: the coordinator, the simulated world, recorders.
     Observer,
+    /// A robot's vehicle or camera (or a driver bridging them): none of the
+    /// fleet's topics; it subscribes to its own robot's goals and triggers
+    /// ([`FleetLink::subscribe_robot`]).
+    Robot,
 }
 
 impl FleetLink {
@@ -314,9 +339,14 @@ impl FleetLink {
         let counters = Arc::new(Counters::default());
         let (tx, rx) = mpsc::channel(params.event_buffer);
         let own = (role == Role::Agent).then(|| id.clone());
-        let mut key_exprs: Vec<String> = AgentTopic::ALL.iter().map(|t| keys::all_agents(&fleet, *t)).collect();
+        let mut key_exprs: Vec<String> = match role {
+            Role::Agent | Role::Observer => AgentTopic::ALL.iter().map(|t| keys::all_agents(&fleet, *t)).collect(),
+            Role::Robot => Vec::new(),
+        };
         if role == Role::Agent {
             key_exprs.push(keys::assignment(&fleet, &id));
+            // Its own robot's pose, motion status and photos.
+            key_exprs.extend(RobotTopic::FROM_ROBOT.iter().map(|t| keys::robot(&fleet, &id, *t)));
         }
         for ke in key_exprs {
             subscribe(&session, ke, &fleet, own.clone(), &tx, &counters).await?;
@@ -361,10 +391,34 @@ impl FleetLink {
         Ok(())
     }
 
-    /// Also delivers the validated messages under `key_expr` (e.g. the
-    /// simulated world's frames for this robot, or every robot's commands).
+    /// Also delivers the validated messages under `key_expr` (e.g. every
+    /// robot's goals: `keys::all_robots(fleet, RobotTopic::Goal)`).
     pub async fn subscribe(&self, key_expr: String) -> Result<(), FleetError> {
         subscribe(&self.session, key_expr, &self.fleet, None, &self.events, &self.counters).await
+    }
+
+    /// Also delivers robot `robot`'s messages on `topics` (`None`: every
+    /// robot's): a vehicle subscribes to its goals and triggers, the
+    /// simulated world to every robot's.
+    pub async fn subscribe_robot(&self, robot: Option<&Name>, topics: &[RobotTopic]) -> Result<(), FleetError> {
+        for &t in topics {
+            let ke = match robot {
+                Some(id) => keys::robot(&self.fleet, id, t),
+                None => keys::all_robots(&self.fleet, t),
+            };
+            self.subscribe(ke).await?;
+        }
+        Ok(())
+    }
+
+    /// Publishes a message of the robot-side contract under its robot's key
+    /// (`robot/<id>/<topic>`), reliably. An agent publishes goals and
+    /// triggers for its own robot; a vehicle its poses and statuses.
+    pub async fn publish_robot(&self, m: &RobotMessage) -> Result<(), FleetError> {
+        let bytes = robot::encode(m).map_err(FleetError::OutgoingRobot)?;
+        let key = keys::robot(&self.fleet, m.robot(), m.topic());
+        let cc = if m.topic() == RobotTopic::Pose { CongestionControl::Drop } else { CongestionControl::Block };
+        self.session.put(key, bytes).congestion_control(cc).await.map_err(zerr)
     }
 
     /// Publishes one of this process's messages under its key: agent topics
@@ -387,18 +441,6 @@ impl FleetLink {
                 (keys::agent(&self.fleet, &self.id, topic), cc)
             }
             (_, _, Message::Assignment(a)) => (keys::assignment(&self.fleet, &a.agent), CongestionControl::Block),
-            (_, _, Message::SimCommand(c)) => {
-                if c.robot != self.id {
-                    return Err(FleetError::Outgoing {
-                        kind: m.kind(),
-                        source: DecodeError::Invalid {
-                            field: "robot",
-                            reason: format!("{} is not this agent", c.robot),
-                        },
-                    });
-                }
-                (keys::sim_command(&self.fleet, &self.id), CongestionControl::Block)
-            }
             _ => unreachable!("agent topics carry a source"),
         };
         self.session.put(key, bytes).congestion_control(congestion).await.map_err(zerr)

@@ -6,7 +6,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bestshot_link::shm::{self, FramePublisher, FrameReceiver, SensorConfig};
+use bestshot_link::shm::{self, FramePublisher, FrameQueue, FrameReceiver, SensorConfig};
 use bestshot_proto::keys::Name;
 use bestshot_proto::sensor::{self, DepthFrameHeader, SensorKind};
 
@@ -108,9 +108,11 @@ fn child_subscriber() {
     .unwrap();
     println!("up");
     rt.block_on(async {
-        while let Some((h, d)) = rx.recv().await {
-            let ok = d == depths(h.sequence, h.tick);
-            println!("frame {} {} {}", h.tick, h.sequence, if ok { "ok" } else { "corrupt" });
+        while let Some(batch) = rx.recv().await {
+            for (h, d) in batch {
+                let ok = d == depths(h.sequence, h.tick);
+                println!("frame {} {} {}", h.tick, h.sequence, if ok { "ok" } else { "corrupt" });
+            }
         }
     });
 }
@@ -122,7 +124,7 @@ fn kill(child: &mut Child) {
 
 type Raw = (DepthFrameHeader, Vec<f32>);
 
-fn raw_receiver(name: &str, service: &str) -> (FrameReceiver, tokio::sync::mpsc::Receiver<Raw>) {
+fn raw_receiver(name: &str, service: &str) -> (FrameReceiver, FrameQueue<Raw>) {
     FrameReceiver::spawn_with::<sensor::Depth, _>(name, service, &limits(), |h, d| {
         h.validate::<3>(d.len())?;
         Ok((*h, d.to_vec()))
@@ -131,13 +133,13 @@ fn raw_receiver(name: &str, service: &str) -> (FrameReceiver, tokio::sync::mpsc:
 }
 
 /// Receives until `n` frames came (or 20 s passed).
-fn take(rx: &mut tokio::sync::mpsc::Receiver<Raw>, n: usize) -> Vec<Raw> {
+fn take(rx: &mut FrameQueue<Raw>, n: usize) -> Vec<Raw> {
     let until = Instant::now() + Duration::from_secs(20);
     let mut got = Vec::new();
     while got.len() < n && Instant::now() < until {
         match rx.try_recv() {
-            Ok(f) => got.push(f),
-            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+            batch if !batch.is_empty() => got.extend(batch),
+            _ => std::thread::sleep(Duration::from_millis(1)),
         }
     }
     got
@@ -179,19 +181,19 @@ fn frames_cross_processes_intact_and_in_order_and_survive_a_killed_publisher() {
     let until = Instant::now() + Duration::from_secs(20);
     let mut from_second = Vec::new();
     while from_second.len() < 20 && Instant::now() < until {
-        match rx.try_recv() {
-            Ok((h, d)) if h.tick == 2 => {
-                assert_eq!(d, depths(h.sequence, 2));
-                from_second.push(h.sequence);
-            }
-            Ok(_) => {}
-            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+        let batch = rx.try_recv();
+        if batch.is_empty() {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        for (h, d) in batch.into_iter().filter(|(h, _)| h.tick == 2) {
+            assert_eq!(d, depths(h.sequence, 2));
+            from_second.push(h.sequence);
         }
     }
     kill(&mut second);
     assert_eq!(from_second.len(), 20, "the subscriber did not resume after the publisher was killed");
     assert!(from_second.windows(2).all(|w| w[0] < w[1]), "{from_second:?}");
-    assert_eq!(receiver.stats().snapshot().1, 0, "no frame rejected");
+    assert_eq!(receiver.stats().snapshot().rejected, 0, "no frame rejected");
 }
 
 #[test]
@@ -261,9 +263,9 @@ fn a_frame_of_another_layout_version_or_impossible_size_is_rejected() {
     let got = take(&mut rx, 1);
     assert_eq!(got.len(), 1);
     assert_eq!(got[0].0.sequence, 4, "only the good frame arrives");
-    let (received, rejected, missed, _) = receiver.stats().snapshot();
-    assert_eq!((received, rejected), (1, 3));
-    assert_eq!(missed, 0, "rejected frames are not gaps");
+    let c = receiver.stats().snapshot();
+    assert_eq!((c.received, c.rejected), (1, 3));
+    assert_eq!(c.missed, 0, "rejected frames are not gaps");
     // The errors say what is wrong.
     let e = old.validate::<3>((W * H) as usize).unwrap_err().to_string();
     assert!(e.contains("layout version"), "{e}");
@@ -281,7 +283,7 @@ fn a_gap_in_sequence_numbers_is_counted() {
         p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
     }
     assert_eq!(take(&mut rx, 4).len(), 4);
-    assert_eq!(receiver.stats().snapshot().2, 2, "frames 3 and 4 missed");
+    assert_eq!(receiver.stats().snapshot().missed, 2, "frames 3 and 4 missed");
 }
 
 #[test]
@@ -347,8 +349,8 @@ fn point_clouds_of_any_size_arrive_as_beams_and_bad_ones_are_rejected() {
     let mut got = Vec::new();
     while got.len() < 3 && Instant::now() < until {
         match rx.try_recv() {
-            Ok(f) => got.push(f),
-            Err(_) => std::thread::sleep(Duration::from_millis(1)),
+            batch if !batch.is_empty() => got.extend(batch),
+            _ => std::thread::sleep(Duration::from_millis(1)),
         }
     }
     assert_eq!(got.iter().map(|f| f.beams.len()).collect::<Vec<_>>(), [10, 1000, 37]);
@@ -360,5 +362,66 @@ fn point_clouds_of_any_size_arrive_as_beams_and_bad_ones_are_rejected() {
     assert!((b.end - nalgebra::Vector3::new(10.07, 22.0, 2.0)).norm() < 1e-5, "{:?}", b.end);
     assert!(!f.beams[8].hit);
     std::thread::sleep(Duration::from_millis(300));
-    assert_eq!(receiver.stats().snapshot().1, 2, "the far point and the wrong magic are rejected");
+    assert_eq!(receiver.stats().snapshot().rejected, 2, "the far point and the wrong magic are rejected");
+}
+
+#[test]
+fn a_frame_of_another_layout_version_between_good_ones_is_counted_once() {
+    let service = service("version-once");
+    let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
+    let mut p = FramePublisher::<sensor::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits())
+        .unwrap();
+    p.publish(&header(1, 0), &depths(1, 0)).unwrap();
+    let mut newer = header(2, 0);
+    newer.layout_version = sensor::LAYOUT_VERSION + 1;
+    p.publish(&newer, &depths(2, 0)).unwrap();
+    p.publish(&header(3, 0), &depths(3, 0)).unwrap();
+    let got = take(&mut rx, 2);
+    assert_eq!(got.iter().map(|(h, _)| h.sequence).collect::<Vec<_>>(), [1, 3]);
+    let c = receiver.stats().snapshot();
+    assert_eq!((c.received, c.rejected, c.missed), (2, 1, 0), "rejected once, and not also missed");
+}
+
+#[test]
+fn a_restarted_driver_whose_sequence_starts_again_is_received() {
+    let service = service("restart-seq");
+    let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
+    let mut p = FramePublisher::<sensor::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits())
+        .unwrap();
+    for run in 0..2 {
+        for seq in 1..=5 {
+            p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
+        }
+        let got = take(&mut rx, 5);
+        assert_eq!(got.iter().map(|(h, _)| h.sequence).collect::<Vec<_>>(), [1, 2, 3, 4, 5], "run {run}");
+    }
+    let c = receiver.stats().snapshot();
+    assert_eq!((c.received, c.missed, c.superseded), (10, 0, 0));
+}
+
+#[test]
+fn a_consumer_slower_than_the_sensor_gets_the_newest_frames_and_counts_the_older_superseded() {
+    let service = service("slow-consumer");
+    let (receiver, mut rx) = raw_receiver(&format!("test-sub-{}", std::process::id()), &service);
+    let mut p = FramePublisher::<sensor::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits())
+        .unwrap();
+    // 100 frames while the consumer is busy elsewhere (it takes none).
+    let n = 100u64;
+    for seq in 1..=n {
+        p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let until = Instant::now() + Duration::from_secs(10);
+    while receiver.stats().snapshot().received + receiver.stats().snapshot().missed < n {
+        assert!(Instant::now() < until, "{:?}", receiver.stats().snapshot());
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let got = rx.try_recv();
+    let buffer = limits().buffer as u64;
+    let c = receiver.stats().snapshot();
+    assert_eq!(got.last().map(|(h, _)| h.sequence), Some(n), "the newest frame is there");
+    assert_eq!(got.len() as u64, buffer, "the newest `buffer` frames wait");
+    assert_eq!(c.missed, 0, "the receiving thread never waits, so shared memory never overflows: {c:?}");
+    assert_eq!(c.superseded, n - buffer, "{c:?}");
+    assert!(got.windows(2).all(|w| w[0].0.sequence + 1 == w[1].0.sequence));
 }

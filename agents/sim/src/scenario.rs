@@ -44,6 +44,10 @@ pub struct Scenario {
     /// The mission's raw table (to write the mission file a simulated
     /// robot is given).
     mission_table: toml::Table,
+    /// The truth's raw table, and the file it came from (to write the
+    /// scenario a simulated robot's process is given).
+    truth_table: toml::Table,
+    path: PathBuf,
     /// The world's truth.
     pub truth: WorldTruth,
 }
@@ -239,13 +243,15 @@ impl Scenario {
             }
         };
         let mission = MissionSpec::from_table(&mission_path, mission_table.clone())?;
-        let truth: WorldTruth = toml::Value::Table(truth_table).try_into().map_err(|e| parse_error(path, e))?;
+        let truth: WorldTruth = toml::Value::Table(truth_table.clone()).try_into().map_err(|e| parse_error(path, e))?;
         let s = Scenario {
             name: name.unwrap_or_else(|| mission.name.clone()),
             description: description.unwrap_or_else(|| mission.description.clone()),
             mission,
             mission_path,
             mission_table,
+            truth_table,
+            path: path.to_path_buf(),
             truth,
         };
         s.validate(path)?;
@@ -285,6 +291,32 @@ impl Scenario {
             ));
         }
         Ok(())
+    }
+
+    /// The whole scenario as one file with both the mission and the truth
+    /// (TOML, every mesh path made absolute so it can be written anywhere):
+    /// what a simulated robot's own process is given.
+    pub fn scenario_toml(&self) -> String {
+        let mut table = self.mission_table.clone();
+        let absolute = |p: &Path| {
+            let base = p.parent().unwrap_or(Path::new("."));
+            std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf())
+        };
+        absolutize_meshes(&mut table, &absolute(&self.mission_path));
+        let base = absolute(&self.path);
+        let mut truth = self.truth_table.clone();
+        if let Some(toml::Value::Array(obstacles)) = truth.get_mut("obstacles") {
+            for o in obstacles {
+                if let Some(toml::Value::String(f)) = o.get_mut("file") {
+                    if Path::new(f.as_str()).is_relative() {
+                        *f = base.join(&*f).display().to_string();
+                    }
+                }
+            }
+        }
+        table.extend(truth);
+        table.insert("name".into(), toml::Value::String(self.name.clone()));
+        toml::to_string(&table).expect("a parsed TOML table serialises")
     }
 
     /// The mission as a file a simulated robot is given (TOML, mesh paths

@@ -14,7 +14,18 @@ use crate::World;
 /// The heading follows the direction of travel, except that a segment
 /// pointing backwards is driven in reverse (the vehicle keeps facing the
 /// other way).
-pub fn advance<const D: usize>(pose: &mut Vector<D>, heading: &mut f64, path: &[Vector<D>], mut budget: f64) -> f64 {
+pub fn advance<const D: usize>(pose: &mut Vector<D>, heading: &mut f64, path: &[Vector<D>], budget: f64) -> f64 {
+    advance_along(pose, heading, path, budget).0
+}
+
+/// [`advance`], also returning the index in `path` of the first waypoint
+/// not yet reached (`path.len()` once at its end).
+fn advance_along<const D: usize>(
+    pose: &mut Vector<D>,
+    heading: &mut f64,
+    path: &[Vector<D>],
+    mut budget: f64,
+) -> (f64, usize) {
     let mut travelled = 0.0;
     let mut i = 1;
     while budget > 1e-9 && i < path.len() {
@@ -35,7 +46,7 @@ pub fn advance<const D: usize>(pose: &mut Vector<D>, heading: &mut f64, path: &[
             *heading = if (along - *heading).cos() < 0.0 { along + std::f64::consts::PI } else { along };
         }
     }
-    travelled
+    (travelled, i)
 }
 
 /// One simulated vehicle: its pose, what it did, where it went.
@@ -55,6 +66,22 @@ pub struct SimVehicle<const D: usize> {
     pub trajectory: Vec<Vector<D>>,
     /// Photo viewpoints and where they looked.
     pub viewpoints: Vec<(Vector<D>, Vector<D>)>,
+    /// The waypoints of its goal still ahead (the robot-side contract's
+    /// motion goal), in order.
+    pub route: Vec<Vector<D>>,
+    /// Where its sensor and camera face when it stands.
+    pub face: Option<Vector<D>>,
+}
+
+/// Where a vehicle is with its goal ([`SimVehicle::follow`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RouteState {
+    /// Its goal was to hold, or it has none.
+    Holding,
+    /// Waypoints are still ahead.
+    Moving,
+    /// It reached its goal's last waypoint.
+    Arrived,
 }
 
 impl<const D: usize> SimVehicle<D> {
@@ -68,11 +95,54 @@ impl<const D: usize> SimVehicle<D> {
             collisions: 0,
             trajectory: vec![start],
             viewpoints: Vec::new(),
+            route: Vec::new(),
+            face: None,
         }
     }
 
+    /// Takes a new goal: `route` to follow from where it is (empty: hold),
+    /// then face `face` (`None`: keep facing as before).
+    pub fn set_goal(&mut self, route: Vec<Vector<D>>, face: Option<Vector<D>>) {
+        self.route = route;
+        if face.is_some() {
+            self.face = face;
+        }
+    }
+
+    /// Follows its route for one tick of `budget` metres, dropping the
+    /// waypoints it reaches; returns where it is with the route and
+    /// whether it now stands in a true obstacle or the target (counted).
+    pub fn follow(&mut self, world: &World<D>, budget: f64) -> (RouteState, bool) {
+        if self.route.is_empty() {
+            self.stop();
+            self.trajectory.push(self.pose);
+            return (RouteState::Holding, false);
+        }
+        let mut path = Vec::with_capacity(self.route.len() + 1);
+        path.push(self.pose);
+        path.extend_from_slice(&self.route);
+        let start = self.pose;
+        let (travelled, next) = advance_along(&mut self.pose, &mut self.heading, &path, budget);
+        let collided = self.moved(world, start, travelled);
+        self.route.drain(..next.saturating_sub(1).min(self.route.len()));
+        let state = if self.route.is_empty() { RouteState::Arrived } else { RouteState::Moving };
+        (state, collided)
+    }
+
+    /// The length of the route still ahead, m.
+    pub fn remaining(&self) -> f64 {
+        let mut at = self.pose;
+        let mut total = 0.0;
+        for w in &self.route {
+            total += (w - at).norm();
+            at = *w;
+        }
+        total
+    }
+
     /// Where the depth sensor faces: the direction of travel while moving
-    /// (so the robot sees what is ahead of it), `look_at` otherwise.
+    /// (so the robot sees what is ahead of it), `look_at` otherwise (a
+    /// vehicle given goals passes its `face`).
     pub fn sensor_forward(&self, look_at: &Vector<D>) -> Vector<D> {
         self.travel.unwrap_or(look_at - self.pose)
     }
@@ -81,7 +151,13 @@ impl<const D: usize> SimVehicle<D> {
     /// vehicle now stands in a true obstacle or the target (counted).
     pub fn drive(&mut self, world: &World<D>, path: &[Vector<D>], budget: f64) -> bool {
         let start = self.pose;
-        self.path_length += advance(&mut self.pose, &mut self.heading, path, budget);
+        let travelled = advance(&mut self.pose, &mut self.heading, path, budget);
+        self.moved(world, start, travelled)
+    }
+
+    /// Books a move from `start` to where it is now.
+    fn moved(&mut self, world: &World<D>, start: Vector<D>, travelled: f64) -> bool {
+        self.path_length += travelled;
         self.travel = ((self.pose - start).norm() > 1e-6).then(|| self.pose - start);
         self.trajectory.push(self.pose);
         let collided = world.truth.state(&self.pose) == CellState::Occupied || world.inside_target(&self.pose);

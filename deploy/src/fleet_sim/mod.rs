@@ -8,8 +8,11 @@
 //! and one `bestshot agent` process per robot, each connecting to it.
 //!
 //! The simulation runs in lockstep: each tick the world publishes every
-//! active robot's frame (pose and depth frame) and waits for each robot's
-//! command for that tick, then moves the vehicles. The agents meanwhile
+//! active robot's frame (pose and depth frame) and waits for each agent's
+//! state naming that frame, then carries out what the agents asked of
+//! their robots through the robot-side contract (`bestshot_proto::robot`:
+//! motion goals, camera triggers) and publishes the robots' poses, motion
+//! status and photos, exactly as real robots' drivers would. The agents meanwhile
 //! exchange map deltas and photos' coverage directly over Zenoh, as on a
 //! real fleet. A robot that does not answer within the tick timeout is
 //! dropped from the simulation (it crashed or hung); the others go on.
@@ -44,10 +47,14 @@ use bestshot_link::fusion::PeerMaps;
 use bestshot_link::shm::{FramePublisher, SensorConfig, ShmError};
 use bestshot_link::wire::{to3, to_vector};
 use bestshot_proto::keys::Name;
+use bestshot_proto::robot::{
+    Goal, MotionState, MotionStatus, PhotoRequest, PhotoStatus, PhotoTaken, Pose, RobotMessage, RobotTopic,
+    CONTRACT_VERSION, MISSION_FRAME,
+};
 use bestshot_proto::sensor::{self, record, CloudPoint, Depth, DepthFrameHeader, PointCloudHeader, Points, SensorKind};
-use bestshot_proto::{Message, SimAction, SimCommand};
+use bestshot_proto::{AgentState, Message, Mode};
 use bestshot_sim::sensor::DepthSensor;
-use bestshot_sim::vehicle::{report_photo, Judge, SimVehicle};
+use bestshot_sim::vehicle::{report_photo, Judge, RouteState, SimVehicle};
 use bestshot_sim::World;
 use serde::Serialize;
 use tracing::{info, warn};
@@ -56,15 +63,19 @@ use crate::map::{render_map, Track};
 use crate::viz::Canvas;
 
 mod faults;
+mod free;
 mod launcher;
 mod report;
+mod robot;
 mod world;
 
 use faults::{shut_down, Control};
 pub use faults::{Fault, FaultAction};
 use launcher::Launcher;
 pub use report::{AssignmentRecord, FleetPhoto, FleetReport, RobotReport};
-use world::{simulate, SensorOut, SimRobot};
+pub use robot::{run_robot, SimRobotConfig, SimRobotSummary};
+use world::make_frame;
+use world::{draw_fleet_map, robots_index, simulate, wait_for_fleet, Heard, SensorOut, SimRobot};
 
 /// What `bestshot sim` runs.
 #[derive(Debug, Clone)]
@@ -90,6 +101,10 @@ pub struct SimOptions {
     pub record_frames: bool,
     /// What the simulated sensors publish: depth images or point clouds.
     pub sensor: SensorKind,
+    /// Free-running: each robot's vehicle, sensor and camera run as a
+    /// process of their own, on a clock this many times faster than real
+    /// time; `None`: lockstep.
+    pub free_running: Option<f64>,
 }
 
 /// Start positions: the scenario's `robot.starts` (unless `shared`), then
@@ -139,6 +154,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         faults,
         record_frames,
         sensor: sensor_kind,
+        free_running,
     } = options;
     let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
     let (agent_exe, out) = (agent_exe.as_path(), out.as_path());
@@ -147,6 +163,17 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         !(*record_frames && *sensor_kind == SensorKind::Points),
         "--record-frames: records depth frames (.bsdf); it cannot be used with --sensor points"
     );
+    if let Some(scale) = free_running {
+        anyhow::ensure!(
+            scale.is_finite() && (0.01..=1000.0).contains(scale),
+            "--time-scale: {scale} is not in [0.01, 1000]"
+        );
+        anyhow::ensure!(!*record_frames, "--record-frames: the world records lockstep frames only");
+        anyhow::ensure!(
+            faults.iter().all(|f| f.action != FaultAction::Freeze),
+            "--fault freeze: a free-running robot's vehicle is its own process; kill or stop its agent instead"
+        );
+    }
     let started = Instant::now();
     for dir in ["photos", "agents", "logs"] {
         let d = out.join(dir);
@@ -155,7 +182,13 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     let world_id = Name::new("id", "world")?;
     let router = ZenohParams { mode: "router".into(), ..ZenohParams::default() };
     let (mut link, mut events) = FleetLink::open(&router, fleet.clone(), world_id, Role::Observer).await?;
-    link.subscribe(bestshot_proto::keys::all_sim_commands(&fleet)).await?;
+    if free_running.is_some() {
+        // The robots' own processes answer the agents; the world watches
+        // their poses and photos to judge.
+        link.subscribe_robot(None, &RobotTopic::FROM_ROBOT).await?;
+    } else {
+        link.subscribe_robot(None, &RobotTopic::FROM_AGENT).await?;
+    }
     link.subscribe(bestshot_proto::keys::all_assignments(&fleet)).await?;
     link.announce().await?;
     let endpoint = link
@@ -197,7 +230,11 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     let mut robots: Vec<SimRobot<D>> = Vec::new();
     for (k, start) in starts(world, n_robots, *shared_start)?.into_iter().enumerate() {
         let id = Name::new("id", &format!("r{k}"))?;
-        let sensor = SensorOut::open(*sensor_kind, &fleet, &id, &launcher.sensor)?;
+        let sensor = match free_running {
+            None => Some(SensorOut::open(*sensor_kind, &fleet, &id, &launcher.sensor)?),
+            Some(_) => None,
+        };
+        let frame_service = sensor::service_name(&fleet, &id, *sensor_kind);
         let recorder = if *record_frames {
             let dir = out.join("frames");
             std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -224,12 +261,20 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             frozen: false,
             sensor,
             frame_seq: 0,
+            frames_published: 0,
+            frame_service,
+            vehicle_child: None,
+            goal: 0,
+            reported: None,
             recorder,
             child,
         });
     }
     let mut control = Control { launcher, coordinator, seed, faults: faults.clone() };
-    let result = simulate(world, &link, &mut events, &mut robots, &mut control, out, started).await;
+    let result = match free_running {
+        None => simulate(world, &link, &mut events, &mut robots, &mut control, out, started).await,
+        Some(scale) => free::simulate(world, &link, &mut events, &mut robots, &mut control, out, started, *scale).await,
+    };
     if hold_s > 0.0 && result.is_ok() {
         info!("holding the fleet {fleet} up for {hold_s} s: bestshot status --fleet {fleet} --connect {endpoint}");
         tokio::time::sleep(Duration::from_secs_f64(hold_s)).await;
@@ -242,6 +287,9 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     // Agents first (their links close cleanly), then the coordinator.
     for r in &mut robots {
         shut_down(&mut r.child, r.id.as_str(), Duration::from_secs(5)).await;
+        if let Some(c) = r.vehicle_child.as_mut() {
+            shut_down(c, &format!("{}'s simulated robot", r.id), Duration::from_secs(5)).await;
+        }
     }
     shut_down(&mut control.coordinator, "the coordinator", Duration::from_secs(5)).await;
     link.close().await?;

@@ -1,10 +1,13 @@
-//! The world's lockstep loop: frames out over iceoryx2, commands in over
-//! Zenoh, each robot's command carried out on the shared vehicle and judge
-//! (`bestshot_sim::vehicle`).
+//! The world's lockstep loop: frames out over iceoryx2, and the robot-side
+//! contract over Zenoh (`bestshot_proto::robot`): each robot's goals and
+//! camera triggers in, its poses, motion status and photos out, carried out
+//! on the shared vehicle and judge (`bestshot_sim::vehicle`). The world
+//! uses nothing a real robot's drivers do not: a tick ends when every
+//! agent's state names the tick's frame.
 
 use super::*;
 
-/// How long the world waits for one robot's command before dropping it.
+/// How long the world waits for one robot's answer before dropping it.
 pub(super) const TICK_TIMEOUT: Duration = Duration::from_secs(120);
 /// How long the world waits before sending a frame again.
 pub(super) const RESEND_AFTER: Duration = Duration::from_secs(2);
@@ -20,9 +23,18 @@ pub(super) struct SimRobot<const D: usize> {
     pub(super) lost_at_s: Option<f64>,
     /// Its vehicle no longer moves (`--fault freeze:...`).
     pub(super) frozen: bool,
-    /// Its sensor's shared-memory publisher.
-    pub(super) sensor: SensorOut,
+    /// Its sensor's shared-memory publisher (`None`: free-running, the
+    /// robot's own process publishes).
+    pub(super) sensor: Option<SensorOut>,
     pub(super) frame_seq: u64,
+    /// Frames its own process published (free-running).
+    pub(super) frames_published: u64,
+    pub(super) frame_service: String,
+    /// Its simulated robot's process (free-running).
+    pub(super) vehicle_child: Option<Child>,
+    /// The last goal it was given (0: none), and the motion state reported.
+    pub(super) goal: u64,
+    pub(super) reported: Option<(u64, MotionState)>,
     pub(super) recorder: Option<std::io::BufWriter<std::fs::File>>,
     pub(super) child: Child,
 }
@@ -39,8 +51,8 @@ impl<const D: usize> SimRobot<D> {
             fleet_bytes: self.fleet_bytes,
             fleet_bytes_per_s: self.fleet_bytes as f64 / t.max(1e-9),
             lost_at_s: self.lost_at_s,
-            frames_published: self.sensor.sent(),
-            frame_service: self.sensor.service().to_string(),
+            frames_published: self.sensor.as_ref().map_or(self.frames_published, SensorOut::sent),
+            frame_service: self.frame_service.clone(),
         }
     }
 }
@@ -72,6 +84,13 @@ impl SensorOut {
             (SensorOut::Depth(p), WorldFrame::Depth(h, d)) => p.publish(h, d),
             (SensorOut::Points(p), WorldFrame::Points(h, d)) => p.publish(h, d),
             (out, _) => Err(ShmError { service: out.service().to_string(), what: "wrong kind of frame".into() }),
+        }
+    }
+
+    pub(super) fn kind(&self) -> SensorKind {
+        match self {
+            SensorOut::Depth(_) => SensorKind::Depth,
+            SensorOut::Points(_) => SensorKind::Points,
         }
     }
 
@@ -158,14 +177,15 @@ pub(super) fn publish_frames<const D: usize>(
         let mut frames = Vec::new();
         for r in robots.iter_mut().filter(|r| r.active) {
             let frame = sensor_frame(world, sensor, rng, r, t, tick)?;
-            r.sensor.publish(&frame)?;
+            r.sensor.as_mut().expect("a lockstep robot's sensor").publish(&frame)?;
             frames.push((r.id.clone(), frame));
         }
         Ok(frames)
     })
 }
 
-/// One robot's frame for this tick: a depth image or a point cloud.
+/// One robot's frame for this tick: a depth image or a point cloud
+/// (recorded with `--record-frames`).
 pub(super) fn sensor_frame<const D: usize>(
     world: &World<D>,
     sensor: &DepthSensor<D>,
@@ -174,12 +194,34 @@ pub(super) fn sensor_frame<const D: usize>(
     t: f64,
     tick: u64,
 ) -> anyhow::Result<WorldFrame> {
-    let v = &r.vehicle;
-    let forward = v.sensor_forward(&r.look_at);
     r.frame_seq += 1;
+    let kind = r.sensor.as_ref().map_or(SensorKind::Depth, SensorOut::kind);
+    let frame = make_frame(world, sensor, rng, &r.vehicle, &r.look_at, kind, r.frame_seq, t, tick);
+    if let (Some(rec), WorldFrame::Depth(header, depths)) = (r.recorder.as_mut(), &frame) {
+        record::write_record(rec, header, depths).context("cannot record a frame")?;
+    }
+    Ok(frame)
+}
+
+/// The frame a vehicle's sensor takes at time `t`: a depth image or a
+/// point cloud, facing the direction of travel while moving, `look_at`
+/// otherwise.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn make_frame<const D: usize>(
+    world: &World<D>,
+    sensor: &DepthSensor<D>,
+    rng: &mut Rng,
+    v: &SimVehicle<D>,
+    look_at: &Vector<D>,
+    kind: SensorKind,
+    sequence: u64,
+    t: f64,
+    tick: u64,
+) -> WorldFrame {
+    let forward = v.sensor_forward(look_at);
     let flags = if v.travel.is_some() { sensor::FLAG_MOVING } else { 0 };
-    Ok(match r.sensor {
-        SensorOut::Depth(_) => {
+    match kind {
+        SensorKind::Depth => {
             let [width, height] = sensor.rays();
             let depths = sensor.depths(world, &v.pose, &forward, rng);
             let header = DepthFrameHeader {
@@ -189,7 +231,7 @@ pub(super) fn sensor_frame<const D: usize>(
                 height: height as u32,
                 dimension: D as u32,
                 flags,
-                sequence: r.frame_seq,
+                sequence,
                 timestamp_ns: (t * 1e9) as u64,
                 tick,
                 position: to3(&v.pose),
@@ -198,12 +240,9 @@ pub(super) fn sensor_frame<const D: usize>(
                 fov: sensor.fov(),
                 max_range: sensor.range(),
             };
-            if let Some(rec) = r.recorder.as_mut() {
-                record::write_record(rec, &header, &depths).context("cannot record a frame")?;
-            }
             WorldFrame::Depth(header, depths)
         }
-        SensorOut::Points(_) => {
+        SensorKind::Points => {
             // A point per ray: its end, relative to the sensor; a ray with
             // no return within range ends at maximum range.
             let points: Vec<CloudPoint> = sensor
@@ -222,7 +261,7 @@ pub(super) fn sensor_frame<const D: usize>(
                 flags,
                 points: points.len() as u32,
                 reserved: 0,
-                sequence: r.frame_seq,
+                sequence,
                 timestamp_ns: (t * 1e9) as u64,
                 tick,
                 origin: to3(&v.pose),
@@ -231,34 +270,48 @@ pub(super) fn sensor_frame<const D: usize>(
             };
             WorldFrame::Points(header, points)
         }
-    })
+    }
 }
 
-/// Collects every active robot's command for `tick`, re-sending frames
-/// that got no answer; a robot lost or silent past [`TICK_TIMEOUT`] is
-/// dropped from the simulation.
-pub(super) async fn collect_commands<const D: usize>(
+/// What the agents answered to one tick: their goals, triggers and
+/// states, as they came.
+#[derive(Debug, Default)]
+pub(super) struct Answers {
+    pub(super) goals: BTreeMap<Name, Goal>,
+    pub(super) triggers: BTreeMap<Name, Vec<PhotoRequest>>,
+    pub(super) states: BTreeMap<Name, AgentState>,
+}
+
+/// Waits until every active robot's agent has published a state for which
+/// `answered(robot, state)` holds, taking its goals and triggers as they
+/// come and re-sending `frames` that got no answer; a robot lost or silent
+/// past [`TICK_TIMEOUT`] is dropped from the simulation.
+#[allow(clippy::too_many_arguments)]
+pub(super) async fn collect_answers<const D: usize>(
     events: &mut FleetEvents,
     robots: &mut [SimRobot<D>],
     frames: &[(Name, WorldFrame)],
     heard: &mut Heard,
+    answers: &mut Answers,
     t: f64,
-    tick: u64,
-) -> anyhow::Result<BTreeMap<Name, SimCommand>> {
-    let mut commands = BTreeMap::new();
-    let waiting = |commands: &BTreeMap<Name, SimCommand>, robots: &[SimRobot<D>]| {
-        robots.iter().filter(|r| r.active && !commands.contains_key(&r.id)).count()
+    what: &str,
+    answered: impl Fn(&SimRobot<D>, &AgentState) -> bool,
+) -> anyhow::Result<()> {
+    let waiting = |answers: &Answers, robots: &[SimRobot<D>]| {
+        robots.iter().filter(|r| r.active && !answers.states.get(&r.id).is_some_and(|s| answered(r, s))).count()
     };
     let deadline = tokio::time::Instant::now() + TICK_TIMEOUT;
     let mut resend_at = tokio::time::Instant::now() + RESEND_AFTER;
-    while waiting(&commands, robots) > 0 {
+    while waiting(answers, robots) > 0 {
         if tokio::time::Instant::now() >= resend_at {
             // A frame can be lost to a subscription still propagating: ask
             // again (agents answer a repeated tick without stepping).
             for (id, frame) in frames {
-                if !commands.contains_key(id) {
-                    if let Some(r) = robots.iter_mut().find(|r| r.id == *id) {
-                        r.sensor.publish(frame)?;
+                if let Some(r) = robots.iter_mut().find(|r| r.id == *id && r.active) {
+                    if !answers.states.get(id).is_some_and(|s| answered(r, s)) {
+                        if let Some(out) = r.sensor.as_mut() {
+                            out.publish(frame)?;
+                        }
                     }
                 }
             }
@@ -267,10 +320,17 @@ pub(super) async fn collect_commands<const D: usize>(
         match tokio::time::timeout_at(deadline.min(resend_at), events.recv()).await {
             Ok(Some(FleetEvent::Message(m))) => {
                 heard.absorb(robots, &m, t);
-                if let Message::SimCommand(c) = m {
-                    if c.tick == tick {
-                        commands.insert(c.robot.clone(), c);
-                    }
+                if let Message::State(s) = m {
+                    answers.states.insert(s.agent.clone(), s);
+                }
+            }
+            Ok(Some(FleetEvent::Robot(RobotMessage::Goal(g)))) => {
+                answers.goals.insert(g.robot.clone(), g);
+            }
+            Ok(Some(FleetEvent::Robot(RobotMessage::Trigger(q)))) => {
+                let list = answers.triggers.entry(q.robot.clone()).or_default();
+                if !list.iter().any(|x| x.request == q.request) {
+                    list.push(q);
                 }
             }
             Ok(Some(FleetEvent::Lost(who))) => {
@@ -285,73 +345,197 @@ pub(super) async fn collect_commands<const D: usize>(
             Ok(None) => anyhow::bail!("the world's link closed"),
             Err(_) if tokio::time::Instant::now() < deadline => {}
             Err(_) => {
-                for r in robots.iter_mut().filter(|r| r.active && !commands.contains_key(&r.id)) {
-                    warn!("agent {} did not answer tick {tick} within {TICK_TIMEOUT:?}; dropped", r.id);
-                    r.active = false;
-                    r.end_reason = "no answer".into();
+                for r in robots.iter_mut().filter(|r| r.active) {
+                    if !answers.states.get(&r.id).is_some_and(|s| answered(r, s)) {
+                        warn!("agent {} did not answer {what} within {TICK_TIMEOUT:?}; dropped", r.id);
+                        r.active = false;
+                        r.end_reason = "no answer".into();
+                    }
                 }
             }
         }
     }
-    Ok(commands)
+    Ok(())
 }
 
-/// Carries out one robot's command: moves its vehicle, or judges and
-/// renders its photo (a blocking section, off the async executor's hands).
-pub(super) fn apply_command<const D: usize>(
+/// Takes the photo a trigger asks for: judges it, renders it, and returns
+/// the camera's answer and the report's row (a blocking section, off the
+/// async executor's hands).
+pub(super) fn take_photo<const D: usize>(
     world: &World<D>,
     judge: &mut Judge,
     r: &mut SimRobot<D>,
-    c: SimCommand,
+    q: &PhotoRequest,
     t: f64,
     out: &Path,
-) -> anyhow::Result<Option<FleetPhoto>> {
+) -> anyhow::Result<(PhotoTaken, FleetPhoto)> {
+    let n = r.photos;
+    r.look_at = to_vector::<D>(&q.look_at[..D]);
+    let shot = judge.photograph(world, robots_index(&r.id), &mut r.vehicle, &r.look_at);
+    let pose = r.vehicle.pose;
+    let image = format!("photos/{}_{n:03}.png", r.id);
+    tokio::task::block_in_place(|| -> anyhow::Result<()> {
+        let p = report_photo(world, &pose, &r.look_at);
+        Canvas::from_rgb(p.width, p.height, p.rgb)?.save_png(&out.join(&image))
+    })?;
+    info!(
+        "{} photo {n} at {:?}: shows {} target points, {} new",
+        r.id,
+        pose.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
+        shot.captured.len(),
+        shot.new_points
+    );
+    r.photos += 1;
+    let taken = PhotoTaken {
+        contract: CONTRACT_VERSION,
+        robot: r.id.clone(),
+        request: q.request,
+        stamp_ns: (t * 1e9) as u64,
+        status: PhotoStatus::Taken,
+        id: format!("{}_{n:03}", r.id),
+        frame: MISSION_FRAME.into(),
+        position: to3(&pose),
+        look_at: to3(&r.look_at),
+        image: image.clone(),
+        reason: String::new(),
+    };
+    let row = FleetPhoto {
+        robot: r.id.to_string(),
+        photo: n as u32,
+        position: pose.iter().copied().collect(),
+        look_at: r.look_at.iter().copied().collect(),
+        time_s: t,
+        captured_points: shot.captured.len(),
+        new_points: shot.new_points,
+        already_by_others: shot.already_by_others,
+        image,
+    };
+    Ok((taken, row))
+}
+
+/// Gives a robot's vehicle its newest goal.
+pub(super) fn apply_goal<const D: usize>(r: &mut SimRobot<D>, g: &Goal) {
+    r.goal = g.goal;
+    let route = g.path.iter().map(|p| to_vector::<D>(&p[..D])).collect();
+    let face = g.face.map(|f| to_vector::<D>(&f[..D]));
+    r.vehicle.set_goal(route, face);
+    if let Some(f) = face {
+        r.look_at = f;
+    }
+}
+
+/// Moves a robot's vehicle for one tick and publishes its pose (stamped
+/// at the end of the tick, `t_next`) and, when it changed, its motion status.
+pub(super) async fn move_and_report<const D: usize>(
+    world: &World<D>,
+    link: &FleetLink,
+    r: &mut SimRobot<D>,
+    t: f64,
+    t_next: f64,
+) -> anyhow::Result<()> {
     let spec = &world.scenario.truth.robot;
-    r.look_at = to_vector::<D>(&c.look_at);
-    match c.action {
-        SimAction::Move { .. } if r.frozen => r.vehicle.stop(),
-        SimAction::Move { path } => {
-            let path: Vec<Vector<D>> = path.iter().map(|p| to_vector::<D>(p)).collect();
-            if r.vehicle.drive(world, &path, spec.speed * spec.tick) {
-                warn!("{} collided at {:?}, t = {t:.1} s", r.id, r.vehicle.pose.as_slice());
+    let state = if r.frozen {
+        r.vehicle.stop();
+        if r.vehicle.route.is_empty() {
+            MotionState::Holding
+        } else {
+            MotionState::Moving
+        }
+    } else {
+        let (state, collided) = r.vehicle.follow(world, spec.speed * spec.tick);
+        if collided {
+            warn!("{} collided at {:?}, t = {t:.1} s", r.id, r.vehicle.pose.as_slice());
+        }
+        match state {
+            RouteState::Holding if r.goal > 0 && r.reported.is_some_and(|x| x.1 == MotionState::Arrived) => {
+                MotionState::Arrived
+            }
+            RouteState::Holding => MotionState::Holding,
+            RouteState::Moving => MotionState::Moving,
+            RouteState::Arrived => MotionState::Arrived,
+        }
+    };
+    let stamp_ns = (t_next * 1e9) as u64;
+    link.publish_robot(&RobotMessage::Pose(Pose {
+        contract: CONTRACT_VERSION,
+        robot: r.id.clone(),
+        stamp_ns,
+        frame: MISSION_FRAME.into(),
+        position: to3(&r.vehicle.pose),
+        heading: r.vehicle.heading,
+        moving: r.vehicle.travel.is_some(),
+    }))
+    .await?;
+    if r.reported != Some((r.goal, state)) || (state == MotionState::Moving && r.frame_seq % 2 == 0) {
+        r.reported = Some((r.goal, state));
+        link.publish_robot(&RobotMessage::Status(MotionStatus {
+            contract: CONTRACT_VERSION,
+            robot: r.id.clone(),
+            goal: r.goal,
+            stamp_ns,
+            state,
+            remaining_m: r.vehicle.remaining(),
+            reason: String::new(),
+        }))
+        .await?;
+    }
+    Ok(())
+}
+
+/// One lockstep tick after the frames went out: the agents' answers,
+/// then, per robot in id order, its goal, its photos (each answered, and
+/// acknowledged in the agent's state before the world goes on), its move.
+#[allow(clippy::too_many_arguments)]
+pub(super) async fn run_tick<const D: usize>(
+    world: &World<D>,
+    link: &FleetLink,
+    events: &mut FleetEvents,
+    robots: &mut [SimRobot<D>],
+    frames: &[(Name, WorldFrame)],
+    heard: &mut Heard,
+    judge: &mut Judge,
+    photos: &mut Vec<FleetPhoto>,
+    t: f64,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let mut answers = Answers::default();
+    let seq_of: BTreeMap<Name, u64> = robots.iter().map(|r| (r.id.clone(), r.frame_seq)).collect();
+    collect_answers(events, robots, frames, heard, &mut answers, t, "its frame", |r, s| {
+        s.frame >= seq_of.get(&r.id).copied().unwrap_or(0)
+    })
+    .await?;
+    let spec = &world.scenario.truth.robot;
+    for k in 0..robots.len() {
+        if !robots[k].active {
+            continue;
+        }
+        let id = robots[k].id.clone();
+        if let Some(s) = answers.states.get(&id).filter(|s| s.mode == Mode::Done) {
+            let r = &mut robots[k];
+            info!("{} is done: {}", r.id, s.note);
+            r.active = false;
+            r.end_reason = if s.note.is_empty() { "done".into() } else { s.note.clone() };
+            continue;
+        }
+        if let Some(g) = answers.goals.remove(&id) {
+            apply_goal(&mut robots[k], &g);
+        }
+        for q in answers.triggers.remove(&id).unwrap_or_default() {
+            let (taken, row) = take_photo(world, judge, &mut robots[k], &q, t, out)?;
+            photos.push(row);
+            link.publish_robot(&RobotMessage::Photo(taken)).await?;
+            // The agent's state counts the photo once it has taken it in.
+            let want = robots[k].photos as u32;
+            let mut more = Answers::default();
+            collect_answers(events, &mut robots[k..=k], &[], heard, &mut more, t, "its photo", |_, s| s.photos >= want)
+                .await?;
+            if let Some(g) = more.goals.remove(&id) {
+                apply_goal(&mut robots[k], &g);
             }
         }
-        SimAction::Turn => r.vehicle.stop(),
-        SimAction::Capture { photo: n } => {
-            let shot = judge.photograph(world, robots_index(&r.id), &mut r.vehicle, &r.look_at);
-            let pose = r.vehicle.pose;
-            let image = format!("photos/{}_{n:03}.png", r.id);
-            tokio::task::block_in_place(|| -> anyhow::Result<()> {
-                let p = report_photo(world, &pose, &r.look_at);
-                Canvas::from_rgb(p.width, p.height, p.rgb)?.save_png(&out.join(&image))
-            })?;
-            info!(
-                "{} photo {n} at {:?}: shows {} target points, {} new",
-                r.id,
-                pose.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
-                shot.captured.len(),
-                shot.new_points
-            );
-            r.photos += 1;
-            return Ok(Some(FleetPhoto {
-                robot: r.id.to_string(),
-                photo: n,
-                position: pose.iter().copied().collect(),
-                look_at: r.look_at.iter().copied().collect(),
-                time_s: t,
-                captured_points: shot.captured.len(),
-                new_points: shot.new_points,
-                already_by_others: shot.already_by_others,
-                image,
-            }));
-        }
-        SimAction::Done { reason } => {
-            info!("{} is done: {reason}", r.id);
-            r.active = false;
-            r.end_reason = reason;
-        }
+        move_and_report(world, link, &mut robots[k], t, t + spec.tick).await?;
     }
-    Ok(None)
+    Ok(())
 }
 
 pub(super) async fn simulate<const D: usize>(
@@ -390,11 +574,7 @@ pub(super) async fn simulate<const D: usize>(
             );
         }
         let frames = publish_frames(world, &sensor, &mut rng, robots, t, tick)?;
-        let mut commands = collect_commands(events, robots, &frames, &mut heard, t, tick).await?;
-        for r in robots.iter_mut().filter(|r| r.active) {
-            let Some(c) = commands.remove(&r.id) else { continue };
-            photos.extend(apply_command(world, &mut judge, r, c, t, out)?);
-        }
+        run_tick(world, link, events, robots, &frames, &mut heard, &mut judge, &mut photos, t, out).await?;
         t += spec.tick;
         tick += 1;
     };

@@ -17,7 +17,9 @@ pub struct SensorFrame<const D: usize> {
     pub sequence: u64,
     /// The simulation's tick (0 on a real robot).
     pub tick: u64,
-    /// When it was taken, s.
+    /// When it was taken, ns of the robot's clock.
+    pub timestamp_ns: u64,
+    /// When it was taken, s (`timestamp_ns` in seconds).
     pub time_s: f64,
     /// The sensor origin.
     pub position: Vector<D>,
@@ -43,6 +45,7 @@ impl<const D: usize> SensorFrame<D> {
         SensorFrame {
             sequence,
             tick,
+            timestamp_ns,
             time_s: timestamp_ns as f64 * 1e-9,
             position,
             heading,

@@ -12,9 +12,11 @@
 //! sleeps in a `WaitSet` on the event service (woken by each frame, and by
 //! an interval to notice shutdown), validates each sample in place, turns
 //! its depths into beams ([`BeamDecoder`]), and hands them to the async
-//! runtime through a bounded channel: when the agent falls behind, the
-//! thread stops taking samples, the subscriber's buffer overwrites the
-//! oldest, and the loss shows up as a sequence gap.
+//! runtime through a [`FrameQueue`] of the newest `buffer` frames: the
+//! thread never waits for the agent, so the shared-memory buffer never
+//! overflows; when the agent falls behind, the oldest frames in the queue
+//! give way to newer ones (counted as superseded). Gaps in the sequence
+//! numbers (counted as missed) are frames the receiver never saw.
 //!
 //! # Crash safety
 //!
@@ -34,7 +36,7 @@ mod receiver;
 
 pub use decode::{points_to_frame, BeamDecoder, SensorFrame};
 pub use publisher::{FramePublisher, LoanedFrame};
-pub use receiver::{FrameReceiver, FrameStats, FrameSubscriber};
+pub use receiver::{FrameCounts, FrameQueue, FrameReceiver, FrameStats, FrameSubscriber};
 
 /// An agent's sensor: the kind of frames and the service's limits
 /// (iceoryx2's defaults are 2 publishers, 8 subscribers, 20 nodes and a

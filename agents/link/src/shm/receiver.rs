@@ -2,15 +2,16 @@
 //! or on a thread of its own that hands them to the async runtime
 //! ([`FrameReceiver`]).
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use bestshot_proto::sensor::{Depth, FrameError, Layout, Points};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use tokio::sync::mpsc;
+use tokio::sync::Notify;
 
 use super::decode::{points_to_frame, BeamDecoder, SensorFrame};
 use super::{node, open_services, shm_err, EventService, FrameService, SensorConfig, ShmError};
@@ -59,21 +60,136 @@ pub struct FrameStats {
     pub received: AtomicU64,
     /// Frames rejected (bad header or payload).
     pub rejected: AtomicU64,
-    /// Frames missing between accepted ones (sequence gaps).
+    /// Frames that never reached the receiver (gaps in the sequence
+    /// numbers: the subscriber's buffer overflowed, or the driver skipped).
     pub missed: AtomicU64,
+    /// Frames accepted, then dropped from the [`FrameQueue`] because
+    /// `buffer` newer ones arrived before the consumer took them.
+    pub superseded: AtomicU64,
     /// Time spent receiving: validating and turning depths into beams, ns.
     pub receive_ns: AtomicU64,
 }
 
+/// [`FrameStats`] at one moment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameCounts {
+    /// Frames accepted.
+    pub received: u64,
+    /// Frames rejected.
+    pub rejected: u64,
+    /// Frames missing from the sequence.
+    pub missed: u64,
+    /// Frames accepted but superseded before the consumer took them.
+    pub superseded: u64,
+    /// Time spent receiving.
+    pub receiving: Duration,
+}
+
 impl FrameStats {
-    /// (received, rejected, missed, receive time).
-    pub fn snapshot(&self) -> (u64, u64, u64, Duration) {
-        (
-            self.received.load(Ordering::Relaxed),
-            self.rejected.load(Ordering::Relaxed),
-            self.missed.load(Ordering::Relaxed),
-            Duration::from_nanos(self.receive_ns.load(Ordering::Relaxed)),
-        )
+    /// The counts now.
+    pub fn snapshot(&self) -> FrameCounts {
+        FrameCounts {
+            received: self.received.load(Ordering::Relaxed),
+            rejected: self.rejected.load(Ordering::Relaxed),
+            missed: self.missed.load(Ordering::Relaxed),
+            superseded: self.superseded.load(Ordering::Relaxed),
+            receiving: Duration::from_nanos(self.receive_ns.load(Ordering::Relaxed)),
+        }
+    }
+}
+
+struct QueueShared<T> {
+    frames: Mutex<VecDeque<T>>,
+    ready: Condvar,
+    notify: Notify,
+    capacity: usize,
+    /// The receiving thread ended.
+    closed: AtomicBool,
+    /// The consumer dropped its end.
+    dropped: AtomicBool,
+}
+
+/// The consumer's end of a [`FrameReceiver`]: the newest `buffer` frames,
+/// taken all at once. When the consumer is slower than the sensor, the
+/// oldest frames are dropped here (counted as
+/// [`FrameStats::superseded`]), never the newest, and the receiving thread
+/// never waits, so the shared-memory buffer does not overflow.
+pub struct FrameQueue<T> {
+    shared: Arc<QueueShared<T>>,
+}
+
+impl<T> std::fmt::Debug for FrameQueue<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrameQueue").field("capacity", &self.shared.capacity).finish_non_exhaustive()
+    }
+}
+
+impl<T> FrameQueue<T> {
+    fn take(&self) -> Vec<T> {
+        self.shared.frames.lock().unwrap_or_else(|e| e.into_inner()).drain(..).collect()
+    }
+
+    /// Waits for frames and takes every one there is, oldest first; `None`
+    /// once the receiving thread has ended and nothing is left.
+    pub async fn recv(&mut self) -> Option<Vec<T>> {
+        loop {
+            let got = self.take();
+            if !got.is_empty() {
+                return Some(got);
+            }
+            if self.shared.closed.load(Ordering::Acquire) {
+                return None;
+            }
+            self.shared.notify.notified().await;
+        }
+    }
+
+    /// [`Self::recv`], blocking the calling thread.
+    pub fn blocking_recv(&mut self) -> Option<Vec<T>> {
+        let mut frames = self.shared.frames.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            if !frames.is_empty() {
+                return Some(frames.drain(..).collect());
+            }
+            if self.shared.closed.load(Ordering::Acquire) {
+                return None;
+            }
+            frames = self.shared.ready.wait(frames).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+
+    /// Every frame there is now, without waiting (possibly none).
+    pub fn try_recv(&mut self) -> Vec<T> {
+        self.take()
+    }
+}
+
+impl<T> Drop for FrameQueue<T> {
+    fn drop(&mut self) {
+        self.shared.dropped.store(true, Ordering::Release);
+    }
+}
+
+impl<T> QueueShared<T> {
+    /// Adds a frame; the oldest goes when `capacity` are waiting.
+    fn push(&self, item: T, stats: &FrameStats) {
+        {
+            let mut frames = self.frames.lock().unwrap_or_else(|e| e.into_inner());
+            frames.push_back(item);
+            while frames.len() > self.capacity {
+                frames.pop_front();
+                stats.superseded.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        self.ready.notify_all();
+        self.notify.notify_one();
+    }
+
+    fn close(&self) {
+        self.closed.store(true, Ordering::Release);
+        let _guard = self.frames.lock().unwrap_or_else(|e| e.into_inner());
+        self.ready.notify_all();
+        self.notify.notify_one();
     }
 }
 
@@ -93,13 +209,13 @@ const WAKE_INTERVAL: Duration = Duration::from_millis(100);
 impl FrameReceiver {
     /// Opens `service` as a subscriber on a new thread and forwards every
     /// valid frame, in order and as beams of a `D`-dimensional world, into
-    /// the returned channel (of `limits.buffer` frames). Returns once the
-    /// subscription is up.
+    /// the returned queue (the newest `limits.buffer` frames). Returns once
+    /// the subscription is up.
     pub fn spawn<const D: usize>(
         node_name: &str,
         service: &str,
         limits: &SensorConfig,
-    ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
+    ) -> Result<(Self, FrameQueue<SensorFrame<D>>), ShmError> {
         let mut decoder = BeamDecoder::<D>::default();
         Self::spawn_with::<Depth, _>(node_name, service, limits, move |h, d| decoder.decode(h, d))
     }
@@ -109,7 +225,7 @@ impl FrameReceiver {
         node_name: &str,
         service: &str,
         limits: &SensorConfig,
-    ) -> Result<(Self, mpsc::Receiver<SensorFrame<D>>), ShmError> {
+    ) -> Result<(Self, FrameQueue<SensorFrame<D>>), ShmError> {
         Self::spawn_with::<Points, _>(node_name, service, limits, points_to_frame::<D>)
     }
 
@@ -122,8 +238,16 @@ impl FrameReceiver {
         service: &str,
         limits: &SensorConfig,
         convert: impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError> + Send + 'static,
-    ) -> Result<(Self, mpsc::Receiver<T>), ShmError> {
-        let (tx, rx) = mpsc::channel(limits.buffer.max(1));
+    ) -> Result<(Self, FrameQueue<T>), ShmError> {
+        let queue = Arc::new(QueueShared {
+            frames: Mutex::new(VecDeque::new()),
+            ready: Condvar::new(),
+            notify: Notify::new(),
+            capacity: limits.buffer.max(1),
+            closed: AtomicBool::new(false),
+            dropped: AtomicBool::new(false),
+        });
+        let (tx, rx) = (queue.clone(), FrameQueue { shared: queue });
         let stats = Arc::new(FrameStats::default());
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), ShmError>>();
@@ -132,7 +256,10 @@ impl FrameReceiver {
             let (stats, stop) = (stats.clone(), stop.clone());
             std::thread::Builder::new()
                 .name(format!("frames {service}"))
-                .spawn(move || receive_loop::<L, T>(&node, &name, &limits, convert, tx, &stats, &stop, ready_tx))
+                .spawn(move || {
+                    receive_loop::<L, T>(&node, &name, &limits, convert, &tx, &stats, &stop, ready_tx);
+                    tx.close();
+                })
                 .map_err(|e| shm_err(service, format!("cannot start the receiving thread: {e}")))?
         };
         match ready_rx.recv() {
@@ -193,7 +320,7 @@ fn receive_loop<L: Layout, T>(
     service: &str,
     limits: &SensorConfig,
     mut convert: impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError>,
-    tx: mpsc::Sender<T>,
+    tx: &QueueShared<T>,
     stats: &FrameStats,
     stop: &AtomicBool,
     ready: std::sync::mpsc::Sender<Result<(), ShmError>>,
@@ -223,7 +350,7 @@ fn receive_loop<L: Layout, T>(
     };
     let _ = ready.send(Ok(()));
     let mut last: Option<u64> = None;
-    while !stop.load(Ordering::Relaxed) && !tx.is_closed() {
+    while !stop.load(Ordering::Relaxed) && !tx.dropped.load(Ordering::Acquire) {
         let waited = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAKE_INTERVAL);
         if let Err(e) = waited {
             tracing::error!("{service}: the WaitSet failed ({e:?}); no more frames");
@@ -246,46 +373,31 @@ fn receive_loop<L: Layout, T>(
             // The layout first, whatever the conversion checks.
             let decoded = L::check(&header).and_then(|()| convert(&header, sample.payload()));
             drop(sample);
+            // Sequence numbers count on every frame of the publisher, the
+            // rejected ones too: a rejected frame is not also a gap.
+            let seq = L::sequence(&header);
+            match last {
+                Some(l) if seq > l + 1 => {
+                    stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);
+                    tracing::warn!("{service}: {} frame(s) missed before frame {seq}", seq - l - 1);
+                }
+                Some(l) if seq < l => tracing::info!(
+                    "{service}: the sequence started again (frame {seq} after {l}): a restarted driver or a \
+                     new publisher; its frames are taken as they come"
+                ),
+                _ => {}
+            }
+            last = Some(seq);
             match decoded {
                 Ok(frame) => {
-                    let seq = L::sequence(&header);
-                    match last {
-                        Some(l) if seq > l + 1 => {
-                            stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);
-                            tracing::warn!("{service}: {} frame(s) missed before frame {seq}", seq - l - 1);
-                        }
-                        Some(l) if seq < l => tracing::info!("{service}: a new publisher (frame {seq} after {l})"),
-                        _ => {}
-                    }
-                    last = Some(seq);
                     stats.received.fetch_add(1, Ordering::Relaxed);
                     stats.receive_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                    if !hand_over(&tx, frame, stop) {
-                        return;
-                    }
+                    tx.push(frame, stats);
                 }
                 Err(e) => {
                     stats.rejected.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!("{service}: rejected a frame: {e}");
+                    tracing::warn!("{service}: rejected frame {seq}: {e}");
                 }
-            }
-        }
-    }
-}
-
-/// Hands a frame to the agent, waiting while its channel is full (see the
-/// module docs); false once the agent is gone or a stop was asked for.
-fn hand_over<T>(tx: &mpsc::Sender<T>, mut item: T, stop: &AtomicBool) -> bool {
-    loop {
-        match tx.try_send(item) {
-            Ok(()) => return true,
-            Err(mpsc::error::TrySendError::Closed(_)) => return false,
-            Err(mpsc::error::TrySendError::Full(back)) => {
-                if stop.load(Ordering::Relaxed) {
-                    return false;
-                }
-                item = back;
-                std::thread::sleep(Duration::from_millis(1));
             }
         }
     }

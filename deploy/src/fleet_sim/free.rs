@@ -1,0 +1,200 @@
+//! `bestshot sim --free-running`: every robot's vehicle, sensor and camera
+//! run as a process of their own (`bestshot sim-robot`, [`super::robot`])
+//! on a clock of their own, as on a real fleet; nothing waits for anyone.
+//! This process is then only the fleet's router and its judge: it watches
+//! the robots' poses and the photos their cameras report (the robot-side
+//! contract), judges each photo against the truth, and ends the mission.
+
+use super::*;
+
+/// How often the judge looks at the clock when nothing arrives.
+const POLL: Duration = Duration::from_millis(50);
+
+/// A photo's image relative to the output directory, if it is in it.
+fn relative(out: &Path, image: &str) -> String {
+    let out = std::fs::canonicalize(out).unwrap_or_else(|_| out.to_path_buf());
+    Path::new(image).strip_prefix(&out).map_or_else(|_| image.to_string(), |p| p.display().to_string())
+}
+
+/// Runs a free-running mission: starts each robot's simulated robot once
+/// its agent and the coordinator are up, judges until the mission ends.
+#[allow(clippy::too_many_arguments)]
+pub(super) async fn simulate<const D: usize>(
+    world: &World<D>,
+    link: &FleetLink,
+    events: &mut FleetEvents,
+    robots: &mut [SimRobot<D>],
+    control: &mut Control<'_>,
+    out: &Path,
+    started: Instant,
+    time_scale: f64,
+) -> anyhow::Result<FleetReport> {
+    let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
+    wait_for_fleet(events, robots, &mut heard, out).await?;
+    let spec = &world.scenario.truth.robot;
+    // The simulated robots' processes read the whole scenario: they are
+    // the simulator.
+    let scenario = out.join("world.toml");
+    std::fs::write(&scenario, world.scenario.scenario_toml())
+        .with_context(|| format!("cannot write {}", scenario.display()))?;
+    let scenario = std::fs::canonicalize(&scenario)?;
+    let photos_dir = std::fs::canonicalize(out.join("photos"))?;
+    let epoch = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_nanos() as u64;
+    let epoch_at = Instant::now();
+    for (k, r) in robots.iter_mut().enumerate() {
+        let config = SimRobotConfig {
+            fleet: control.launcher.fleet.clone(),
+            id: r.id.clone(),
+            scenario: scenario.clone(),
+            start: r.vehicle.pose.iter().copied().collect(),
+            time_scale,
+            epoch_ns: epoch,
+            photos: photos_dir.clone(),
+            seed: control.seed.wrapping_add(k as u64),
+            zenoh: control.launcher.zenoh(),
+            sensor: control.launcher.sensor,
+        };
+        let name = format!("{}-robot", r.id);
+        r.vehicle_child = Some(control.launcher.spawn("sim-robot", &name, &toml::to_string(&config)?)?);
+    }
+    info!("{} simulated robots started, free-running at {time_scale}x real time", robots.len());
+    let clock = || epoch_at.elapsed().as_secs_f64() * time_scale;
+    let mut judge = Judge::new(world.mission.target.len());
+    let mut photos: Vec<FleetPhoto> = Vec::new();
+    let mut last_progress = 0.0;
+    let end_reason = loop {
+        let t = clock();
+        if let Some(why) = spec.end_reason(judge.coverage(), t) {
+            break why;
+        }
+        if robots.iter().all(|r| !r.active) {
+            break "every robot is done".to_string();
+        }
+        control.inject(t, robots).await?;
+        if t - last_progress >= 30.0 {
+            last_progress = t;
+            info!(
+                "t = {t:.0} s: {} photos, coverage {:.1} %, {} robots active",
+                photos.len(),
+                100.0 * judge.coverage(),
+                robots.iter().filter(|r| r.active).count()
+            );
+        }
+        for r in robots.iter_mut() {
+            if let Some(Ok(Some(status))) = r.vehicle_child.as_mut().map(Child::try_wait) {
+                anyhow::bail!(
+                    "{}'s simulated robot exited with {status}; see {}/logs/{}-robot.log",
+                    r.id,
+                    out.display(),
+                    r.id
+                );
+            }
+        }
+        let event = match tokio::time::timeout(POLL, events.recv()).await {
+            Ok(Some(e)) => e,
+            Ok(None) => anyhow::bail!("the world's link closed"),
+            Err(_) => continue,
+        };
+        match event {
+            FleetEvent::Message(m) => {
+                heard.absorb(robots, &m, t);
+                if let Message::State(s) = &m {
+                    if let Some(r) = robots.iter_mut().find(|r| r.id == s.agent && r.active && s.mode == Mode::Done) {
+                        info!("{} is done: {}", r.id, s.note);
+                        r.active = false;
+                        r.end_reason = if s.note.is_empty() { "done".into() } else { s.note.clone() };
+                    }
+                }
+            }
+            FleetEvent::Robot(RobotMessage::Pose(p)) => {
+                if let Some(r) = robots.iter_mut().find(|r| r.id == p.robot) {
+                    r.vehicle.pose = to_vector::<D>(&p.position[..D]);
+                    r.vehicle.heading = p.heading;
+                }
+            }
+            FleetEvent::Robot(RobotMessage::Photo(p)) if p.status == PhotoStatus::Taken => {
+                let Some(r) = robots.iter_mut().find(|r| r.id == p.robot) else { continue };
+                r.vehicle.pose = to_vector::<D>(&p.position[..D]);
+                let look_at = to_vector::<D>(&p.look_at[..D]);
+                let shot = judge.photograph(world, robots_index(&r.id), &mut r.vehicle, &look_at);
+                info!(
+                    "{} photo {} at {:?}: shows {} target points, {} new",
+                    r.id,
+                    r.photos,
+                    p.position,
+                    shot.captured.len(),
+                    shot.new_points
+                );
+                photos.push(FleetPhoto {
+                    robot: r.id.to_string(),
+                    photo: r.photos as u32,
+                    position: p.position[..D].to_vec(),
+                    look_at: p.look_at[..D].to_vec(),
+                    time_s: p.stamp_ns as f64 * 1e-9,
+                    captured_points: shot.captured.len(),
+                    new_points: shot.new_points,
+                    already_by_others: shot.already_by_others,
+                    image: relative(out, &p.image),
+                });
+                r.photos += 1;
+            }
+            FleetEvent::Lost(who) => {
+                if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
+                    warn!("agent {who} was lost at t = {t:.1} s");
+                    r.active = false;
+                    r.end_reason = "lost (its process ended or hung)".into();
+                    r.lost_at_s = Some(t);
+                }
+            }
+            _ => {}
+        }
+    };
+    let t = clock();
+    // The robots stop (they write what they did), then photo records still in flight.
+    for r in robots.iter_mut() {
+        if let Some(c) = r.vehicle_child.as_mut() {
+            shut_down(c, &format!("{}'s simulated robot", r.id), Duration::from_secs(5)).await;
+        }
+        let file = photos_dir.parent().unwrap_or(out).join(format!("{}.json", r.id));
+        match std::fs::read_to_string(&file).map(|s| serde_json::from_str::<SimRobotSummary>(&s)) {
+            Ok(Ok(summary)) => {
+                r.frames_published = summary.frames_published;
+                r.vehicle.path_length = summary.path_length_m;
+                r.vehicle.collisions = summary.collisions;
+                r.vehicle.trajectory = summary.trajectory.iter().map(|p| to_vector::<D>(&p[..D])).collect();
+                if summary.late_ticks > 0 {
+                    warn!("{}'s simulated robot ran late on {} ticks", r.id, summary.late_ticks);
+                }
+            }
+            _ => warn!("no summary from {}'s simulated robot ({})", r.id, file.display()),
+        }
+    }
+    while let Ok(Some(FleetEvent::Message(m))) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
+        heard.absorb(robots, &m, t);
+    }
+    let coverage = judge.coverage();
+    info!("simulation ended: {end_reason}; {} photos, coverage {:.1} %", photos.len(), 100.0 * coverage);
+    draw_fleet_map(world, &heard.fused_maps, robots, &judge.covered(), out)?;
+    let duplicate_photos = photos.iter().filter(|p| 2 * p.already_by_others > p.captured_points).count();
+    for r in robots.iter_mut() {
+        if r.end_reason.is_empty() {
+            r.end_reason = "still working when the simulation ended".into();
+        }
+    }
+    Ok(FleetReport {
+        scenario: world.scenario.name.clone(),
+        fleet: link.fleet().to_string(),
+        coverage,
+        target_points: world.mission.target.len(),
+        duplicate_photos,
+        robots: robots.iter().map(|r| r.report(t)).collect(),
+        path_length_m: robots.iter().map(|r| r.vehicle.path_length).sum(),
+        mission_time_s: t,
+        collisions: robots.iter().map(|r| r.vehicle.collisions).sum(),
+        end_reason,
+        photo_records_received: heard.photo_records,
+        assignments: heard.assignments,
+        wall_time_s: started.elapsed().as_secs_f64(),
+        photos,
+    })
+}
