@@ -9,11 +9,13 @@
 //! ```
 //!
 //! A real driver does the same with its own frames: open the service
-//! `bestshot/<fleet>/<robot>/depth` (`bestshot_proto::sensor::service_name`),
-//! loan a sample, write the depths into it and fill in a `DepthFrameHeader`
-//! (layout in the README and in `bestshot_link::shm`), send it. The
-//! replay numbers the frames (sequence and tick) afresh from 1, so an agent
-//! steps once per frame, and keeps everything else as recorded.
+//! `bestshot/<fleet>/<robot>/depth` (`bestshot_proto::sensor::service_name`)
+//! with the agent's `[sensor]` limits, loan a sample, write the depths into
+//! it and fill in a `DepthFrameHeader` (layout in the README and in
+//! `bestshot_proto::sensor`), send it, notify. The replay numbers the frames
+//! afresh from sequence 1 with tick 0, as a robot's driver does, and keeps
+//! everything else as recorded. Run it twice: the second run is a
+//! restarted driver, and the agent takes its frames as they come.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -30,13 +32,19 @@ struct Args {
     /// A recorded frame file (`bestshot sim --record-frames` writes DIR/frames/<id>.bsdf).
     #[arg(long)]
     file: PathBuf,
+    /// The agent's configuration: its fleet, id and `[sensor]` limits
+    /// (instead of --fleet and --robot and the default limits).
+    #[arg(long, conflicts_with_all = ["fleet", "robot"])]
+    config: Option<PathBuf>,
     /// The agent's fleet.
-    #[arg(long)]
-    fleet: String,
+    #[arg(long, required_unless_present = "config")]
+    fleet: Option<String>,
     /// The agent's robot id.
-    #[arg(long)]
-    robot: String,
-    /// Frames per second (0: as fast as the agent's buffer allows).
+    #[arg(long, required_unless_present = "config")]
+    robot: Option<String>,
+    /// Frames per second (0: as fast as it can; an agent slower than that
+    /// integrates the newest `[sensor] buffer` frames at each decision and
+    /// counts the older ones as superseded).
     #[arg(long, default_value_t = 10.0)]
     rate: f64,
     /// Replay only the first N frames.
@@ -51,21 +59,26 @@ fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt().with_writer(std::io::stderr).init();
     let args = Args::parse();
     anyhow::ensure!(args.rate.is_finite() && args.rate >= 0.0, "--rate: {} is not a rate", args.rate);
-    bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
-    bestshot_proto::keys::Name::new("--robot", &args.robot)?;
+    let (fleet, robot, limits) = match &args.config {
+        Some(file) => {
+            let c = bestshot_link::config::AgentConfig::load(file)?;
+            (c.fleet, c.id, c.sensor)
+        }
+        None => (
+            Name::new("--fleet", args.fleet.as_deref().unwrap_or_default())?,
+            Name::new("--robot", args.robot.as_deref().unwrap_or_default())?,
+            SensorConfig::default(),
+        ),
+    };
+    anyhow::ensure!(limits.kind == SensorKind::Depth, "the agent's [sensor] kind is not depth: it wants point clouds");
     let bytes = std::fs::read(&args.file).with_context(|| format!("cannot read {}", args.file.display()))?;
     let mut frames =
         sensor::record::read_records(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", args.file.display()))?;
     frames.truncate(args.frames.unwrap_or(usize::MAX));
     anyhow::ensure!(!frames.is_empty(), "{}: no frame", args.file.display());
-    let fleet = Name::new("--fleet", &args.fleet)?;
-    let robot = Name::new("--robot", &args.robot)?;
     let service = sensor::service_name(&fleet, &robot, SensorKind::Depth);
-    let mut publisher = FramePublisher::<sensor::Depth>::open(
-        &format!("bestshot-replay-{}", std::process::id()),
-        &service,
-        &SensorConfig::default(),
-    )?;
+    let mut publisher =
+        FramePublisher::<sensor::Depth>::open(&format!("bestshot-replay-{}", std::process::id()), &service, &limits)?;
     // Wait until the agent subscribes (its node shows up on the host).
     let until = Instant::now() + Duration::from_secs_f64(args.wait);
     let agent_node = sensor::agent_node_name(&fleet, &robot);
@@ -79,7 +92,7 @@ fn main() -> anyhow::Result<()> {
     for (k, (header, depths)) in frames.iter().enumerate() {
         let mut h = *header;
         h.sequence = k as u64 + 1;
-        h.tick = k as u64 + 1;
+        h.tick = 0;
         let mut frame = publisher.loan(depths.len())?;
         frame.depths_mut().copy_from_slice(depths);
         publisher.send(frame, &h)?;

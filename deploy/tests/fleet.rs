@@ -132,6 +132,39 @@ fn three_agent_processes_cover_the_building_together() {
     std::fs::remove_dir_all(&out).ok();
 }
 
+#[test]
+fn a_free_running_fleet_of_robot_processes_covers_the_building() {
+    // Each robot's vehicle, sensor and camera are a process of their own
+    // on a clock of their own (4x real time); nothing waits for anyone.
+    let (r, stderr, out) = sim("free", 2, &["--free-running", "--time-scale", "4"]);
+    assert!(stderr.contains("2 simulated robots started, free-running at 4x real time"), "{stderr}");
+    let coverage = r["coverage"].as_f64().unwrap();
+    assert!(coverage >= 0.95, "coverage {coverage}: {}", r["end_reason"]);
+    assert_eq!(r["collisions"].as_u64(), Some(0), "{r}");
+    let photos = r["photos"].as_array().unwrap();
+    assert!(!photos.is_empty() && photos.len() <= 7, "{} photos", photos.len());
+    // Every photo the cameras took reached the judge and its record the world.
+    assert_eq!(r["photo_records_received"].as_u64(), Some(photos.len() as u64), "{r}");
+    for p in photos {
+        let image = out.join(p["image"].as_str().unwrap());
+        assert!(std::fs::read(&image).unwrap().starts_with(b"\x89PNG"), "{}", image.display());
+    }
+    assert_no_region_held_twice(&r);
+    for (k, robot) in r["robots"].as_array().unwrap().iter().enumerate() {
+        // The robot's own process published its frames, tick 0, and the
+        // agent took them as they came.
+        let published = robot["frames_published"].as_u64().unwrap();
+        assert!(published > 10, "r{k}: {published} frames");
+        assert!(robot["path_length_m"].as_f64().unwrap() > 1.0, "r{k} moved: {robot}");
+        let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
+        let line = log.lines().find(|l| l.contains("frames received over iceoryx2 service")).unwrap();
+        assert!(line.contains("(0 missed, 0 rejected"), "{line}");
+        assert!(line.contains("0 repeated ticks"), "a free-running robot never repeats a tick: {line}");
+        assert!(std::fs::read_to_string(out.join("logs").join(format!("r{k}-robot.log"))).unwrap().contains("frames"));
+    }
+    std::fs::remove_dir_all(&out).ok();
+}
+
 /// The region `agent` held when it went away, and who holds it afterwards.
 fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>) {
     let region = given.iter().rev().find(|(a, _)| a == agent).expect("the agent had a region").1;
@@ -394,22 +427,34 @@ fn bestshot_status_reads_a_running_simulation() {
     std::fs::remove_dir_all(&out).ok();
 }
 
+/// A free local TCP port (bound, then released).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
 #[test]
-fn recorded_frames_replayed_by_the_example_feed_a_running_agent() {
+fn an_agent_from_the_documented_standalone_config_steps_on_every_frame_of_a_robot_and_a_restarted_driver() {
     // Record one robot's frames...
     let (r, _, out) = sim("record", 1, &["--record-frames"]);
     let recorded = out.join("frames").join("r0.bsdf");
     assert!(std::fs::metadata(&recorded).unwrap().len() > 1000);
     assert!(r["robots"][0]["frames_published"].as_u64().unwrap() > 20);
-    // ...start an agent on its own (no world, no coordinator)...
+    // ...start an agent on its own from the README's standalone config
+    // (its own fleet and port, so tests run in parallel)...
     let fleet = format!("test-replay-{}", std::process::id());
-    let mission = concat!(env!("CARGO_MANIFEST_DIR"), "/missions/paper-2d.toml");
-    let config = out.join("replay-agent.toml");
-    std::fs::write(
-        &config,
-        format!("fleet = \"{fleet}\"\nid = \"r0\"\nmission = {mission:?}\n\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n"),
-    )
-    .unwrap();
+    let port = free_port();
+    let documented = concat!(env!("CARGO_MANIFEST_DIR"), "/config/agent.toml");
+    let text = std::fs::read_to_string(documented).unwrap();
+    assert!(text.contains("fleet = \"demo\"") && text.contains("tcp/127.0.0.1:7447"));
+    let text = text
+        .replace("fleet = \"demo\"", &format!("fleet = \"{fleet}\""))
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{port}"))
+        .replace(
+            "\"../missions/paper-2d.toml\"",
+            &format!("{:?}", concat!(env!("CARGO_MANIFEST_DIR"), "/missions/paper-2d.toml")),
+        );
+    let config = out.join("agent.toml");
+    std::fs::write(&config, text).unwrap();
     let log = out.join("replay-agent.log");
     /// Kills the agent if the test fails before it is stopped.
     struct Guard(std::process::Child);
@@ -428,8 +473,39 @@ fn recorded_frames_replayed_by_the_example_feed_a_running_agent() {
             .spawn()
             .unwrap(),
     );
+    // ...watch it as a vehicle driver would: its goals, and its state...
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let fleet_name = bestshot_proto::keys::Name::new("fleet", &fleet).unwrap();
+    let (link, mut events) = rt.block_on(async {
+        let params = bestshot_link::fleet::ZenohParams {
+            mode: "client".into(),
+            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            ..Default::default()
+        };
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        loop {
+            let id = bestshot_proto::keys::Name::new("id", "watcher").unwrap();
+            match bestshot_link::fleet::FleetLink::open(
+                &params,
+                fleet_name.clone(),
+                id,
+                bestshot_link::fleet::Role::Observer,
+            )
+            .await
+            {
+                Ok(x) => break x,
+                Err(e) if std::time::Instant::now() < until => {
+                    let _ = e;
+                    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+                }
+                Err(e) => panic!("cannot reach the agent: {e}"),
+            }
+        }
+    });
+    rt.block_on(link.subscribe_robot(None, &[bestshot_proto::robot::RobotTopic::Goal])).unwrap();
     // ...and replay 20 frames into it with the example driver (built by
-    // `cargo test` next to this test's binary).
+    // `cargo test` next to this test's binary), twice: the second run is a
+    // restarted driver whose sequence starts again at 1. Both send tick 0.
     let exe = std::env::current_exe().unwrap();
     let example = exe.parent().unwrap().parent().unwrap().join("examples").join("replay_frames");
     assert!(
@@ -437,14 +513,39 @@ fn recorded_frames_replayed_by_the_example_feed_a_running_agent() {
         "{} was not built: `cargo test --workspace` (or `-p bestshot`) builds the examples, `--test fleet` alone does not",
         example.display()
     );
-    let o = Command::new(&example)
-        .args(["--fleet", &fleet, "--robot", "r0", "--rate", "5", "--frames", "20", "--file"])
-        .arg(&recorded)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("sent 20 frames"));
-    std::thread::sleep(std::time::Duration::from_millis(500));
+    let mut frames_seen: Vec<u64> = Vec::new();
+    let mut goals = 0;
+    for run in 0..2 {
+        let o = Command::new(&example)
+            .args(["--rate", "5", "--frames", "20", "--config"])
+            .arg(&config)
+            .arg("--file")
+            .arg(&recorded)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "run {run}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("sent 20 frames"));
+        // The agent's answers to this run.
+        rt.block_on(async {
+            while let Ok(Some(e)) = tokio::time::timeout(std::time::Duration::from_millis(1500), events.recv()).await {
+                match e {
+                    bestshot_link::fleet::FleetEvent::Message(bestshot_proto::Message::State(s)) => {
+                        frames_seen.push(s.frame)
+                    }
+                    bestshot_link::fleet::FleetEvent::Robot(bestshot_proto::robot::RobotMessage::Goal(_)) => goals += 1,
+                    _ => {}
+                }
+            }
+        });
+    }
+    // It decided on frames up to the last of each run: the restarted
+    // driver's frames were not ignored.
+    let restart = frames_seen.windows(2).position(|w| w[1] < w[0]).expect("the sequence started again") + 1;
+    assert_eq!(frames_seen[..restart].iter().max(), Some(&20), "{frames_seen:?}");
+    assert_eq!(frames_seen[restart..].iter().max(), Some(&20), "{frames_seen:?}");
+    assert!(frames_seen.len() >= 30, "a decision on (nearly) every frame, not the first only: {frames_seen:?}");
+    assert!(goals >= 1, "it sent its vehicle a goal");
+    rt.block_on(link.close()).unwrap();
     // SIGTERM: the agent reports what it received and leaves.
     let pid = libc::pid_t::try_from(agent.0.id()).unwrap();
     #[allow(unsafe_code)]
@@ -456,7 +557,9 @@ fn recorded_frames_replayed_by_the_example_feed_a_running_agent() {
     let text = std::fs::read_to_string(&log).unwrap();
     let service = format!("bestshot/{fleet}/r0/depth");
     assert!(
-        text.contains(&format!("agent r0: 20 frames received over iceoryx2 service {service} (0 missed, 0 rejected)")),
+        text.contains(&format!(
+            "agent r0: 40 frames received over iceoryx2 service {service} (0 missed, 0 rejected, 0 superseded"
+        )) && text.contains("40 integrated"),
         "{text}"
     );
     std::fs::remove_dir_all(&out).ok();

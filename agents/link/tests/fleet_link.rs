@@ -193,3 +193,51 @@ async fn a_consumer_that_falls_behind_loses_counted_events_not_the_link() {
     assert_eq!(seq, 41);
     assert_eq!(b.counters().overflowed(), 32);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_hears_its_own_robot_only_and_drops_bad_robot_messages() {
+    use bestshot_proto::robot::{self, Pose, RobotMessage, RobotTopic};
+    let fleet = name(&format!("robot{}", std::process::id()));
+    let (mut agent, mut rx) =
+        FleetLink::open(&ZenohParams::default(), fleet.clone(), name("r0"), Role::Agent).await.unwrap();
+    agent.announce().await.unwrap();
+    let params = ZenohParams { connect: agent.locators().await, ..ZenohParams::default() };
+    let (mut vehicle, _vehicle_rx) = FleetLink::open(&params, fleet.clone(), name("r0"), Role::Robot).await.unwrap();
+    let watcher = name("watcher");
+    let (mut other, _other_rx) = FleetLink::open(&params, fleet.clone(), watcher, Role::Observer).await.unwrap();
+    other.announce().await.unwrap();
+    next(&mut rx, |e| (e == FleetEvent::Alive(name("watcher"))).then_some(())).await;
+    let pose = |robot: &str, x: f64| Pose {
+        contract: robot::CONTRACT_VERSION,
+        robot: name(robot),
+        stamp_ns: 1,
+        frame: robot::MISSION_FRAME.into(),
+        position: [x, 0.0, 0.0],
+        heading: 0.0,
+        moving: false,
+    };
+    // Another robot's pose on its own key: not this agent's business.
+    vehicle.publish_robot(&RobotMessage::Pose(pose("r1", 1.0))).await.unwrap();
+    // On r0's key: a pose naming r1, another contract version, and not JSON.
+    let key = keys::robot(&fleet, &name("r0"), RobotTopic::Pose);
+    let named_r1 = robot::encode(&RobotMessage::Pose(pose("r1", 2.0))).unwrap();
+    let other_version = String::from_utf8(robot::encode(&RobotMessage::Pose(pose("r0", 3.0))).unwrap())
+        .unwrap()
+        .replace("\"contract\":1", "\"contract\":9")
+        .into_bytes();
+    for bytes in [named_r1, other_version, b"{not json".to_vec()] {
+        vehicle.publish_raw(&key, bytes).await.unwrap();
+    }
+    // Then its own robot's valid pose, the marker.
+    vehicle.publish_robot(&RobotMessage::Pose(pose("r0", 4.0))).await.unwrap();
+    let got = next(&mut rx, |e| match e {
+        FleetEvent::Robot(RobotMessage::Pose(p)) => Some(p),
+        _ => None,
+    })
+    .await;
+    assert_eq!(got.position[0], 4.0, "a bad or foreign pose got through: {got:?}");
+    assert_eq!(agent.counters().snapshot().1, 3, "the three bad poses are counted");
+    for l in [agent, vehicle, other] {
+        l.close().await.unwrap();
+    }
+}

@@ -425,3 +425,24 @@ fn a_consumer_slower_than_the_sensor_gets_the_newest_frames_and_counts_the_older
     assert_eq!(c.superseded, n - buffer, "{c:?}");
     assert!(got.windows(2).all(|w| w[0].0.sequence + 1 == w[1].0.sequence));
 }
+
+#[test]
+fn the_documented_iceoryx2_version_is_the_one_built() {
+    let lock = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../Cargo.lock")).unwrap();
+    let built = lock.split("name = \"iceoryx2\"\nversion = \"").nth(1).unwrap().split('"').next().unwrap();
+    assert_eq!(built, shm::ICEORYX2_VERSION, "README and ICEORYX2_VERSION must name the iceoryx2 drivers need");
+}
+
+#[test]
+fn a_driver_that_opens_the_service_with_other_limits_is_told_which() {
+    let service = service("limits");
+    let _p = FramePublisher::<sensor::Depth>::open(&format!("test-pub-{}", std::process::id()), &service, &limits())
+        .unwrap();
+    // iceoryx2's defaults, as a driver that read nothing would ask.
+    let defaults = SensorConfig { max_publishers: 2, max_subscribers: 8, max_nodes: 20, buffer: 2, ..limits() };
+    let e = FrameReceiver::spawn::<3>(&format!("test-sub-{}", std::process::id()), &service, &defaults).unwrap_err();
+    let e = e.to_string();
+    for needle in [service.as_str(), "max_publishers = 2", "buffer = 2", "history 1", shm::ICEORYX2_VERSION] {
+        assert!(e.contains(needle), "{needle:?} not in: {e}");
+    }
+}

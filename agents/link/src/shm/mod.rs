@@ -82,6 +82,19 @@ impl SensorConfig {
         SensorConfig { max_nodes: d.max_nodes.max(robots + 4), ..d }
     }
 
+    /// What every process that opens a robot's service must ask for, as
+    /// said when it cannot (iceoryx2 refuses a service opened with other
+    /// limits than it was created with).
+    pub fn requirement(&self) -> String {
+        format!(
+            "every process that opens this service must ask for the same limits: this one asks for \
+             [sensor] max_publishers = {}, max_subscribers = {}, max_nodes = {}, buffer = {} (the \
+             subscriber's buffer), history 1, and the event service's notifiers = max_publishers, listeners = \
+             max_subscribers, nodes = max_nodes (iceoryx2 {}; see the README's \"Sensor frames\")",
+            self.max_publishers, self.max_subscribers, self.max_nodes, self.buffer, ICEORYX2_VERSION
+        )
+    }
+
     /// Checks the values; errors name `sensor.<key>`.
     pub fn validate(&self) -> Result<(), String> {
         for (key, v, max) in [
@@ -98,6 +111,10 @@ impl SensorConfig {
         Ok(())
     }
 }
+
+/// The iceoryx2 release a driver must use (its shared-memory layout is not
+/// stable across releases).
+pub const ICEORYX2_VERSION: &str = "0.10.0";
 
 /// A failure of the shared-memory transport (names the service).
 #[derive(Debug, thiserror::Error)]
@@ -188,7 +205,7 @@ pub(crate) fn open_services<L: Layout>(
         .subscriber_max_buffer_size(limits.buffer)
         .history_size(1)
         .open_or_create()
-        .map_err(|e| shm_err(service, format!("cannot open the frame service: {e:?}")))?;
+        .map_err(|e| shm_err(service, format!("cannot open the frame service: {e:?}; {}", limits.requirement())))?;
     let events = node
         .service_builder(&name)
         .event()
@@ -196,6 +213,6 @@ pub(crate) fn open_services<L: Layout>(
         .max_listeners(limits.max_subscribers)
         .max_nodes(limits.max_nodes)
         .open_or_create()
-        .map_err(|e| shm_err(service, format!("cannot open the event service: {e:?}")))?;
+        .map_err(|e| shm_err(service, format!("cannot open the event service: {e:?}; {}", limits.requirement())))?;
     Ok((frames, events))
 }
