@@ -202,7 +202,7 @@ async fn an_agent_hears_its_own_robot_only_and_drops_bad_robot_messages() {
         FleetLink::open(&ZenohParams::default(), fleet.clone(), name("r0"), Role::Agent).await.unwrap();
     agent.announce().await.unwrap();
     let params = ZenohParams { connect: agent.locators().await, ..ZenohParams::default() };
-    let (mut vehicle, _vehicle_rx) = FleetLink::open(&params, fleet.clone(), name("r0"), Role::Robot).await.unwrap();
+    let (vehicle, _vehicle_rx) = FleetLink::open(&params, fleet.clone(), name("r0"), Role::Robot).await.unwrap();
     let watcher = name("watcher");
     let (mut other, _other_rx) = FleetLink::open(&params, fleet.clone(), watcher, Role::Observer).await.unwrap();
     other.announce().await.unwrap();
