@@ -41,6 +41,16 @@ enum Command {
     /// its own, speaking the robot-side contract: what `bestshot sim
     /// --free-running` starts per robot.
     SimRobot(SimRobotArgs),
+    /// Run a Zenoh router from a standard Zenoh JSON5 configuration (the
+    /// one `bestshot deploy` writes; `zenohd -c FILE` runs the same file).
+    Router(RouterArgs),
+    /// Make a fleet's CA and one certificate per node (router,
+    /// coordinator, robots, viewers) from a fleet file.
+    Certs(CertsArgs),
+    /// Write every host's configuration of a fleet file: Zenoh (TLS,
+    /// mTLS, lease, retries), agent/coordinator/router files, access
+    /// control, systemd units.
+    Deploy(DeployArgs),
     /// Run one robot's agent: join the fleet over Zenoh and serve its robot.
     Agent(AgentArgs),
     /// Run the coordinator: split the target into regions and assign them.
@@ -129,6 +139,39 @@ struct AgentArgs {
     /// Configuration (TOML): fleet, id, mission, seed, [zenoh], [sensor].
     #[arg(long)]
     config: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+struct RouterArgs {
+    /// A Zenoh configuration (JSON5), e.g. DIR/<base host>/router.json5 from `bestshot deploy`.
+    #[arg(long)]
+    config: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+struct CertsArgs {
+    /// The fleet file (deploy/fleets/example.toml).
+    #[arg(long)]
+    fleet: PathBuf,
+    /// Where the CA and certificates go (an existing CA there is kept).
+    #[arg(long)]
+    out: PathBuf,
+    /// Re-issue this node's certificate only, with the existing CA.
+    #[arg(long)]
+    only: Option<String>,
+}
+
+#[derive(Debug, clap::Args)]
+struct DeployArgs {
+    /// The fleet file (deploy/fleets/example.toml).
+    #[arg(long)]
+    fleet: PathBuf,
+    /// The certificates `bestshot certs` made (default: OUT/certs).
+    #[arg(long)]
+    certs: Option<PathBuf>,
+    /// Where every host's files go (OUT/<host>/).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Debug, clap::Args)]
@@ -266,6 +309,24 @@ fn main() -> anyhow::Result<()> {
         Command::Sim(args) => runtime()?.block_on(run_sim(args)),
         Command::Agent(args) => runtime()?.block_on(run_agent(args)),
         Command::SimRobot(args) => runtime()?.block_on(run_sim_robot(args)),
+        Command::Router(args) => runtime()?.block_on(run_router(args)),
+        Command::Certs(args) => {
+            let fleet = bestshot::deployment::fleet_file::FleetFile::load(&args.fleet)?;
+            let written = bestshot::deployment::certs::make(&fleet, &args.out, args.only.as_deref())?;
+            for f in &written {
+                println!("{}", f.display());
+            }
+            info!("{} files written under {}", written.len(), args.out.display());
+            Ok(())
+        }
+        Command::Deploy(args) => {
+            let fleet = bestshot::deployment::fleet_file::FleetFile::load(&args.fleet)?;
+            let certs = args.certs.clone().unwrap_or_else(|| args.out.join("certs"));
+            for h in bestshot::deployment::deploy(&fleet, &certs, &args.out)? {
+                println!("{}: {} ({})", h.host, h.dir.display(), h.files.join(", "));
+            }
+            Ok(())
+        }
         Command::Status(args) => runtime()?.block_on(run_status(args, false)),
         Command::Watch(args) => runtime()?.block_on(run_status(args, true)),
         Command::Coordinator(args) => runtime()?.block_on(async {
@@ -341,6 +402,26 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
             _ = tokio::time::sleep(std::time::Duration::from_secs_f64(args.interval)) => {}
         }
     }
+}
+
+async fn run_router(args: RouterArgs) -> anyhow::Result<()> {
+    let config = zenoh::Config::from_file(&args.config)
+        .map_err(|e| anyhow::anyhow!("{}: not a Zenoh configuration: {e}", args.config.display()))?;
+    // Name a TLS file that is missing before Zenoh does, less clearly.
+    for key in ["root_ca_certificate", "listen_certificate", "listen_private_key"] {
+        if let Ok(v) = config.get_json(&format!("transport/link/tls/{key}")) {
+            if let Ok(Some(path)) = serde_json::from_str::<Option<String>>(&v) {
+                std::fs::read(&path).map_err(|e| {
+                    anyhow::anyhow!("{}: transport.link.tls.{key}: {path}: cannot read: {e}", args.config.display())
+                })?;
+            }
+        }
+    }
+    let session = zenoh::open(config).await.map_err(|e| anyhow::anyhow!("{}: zenoh: {e}", args.config.display()))?;
+    info!("router {} listening on {:?}", session.zid(), session.info().locators().await);
+    shutdown_signal().await;
+    session.close().await.map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    Ok(())
 }
 
 async fn run_sim_robot(args: SimRobotArgs) -> anyhow::Result<()> {

@@ -97,6 +97,9 @@ impl AgentConfig {
     /// and key.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let mut c: AgentConfig = read(path)?;
+        if let Some(tls) = c.zenoh.tls.as_mut() {
+            tls.resolve(path.parent().unwrap_or(Path::new(".")));
+        }
         if RESERVED_IDS.contains(&c.id.as_str()) {
             return Err(error(
                 path,
@@ -117,6 +120,9 @@ impl CoordinatorConfig {
     /// Reads and validates the coordinator's configuration.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let mut c: CoordinatorConfig = read(path)?;
+        if let Some(tls) = c.zenoh.tls.as_mut() {
+            tls.resolve(path.parent().unwrap_or(Path::new(".")));
+        }
         c.zenoh.to_config().map_err(|e| error(path, e))?;
         c.mission = resolve(path, &c.mission);
         Ok(c)

@@ -50,6 +50,58 @@ pub struct ZenohParams {
     /// Events (valid messages, tokens) waiting for the consumer at most;
     /// beyond that they are dropped and counted.
     pub event_buffer: usize,
+    /// How long opening the session may try to reach the endpoints in
+    /// `connect`, ms; -1: keep trying in the background (a robot that
+    /// boots before its base station); unset: Zenoh's default (a client
+    /// tries once, a peer or router keeps trying). After a link is lost,
+    /// Zenoh retries by itself.
+    pub connect_timeout_ms: Option<i64>,
+    /// The retry period when connecting, ms: the first wait, growing to
+    /// the second.
+    pub connect_retry_ms: [u64; 2],
+    /// TLS with mutual authentication on every `tls/` endpoint (a secured
+    /// fleet): the fleet's CA and this node's certificate and key.
+    pub tls: Option<TlsParams>,
+}
+
+/// A node's TLS identity (PEM files; relative paths are relative to the
+/// configuration file that names them).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsParams {
+    /// The fleet CA's certificate: peers must present a certificate it signed.
+    pub root_ca: std::path::PathBuf,
+    /// This node's certificate (its common name is its id).
+    pub certificate: std::path::PathBuf,
+    /// This node's private key.
+    pub private_key: std::path::PathBuf,
+}
+
+impl TlsParams {
+    /// Makes relative paths relative to `dir`.
+    pub fn resolve(&mut self, dir: &std::path::Path) {
+        for p in [&mut self.root_ca, &mut self.certificate, &mut self.private_key] {
+            if p.is_relative() {
+                *p = dir.join(&*p);
+            }
+        }
+    }
+
+    /// Checks that each file is a readable PEM file of the right kind.
+    pub fn check(&self) -> Result<(), FleetError> {
+        for (key, path, marker) in [
+            ("tls.root_ca", &self.root_ca, "CERTIFICATE"),
+            ("tls.certificate", &self.certificate, "CERTIFICATE"),
+            ("tls.private_key", &self.private_key, "PRIVATE KEY"),
+        ] {
+            let bad = |reason: String| FleetError::Config { key, reason: format!("{}: {reason}", path.display()) };
+            let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read: {e}")))?;
+            if !text.contains("-----BEGIN ") || !text.contains(marker) {
+                return Err(bad(format!("not a PEM file holding a {marker}")));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for ZenohParams {
@@ -61,6 +113,9 @@ impl Default for ZenohParams {
             multicast_scouting: false,
             lease_ms: 3000,
             event_buffer: 1 << 16,
+            connect_timeout_ms: None,
+            connect_retry_ms: [500, 4000],
+            tls: None,
         }
     }
 }
@@ -119,6 +174,24 @@ impl ZenohParams {
         if !(1..=1 << 24).contains(&self.event_buffer) {
             return Err(bad("event_buffer", format!("{} is not in 1..=16777216", self.event_buffer)));
         }
+        if let Some(t) = self.connect_timeout_ms.filter(|t| *t < -1) {
+            return Err(bad("connect_timeout_ms", format!("{t} is neither -1 (forever) nor a time")));
+        }
+        let [first, most] = self.connect_retry_ms;
+        if !(10..=600_000).contains(&first) || most < first || most > 600_000 {
+            return Err(bad(
+                "connect_retry_ms",
+                format!("{:?} is not [first, most] within 10..=600000 ms", [first, most]),
+            ));
+        }
+        let uses_tls = self.listen.iter().chain(&self.connect).any(|e| e.starts_with("tls/"));
+        match &self.tls {
+            Some(tls) => tls.check()?,
+            None if uses_tls => {
+                return Err(bad("tls", "a tls/ endpoint needs [zenoh.tls] root_ca, certificate and private_key".into()))
+            }
+            None => {}
+        }
         let list = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(","));
         let mut c = zenoh::Config::default();
         let mut set = |key: &str, value: String| c.insert_json5(key, &value).map_err(zerr);
@@ -129,6 +202,25 @@ impl ZenohParams {
         set("scouting/gossip/enabled", "false".into())?;
         set("transport/link/tx/lease", self.lease_ms.to_string())?;
         set("transport/link/tx/keep_alive", "4".into())?;
+        if let Some(t) = self.connect_timeout_ms {
+            set("connect/timeout_ms", t.to_string())?;
+            set("connect/exit_on_failure", (t >= 0).to_string())?;
+        }
+        set(
+            "connect/retry",
+            format!("{{\"period_init_ms\": {first}, \"period_max_ms\": {most}, \"period_increase_factor\": 2.0}}"),
+        )?;
+        if let Some(tls) = &self.tls {
+            // A JSON string (Debug quotes and escapes as JSON does for a path).
+            let path = |p: &std::path::Path| Ok::<_, FleetError>(format!("{:?}", p.display().to_string()));
+            set("transport/link/tls/root_ca_certificate", path(&tls.root_ca)?)?;
+            set("transport/link/tls/enable_mtls", "true".into())?;
+            set("transport/link/tls/connect_certificate", path(&tls.certificate)?)?;
+            set("transport/link/tls/connect_private_key", path(&tls.private_key)?)?;
+            set("transport/link/tls/listen_certificate", path(&tls.certificate)?)?;
+            set("transport/link/tls/listen_private_key", path(&tls.private_key)?)?;
+            set("transport/link/tls/close_link_on_expiration", "true".into())?;
+        }
         Ok(c)
     }
 }
