@@ -51,6 +51,10 @@ enum Command {
     /// mTLS, lease, retries), agent/coordinator/router files, access
     /// control, systemd units.
     Deploy(DeployArgs),
+    /// Judge a fleet's mission from what its robots report (poses, photos),
+    /// against a scenario's truth, when the fleet runs elsewhere (other
+    /// hosts); writes DIR/report.json and DIR/map.png.
+    Judge(JudgeArgs),
     /// Run one robot's agent: join the fleet over Zenoh and serve its robot.
     Agent(AgentArgs),
     /// Run the coordinator: split the target into regions and assign them.
@@ -120,8 +124,12 @@ struct StatusArgs {
     fleet: String,
     /// A router or peer of the fleet to connect through (e.g. the endpoint
     /// `bestshot sim` writes to DIR/endpoint.txt).
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "zenoh")]
     connect: Vec<String>,
+    /// A Zenoh section to join with (a secured fleet: the viewer's
+    /// zenoh.toml from `bestshot deploy`, with its certificate).
+    #[arg(long)]
+    zenoh: Option<PathBuf>,
     /// Print the JSON reply instead of a table.
     #[arg(long)]
     json: bool,
@@ -139,6 +147,28 @@ struct AgentArgs {
     /// Configuration (TOML): fleet, id, mission, seed, [zenoh], [sensor].
     #[arg(long)]
     config: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+struct JudgeArgs {
+    /// The scenario the robots are simulated in.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// The fleet's name.
+    #[arg(long)]
+    fleet: String,
+    /// The robots to judge, comma-separated (r0,r1,...).
+    #[arg(long, value_delimiter = ',', required = true)]
+    robots: Vec<String>,
+    /// How to join the fleet: a Zenoh section (a viewer's zenoh.toml).
+    #[arg(long)]
+    zenoh: PathBuf,
+    /// This judge's id on the network.
+    #[arg(long, default_value = "judge")]
+    id: String,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Debug, clap::Args)]
@@ -310,6 +340,7 @@ fn main() -> anyhow::Result<()> {
         Command::Agent(args) => runtime()?.block_on(run_agent(args)),
         Command::SimRobot(args) => runtime()?.block_on(run_sim_robot(args)),
         Command::Router(args) => runtime()?.block_on(run_router(args)),
+        Command::Judge(args) => runtime()?.block_on(run_judge(args)),
         Command::Certs(args) => {
             let fleet = bestshot::deployment::fleet_file::FleetFile::load(&args.fleet)?;
             let written = bestshot::deployment::certs::make(&fleet, &args.out, args.only.as_deref())?;
@@ -383,12 +414,13 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
     anyhow::ensure!(args.interval.is_finite() && args.interval >= 0.1, "--interval: {} is below 0.1 s", args.interval);
     let topic = bestshot_proto::keys::StatusTopic::parse(&args.topic)
         .ok_or_else(|| anyhow::anyhow!("--topic: {:?} is not fleet, coverage, map or photos", args.topic))?;
+    let params = bestshot::status::client_params(&args.connect, args.zenoh.as_deref())?;
     loop {
         if args.json || topic != bestshot_proto::keys::StatusTopic::Fleet {
-            let bytes = bestshot::status::query_json(&fleet, &args.connect, topic).await?;
+            let bytes = bestshot::status::query_json(&fleet, &params, topic).await?;
             println!("{}", String::from_utf8_lossy(&bytes));
         } else {
-            let status = bestshot::status::query(&fleet, &args.connect).await?;
+            let status = bestshot::status::query(&fleet, &params).await?;
             if watch {
                 print!("\x1b[2J\x1b[H");
             }
@@ -402,6 +434,31 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
             _ = tokio::time::sleep(std::time::Duration::from_secs_f64(args.interval)) => {}
         }
     }
+}
+
+async fn run_judge(args: JudgeArgs) -> anyhow::Result<()> {
+    let world = load_world(Some(&args.scenario))?;
+    let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
+    let id = bestshot_proto::keys::Name::new("--id", &args.id)?;
+    let robots =
+        args.robots.iter().map(|r| bestshot_proto::keys::Name::new("--robots", r)).collect::<Result<Vec<_>, _>>()?;
+    let params = bestshot::status::client_params(&[], Some(&args.zenoh))?;
+    let report = match &world {
+        AnyWorld::D2(w) => bestshot::fleet_sim::judge_fleet(w, &params, fleet, id, &robots, &args.out).await?,
+        AnyWorld::D3(w) => bestshot::fleet_sim::judge_fleet(w, &params, fleet, id, &robots, &args.out).await?,
+    };
+    let path = args.out.join("report.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    info!(
+        "judged {} robots: {} photos, coverage {:.1} %, {:.0} s; wrote {}",
+        report.robots.len(),
+        report.photos.len(),
+        100.0 * report.coverage,
+        report.mission_time_s,
+        path.display()
+    );
+    Ok(())
 }
 
 async fn run_router(args: RouterArgs) -> anyhow::Result<()> {

@@ -10,9 +10,8 @@ use bestshot_proto::keys::{self, Name, StatusTopic};
 
 /// Queries `bestshot/<fleet>/status/<topic>` through `connect`; returns
 /// the raw JSON reply.
-pub async fn query_json(fleet: &Name, connect: &[String], topic: StatusTopic) -> anyhow::Result<Vec<u8>> {
-    let params =
-        ZenohParams { mode: "client".into(), listen: Vec::new(), connect: connect.to_vec(), ..Default::default() };
+pub async fn query_json(fleet: &Name, params: &ZenohParams, topic: StatusTopic) -> anyhow::Result<Vec<u8>> {
+    let connect = &params.connect;
     let session = zenoh::open(params.to_config()?).await.map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let key = keys::status(fleet, topic);
     let replies = session.get(&key).timeout(Duration::from_secs(5)).await.map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
@@ -28,9 +27,36 @@ pub async fn query_json(fleet: &Name, connect: &[String], topic: StatusTopic) ->
 }
 
 /// Queries and decodes the fleet status.
-pub async fn query(fleet: &Name, connect: &[String]) -> anyhow::Result<FleetStatus> {
-    let bytes = query_json(fleet, connect, StatusTopic::Fleet).await?;
+pub async fn query(fleet: &Name, params: &ZenohParams) -> anyhow::Result<FleetStatus> {
+    let bytes = query_json(fleet, params, StatusTopic::Fleet).await?;
     Ok(from_json(&bytes)?)
+}
+
+/// How a tool joins a fleet: a plain client of `connect`, or the Zenoh
+/// section a file holds (a viewer's `zenoh.toml` from `bestshot deploy`,
+/// with its TLS identity), its endpoints replaced by `connect` if given.
+pub fn client_params(connect: &[String], file: Option<&std::path::Path>) -> anyhow::Result<ZenohParams> {
+    let mut params = match file {
+        Some(f) => {
+            let text = std::fs::read_to_string(f).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", f.display()))?;
+            let mut p: ZenohParams = toml::from_str(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {}", f.display(), e.to_string().trim_end().replace('\n', " | ")))?;
+            if let Some(tls) = p.tls.as_mut() {
+                tls.resolve(f.parent().unwrap_or(std::path::Path::new(".")));
+            }
+            p
+        }
+        None => ZenohParams { mode: "client".into(), listen: Vec::new(), ..Default::default() },
+    };
+    if !connect.is_empty() {
+        params.connect = connect.to_vec();
+    }
+    anyhow::ensure!(!params.connect.is_empty(), "--connect: where is the fleet's router?");
+    params.to_config().map_err(|e| match file {
+        Some(f) => anyhow::anyhow!("{}: {e}", f.display()),
+        None => anyhow::anyhow!("{e}"),
+    })?;
+    Ok(params)
 }
 
 /// The status as a table for people.

@@ -43,7 +43,9 @@ pub struct FleetFile {
     /// systemd units).
     #[serde(default = "binary")]
     pub binary: PathBuf,
-    /// Where `bestshot deploy`'s files for a host are installed on it.
+    /// Where `bestshot deploy`'s files for a host are installed on it;
+    /// `{host}` in it is replaced by the host's name (hosts that share a
+    /// file system, as the network-namespace test's do).
     #[serde(default = "install_dir")]
     pub install_dir: PathBuf,
 }

@@ -133,7 +133,8 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
         let kind = if f.extension().is_some_and(|e| e == "key") { "PRIVATE KEY" } else { "CERTIFICATE" };
         anyhow::ensure!(text.contains(&format!("BEGIN {kind}")), "{}: not a PEM {kind}", f.display());
     }
-    let install = &fleet.install_dir;
+    // `install_dir` may name the host (`/srv/{host}`): hosts sharing a file system.
+    let install_for = |host: &str| PathBuf::from(fleet.install_dir.display().to_string().replace("{host}", host));
     let mission_name = "mission.toml";
     let mission_text =
         std::fs::read_to_string(&fleet.mission).with_context(|| format!("{}: cannot read", fleet.mission.display()))?;
@@ -155,6 +156,7 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
     };
     // The base station: the router and the coordinator.
     {
+        let install = &install_for(&fleet.base.host);
         let dir = out.join(&fleet.base.host);
         let mut files = copy_certs(&dir, &[ROUTER_ID, "coordinator"])?;
         let listen = [format!("tls/0.0.0.0:{}", fleet.base.port)];
@@ -198,6 +200,7 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
         hosts.push(HostFiles { host: fleet.base.host.clone(), dir, files });
     }
     for r in &fleet.robots {
+        let install = &install_for(&r.host);
         let dir = out.join(&r.host);
         let id = r.id.as_str();
         let mut files = copy_certs(&dir, &[id])?;
@@ -248,12 +251,14 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
         hosts.push(HostFiles { host: r.host.clone(), dir, files });
     }
     for v in &fleet.viewers {
-        let dir = out.join(format!("viewer-{}", v.id));
+        let host = format!("viewer-{}", v.id);
+        let install = &install_for(&host);
+        let dir = out.join(&host);
         let mut files = copy_certs(&dir, &[v.id.as_str()])?;
         let z = client_zenoh(fleet, &router, tls_files(install, v.id.as_str()));
         write(&dir.join("zenoh.toml"), &toml::to_string(&z)?)?;
         files.push("zenoh.toml".into());
-        hosts.push(HostFiles { host: format!("viewer-{}", v.id), dir, files });
+        hosts.push(HostFiles { host, dir, files });
     }
     Ok(hosts)
 }

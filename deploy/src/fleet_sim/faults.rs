@@ -116,10 +116,16 @@ impl Control<'_> {
             let Some(r) = robots.iter_mut().find(|r| r.id.as_str() == f.target) else { continue };
             match f.action {
                 FaultAction::Kill => {
-                    let _ = r.child.kill();
-                    let _ = r.child.wait();
+                    if let Some(c) = r.child.as_mut() {
+                        let _ = c.kill();
+                        let _ = c.wait();
+                    }
                 }
-                FaultAction::Stop => signal(&r.child, libc::SIGSTOP),
+                FaultAction::Stop => {
+                    if let Some(c) = &r.child {
+                        signal(c, libc::SIGSTOP);
+                    }
+                }
                 FaultAction::Freeze => r.frozen = true,
                 FaultAction::Restart => unreachable!("only the coordinator restarts (checked when parsed)"),
             }

@@ -7,6 +7,9 @@
 
 use super::*;
 
+/// Why a robot whose agent's token went away is not judged any more.
+const LOST: &str = "lost (its process ended or hung)";
+
 /// How often the judge looks at the clock when nothing arrives.
 const POLL: Duration = Duration::from_millis(50);
 
@@ -31,7 +34,6 @@ pub(super) async fn simulate<const D: usize>(
 ) -> anyhow::Result<FleetReport> {
     let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
     wait_for_fleet(events, robots, &mut heard, out).await?;
-    let spec = &world.scenario.truth.robot;
     // The simulated robots' processes read the whole scenario: they are
     // the simulator.
     let scenario = out.join("world.toml");
@@ -46,7 +48,7 @@ pub(super) async fn simulate<const D: usize>(
             fleet: control.launcher.fleet.clone(),
             id: r.id.clone(),
             scenario: scenario.clone(),
-            start: r.vehicle.pose.iter().copied().collect(),
+            start: Some(r.vehicle.pose.iter().copied().collect()),
             time_scale,
             epoch_ns: epoch,
             photos: photos_dir.clone(),
@@ -58,19 +60,128 @@ pub(super) async fn simulate<const D: usize>(
         r.vehicle_child = Some(control.launcher.spawn("sim-robot", &name, &toml::to_string(&config)?)?);
     }
     info!("{} simulated robots started, free-running at {time_scale}x real time", robots.len());
-    let clock = || epoch_at.elapsed().as_secs_f64() * time_scale;
+    let clock = Clock::Scaled(epoch_at, time_scale);
+    let judged = judge_mission(world, events, robots, Some(control), out, &clock, heard).await?;
+    // The robots stop (they write what they did), then photo records still in flight.
+    for r in robots.iter_mut() {
+        if let Some(c) = r.vehicle_child.as_mut() {
+            shut_down(c, &format!("{}'s simulated robot", r.id), Duration::from_secs(5)).await;
+        }
+        let file = photos_dir.parent().unwrap_or(out).join(format!("{}.json", r.id));
+        match std::fs::read_to_string(&file).map(|s| serde_json::from_str::<SimRobotSummary>(&s)) {
+            Ok(Ok(summary)) => {
+                r.frames_published = summary.frames_published;
+                r.vehicle.path_length = summary.path_length_m;
+                r.vehicle.collisions = summary.collisions;
+                r.vehicle.trajectory = summary.trajectory.iter().map(|p| to_vector::<D>(&p[..D])).collect();
+                if summary.late_ticks > 0 {
+                    warn!("{}'s simulated robot ran late on {} ticks", r.id, summary.late_ticks);
+                }
+            }
+            _ => warn!("no summary from {}'s simulated robot ({})", r.id, file.display()),
+        }
+    }
+    finish(world, link, events, robots, judged, out, started).await
+}
+
+/// `bestshot judge`: judges the mission of a fleet that runs elsewhere
+/// (on other hosts: its agents, coordinator and robots are not ours to
+/// start), from what its robots report, and writes its report and map.
+pub async fn judge_fleet<const D: usize>(
+    world: &World<D>,
+    zenoh: &ZenohParams,
+    fleet: Name,
+    id: Name,
+    robot_ids: &[Name],
+    out: &Path,
+) -> anyhow::Result<FleetReport> {
+    let started = Instant::now();
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let (link, mut events) = FleetLink::open(zenoh, fleet.clone(), id, Role::Observer).await?;
+    link.subscribe_robot(None, &RobotTopic::FROM_ROBOT).await?;
+    link.subscribe(bestshot_proto::keys::all_assignments(&fleet)).await?;
+    let starts = starts(world, robot_ids.len(), false)?;
+    let mut robots: Vec<SimRobot<D>> = robot_ids
+        .iter()
+        .zip(starts)
+        .map(|(id, start)| SimRobot {
+            id: id.clone(),
+            vehicle: SimVehicle::new(start),
+            look_at: world.mission.target.centroid(),
+            photos: 0,
+            active: true,
+            end_reason: String::new(),
+            fleet_bytes: 0,
+            lost_at_s: None,
+            frozen: false,
+            sensor: None,
+            frame_seq: 0,
+            frames_published: 0,
+            frame_service: String::new(),
+            vehicle_child: None,
+            goal: 0,
+            reported: None,
+            recorder: None,
+            child: None,
+        })
+        .collect();
+    let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
+    wait_for_fleet(&mut events, &mut robots, &mut heard, out).await?;
+    let judged = judge_mission(world, &mut events, &mut robots, None, out, &Clock::Robots, heard).await?;
+    let report = finish(world, &link, &mut events, &mut robots, judged, out, started).await?;
+    link.close().await?;
+    Ok(report)
+}
+
+/// How a judged mission tells time.
+pub(super) enum Clock {
+    /// Simulated time since `Instant`, this many times real time.
+    Scaled(Instant, f64),
+    /// The newest stamp the robots sent (their own clocks).
+    Robots,
+}
+
+/// What the judge saw of a mission.
+pub(super) struct Judged {
+    pub(super) t: f64,
+    pub(super) end_reason: String,
+    pub(super) judge: Judge,
+    pub(super) photos: Vec<FleetPhoto>,
+    pub(super) heard: Heard,
+}
+
+/// Judges a free-running mission from what its robots report (poses,
+/// the photos their cameras took) until the scenario's end rule, or every
+/// agent is done or lost.
+pub(super) async fn judge_mission<const D: usize>(
+    world: &World<D>,
+    events: &mut FleetEvents,
+    robots: &mut [SimRobot<D>],
+    mut control: Option<&mut Control<'_>>,
+    out: &Path,
+    clock: &Clock,
+    mut heard: Heard,
+) -> anyhow::Result<Judged> {
+    let spec = &world.scenario.truth.robot;
     let mut judge = Judge::new(world.mission.target.len());
     let mut photos: Vec<FleetPhoto> = Vec::new();
     let mut last_progress = 0.0;
+    let mut newest_stamp = 0.0f64;
+    let now = |newest: f64| match clock {
+        Clock::Scaled(at, scale) => at.elapsed().as_secs_f64() * scale,
+        Clock::Robots => newest,
+    };
     let end_reason = loop {
-        let t = clock();
+        let t = now(newest_stamp);
         if let Some(why) = spec.end_reason(judge.coverage(), t) {
             break why;
         }
         if robots.iter().all(|r| !r.active) {
             break "every robot is done".to_string();
         }
-        control.inject(t, robots).await?;
+        if let Some(c) = control.as_deref_mut() {
+            c.inject(t, robots).await?;
+        }
         if t - last_progress >= 30.0 {
             last_progress = t;
             info!(
@@ -92,7 +203,7 @@ pub(super) async fn simulate<const D: usize>(
         }
         let event = match tokio::time::timeout(POLL, events.recv()).await {
             Ok(Some(e)) => e,
-            Ok(None) => anyhow::bail!("the world's link closed"),
+            Ok(None) => anyhow::bail!("the judge's link closed"),
             Err(_) => continue,
         };
         match event {
@@ -107,9 +218,21 @@ pub(super) async fn simulate<const D: usize>(
                 }
             }
             FleetEvent::Robot(RobotMessage::Pose(p)) => {
+                newest_stamp = newest_stamp.max(p.stamp_ns as f64 * 1e-9);
                 if let Some(r) = robots.iter_mut().find(|r| r.id == p.robot) {
                     r.vehicle.pose = to_vector::<D>(&p.position[..D]);
                     r.vehicle.heading = p.heading;
+                    if r.child.is_none() {
+                        // Not ours: the track is what the robot reports.
+                        if let Some(last) = r.vehicle.trajectory.last().copied() {
+                            r.vehicle.path_length += (r.vehicle.pose - last).norm();
+                        }
+                        let pose = r.vehicle.pose;
+                        r.vehicle.trajectory.push(pose);
+                        if world.truth.state(&pose) == CellState::Occupied || world.inside_target(&pose) {
+                            r.vehicle.collisions += 1;
+                        }
+                    }
                 }
             }
             FleetEvent::Robot(RobotMessage::Photo(p)) if p.status == PhotoStatus::Taken => {
@@ -142,36 +265,40 @@ pub(super) async fn simulate<const D: usize>(
                 if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
                     warn!("agent {who} was lost at t = {t:.1} s");
                     r.active = false;
-                    r.end_reason = "lost (its process ended or hung)".into();
+                    r.end_reason = LOST.into();
                     r.lost_at_s = Some(t);
+                }
+            }
+            FleetEvent::Alive(who) => {
+                // A robot whose link came back (its session reconnected)
+                // works on: it is judged on.
+                if let Some(r) = robots.iter_mut().find(|r| r.id == who && !r.active && r.end_reason == LOST) {
+                    warn!("agent {who} is back at t = {t:.1} s");
+                    r.active = true;
+                    r.end_reason.clear();
                 }
             }
             _ => {}
         }
     };
-    let t = clock();
-    // The robots stop (they write what they did), then photo records still in flight.
-    for r in robots.iter_mut() {
-        if let Some(c) = r.vehicle_child.as_mut() {
-            shut_down(c, &format!("{}'s simulated robot", r.id), Duration::from_secs(5)).await;
-        }
-        let file = photos_dir.parent().unwrap_or(out).join(format!("{}.json", r.id));
-        match std::fs::read_to_string(&file).map(|s| serde_json::from_str::<SimRobotSummary>(&s)) {
-            Ok(Ok(summary)) => {
-                r.frames_published = summary.frames_published;
-                r.vehicle.path_length = summary.path_length_m;
-                r.vehicle.collisions = summary.collisions;
-                r.vehicle.trajectory = summary.trajectory.iter().map(|p| to_vector::<D>(&p[..D])).collect();
-                if summary.late_ticks > 0 {
-                    warn!("{}'s simulated robot ran late on {} ticks", r.id, summary.late_ticks);
-                }
-            }
-            _ => warn!("no summary from {}'s simulated robot ({})", r.id, file.display()),
-        }
-    }
+    Ok(Judged { t: now(newest_stamp), end_reason, judge, photos, heard })
+}
+
+/// The report of a judged mission, after the photo records still in flight.
+pub(super) async fn finish<const D: usize>(
+    world: &World<D>,
+    link: &FleetLink,
+    events: &mut FleetEvents,
+    robots: &mut [SimRobot<D>],
+    mut judged: Judged,
+    out: &Path,
+    started: Instant,
+) -> anyhow::Result<FleetReport> {
+    let t = judged.t;
     while let Ok(Some(FleetEvent::Message(m))) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
-        heard.absorb(robots, &m, t);
+        judged.heard.absorb(robots, &m, t);
     }
+    let (judge, photos, heard, end_reason) = (judged.judge, judged.photos, judged.heard, judged.end_reason);
     let coverage = judge.coverage();
     info!("simulation ended: {end_reason}; {} photos, coverage {:.1} %", photos.len(), 100.0 * coverage);
     draw_fleet_map(world, &heard.fused_maps, robots, &judge.covered(), out)?;

@@ -71,6 +71,7 @@ mod world;
 
 use faults::{shut_down, Control};
 pub use faults::{Fault, FaultAction};
+pub use free::judge_fleet;
 use launcher::Launcher;
 pub use report::{AssignmentRecord, FleetPhoto, FleetReport, RobotReport};
 pub use robot::{run_robot, SimRobotConfig, SimRobotSummary};
@@ -267,7 +268,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             goal: 0,
             reported: None,
             recorder,
-            child,
+            child: Some(child),
         });
     }
     let mut control = Control { launcher, coordinator, seed, faults: faults.clone() };
@@ -286,7 +287,9 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     }
     // Agents first (their links close cleanly), then the coordinator.
     for r in &mut robots {
-        shut_down(&mut r.child, r.id.as_str(), Duration::from_secs(5)).await;
+        if let Some(c) = r.child.as_mut() {
+            shut_down(c, r.id.as_str(), Duration::from_secs(5)).await;
+        }
         if let Some(c) = r.vehicle_child.as_mut() {
             shut_down(c, &format!("{}'s simulated robot", r.id), Duration::from_secs(5)).await;
         }

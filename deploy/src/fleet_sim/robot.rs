@@ -28,8 +28,11 @@ pub struct SimRobotConfig {
     pub id: Name,
     /// The scenario: this process is the simulator, it holds the truth.
     pub scenario: PathBuf,
-    /// Where it starts, one coordinate per dimension.
-    pub start: Vec<f64>,
+    /// Where it starts, one coordinate per dimension (default: the
+    /// scenario's `robot.starts[k]` for robot `r<k>`, as `bestshot sim`
+    /// places it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<Vec<f64>>,
     /// Simulated seconds per real second (1: real time).
     #[serde(default = "one")]
     pub time_scale: f64,
@@ -68,7 +71,7 @@ impl SimRobotConfig {
         if !(c.time_scale.is_finite() && (0.01..=1000.0).contains(&c.time_scale)) {
             return Err(bad("time_scale", format!("{} is not in [0.01, 1000]", c.time_scale)));
         }
-        if !c.start.iter().all(|v| v.is_finite()) {
+        if c.start.as_ref().is_some_and(|s| !s.iter().all(|v| v.is_finite())) {
             return Err(bad("start", format!("{:?} is not a position", c.start)));
         }
         c.zenoh.to_config().map_err(|e| bad("zenoh", e.to_string()))?;
@@ -118,12 +121,17 @@ async fn robot_loop<const D: usize>(
     config: &SimRobotConfig,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        config.start.len() == D,
-        "start: {} coordinates, the scenario is {D}-dimensional",
-        config.start.len()
-    );
-    let start = Vector::<D>::from_fn(|a, _| config.start[a]);
+    let start = match &config.start {
+        Some(s) => {
+            anyhow::ensure!(s.len() == D, "start: {} coordinates, the scenario is {D}-dimensional", s.len());
+            Vector::<D>::from_fn(|a, _| s[a])
+        }
+        None => {
+            let k = robots_index(&config.id);
+            anyhow::ensure!(k < 64, "start: {} is not r<k>, so it has no staged start: give one", config.id);
+            starts(world, k + 1, false)?[k]
+        }
+    };
     let spec = &world.scenario.truth.robot;
     let sensor = world.depth_sensor()?;
     let mut rng = Rng::new(config.seed ^ 0x5eed);

@@ -36,7 +36,8 @@ pub(super) struct SimRobot<const D: usize> {
     pub(super) goal: u64,
     pub(super) reported: Option<(u64, MotionState)>,
     pub(super) recorder: Option<std::io::BufWriter<std::fs::File>>,
-    pub(super) child: Child,
+    /// Its agent's process (`None`: not ours to start, `bestshot judge`).
+    pub(super) child: Option<Child>,
 }
 
 impl<const D: usize> SimRobot<D> {
@@ -151,7 +152,7 @@ pub(super) async fn wait_for_fleet<const D: usize>(
             Ok(None) => anyhow::bail!("the world's link closed"),
             Err(_) => {
                 for r in robots.iter_mut() {
-                    if let Ok(Some(status)) = r.child.try_wait() {
+                    if let Some(Ok(Some(status))) = r.child.as_mut().map(Child::try_wait) {
                         anyhow::bail!("agent {} exited with {status}; see {}/logs/{}.log", r.id, out.display(), r.id);
                     }
                 }
