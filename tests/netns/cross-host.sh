@@ -131,6 +131,11 @@ done
 timeout 600 ip netns exec "$tag-viewer" "$bin" judge --scenario "$root/deploy/scenarios/paper-2d.toml" \
     --fleet "$fleet" --robots r0,r1 --zenoh "$out/hosts/viewer-ops/zenoh.toml" --out "$out/judge" \
     2> "$out/logs/judge.log" || fail "the judge failed or the mission did not end within 600 s"
+# What crossed each robot's link (TLS, Zenoh framing and all).
+for k in 0 1; do
+    on "robot-$k" cat /sys/class/net/eth0/statistics/tx_bytes > "$out/r$k.tx_bytes"
+    on "robot-$k" cat /sys/class/net/eth0/statistics/rx_bytes > "$out/r$k.rx_bytes"
+done
 # What the base station recorded, asked for as a viewer.
 on viewer "$bin" status --fleet "$fleet" --zenoh "$out/hosts/viewer-ops/zenoh.toml" --topic photos > "$out/photos.json" \
     2> "$out/logs/status.log"
@@ -143,6 +148,10 @@ base = json.load(open(f"{out}/photos.json"))["photos"]
 taken = r["photos"]
 print(f"netns: coverage {r['coverage']:.3f}, {len(taken)} photos taken, {len(base)} on record at the base station, "
       f"{r['mission_time_s']:.0f} s mission, {r['wall_time_s']:.0f} s wall")
+for k in (0, 1):
+    tx, rx = (int(open(f"{out}/r{k}.{d}_bytes").read()) for d in ("tx", "rx"))
+    print(f"netns: r{k} link: sent {tx} B, received {rx} B over the whole run; "
+          f"{tx / r['wall_time_s']:.0f} B/s sent per real second, {tx / max(r['mission_time_s'], 1e-9):.0f} B per mission second")
 assert r["coverage"] >= 0.95, f"coverage {r['coverage']}: {r['end_reason']}"
 assert taken, "no photo"
 on_record = {(p["source"], p["photo"]) for p in base}

@@ -16,6 +16,7 @@
 //!   (a publisher learns from them whether anyone listens);
 //! - a revoked robot, or any other common name, may do nothing.
 
+use bestshot_proto::keys::{self, Name};
 use serde_json::{json, Value};
 
 /// Every kind of message Zenoh's access control knows.
@@ -26,8 +27,8 @@ fn rule(id: &str, flow: &str, messages: &[&str], keys: &[String]) -> Value {
 }
 
 /// The access-control section of a router's configuration for `fleet`.
-pub fn access_control(fleet: &str, robots: &[String], viewers: &[String]) -> Value {
-    let f = format!("bestshot/{fleet}");
+pub fn access_control(fleet: &Name, robots: &[String], viewers: &[String]) -> Value {
+    let f = keys::fleet_root(fleet);
     let k = |s: &str| format!("{f}/{s}");
     let mut rules = Vec::new();
     let mut subjects = Vec::new();

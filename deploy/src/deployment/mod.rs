@@ -57,7 +57,7 @@ pub fn router_config(fleet: &FleetFile, tls: &TlsParams, listen: &[String], conn
                 },
             },
         },
-        "access_control": acl::access_control(fleet.fleet.as_str(), &robots, &viewers),
+        "access_control": acl::access_control(&fleet.fleet, &robots, &viewers),
     })
 }
 
