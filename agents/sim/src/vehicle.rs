@@ -235,3 +235,27 @@ pub fn report_photo<const D: usize>(world: &World<D>, from: &Vector<D>, look_at:
     let (w, h) = if D == 2 { (480, 270) } else { (480, 360) };
     photo::render(world, from, look_at, &world.mission.spec.camera.fov_deg, w, h)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bestshot_core::math::Vector;
+
+    #[test]
+    fn advancing_along_a_route_reports_the_next_waypoint_not_reached() {
+        let path = [Vector::<2>::new(0.0, 0.0), Vector::<2>::new(3.0, 0.0), Vector::<2>::new(3.0, 4.0)];
+        let (mut pose, mut heading) = (path[0], 0.0);
+        // 2 m: short of the first waypoint.
+        let (d, next) = advance_along(&mut pose, &mut heading, &path, 2.0);
+        assert!((d - 2.0).abs() < 1e-12 && next == 1 && (pose - Vector::<2>::new(2.0, 0.0)).norm() < 1e-12);
+        // 1 m more from the start of a fresh path: exactly on it, so it is reached.
+        let path2 = [pose, path[1], path[2]];
+        let (_, next) = advance_along(&mut pose, &mut heading, &path2, 1.0);
+        assert_eq!(next, 2);
+        // Past the end: stops there, every waypoint reached, heading up the last segment.
+        let path3 = [pose, path[2]];
+        let (d, next) = advance_along(&mut pose, &mut heading, &path3, 10.0);
+        assert!((d - 4.0).abs() < 1e-12 && next == 2 && pose == path[2]);
+        assert!((heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    }
+}

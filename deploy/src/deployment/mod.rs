@@ -247,7 +247,22 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
                 &r.cores,
             ),
         )?;
-        files.extend(["agent.toml".to_string(), "bestshot-agent.service".to_string()]);
+        // The robot's own sensor driver: a template to fill in, pinned with its agent.
+        let driver = unit(
+            &format!("{id}'s sensor driver (publishes its frames to the agent over iceoryx2)"),
+            Path::new("/usr/local/bin/YOUR-SENSOR-DRIVER"),
+            "--fleet FLEET --robot ID  # replace: your driver, opening the agent's [sensor] service",
+            "",
+            &r.cores,
+        )
+        .replace("FLEET", fleet.fleet.as_str())
+        .replace("--robot ID", &format!("--robot {id}"));
+        write(&dir.join("bestshot-sensor-driver.service.example"), &driver)?;
+        files.extend([
+            "agent.toml".to_string(),
+            "bestshot-agent.service".to_string(),
+            "bestshot-sensor-driver.service.example".to_string(),
+        ]);
         hosts.push(HostFiles { host: r.host.clone(), dir, files });
     }
     for v in &fleet.viewers {
