@@ -104,26 +104,7 @@ pub async fn judge_fleet<const D: usize>(
     let mut robots: Vec<SimRobot<D>> = robot_ids
         .iter()
         .zip(starts)
-        .map(|(id, start)| SimRobot {
-            id: id.clone(),
-            vehicle: SimVehicle::new(start),
-            look_at: world.mission.target.centroid(),
-            photos: 0,
-            active: true,
-            end_reason: String::new(),
-            fleet_bytes: 0,
-            lost_at_s: None,
-            frozen: false,
-            sensor: None,
-            frame_seq: 0,
-            frames_published: 0,
-            frame_service: String::new(),
-            vehicle_child: None,
-            goal: 0,
-            reported: None,
-            recorder: None,
-            child: None,
-        })
+        .map(|(id, start)| SimRobot::new(id.clone(), start, world.mission.target.centroid(), None, String::new()))
         .collect();
     let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
     wait_for_fleet(&mut events, &mut robots, &mut heard, out).await?;

@@ -76,7 +76,7 @@ use launcher::Launcher;
 pub use report::{AssignmentRecord, FleetPhoto, FleetReport, RobotReport};
 pub use robot::{run_robot, SimRobotConfig, SimRobotSummary};
 use world::make_frame;
-use world::{draw_fleet_map, robots_index, simulate, wait_for_fleet, Heard, SensorOut, SimRobot};
+use world::{draw_fleet_map, pose_of, robots_index, simulate, wait_for_fleet, Heard, SensorOut, SimRobot};
 
 /// What `bestshot sim` runs.
 #[derive(Debug, Clone)]
@@ -249,27 +249,10 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             None
         };
         let child = launcher.spawn_agent(&id, seed.wrapping_add(k as u64))?;
-        let look_at = world.mission.target.centroid();
-        robots.push(SimRobot {
-            id,
-            vehicle: SimVehicle::new(start),
-            look_at,
-            photos: 0,
-            active: true,
-            end_reason: String::new(),
-            fleet_bytes: 0,
-            lost_at_s: None,
-            frozen: false,
-            sensor,
-            frame_seq: 0,
-            frames_published: 0,
-            frame_service,
-            vehicle_child: None,
-            goal: 0,
-            reported: None,
-            recorder,
-            child: Some(child),
-        });
+        let mut robot = SimRobot::new(id, start, world.mission.target.centroid(), sensor, frame_service);
+        robot.recorder = recorder;
+        robot.child = Some(child);
+        robots.push(robot);
     }
     let mut control = Control { launcher, coordinator, seed, faults: faults.clone() };
     let result = match free_running {

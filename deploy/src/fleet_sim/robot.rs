@@ -194,16 +194,7 @@ async fn robot_loop<const D: usize>(
                     warn!("{} collided at {:?}, t = {t:.1} s", config.id, vehicle.pose.as_slice());
                 }
                 let stamp_ns = (t * 1e9) as u64;
-                link.publish_robot(&RobotMessage::Pose(Pose {
-                    contract: CONTRACT_VERSION,
-                    robot: config.id.clone(),
-                    stamp_ns,
-                    frame: MISSION_FRAME.into(),
-                    position: to3(&vehicle.pose),
-                    heading: vehicle.heading,
-                    moving: vehicle.travel.is_some(),
-                }))
-                .await?;
+                link.publish_robot(&pose_of(&config.id, &vehicle, stamp_ns)).await?;
                 let state = match route {
                     RouteState::Holding if reported.is_some_and(|r| r.0 == goal && r.1 == MotionState::Arrived) => MotionState::Arrived,
                     RouteState::Holding => MotionState::Holding,

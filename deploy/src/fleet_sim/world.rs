@@ -41,6 +41,36 @@ pub(super) struct SimRobot<const D: usize> {
 }
 
 impl<const D: usize> SimRobot<D> {
+    /// A robot standing at `start`, looking at `look_at`, not started.
+    pub(super) fn new(
+        id: Name,
+        start: Vector<D>,
+        look_at: Vector<D>,
+        sensor: Option<SensorOut>,
+        frame_service: String,
+    ) -> Self {
+        SimRobot {
+            id,
+            vehicle: SimVehicle::new(start),
+            look_at,
+            photos: 0,
+            active: true,
+            end_reason: String::new(),
+            fleet_bytes: 0,
+            lost_at_s: None,
+            frozen: false,
+            sensor,
+            frame_seq: 0,
+            frames_published: 0,
+            frame_service,
+            vehicle_child: None,
+            goal: 0,
+            reported: None,
+            recorder: None,
+            child: None,
+        }
+    }
+
     /// Its row of the report, after `t` simulated seconds.
     pub(super) fn report(&self, t: f64) -> RobotReport {
         RobotReport {
@@ -414,6 +444,19 @@ pub(super) fn take_photo<const D: usize>(
     Ok((taken, row))
 }
 
+/// A simulated vehicle's pose, as the contract reports it.
+pub(super) fn pose_of<const D: usize>(id: &Name, v: &SimVehicle<D>, stamp_ns: u64) -> RobotMessage {
+    RobotMessage::Pose(Pose {
+        contract: CONTRACT_VERSION,
+        robot: id.clone(),
+        stamp_ns,
+        frame: MISSION_FRAME.into(),
+        position: to3(&v.pose),
+        heading: v.heading,
+        moving: v.travel.is_some(),
+    })
+}
+
 /// Gives a robot's vehicle its newest goal.
 pub(super) fn apply_goal<const D: usize>(r: &mut SimRobot<D>, g: &Goal) {
     r.goal = g.goal;
@@ -457,16 +500,7 @@ pub(super) async fn move_and_report<const D: usize>(
         }
     };
     let stamp_ns = (t_next * 1e9) as u64;
-    link.publish_robot(&RobotMessage::Pose(Pose {
-        contract: CONTRACT_VERSION,
-        robot: r.id.clone(),
-        stamp_ns,
-        frame: MISSION_FRAME.into(),
-        position: to3(&r.vehicle.pose),
-        heading: r.vehicle.heading,
-        moving: r.vehicle.travel.is_some(),
-    }))
-    .await?;
+    link.publish_robot(&pose_of(&r.id, &r.vehicle, stamp_ns)).await?;
     if r.reported != Some((r.goal, state)) || (state == MotionState::Moving && r.frame_seq % 2 == 0) {
         r.reported = Some((r.goal, state));
         link.publish_robot(&RobotMessage::Status(MotionStatus {
@@ -579,44 +613,8 @@ pub(super) async fn simulate<const D: usize>(
         t += spec.tick;
         tick += 1;
     };
-    // Photo records still in flight.
-    while let Ok(Some(e)) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
-        if let FleetEvent::Message(m) = &e {
-            account(robots, m);
-            match m {
-                Message::Photo(_) => heard.photo_records += 1,
-                Message::Map(d) => {
-                    heard.fused_maps.apply(d);
-                }
-                _ => {}
-            }
-        }
-    }
-    let coverage = judge.coverage();
-    info!("simulation ended: {end_reason}; {} photos, coverage {:.1} %", photos.len(), 100.0 * coverage);
-    draw_fleet_map(world, &heard.fused_maps, robots, &judge.covered(), out)?;
-    let duplicate_photos = photos.iter().filter(|p| 2 * p.already_by_others > p.captured_points).count();
-    for r in robots.iter_mut() {
-        if r.end_reason.is_empty() {
-            r.end_reason = "still working when the simulation ended".into();
-        }
-    }
-    Ok(FleetReport {
-        scenario: world.scenario.name.clone(),
-        fleet: link.fleet().to_string(),
-        coverage,
-        target_points: world.mission.target.len(),
-        duplicate_photos,
-        robots: robots.iter().map(|r| r.report(t)).collect(),
-        path_length_m: robots.iter().map(|r| r.vehicle.path_length).sum(),
-        mission_time_s: t,
-        collisions: robots.iter().map(|r| r.vehicle.collisions).sum(),
-        end_reason,
-        photo_records_received: heard.photo_records,
-        assignments: heard.assignments,
-        wall_time_s: started.elapsed().as_secs_f64(),
-        photos,
-    })
+    let judged = super::free::Judged { t, end_reason, judge, photos, heard };
+    super::free::finish(world, link, events, robots, judged, out, started).await
 }
 
 /// `map.png`: the fleet's map as its members published it, every robot's
