@@ -276,6 +276,7 @@ fn a_bad_fleet_file_or_a_missing_certificate_is_named_before_anything_is_written
         (format!("{good}cert_days = 0\n").replacen("[base]", "cert_days = 0\n[base]", 1), "cert_days"),
         (format!("{good}[[viewers]]\nid = \"r0\"\n"), "viewers[0].id"),
         (good.replace("[base]", "colour = 1\n[base]"), "colour"),
+        (good.replace("[base]", "install_dir = \"etc/bestshot\"\n[base]"), "install_dir"),
     ];
     for (k, (text, key)) in cases.iter().enumerate() {
         let file = dir.join(format!("bad{k}.toml"));

@@ -18,7 +18,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 bin=${BESTSHOT:-$root/target/release/bestshot}
-out=${1:-$root/target/netns}
+out=$(realpath -m "${1:-$root/target/netns}")   # absolute: the configs name their files by it
 scale=${TIME_SCALE:-4}
 fail() { echo "netns test: $*" >&2; exit 1; }
 [ "$(id -u)" = 0 ] || fail "must run as root to make network namespaces (ip netns)"

@@ -157,6 +157,14 @@ impl FleetFile {
         if !(200..=120_000).contains(&f.lease_ms) {
             return Err(err("lease_ms", format!("{} is not in 200..=120000", f.lease_ms)));
         }
+        for (key, p) in [("install_dir", &f.install_dir), ("binary", &f.binary)] {
+            if p.is_relative() {
+                return Err(err(
+                    key,
+                    format!("{}: must be an absolute path (the configurations name files by it)", p.display()),
+                ));
+            }
+        }
         if f.base.port == 0 {
             return Err(err("base.port", "0 is not a port".into()));
         }
