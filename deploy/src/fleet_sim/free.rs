@@ -32,7 +32,7 @@ pub(super) async fn simulate<const D: usize>(
     started: Instant,
     time_scale: f64,
 ) -> anyhow::Result<FleetReport> {
-    let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
+    let mut heard = Heard::new();
     wait_for_fleet(events, robots, &mut heard, out).await?;
     // The simulated robots' processes read the whole scenario: they are
     // the simulator.
@@ -106,7 +106,7 @@ pub async fn judge_fleet<const D: usize>(
         .zip(starts)
         .map(|(id, start)| SimRobot::new(id.clone(), start, world.mission.target.centroid(), None, String::new()))
         .collect();
-    let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
+    let mut heard = Heard::new();
     wait_for_fleet(&mut events, &mut robots, &mut heard, out).await?;
     let judged = judge_mission(world, &mut events, &mut robots, None, out, &Clock::Robots, heard).await?;
     let report = finish(world, &link, &mut events, &mut robots, judged, out, started).await?;

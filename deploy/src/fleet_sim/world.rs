@@ -148,6 +148,11 @@ pub(super) struct Heard {
 }
 
 impl Heard {
+    /// Nothing heard yet.
+    pub(super) fn new() -> Self {
+        Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() }
+    }
+
     /// Accounts and records one fleet message heard at time `t`.
     pub(super) fn absorb<const D: usize>(&mut self, robots: &mut [SimRobot<D>], m: &Message, t: f64) {
         account(robots, m);
@@ -582,7 +587,7 @@ pub(super) async fn simulate<const D: usize>(
     out: &Path,
     started: Instant,
 ) -> anyhow::Result<FleetReport> {
-    let mut heard = Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() };
+    let mut heard = Heard::new();
     wait_for_fleet(events, robots, &mut heard, out).await?;
     let spec = &world.scenario.truth.robot;
     let sensor = world.depth_sensor()?;
