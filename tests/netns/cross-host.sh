@@ -35,6 +35,8 @@ cleanup() {
     for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
     sleep 1
     for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null || true; done
+    # Anything still running from this run's hosts (a safety net).
+    pkill -KILL -f "$out/hosts/" 2>/dev/null || true
     for h in "${hosts[@]}"; do ip netns del "$tag-$h" 2>/dev/null || true; done
     ip netns del "$tag-sw" 2>/dev/null || true
     if [ "$status" != 0 ]; then
@@ -64,6 +66,8 @@ for i in "${!hosts[@]}"; do
     ip -n "$tag-sw" link set "${tag}v${i}b" up
 done
 on() { local h=$1; shift; ip netns exec "$tag-$h" "$@"; }
+# In the background, `exec`: $! is then the process itself, not a subshell.
+bg() { local h=$1; shift; exec ip netns exec "$tag-$h" "$@"; }
 
 fleet="netns-$tag"
 cat > "$out/fleet.toml" <<EOF
@@ -94,10 +98,10 @@ EOF
 
 # The base station.
 # The router logs why it closes a link (a failure's first clue).
-on base env RUST_LOG="${RUST_LOG:-info},zenoh_transport::unicast::universal=debug" \
+bg base env RUST_LOG="${RUST_LOG:-info},zenoh_transport::unicast::universal=debug" \
     "$bin" router --config "$out/hosts/base/router.json5" 2> "$out/logs/router.log" &
 pids+=($!)
-on base "$bin" coordinator --config "$out/hosts/base/coordinator.toml" 2> "$out/logs/coordinator.log" &
+bg base "$bin" coordinator --config "$out/hosts/base/coordinator.toml" 2> "$out/logs/coordinator.log" &
 pids+=($!)
 # The robots: the agent and the simulated robot, both with the robot's identity.
 for k in 0 1; do
@@ -119,13 +123,13 @@ root_ca = "$out/hosts/$h/ca.pem"
 certificate = "$out/hosts/$h/r$k.pem"
 private_key = "$out/hosts/$h/r$k.key"
 EOF
-    on "$h" "$bin" agent --config "$out/hosts/$h/agent.toml" 2> "$out/logs/r$k.log" &
+    bg "$h" "$bin" agent --config "$out/hosts/$h/agent.toml" 2> "$out/logs/r$k.log" &
     pids+=($!)
 done
 # The simulated robots, on their own clocks; the judge waits for the
 # agents and the coordinator, and ends the mission.
 for k in 0 1; do
-    on "robot-$k" "$bin" sim-robot --config "$out/hosts/robot-$k/sim-robot.toml" 2> "$out/logs/r$k-robot.log" &
+    bg "robot-$k" "$bin" sim-robot --config "$out/hosts/robot-$k/sim-robot.toml" 2> "$out/logs/r$k-robot.log" &
     pids+=($!)
 done
 timeout 600 ip netns exec "$tag-viewer" "$bin" judge --scenario "$root/deploy/scenarios/paper-2d.toml" \
