@@ -8,7 +8,7 @@ use bestshot_link::fleet::FleetEvent;
 use bestshot_link::fusion::PeerMaps;
 use bestshot_proto::dashboard::{self, AgentStatus, CoverageReply, FleetStatus, MapSummary, PhotoList};
 use bestshot_proto::keys::{Name, StatusTopic};
-use bestshot_proto::{Message, PhotoRecord, PROTOCOL_VERSION};
+use bestshot_proto::{LinkStats, Message, PhotoRecord, PROTOCOL_VERSION};
 
 /// What the dashboards read: rebuilt from what the agents publish.
 #[derive(Debug)]
@@ -22,6 +22,19 @@ pub struct Dashboard {
     hit: Vec<bool>,
     photos: BTreeMap<(Name, u32), PhotoRecord>,
     maps: PeerMaps,
+    /// What the coordinator's link counted.
+    pub link: LinkStats,
+}
+
+/// Whether every live agent holds, of every other live one, the map
+/// deltas and photos that one says it published.
+pub fn converged(agents: &BTreeMap<Name, AgentStatus>) -> bool {
+    let live: Vec<&AgentStatus> = agents.values().filter(|a| a.alive).collect();
+    live.iter().all(|a| {
+        live.iter().filter(|b| b.id != a.id && (b.map_seq > 0 || b.photos > 0)).all(|b| {
+            a.heard.iter().any(|h| h.source.as_str() == b.id && h.map_seq >= b.map_seq && h.photos >= b.photos)
+        })
+    })
 }
 
 impl Dashboard {
@@ -36,6 +49,7 @@ impl Dashboard {
             hit: vec![false; target_points],
             photos: BTreeMap::new(),
             maps: PeerMaps::default(),
+            link: LinkStats::default(),
         }
     }
 
@@ -54,6 +68,10 @@ impl Dashboard {
                         region: s.region,
                         photos: s.photos,
                         path_length_m: s.path_length_m,
+                        assignment_epoch: s.assignment_epoch,
+                        map_seq: s.map_seq,
+                        heard: s.heard.clone(),
+                        link: s.link,
                     },
                 );
             }
@@ -67,6 +85,16 @@ impl Dashboard {
             FleetEvent::Message(Message::Photo(p)) => {
                 self.photos.insert((p.source.clone(), p.photo), p.clone());
             }
+            FleetEvent::Message(Message::Snapshot(s)) => {
+                // What it missed of one agent: the same merges.
+                self.maps.apply(&s.map);
+                for c in &s.coverage {
+                    self.absorb(&FleetEvent::Message(Message::Coverage(c.clone())));
+                }
+                for p in &s.photos {
+                    self.photos.insert((p.source.clone(), p.photo), p.clone());
+                }
+            }
             FleetEvent::Message(Message::Map(d)) => {
                 self.maps.apply(d);
             }
@@ -77,6 +105,17 @@ impl Dashboard {
             }
             FleetEvent::Message(_) | FleetEvent::Robot(_) => {}
         }
+    }
+
+    /// How many of `agent`'s photo records, from photo 0 on without a gap,
+    /// are on record.
+    pub fn records(&self, agent: &Name) -> u32 {
+        self.photos
+            .range((agent.clone(), 0)..)
+            .take_while(|((a, _), _)| a == agent)
+            .enumerate()
+            .take_while(|(i, ((_, p), _))| *i as u32 == *p)
+            .count() as u32
     }
 
     /// The JSON reply to a query for `what`.
@@ -92,6 +131,8 @@ impl Dashboard {
                     coverage: covered as f64 / self.target_points.max(1) as f64,
                     photos: self.photos.len(),
                     agents: self.agents.values().cloned().collect(),
+                    converged: converged(&self.agents),
+                    link: self.link,
                 })
             }
             StatusTopic::Coverage => dashboard::to_json(&CoverageReply {

@@ -257,15 +257,24 @@ impl<const D: usize> Dispatcher<D> {
     pub fn on_lost(&mut self, who: &Name, now_s: f64) -> Vec<Assignment> {
         self.awaiting.remove(who);
         let mut trigger = false;
+        let mut out = Vec::new();
         if let Some(k) = self.agents.get_mut(who) {
             k.position = None;
             k.restored = false;
+            // Whatever it is told next (when it comes back) is news to it.
+            k.told_none = false;
             if let Some(r) = k.holds.take() {
-                info!("{who} lost: region {r} is open again");
+                // Its lease on the region expired with its token: released
+                // on record (the agent, cut off, may not hear it; when it
+                // comes back its old epoch is fenced by the next one).
+                self.epoch += 1;
+                info!("epoch {}: {who} lost: released region {r}, which is open again", self.epoch);
+                out.push(Assignment { agent: who.clone(), epoch: self.epoch, region: None });
                 trigger = true;
             }
         }
-        self.after(trigger, now_s)
+        out.extend(self.after(trigger, now_s));
+        out
     }
 
     /// Time passes without an event (call it now and then): the matching
@@ -419,7 +428,11 @@ mod tests {
             *last_epoch = a.epoch;
             let k: usize = a.agent.as_str()[1..].parse().unwrap();
             let agent = &mut agents[k];
-            prop_assert!(agent.alive, "an assignment for lost {}", a.agent);
+            if !agent.alive {
+                // The release of a lost agent's region, on record only.
+                prop_assert!(a.region.is_none(), "a region for lost {}", a.agent);
+                continue;
+            }
             prop_assert!(a.epoch > agent.epoch, "{} would ignore epoch {} (has {})", a.agent, a.epoch, agent.epoch);
             agent.epoch = a.epoch;
             agent.region = a.region.as_ref().map(|r| r.id);
@@ -500,6 +513,9 @@ mod tests {
                             assignment_epoch: a.epoch,
                             frame: 0,
                             note: String::new(),
+                            map_seq: 0,
+                            heard: Vec::new(),
+                            link: Default::default(),
                         };
                         (coordinator.on_state(&s, now), Some(who))
                     }
@@ -570,6 +586,9 @@ mod cases {
             assignment_epoch: epoch,
             frame: 0,
             note: String::new(),
+            map_seq: 0,
+            heard: Vec::new(),
+            link: Default::default(),
         }
     }
 

@@ -15,7 +15,7 @@ use bestshot_link::config::CoordinatorConfig;
 use bestshot_link::fleet::{FleetEvent, FleetLink, Role};
 use bestshot_mission::{AnyMission, Mission};
 use bestshot_proto::keys::{self, Key, Name, StatusTopic};
-use bestshot_proto::Message;
+use bestshot_proto::{Message, PhotoAck};
 use tracing::info;
 use zenoh::Wait;
 
@@ -86,7 +86,23 @@ async fn serve<const D: usize>(
         let now = started.elapsed().as_secs_f64();
         let out = match &event {
             Some(e) => {
-                board.lock().expect("dashboard lock").absorb(e);
+                let received = {
+                    let mut board = board.lock().expect("dashboard lock");
+                    board.link = link.counters().stats();
+                    board.absorb(e);
+                    match e {
+                        FleetEvent::Message(m @ (Message::Photo(_) | Message::Snapshot(_))) => {
+                            bestshot_link::fleet::source_of(m).map(|a| (a.clone(), board.records(a)))
+                        }
+                        _ => None,
+                    }
+                };
+                if let Some((agent, received)) = received {
+                    // A photo record (or records caught up): say how many of
+                    // the agent's records are on record, so it stops sending
+                    // them again.
+                    link.publish(&Message::Ack(PhotoAck { agent, received })).await?;
+                }
                 match e {
                     FleetEvent::Message(Message::State(s)) => dispatcher.on_state(s, now),
                     FleetEvent::Lost(who) => dispatcher.on_lost(who, now),

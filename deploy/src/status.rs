@@ -70,21 +70,46 @@ pub fn table(s: &FleetStatus) -> String {
         s.photos,
         s.agents.len()
     );
+    let l = &s.link;
     out.push_str(&format!(
-        "{:<12} {:<6} {:<10} {:<18} {:>6} {:>7} {:>9}\n",
-        "agent", "alive", "mode", "position", "region", "photos", "path (m)"
+        "maps and coverage {}; coordinator's link: {} reconnects, {} gaps, {} snapshots, {} dropped\n",
+        if s.converged { "converged" } else { "not converged yet" },
+        l.reconnects,
+        l.gaps,
+        l.snapshots,
+        l.dropped
+    ));
+    out.push_str(&format!(
+        "{:<12} {:<6} {:<10} {:<18} {:>6} {:>7} {:>9} {:>6} {:>10} {:>5} {:>9} {:>7}\n",
+        "agent",
+        "alive",
+        "mode",
+        "position",
+        "region",
+        "photos",
+        "path (m)",
+        "epoch",
+        "reconnects",
+        "gaps",
+        "snapshots",
+        "dropped"
     ));
     for a in &s.agents {
         let pos: Vec<String> = a.position.iter().map(|v| format!("{v:.1}")).collect();
         out.push_str(&format!(
-            "{:<12} {:<6} {:<10} {:<18} {:>6} {:>7} {:>9.1}\n",
+            "{:<12} {:<6} {:<10} {:<18} {:>6} {:>7} {:>9.1} {:>6} {:>10} {:>5} {:>9} {:>7}\n",
             a.id,
             if a.alive { "yes" } else { "no" },
             format!("{:?}", a.mode).to_lowercase(),
             pos.join(", "),
             a.region.map(|r| r.to_string()).unwrap_or_else(|| "-".into()),
             a.photos,
-            a.path_length_m
+            a.path_length_m,
+            a.assignment_epoch,
+            a.link.reconnects,
+            a.link.gaps,
+            a.link.snapshots,
+            a.link.dropped
         ));
     }
     out

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Mode, PhotoRecord, PROTOCOL_VERSION};
+use crate::{LinkStats, Mode, PeerDigest, PhotoRecord, PROTOCOL_VERSION};
 
 /// Reply to `status/fleet`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,6 +23,12 @@ pub struct FleetStatus {
     pub photos: usize,
     /// Every agent the coordinator knows of.
     pub agents: Vec<AgentStatus>,
+    /// Whether every live agent holds all that every other live agent
+    /// published (map deltas and photos, by their states): their fused
+    /// maps and coverage are then equal.
+    pub converged: bool,
+    /// What the coordinator's own link counted.
+    pub link: LinkStats,
 }
 
 /// One agent in a [`FleetStatus`].
@@ -42,6 +48,14 @@ pub struct AgentStatus {
     pub photos: u32,
     /// Distance it travelled, m.
     pub path_length_m: f64,
+    /// The epoch of the last assignment it applied.
+    pub assignment_epoch: u64,
+    /// Its newest map delta's sequence.
+    pub map_seq: u64,
+    /// How much of each peer it holds.
+    pub heard: Vec<PeerDigest>,
+    /// What its fleet link counted (reconnects, gaps, snapshots, drops).
+    pub link: LinkStats,
 }
 
 /// Reply to `status/coverage`: the fleet's belief per target point.

@@ -8,7 +8,9 @@
 //! | `bestshot/<fleet>/agent/<id>/map` | [`crate::MapDelta`], reliable | agent |
 //! | `bestshot/<fleet>/agent/<id>/coverage` | [`crate::CoverageSamples`], reliable | agent |
 //! | `bestshot/<fleet>/agent/<id>/photo` | [`crate::PhotoRecord`], reliable | agent |
+//! | `bestshot/<fleet>/agent/<id>/snapshot` | [`crate::Snapshot`] of all it published (queryable) | agent |
 //! | `bestshot/<fleet>/coordinator/assignment/<id>` | [`crate::Assignment`] | coordinator |
+//! | `bestshot/<fleet>/coordinator/ack/<id>` | [`crate::PhotoAck`]: the agent's photo records on record | coordinator |
 //! | `bestshot/<fleet>/alive/<id>` | liveliness token | agent |
 //! | `bestshot/<fleet>/alive/coordinator` | liveliness token | coordinator |
 //! | `bestshot/<fleet>/status/<what>` | JSON dashboard replies (queryable) | coordinator |
@@ -184,6 +186,18 @@ pub fn assignment(fleet: &Name, id: &Name) -> String {
     format!("{ROOT}/{fleet}/coordinator/assignment/{id}")
 }
 
+/// `bestshot/<fleet>/agent/<id>/snapshot`: the queryable that serves
+/// everything one agent has published ([`crate::Snapshot`]).
+pub fn snapshot(fleet: &Name, id: &Name) -> String {
+    format!("{ROOT}/{fleet}/agent/{id}/snapshot")
+}
+
+/// `bestshot/<fleet>/coordinator/ack/<id>`: which of an agent's photo
+/// records the coordinator holds ([`crate::PhotoAck`]).
+pub fn photo_ack(fleet: &Name, id: &Name) -> String {
+    format!("{ROOT}/{fleet}/coordinator/ack/{id}")
+}
+
 /// `bestshot/<fleet>/coordinator/assignment/*`: every assignment.
 pub fn all_assignments(fleet: &Name) -> String {
     format!("{ROOT}/{fleet}/coordinator/assignment/*")
@@ -237,6 +251,10 @@ pub enum Key {
     Agent(Name, AgentTopic),
     /// `coordinator/assignment/<id>`.
     Assignment(Name),
+    /// `agent/<id>/snapshot`.
+    Snapshot(Name),
+    /// `coordinator/ack/<id>`.
+    PhotoAck(Name),
     /// `alive/<id>`.
     Alive(Name),
     /// `status/<what>`.
@@ -251,6 +269,8 @@ pub fn parse(fleet: &Name, key: &str) -> Option<Key> {
     let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?.strip_prefix(fleet.as_str())?.strip_prefix('/')?;
     let parts: Vec<&str> = rest.split('/').collect();
     match parts.as_slice() {
+        ["agent", id, "snapshot"] => Some(Key::Snapshot(Name::new("agent id", id).ok()?)),
+        ["coordinator", "ack", id] => Some(Key::PhotoAck(Name::new("agent id", id).ok()?)),
         ["agent", id, topic] => Some(Key::Agent(Name::new("agent id", id).ok()?, AgentTopic::parse(topic)?)),
         ["coordinator", "assignment", id] => Some(Key::Assignment(Name::new("agent id", id).ok()?)),
         ["alive", id] => Some(Key::Alive(Name::new("agent id", id).ok()?)),
@@ -285,6 +305,8 @@ mod tests {
         }
         assert_eq!(parse(&f, &assignment(&f, &a)), Some(Key::Assignment(a.clone())));
         assert_eq!(parse(&f, &alive(&f, &a)), Some(Key::Alive(a.clone())));
+        assert_eq!(parse(&f, &snapshot(&f, &a)), Some(Key::Snapshot(a.clone())));
+        assert_eq!(parse(&f, &photo_ack(&f, &a)), Some(Key::PhotoAck(a.clone())));
         for topic in RobotTopic::ALL {
             assert_eq!(parse(&f, &robot(&f, &a, topic)), Some(Key::Robot(a.clone(), topic)));
         }

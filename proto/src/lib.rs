@@ -35,12 +35,13 @@ pub mod robot;
 pub mod sensor;
 
 pub use messages::{
-    AgentState, Assignment, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord, Region,
-    MAX_CELLS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT,
+    AgentState, Assignment, Cell, CoverageSample, CoverageSamples, LinkStats, MapDelta, Message, Mode, PeerDigest,
+    PhotoAck, PhotoRecord, Region, Snapshot, MAX_CELLS, MAX_PEERS, MAX_PHOTOS, MAX_REGION_POINTS, MAX_SAMPLES,
+    MAX_TEXT,
 };
 
 /// The wire protocol version every encoded message carries.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// The first two bytes of every binary message.
 pub const MAGIC: [u8; 2] = *b"BS";

@@ -13,7 +13,12 @@
 //! * [`CoverageSamples`] and [`PhotoRecord`]s form grow-only sets keyed by
 //!   (source, photo);
 //! * an [`AgentState`] is latest-value by (source, sequence);
-//! * an [`Assignment`] is latest-value by `epoch`.
+//! * an [`Assignment`] is latest-value by `epoch`;
+//! * a [`Snapshot`] is everything one source has published: its map cells
+//!   stamped with its newest map sequence, and its photos' samples and
+//!   records, so it merges by the same rules as the messages it repeats
+//!   (a snapshot of what was already heard changes nothing);
+//! * a [`PhotoAck`] is latest-value by its count (it only grows).
 
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +33,10 @@ pub const MAX_SAMPLES: usize = 1 << 18;
 pub const MAX_REGION_POINTS: usize = 1 << 20;
 /// Longest free-text field (a photo's image path), bytes.
 pub const MAX_TEXT: usize = 512;
+/// Most photos in one [`Snapshot`].
+pub const MAX_PHOTOS: usize = 4096;
+/// Most peers in one [`AgentState::heard`].
+pub const MAX_PEERS: usize = 1024;
 
 /// Every message of the binary codec.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,6 +51,10 @@ pub enum Message {
     Photo(PhotoRecord),
     /// The coordinator's assignment to one agent.
     Assignment(Assignment),
+    /// Everything one agent has published (a reply to a catch-up query).
+    Snapshot(Snapshot),
+    /// The photo records of one agent the coordinator holds.
+    Ack(PhotoAck),
 }
 
 impl Message {
@@ -53,6 +66,8 @@ impl Message {
             Message::Coverage(_) => "coverage",
             Message::Photo(_) => "photo",
             Message::Assignment(_) => "assignment",
+            Message::Snapshot(_) => "snapshot",
+            Message::Ack(_) => "ack",
         }
     }
 
@@ -64,6 +79,8 @@ impl Message {
             Message::Coverage(m) => m.validate(),
             Message::Photo(m) => m.validate(),
             Message::Assignment(m) => m.validate(),
+            Message::Snapshot(m) => m.validate(),
+            Message::Ack(_) => Ok(()),
         }
     }
 }
@@ -116,6 +133,65 @@ pub struct AgentState {
     pub frame: u64,
     /// Why it is done (empty unless `mode` is [`Mode::Done`]).
     pub note: String,
+    /// The sequence of its newest map delta (0: none yet).
+    pub map_seq: u64,
+    /// How much of each peer it holds: a peer that hears less of this
+    /// agent than it published fetches a snapshot, and when every agent
+    /// holds of every other what that one published, their fused maps and
+    /// coverage are equal.
+    pub heard: Vec<PeerDigest>,
+    /// What its fleet link counted.
+    pub link: LinkStats,
+}
+
+/// How much of one source's publications an agent holds.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PeerDigest {
+    /// The source.
+    pub source: Name,
+    /// Every map delta of the source up to this sequence is merged.
+    pub map_seq: u64,
+    /// The source's photos 0 to `photos - 1` are merged.
+    pub photos: u32,
+}
+
+/// What a process's fleet link counted since it started.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkStats {
+    /// Times its session lost every router or peer and found one again.
+    pub reconnects: u32,
+    /// Gaps in a peer's sequences (or a peer that was ahead of what it
+    /// held) that made it ask for a snapshot.
+    pub gaps: u64,
+    /// Snapshots fetched and merged.
+    pub snapshots: u64,
+    /// Messages dropped: invalid, stale, or for a full queue.
+    pub dropped: u64,
+}
+
+/// Everything one agent has published, as a catch-up query's reply.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// The agent.
+    pub source: Name,
+    /// Every cell it has published, with its value in the newest delta that
+    /// listed it, all stamped with the newest delta's sequence: merged by
+    /// the same rule as a delta.
+    pub map: MapDelta,
+    /// Its photos' coverage samples, by photo number.
+    pub coverage: Vec<CoverageSamples>,
+    /// Its photos' records, by photo number.
+    pub photos: Vec<PhotoRecord>,
+}
+
+/// The coordinator holds agent `agent`'s photo records 0 to `received - 1`:
+/// the agent sends again those from `received` on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhotoAck {
+    /// The agent.
+    pub agent: Name,
+    /// How many of its records, from photo 0 on, are on record.
+    pub received: u32,
 }
 
 /// One occupancy cell: its integer key (`floor(x / resolution)` per axis)
@@ -264,7 +340,36 @@ impl AgentState {
         finite("heading", self.heading)?;
         finite("path_length_m", self.path_length_m)?;
         at_most("finished", self.finished.len(), 4096)?;
+        at_most("heard", self.heard.len(), MAX_PEERS)?;
         at_most("note", self.note.len(), MAX_TEXT)
+    }
+}
+
+impl Snapshot {
+    fn validate(&self) -> Result<(), DecodeError> {
+        self.map.validate()?;
+        at_most("coverage", self.coverage.len(), MAX_PHOTOS)?;
+        at_most("photos", self.photos.len(), MAX_PHOTOS)?;
+        let other = |field: &'static str, s: &Name| DecodeError::Invalid {
+            field,
+            reason: format!("from {s}, not from the snapshot's source {}", self.source),
+        };
+        if self.map.source != self.source {
+            return Err(other("map.source", &self.map.source));
+        }
+        for c in &self.coverage {
+            c.validate()?;
+            if c.source != self.source {
+                return Err(other("coverage.source", &c.source));
+            }
+        }
+        for p in &self.photos {
+            p.validate()?;
+            if p.source != self.source {
+                return Err(other("photos.source", &p.source));
+            }
+        }
+        Ok(())
     }
 }
 

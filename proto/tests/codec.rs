@@ -5,8 +5,8 @@
 
 use bestshot_proto::keys::Name;
 use bestshot_proto::{
-    decode, decode_kind, encode, AgentState, Assignment, Cell, CoverageSample, CoverageSamples, DecodeError, MapDelta,
-    Message, Mode, PhotoRecord, Region, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
+    decode, decode_kind, encode, AgentState, Assignment, Cell, CoverageSample, CoverageSamples, DecodeError, LinkStats,
+    MapDelta, Message, Mode, PeerDigest, PhotoAck, PhotoRecord, Region, Snapshot, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
 use proptest::prelude::*;
 
@@ -30,6 +30,9 @@ fn samples() -> Vec<Message> {
             assignment_epoch: 5,
             frame: 9,
             note: String::new(),
+            map_seq: 11,
+            heard: vec![PeerDigest { source: name("a2"), map_seq: 4, photos: 1 }],
+            link: LinkStats { reconnects: 1, gaps: 2, snapshots: 3, dropped: 0 },
         }),
         Message::Map(MapDelta {
             source: name("a1"),
@@ -61,6 +64,19 @@ fn samples() -> Vec<Message> {
             epoch: 2,
             region: Some(Region { id: 1, target_indices: vec![0, 5], centroid: vec![1.0, 2.0] }),
         }),
+        Message::Snapshot(Snapshot {
+            source: name("a1"),
+            map: MapDelta {
+                source: name("a1"),
+                seq: 3,
+                dimension: 2,
+                resolution: 0.5,
+                cells: vec![Cell { key: [-1, 2, 0], log_odds: 0.5 }],
+            },
+            coverage: Vec::new(),
+            photos: Vec::new(),
+        }),
+        Message::Ack(PhotoAck { agent: name("a1"), received: 3 }),
     ]
 }
 
@@ -70,11 +86,11 @@ fn hex(bytes: &[u8]) -> String {
 
 #[test]
 fn wire_bytes_are_pinned() {
-    // Header "BS" 03 00, then postcard: variant index, fields in order.
+    // Header "BS" 04 00, then postcard: variant index, fields in order.
     let expected = [
         // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m,
-        // finished [1], epoch 5, frame 9, note "".
-        "42530300\
+        // finished [1], epoch 5, frame 9, note "", map seq 11, heard [("a2", 4, 1)], link (1, 2, 3, 0).
+        "42530400\
          00\
          026131\
          07\
@@ -88,9 +104,13 @@ fn wire_bytes_are_pinned() {
          0101\
          05\
          09\
-         00",
+         00\
+         0b\
+         01026132\
+         0401\
+         01020300",
         // Map: variant 1, "a1", seq 300 (varint ac 02), dim 2, res 0.5, one cell [-1, 2, 0] zig-zag 01 04 00, 0.5f32.
-        "42530300\
+        "42530400\
          01\
          026131\
          ac02\
@@ -99,7 +119,7 @@ fn wire_bytes_are_pinned() {
          01010400\
          0000003f",
         // Coverage: variant 2, "a1", photo 1, dim 3, one sample [1, -1, 2], 1.0f32, no site.
-        "42530300\
+        "42530400\
          02\
          026131\
          01\
@@ -108,7 +128,7 @@ fn wire_bytes_are_pinned() {
          0000803f\
          00",
         // Photo: variant 3.
-        "42530300\
+        "42530400\
          03\
          026131\
          01\
@@ -121,7 +141,7 @@ fn wire_bytes_are_pinned() {
          00\
          05702e706e67",
         // Assignment: variant 4, "a1", epoch 2, Some(region 1, [0, 5], centroid [1, 2]).
-        "42530300\
+        "42530400\
          04\
          026131\
          02\
@@ -129,6 +149,23 @@ fn wire_bytes_are_pinned() {
          01\
          020005\
          02000000000000f03f0000000000000040",
+        // Snapshot: variant 5, "a1", the map (as a delta: seq 3, one cell), no coverage, no photos.
+        "42530400\
+         05\
+         026131\
+         026131\
+         03\
+         02\
+         000000000000e03f\
+         01010400\
+         0000003f\
+         00\
+         00",
+        // Ack: variant 6, "a1", 3 records.
+        "42530400\
+         06\
+         026131\
+         03",
     ];
     for (m, want) in samples().iter().zip(expected) {
         let bytes = encode(m).unwrap();
@@ -197,6 +234,13 @@ fn invalid_fields_are_rejected_on_both_sides() {
         region: Some(Region { id: 0, target_indices: vec![5, 5], centroid: vec![0.0, 0.0] }),
     };
     cases.push((Message::Assignment(unsorted), "region.target_indices"));
+    let Message::Snapshot(snap) = samples()[5].clone() else { unreachable!() };
+    let Message::Photo(photo) = samples()[3].clone() else { unreachable!() };
+    cases.push((
+        Message::Snapshot(Snapshot { photos: vec![PhotoRecord { source: name("a2"), ..photo }], ..snap.clone() }),
+        "photos.source",
+    ));
+    cases.push((Message::Snapshot(Snapshot { source: name("a2"), ..snap }), "map.source"));
     for (m, field) in cases {
         match encode(&m) {
             Err(DecodeError::Invalid { field: f, .. }) => assert_eq!(f, field),
@@ -222,7 +266,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
         .prop_map(|(agent, seq, time_s, position, heading, mode, region)| {
             let mode = [Mode::Starting, Mode::Moving, Mode::Capturing, Mode::Idle, Mode::Done][mode as usize];
             Message::State(AgentState {
-                agent,
+                agent: agent.clone(),
                 seq,
                 time_s,
                 position,
@@ -235,6 +279,9 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 assignment_epoch: seq / 2,
                 frame: seq / 3,
                 note: if mode == Mode::Done { "done".into() } else { String::new() },
+                map_seq: seq / 4,
+                heard: vec![PeerDigest { source: agent.clone(), map_seq: seq / 5, photos: seq as u32 / 7 }],
+                link: LinkStats { reconnects: seq as u32, gaps: seq / 9, snapshots: seq / 11, dropped: seq / 13 },
             })
         });
     let map = (
@@ -255,7 +302,8 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 })
                 .collect();
             Message::Map(MapDelta { source, seq, dimension, resolution, cells })
-        });
+        })
+        .boxed();
     let coverage = (arb_name(), any::<u32>(), prop::collection::vec((any::<[i16; 3]>(), 0.0..=1.0f32), 0..50))
         .prop_map(|(source, photo, s)| {
             let samples = s
@@ -267,9 +315,10 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 })
                 .collect();
             Message::Coverage(CoverageSamples { source, photo, dimension: 3, samples })
-        });
-    let photo = (arb_name(), any::<u32>(), arb_position(), 0.0..=1.0f64, 0.0..=1.0f64, "[a-z/._]{0,40}").prop_map(
-        |(source, photo, position, gamma_d, gamma_s, image)| {
+        })
+        .boxed();
+    let photo = (arb_name(), any::<u32>(), arb_position(), 0.0..=1.0f64, 0.0..=1.0f64, "[a-z/._]{0,40}")
+        .prop_map(|(source, photo, position, gamma_d, gamma_s, image)| {
             let look_at = position.iter().map(|v| v + 1.0).collect();
             Message::Photo(PhotoRecord {
                 source,
@@ -283,8 +332,8 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 region: Some(photo),
                 image,
             })
-        },
-    );
+        })
+        .boxed();
     let assignment = (
         arb_name(),
         any::<u64>(),
@@ -295,7 +344,29 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 region.map(|(id, set, centroid)| Region { id, target_indices: set.into_iter().collect(), centroid });
             Message::Assignment(Assignment { agent, epoch, region })
         });
-    prop_oneof![state, map, coverage, photo, assignment]
+    let snapshot =
+        (map.clone(), prop::collection::vec(coverage.clone(), 0..3), prop::collection::vec(photo.clone(), 0..3))
+            .prop_map(|(m, c, p)| {
+                let Message::Map(map) = m else { unreachable!() };
+                let source = map.source.clone();
+                let coverage = c
+                    .into_iter()
+                    .map(|c| match c {
+                        Message::Coverage(c) => CoverageSamples { source: source.clone(), ..c },
+                        _ => unreachable!(),
+                    })
+                    .collect();
+                let photos = p
+                    .into_iter()
+                    .map(|p| match p {
+                        Message::Photo(p) => PhotoRecord { source: source.clone(), ..p },
+                        _ => unreachable!(),
+                    })
+                    .collect();
+                Message::Snapshot(Snapshot { source, map, coverage, photos })
+            });
+    let ack = (arb_name(), any::<u32>()).prop_map(|(agent, received)| Message::Ack(PhotoAck { agent, received }));
+    prop_oneof![state, map, coverage, photo, assignment, snapshot, ack]
 }
 
 proptest! {

@@ -48,7 +48,10 @@ use bestshot_proto::robot::{
     Goal, MotionState, PhotoRequest, PhotoStatus, PhotoTaken, RobotMessage, CONTRACT_VERSION, MISSION_FRAME,
 };
 use bestshot_proto::sensor::{self, SensorKind};
-use bestshot_proto::{AgentState, Cell, CoverageSample, CoverageSamples, MapDelta, Message, Mode, PhotoRecord};
+use bestshot_proto::{
+    AgentState, Cell, CoverageSample, CoverageSamples, LinkStats, MapDelta, Message, Mode, PeerDigest, PhotoRecord,
+    Snapshot,
+};
 use tracing::{info, warn};
 
 use crate::planning::{Agent, Decision};
@@ -92,6 +95,8 @@ struct Robot<const D: usize> {
     id: Name,
     dimension: u8,
     map_seq: u64,
+    /// Where `map_seq` started (no delta published while equal).
+    map_base: u64,
     published_at: u64,
     photos: u32,
     state_seq: u64,
@@ -112,18 +117,30 @@ struct Robot<const D: usize> {
     /// The newest frame decided on: sequence, stamp, time.
     frame: (u64, u64, f64),
     mode: Mode,
+    /// What its link has delivered of each peer, and counted (for its state).
+    heard: Vec<PeerDigest>,
+    link: LinkStats,
+}
+
+/// Where this process's sequences start: microseconds since the Unix
+/// epoch, so a restarted agent's messages sort after its previous
+/// incarnation's (a peer keeps, per source, the highest sequence).
+fn sequence_base() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
 }
 
 impl<const D: usize> Robot<D> {
     fn new(agent: Agent<D>, id: Name) -> Self {
+        let base = sequence_base();
         Robot {
             agent,
             id,
             dimension: D as u8,
-            map_seq: 0,
+            map_seq: base,
+            map_base: base,
             published_at: 0,
             photos: 0,
-            state_seq: 0,
+            state_seq: base,
             path_length: 0.0,
             last_position: None,
             done: None,
@@ -135,6 +152,8 @@ impl<const D: usize> Robot<D> {
             pose: None,
             frame: (0, 0, 0.0),
             mode: Mode::Starting,
+            heard: Vec::new(),
+            link: LinkStats::default(),
         }
     }
 }
@@ -272,7 +291,7 @@ impl<const D: usize> Service<D> {
             Event::Shutdown => return Ok(Next::Stop),
             Event::Frames(frames) => self.on_frames(frames).await?,
             Event::Fleet(FleetEvent::Message(
-                m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_)),
+                m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_) | Message::Snapshot(_)),
             )) => self.pending.push(m),
             Event::Fleet(FleetEvent::Message(_)) => {}
             Event::Fleet(FleetEvent::Robot(m)) => self.on_robot(m).await?,
@@ -322,6 +341,8 @@ impl<const D: usize> Service<D> {
         }
         let mut r = self.robot.take().expect("the robot is back between events");
         let peers = std::mem::take(&mut self.pending);
+        r.heard = self.link.digest();
+        r.link = self.link.counters().stats();
         let (r, outgoing, took) = tokio::task::spawn_blocking(move || {
             let started = std::time::Instant::now();
             let out = step(&mut r, peers, &frames);
@@ -433,6 +454,9 @@ fn state<const D: usize>(r: &mut Robot<D>) -> Message {
         assignment_epoch: r.assignment_epoch,
         frame: r.frame.0,
         note: r.done.clone().unwrap_or_default(),
+        map_seq: if r.map_seq > r.map_base { r.map_seq } else { 0 },
+        heard: r.heard.clone(),
+        link: r.link,
     })
 }
 
@@ -446,6 +470,7 @@ fn merge_peers<const D: usize>(r: &mut Robot<D>, peers: &[Message]) {
                     info!("{} merged {}'s photo {} into its coverage", r.id, c.source, c.photo);
                 }
             }),
+            Message::Snapshot(s) => merge_snapshot(r, s),
             Message::Assignment(a) if a.epoch > r.assignment_epoch => {
                 r.assignment_epoch = a.epoch;
                 r.no_region_left = a.region.is_none();
@@ -465,6 +490,27 @@ fn merge_peers<const D: usize>(r: &mut Robot<D>, peers: &[Message]) {
             warn!("ignored a peer's {} message: {e}", m.kind());
         }
     }
+}
+
+/// Merges a peer's snapshot (catch-up): its map, as a delta, and its
+/// photos' coverage, by the same rules as the messages it repeats.
+fn merge_snapshot<const D: usize>(r: &mut Robot<D>, s: &Snapshot) -> Result<(), bestshot_core::CoreError> {
+    if !s.map.cells.is_empty() {
+        r.agent.merge_peer_map(&s.map)?;
+    }
+    let mut new = 0;
+    for c in &s.coverage {
+        new += usize::from(r.agent.merge_peer_coverage(c)?);
+    }
+    info!(
+        "{} caught up with {}: {} map cells to sequence {}, {} photos ({new} new)",
+        r.id,
+        s.source,
+        s.map.cells.len(),
+        s.map.seq,
+        s.coverage.len()
+    );
+    Ok(())
 }
 
 /// The agent's own map changes since it last published, as a delta.

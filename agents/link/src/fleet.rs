@@ -18,16 +18,17 @@
 //! `CongestionControl::Block` (they must not be lost), state with `Drop`
 //! (the next one supersedes it).
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
 use bestshot_proto::keys::{self, AgentTopic, Key, Name};
 use bestshot_proto::robot::{self, ContractError, RobotMessage, RobotTopic};
-use bestshot_proto::{decode_kind, encode, DecodeError, Message};
+use bestshot_proto::{decode_kind, encode, DecodeError, Message, PeerDigest};
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
+use zenoh::Wait;
 
 /// How an agent (or the coordinator) joins the fleet's Zenoh network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -225,39 +226,19 @@ impl ZenohParams {
     }
 }
 
-/// What arrived from the network, and what was dropped.
-#[derive(Debug, Default)]
-pub struct Counters {
-    /// Valid messages delivered.
-    pub accepted: AtomicU64,
-    /// Messages dropped (undecodable, wrong kind, wrong source, bad key).
-    pub rejected: AtomicU64,
-    /// Valid events dropped because the consumer was
-    /// [`ZenohParams::event_buffer`] events behind.
-    pub overflowed: AtomicU64,
-}
-
-impl Counters {
-    /// `(accepted, rejected)` now.
-    pub fn snapshot(&self) -> (u64, u64) {
-        (self.accepted.load(Ordering::Relaxed), self.rejected.load(Ordering::Relaxed))
-    }
-
-    /// Events dropped for a full channel so far.
-    pub fn overflowed(&self) -> u64 {
-        self.overflowed.load(Ordering::Relaxed)
-    }
-}
+pub use crate::catchup::Counters;
+use crate::catchup::{Shared, FETCH_TIMEOUT, RESEND_AFTER};
 
 /// The fleet events of one link, in arrival order (bounded: see the module
 /// documentation).
 pub type FleetEvents = mpsc::Receiver<FleetEvent>;
 
 /// Hands `event` to the consumer without waiting; counts and logs (the
-/// first, then every 1000th) what a full channel drops.
-fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent) {
+/// first, then every 1000th) what a full channel drops. Returns whether it
+/// was handed over.
+fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent) -> bool {
     match tx.try_send(event) {
-        Ok(()) => {}
+        Ok(()) => return true,
         Err(mpsc::error::TrySendError::Full(e)) => {
             let n = counters.overflowed.fetch_add(1, Ordering::Relaxed) + 1;
             if n == 1 || n % 1000 == 0 {
@@ -275,6 +256,7 @@ fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent
         }
         Err(mpsc::error::TrySendError::Closed(_)) => {}
     }
+    false
 }
 
 /// A valid input from the fleet.
@@ -300,7 +282,8 @@ pub fn source_of(m: &Message) -> Option<&Name> {
         Message::Map(d) => Some(&d.source),
         Message::Coverage(c) => Some(&c.source),
         Message::Photo(p) => Some(&p.source),
-        Message::Assignment(_) => None,
+        Message::Snapshot(s) => Some(&s.source),
+        Message::Assignment(_) | Message::Ack(_) => None,
     }
 }
 
@@ -310,7 +293,7 @@ fn topic_of(m: &Message) -> Option<AgentTopic> {
         Message::Map(_) => Some(AgentTopic::Map),
         Message::Coverage(_) => Some(AgentTopic::Coverage),
         Message::Photo(_) => Some(AgentTopic::Photo),
-        Message::Assignment(_) => None,
+        Message::Assignment(_) | Message::Snapshot(_) | Message::Ack(_) => None,
     }
 }
 
@@ -342,6 +325,14 @@ fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<O
                 _ => Err("not an assignment".into()),
             }
         }
+        Some(Key::PhotoAck(agent)) => {
+            let m = decode_kind(bytes, "ack").map_err(|e| e.to_string())?;
+            match &m {
+                Message::Ack(a) if a.agent == agent => Ok(Some(Accepted::Fleet(m))),
+                Message::Ack(a) => Err(format!("acknowledgement for {} under the key of {agent}", a.agent)),
+                _ => Err("not an acknowledgement".into()),
+            }
+        }
         Some(Key::Robot(id, topic)) => {
             let m = robot::decode(topic, bytes).map_err(|e| e.to_string())?;
             if *m.robot() != id {
@@ -361,21 +352,39 @@ async fn subscribe(
     fleet: &Name,
     own: Option<Name>,
     tx: &mpsc::Sender<FleetEvent>,
-    counters: &Arc<Counters>,
+    shared: &Arc<Shared>,
 ) -> Result<(), FleetError> {
-    let (tx, counters, fleet) = (tx.clone(), counters.clone(), fleet.clone());
+    let (tx, shared, fleet) = (tx.clone(), shared.clone(), fleet.clone());
     session
         .declare_subscriber(key_expr)
         .callback(move |sample| {
             let key = sample.key_expr().as_str().to_string();
+            let counters = &shared.counters;
             match accept(&fleet, own.as_ref(), &key, &sample.payload().to_bytes()) {
-                Ok(Some(m)) => {
+                Ok(Some(Accepted::Fleet(Message::Ack(a)))) => {
+                    // The coordinator holds this agent's records up to here.
                     counters.accepted.fetch_add(1, Ordering::Relaxed);
-                    let event = match m {
-                        Accepted::Fleet(m) => FleetEvent::Message(m),
-                        Accepted::Robot(m) => FleetEvent::Robot(m),
-                    };
-                    forward(&tx, &counters, event);
+                    shared.acked.fetch_max(a.received, Ordering::Relaxed);
+                    shared.unacked.lock().expect("unacked lock").retain(|&p, _| p >= a.received);
+                }
+                Ok(Some(Accepted::Fleet(m))) => {
+                    if let Some(why) = shared.stale(&m) {
+                        counters.stale.fetch_add(1, Ordering::Relaxed);
+                        tracing::debug!("dropped a message on {key}: {why}");
+                        return;
+                    }
+                    counters.accepted.fetch_add(1, Ordering::Relaxed);
+                    let source = source_of(&m).cloned();
+                    let absorbed = source.map(|s| (s, m.clone()));
+                    if forward(&tx, counters, FleetEvent::Message(m)) {
+                        if let Some((s, m)) = absorbed {
+                            shared.absorb(&s, &m);
+                        }
+                    }
+                }
+                Ok(Some(Accepted::Robot(m))) => {
+                    counters.accepted.fetch_add(1, Ordering::Relaxed);
+                    forward(&tx, counters, FleetEvent::Robot(m));
                 }
                 Ok(None) => {}
                 Err(why) => {
@@ -389,14 +398,75 @@ async fn subscribe(
         .map_err(zerr)
 }
 
+/// Asks `source` for its snapshot and delivers the valid reply.
+async fn fetch_snapshot(
+    session: zenoh::Session,
+    fleet: Name,
+    source: Name,
+    tx: mpsc::Sender<FleetEvent>,
+    shared: Arc<Shared>,
+) {
+    let key = keys::snapshot(&fleet, &source);
+    let mut got = false;
+    match session.get(&key).timeout(FETCH_TIMEOUT).await {
+        Ok(replies) => {
+            while let Ok(reply) = replies.recv_async().await {
+                let sample = match reply.result() {
+                    Ok(s) => s,
+                    Err(e) => {
+                        tracing::warn!("{key}: an error reply: {:?}", e.payload().try_to_string());
+                        continue;
+                    }
+                };
+                let m = match decode_kind(&sample.payload().to_bytes(), "snapshot") {
+                    Ok(Message::Snapshot(s)) if s.source == source => Message::Snapshot(s),
+                    Ok(_) => {
+                        shared.counters.rejected.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!("dropped a reply on {key}: a snapshot of another source");
+                        continue;
+                    }
+                    Err(e) => {
+                        shared.counters.rejected.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!("dropped a reply on {key}: {e}");
+                        continue;
+                    }
+                };
+                let copy = m.clone();
+                if forward(&tx, &shared.counters, FleetEvent::Message(m)) {
+                    shared.counters.snapshots.fetch_add(1, Ordering::Relaxed);
+                    shared.absorb(&source, &copy);
+                    got = true;
+                }
+            }
+        }
+        Err(e) => tracing::warn!("{key}: {e}"),
+    }
+    if !got {
+        shared.counters.snapshot_failures.fetch_add(1, Ordering::Relaxed);
+        tracing::debug!("no snapshot from {source} (unreachable, or gone)");
+    }
+    shared.fetched(&source);
+}
+
 /// A process's session in the fleet.
 pub struct FleetLink {
     session: zenoh::Session,
     fleet: Name,
     id: Name,
-    counters: Arc<Counters>,
+    shared: Arc<Shared>,
     events: mpsc::Sender<FleetEvent>,
     token: Option<zenoh::liveliness::LivelinessToken>,
+    /// Its background tasks (snapshot queries, the connection watch, the
+    /// records' resending), stopped with it.
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Drop for FleetLink {
+    fn drop(&mut self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+    }
 }
 
 impl std::fmt::Debug for FleetLink {
@@ -428,7 +498,8 @@ impl FleetLink {
         role: Role,
     ) -> Result<(Self, FleetEvents), FleetError> {
         let session = zenoh::open(params.to_config()?).await.map_err(zerr)?;
-        let counters = Arc::new(Counters::default());
+        let (fetch_tx, mut fetch_rx) = mpsc::channel::<Name>(1024);
+        let shared = Arc::new(Shared::new(id.clone(), role != Role::Robot, role == Role::Agent, fetch_tx));
         let (tx, rx) = mpsc::channel(params.event_buffer);
         let own = (role == Role::Agent).then(|| id.clone());
         let mut key_exprs: Vec<String> = match role {
@@ -437,14 +508,38 @@ impl FleetLink {
         };
         if role == Role::Agent {
             key_exprs.push(keys::assignment(&fleet, &id));
+            key_exprs.push(keys::photo_ack(&fleet, &id));
             // Its own robot's pose, motion status and photos.
             key_exprs.extend(RobotTopic::FROM_ROBOT.iter().map(|t| keys::robot(&fleet, &id, *t)));
         }
         for ke in key_exprs {
-            subscribe(&session, ke, &fleet, own.clone(), &tx, &counters).await?;
+            subscribe(&session, ke, &fleet, own.clone(), &tx, &shared).await?;
+        }
+        if role == Role::Agent {
+            // Its snapshot, for peers that missed something.
+            let (shared, fleet) = (shared.clone(), fleet.clone());
+            session
+                .declare_queryable(keys::snapshot(&fleet, &id))
+                .callback(move |query| {
+                    let snapshot = match &shared.published {
+                        Some(p) => p.lock().expect("published lock").snapshot(),
+                        None => return,
+                    };
+                    match encode(&Message::Snapshot(snapshot)) {
+                        Ok(bytes) => {
+                            if let Err(e) = query.reply(keys::snapshot(&fleet, &shared.id), bytes).wait() {
+                                tracing::warn!("could not serve a snapshot: {e}");
+                            }
+                        }
+                        Err(e) => tracing::error!("could not encode this agent's snapshot: {e}"),
+                    }
+                })
+                .background()
+                .await
+                .map_err(zerr)?;
         }
         {
-            let (tx, fleet, counters, me) = (tx.clone(), fleet.clone(), counters.clone(), id.clone());
+            let (tx, fleet, shared, me) = (tx.clone(), fleet.clone(), shared.clone(), id.clone());
             session
                 .liveliness()
                 .declare_subscriber(keys::all_alive(&fleet))
@@ -458,17 +553,35 @@ impl FleetLink {
                     if who == me {
                         return; // this process's own token
                     }
-                    let event = match sample.kind() {
-                        SampleKind::Put => FleetEvent::Alive(who),
-                        SampleKind::Delete => FleetEvent::Lost(who),
-                    };
-                    forward(&tx, &counters, event);
+                    let up = sample.kind() == SampleKind::Put;
+                    if who.as_str() == "coordinator" {
+                        shared.coordinator_up.store(up, Ordering::Relaxed);
+                    }
+                    let event = if up { FleetEvent::Alive(who.clone()) } else { FleetEvent::Lost(who.clone()) };
+                    if forward(&tx, &shared.counters, event) && up {
+                        // A peer that joined late or came back: catch up with it.
+                        shared.fetch(&who);
+                    }
                 })
                 .background()
                 .await
                 .map_err(zerr)?;
         }
-        Ok((FleetLink { session, fleet, id, counters, events: tx, token: None }, rx))
+        let mut tasks = Vec::new();
+        {
+            let (session, fleet, tx, shared) = (session.clone(), fleet.clone(), tx.clone(), shared.clone());
+            tasks.push(tokio::spawn(async move {
+                while let Some(source) = fetch_rx.recv().await {
+                    let (session, fleet, tx, shared) = (session.clone(), fleet.clone(), tx.clone(), shared.clone());
+                    tokio::spawn(fetch_snapshot(session, fleet, source, tx, shared));
+                }
+            }));
+        }
+        tasks.push(tokio::spawn(watch_connection(session.clone(), shared.clone())));
+        if role == Role::Agent {
+            tasks.push(tokio::spawn(resend_records(session.clone(), fleet.clone(), shared.clone())));
+        }
+        Ok((FleetLink { session, fleet, id, shared, events: tx, token: None, tasks }, rx))
     }
 
     /// Declares this process's liveliness token `alive/<id>`. Call it after
@@ -486,7 +599,7 @@ impl FleetLink {
     /// Also delivers the validated messages under `key_expr` (e.g. every
     /// robot's goals: `keys::all_robots(fleet, RobotTopic::Goal)`).
     pub async fn subscribe(&self, key_expr: String) -> Result<(), FleetError> {
-        subscribe(&self.session, key_expr, &self.fleet, None, &self.events, &self.counters).await
+        subscribe(&self.session, key_expr, &self.fleet, None, &self.events, &self.shared).await
     }
 
     /// Also delivers robot `robot`'s messages on `topics` (`None`: every
@@ -529,10 +642,29 @@ impl FleetLink {
                         },
                     });
                 }
-                let cc = if topic == AgentTopic::State { CongestionControl::Drop } else { CongestionControl::Block };
-                (keys::agent(&self.fleet, &self.id, topic), cc)
+                if let Some(p) = &self.shared.published {
+                    p.lock().expect("published lock").record(m);
+                }
+                if let Message::Photo(p) = m {
+                    self.shared.unacked.lock().expect("unacked lock").insert(p.photo, std::time::Instant::now());
+                }
+                // Lost or not, it is repaired: a peer that misses a delta
+                // or a photo sees the gap and asks for the snapshot, and a
+                // record is sent again until acknowledged. A congested or
+                // cut link must not stall the agent.
+                (keys::agent(&self.fleet, &self.id, topic), CongestionControl::Drop)
             }
             (_, _, Message::Assignment(a)) => (keys::assignment(&self.fleet, &a.agent), CongestionControl::Block),
+            (_, _, Message::Ack(a)) => (keys::photo_ack(&self.fleet, &a.agent), CongestionControl::Drop),
+            (_, _, Message::Snapshot(_)) => {
+                return Err(FleetError::Outgoing {
+                    kind: m.kind(),
+                    source: DecodeError::Invalid {
+                        field: "kind",
+                        reason: "a snapshot is served, not published".into(),
+                    },
+                })
+            }
             _ => unreachable!("agent topics carry a source"),
         };
         self.session.put(key, bytes).congestion_control(congestion).await.map_err(zerr)
@@ -548,6 +680,22 @@ impl FleetLink {
     /// configuration said 0).
     pub async fn locators(&self) -> Vec<String> {
         self.session.info().locators().await.into_iter().map(|l| l.to_string()).collect()
+    }
+
+    /// How much of each peer this link has delivered (every map delta up
+    /// to a sequence, photos from 0 on).
+    pub fn digest(&self) -> Vec<PeerDigest> {
+        self.shared.digest()
+    }
+
+    /// The photo records of `source` delivered, from 0 on without a gap.
+    pub fn records(&self, source: &Name) -> u32 {
+        self.shared.records(source)
+    }
+
+    /// Asks `source` for its snapshot (catch-up), as a gap would.
+    pub fn fetch_snapshot(&self, source: &Name) {
+        self.shared.fetch(source);
     }
 
     /// The Zenoh session (for queryables and queries).
@@ -567,11 +715,73 @@ impl FleetLink {
 
     /// What arrived and what was dropped.
     pub fn counters(&self) -> &Counters {
-        &self.counters
+        &self.shared.counters
     }
 
     /// Closes the session (the liveliness token goes with it).
     pub async fn close(self) -> Result<(), FleetError> {
+        for t in &self.tasks {
+            t.abort();
+        }
         self.session.close().await.map_err(zerr)
+    }
+}
+
+/// How often the link looks at its connections.
+const WATCH_PERIOD: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// Watches the session's routers and peers: counts and logs each time it
+/// loses them all and finds one again, and then catches up with every
+/// source it knows (what was published meanwhile did not reach it).
+async fn watch_connection(session: zenoh::Session, shared: Arc<Shared>) {
+    let mut connected = None;
+    loop {
+        let n = session.info().routers_zid().await.count() + session.info().peers_zid().await.count();
+        match (connected, n > 0) {
+            (Some(true), false) => tracing::warn!("{}: lost every router and peer: reconnecting", shared.id),
+            (Some(false), true) => {
+                let k = shared.counters.reconnects.fetch_add(1, Ordering::Relaxed) + 1;
+                tracing::info!("{}: connected again (reconnection {k}): catching up", shared.id);
+                for s in shared.sources() {
+                    shared.fetch(&s);
+                }
+            }
+            _ => {}
+        }
+        connected = Some(n > 0);
+        tokio::time::sleep(WATCH_PERIOD).await;
+    }
+}
+
+/// Sends an agent's photo records again, while a coordinator is up, until
+/// it acknowledges them.
+async fn resend_records(session: zenoh::Session, fleet: Name, shared: Arc<Shared>) {
+    let key = keys::agent(&fleet, &shared.id, AgentTopic::Photo);
+    loop {
+        tokio::time::sleep(RESEND_AFTER).await;
+        if !shared.coordinator_up.load(Ordering::Relaxed) {
+            continue;
+        }
+        let now = std::time::Instant::now();
+        let due: Vec<u32> = {
+            let mut unacked = shared.unacked.lock().expect("unacked lock");
+            let due: Vec<u32> = unacked.iter().filter(|(_, &at)| now - at >= RESEND_AFTER).map(|(&p, _)| p).collect();
+            for p in &due {
+                unacked.insert(*p, now);
+            }
+            due
+        };
+        let Some(published) = &shared.published else { return };
+        let records: Vec<Message> = {
+            let p = published.lock().expect("published lock");
+            p.records_from(0).filter(|r| due.contains(&r.photo)).cloned().map(Message::Photo).collect()
+        };
+        for m in records {
+            let Ok(bytes) = encode(&m) else { continue };
+            shared.counters.resent.fetch_add(1, Ordering::Relaxed);
+            if let Err(e) = session.put(&key, bytes).congestion_control(CongestionControl::Drop).await {
+                tracing::warn!("{}: could not send a photo record again: {e}", shared.id);
+            }
+        }
     }
 }

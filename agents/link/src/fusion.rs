@@ -12,11 +12,14 @@
 //! * [`CoverageSet`] is a grow-only set of photos keyed by (source, photo);
 //!   two different payloads under one key (again a misbehaving source)
 //!   resolve to the one whose encoding sorts first.
+//! * A [`Snapshot`] ([`Published`]: everything one source published) is
+//!   merged as the delta and photos it repeats, so it obeys the same laws.
+//! * [`Completeness`] tells a receiver when a source's sequence has a gap.
 
 use std::collections::{BTreeMap, HashMap};
 
 use bestshot_proto::keys::Name;
-use bestshot_proto::{CoverageSamples, MapDelta};
+use bestshot_proto::{Cell, CoverageSamples, MapDelta, Message, PhotoRecord, Snapshot};
 
 /// Per-source occupancy evidence and its fusion.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -28,6 +31,10 @@ pub struct PeerMaps {
 impl PeerMaps {
     /// Merges a delta; returns the cells whose fused value may have changed.
     pub fn apply(&mut self, delta: &MapDelta) -> Vec<[i32; 3]> {
+        if delta.cells.is_empty() {
+            // Nothing to merge (a snapshot of a source that mapped nothing yet).
+            return Vec::new();
+        }
         let cells = self.sources.entry(delta.source.clone()).or_default();
         let mut changed = Vec::new();
         for c in &delta.cells {
@@ -111,4 +118,170 @@ impl CoverageSet {
     pub fn is_empty(&self) -> bool {
         self.photos.is_empty()
     }
+}
+
+/// Everything one agent has published, kept to serve as a [`Snapshot`]
+/// (catch-up: a peer that joined late, or missed messages, asks for it)
+/// and to send its photo records again until they are acknowledged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Published {
+    source: Name,
+    /// Each cell's value in the newest delta that listed it, and that
+    /// delta's sequence.
+    cells: HashMap<[i32; 3], (u64, f32)>,
+    map_seq: u64,
+    dimension: u8,
+    resolution: f64,
+    coverage: BTreeMap<u32, CoverageSamples>,
+    photos: BTreeMap<u32, PhotoRecord>,
+}
+
+impl Published {
+    /// Nothing published yet by `source`.
+    pub fn new(source: Name) -> Self {
+        Published {
+            source,
+            cells: HashMap::new(),
+            map_seq: 0,
+            dimension: 2,
+            resolution: 1.0,
+            coverage: BTreeMap::new(),
+            photos: BTreeMap::new(),
+        }
+    }
+
+    /// Records a message this source publishes (other kinds, and other
+    /// sources' messages, are ignored).
+    pub fn record(&mut self, m: &Message) {
+        match m {
+            Message::Map(d) if d.source == self.source && d.seq >= self.map_seq => {
+                self.map_seq = d.seq;
+                self.dimension = d.dimension;
+                self.resolution = d.resolution;
+                for c in &d.cells {
+                    // The rule of `PeerMaps::apply`, a tie included.
+                    let e = self.cells.entry(c.key).or_insert((d.seq, c.log_odds));
+                    if d.seq > e.0 || c.log_odds > e.1 {
+                        *e = (d.seq, c.log_odds);
+                    }
+                }
+            }
+            Message::Coverage(c) if c.source == self.source => {
+                self.coverage.insert(c.photo, c.clone());
+            }
+            Message::Photo(p) if p.source == self.source => {
+                self.photos.insert(p.photo, p.clone());
+            }
+            _ => {}
+        }
+    }
+
+    /// The newest map delta's sequence (0: none).
+    pub fn map_seq(&self) -> u64 {
+        self.map_seq
+    }
+
+    /// The photo records from number `from` on.
+    pub fn records_from(&self, from: u32) -> impl Iterator<Item = &PhotoRecord> {
+        self.photos.range(from..).map(|(_, p)| p)
+    }
+
+    /// Everything published, as one message (cells sorted, so equal
+    /// histories give equal bytes).
+    pub fn snapshot(&self) -> Snapshot {
+        let mut cells: Vec<Cell> = self.cells.iter().map(|(&key, &(_, log_odds))| Cell { key, log_odds }).collect();
+        cells.sort_unstable_by_key(|c| c.key);
+        Snapshot {
+            source: self.source.clone(),
+            map: MapDelta {
+                source: self.source.clone(),
+                seq: self.map_seq,
+                dimension: self.dimension,
+                resolution: self.resolution,
+                cells,
+            },
+            coverage: self.coverage.values().cloned().collect(),
+            photos: self.photos.values().cloned().collect(),
+        }
+    }
+}
+
+/// How complete one source's publications are at a receiver: every map
+/// delta up to [`Self::map_seq`], and which photos' samples and records.
+/// It says when something is missing (a gap), so the receiver asks for a
+/// snapshot.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Completeness {
+    map_seq: u64,
+    /// Deltas merged above `map_seq` (after a gap).
+    beyond: std::collections::BTreeSet<u64>,
+    coverage: std::collections::BTreeSet<u32>,
+    records: std::collections::BTreeSet<u32>,
+}
+
+impl Completeness {
+    /// Every delta up to this sequence is merged.
+    pub fn map_seq(&self) -> u64 {
+        self.map_seq
+    }
+
+    /// Photos 0 to n - 1 have their samples merged: n.
+    pub fn photos(&self) -> u32 {
+        contiguous(&self.coverage)
+    }
+
+    /// Photo records 0 to n - 1 are merged: n.
+    pub fn records(&self) -> u32 {
+        contiguous(&self.records)
+    }
+
+    /// Takes in a message of this source; returns whether it shows that
+    /// something is missing.
+    pub fn absorb(&mut self, m: &Message) -> bool {
+        match m {
+            Message::Map(d) => {
+                if d.seq == self.map_seq + 1 {
+                    self.map_seq = d.seq;
+                    self.advance();
+                } else if d.seq > self.map_seq {
+                    self.beyond.insert(d.seq);
+                }
+                self.map_seq < d.seq
+            }
+            Message::Coverage(c) => {
+                self.coverage.insert(c.photo);
+                self.photos() <= c.photo
+            }
+            Message::Photo(p) => {
+                self.records.insert(p.photo);
+                self.records() <= p.photo
+            }
+            Message::State(s) => {
+                let map_behind = s.map_seq > self.map_seq && !self.beyond.contains(&s.map_seq);
+                map_behind || s.photos > self.photos() || s.photos > self.records()
+            }
+            Message::Snapshot(s) => {
+                if s.map.seq > self.map_seq {
+                    self.map_seq = s.map.seq;
+                    self.beyond.retain(|&q| q > s.map.seq);
+                    self.advance();
+                }
+                self.coverage.extend(s.coverage.iter().map(|c| c.photo));
+                self.records.extend(s.photos.iter().map(|p| p.photo));
+                false
+            }
+            Message::Assignment(_) | Message::Ack(_) => false,
+        }
+    }
+
+    fn advance(&mut self) {
+        while self.beyond.remove(&(self.map_seq + 1)) {
+            self.map_seq += 1;
+        }
+    }
+}
+
+/// The length of the run 0, 1, 2, ... at the start of `set`.
+fn contiguous(set: &std::collections::BTreeSet<u32>) -> u32 {
+    set.iter().enumerate().take_while(|&(i, &p)| i as u32 == p).count() as u32
 }

@@ -7,6 +7,8 @@
 //!   layouts themselves are vocabulary, in `bestshot_proto::sensor`);
 //! - [`fusion`]: the merges of peers' map deltas and coverage (idempotent,
 //!   order-independent);
+//! - [`catchup`]: what a link keeps to survive its network: gaps, stale
+//!   copies, snapshots, photo records sent again until acknowledged;
 //! - [`config`]: the configuration files of the agent and coordinator
 //!   processes;
 //! - [`wire`]: conversions between the core's vectors and the wire's
@@ -16,6 +18,7 @@
 //! defines nothing that travels (invariant 3): every message, key, layout
 //! and name comes from `bestshot-proto`.
 
+pub mod catchup;
 pub mod config;
 pub mod fleet;
 pub mod fusion;

@@ -9,7 +9,7 @@ use std::time::Duration;
 use bestshot_link::fleet::{FleetEvent, FleetEvents, FleetLink, Role, ZenohParams};
 use bestshot_link::fusion::{CoverageSet, PeerMaps};
 use bestshot_proto::keys::{self, AgentTopic, Name};
-use bestshot_proto::{encode, Cell, CoverageSample, CoverageSamples, MapDelta, Message};
+use bestshot_proto::{encode, Cell, CoverageSample, CoverageSamples, MapDelta, Message, PhotoRecord};
 
 fn name(s: &str) -> Name {
     Name::new("test", s).unwrap()
@@ -73,6 +73,9 @@ async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
     let mut seen = 0;
     while seen < 4 {
         match next(&mut b_rx, |e| match e {
+            // Catch-up replies (B asks when A appears, and at the gap
+            // before delta 2) are not what this counts.
+            FleetEvent::Message(Message::Snapshot(_)) => None,
             FleetEvent::Message(m) => Some(m),
             _ => None,
         })
@@ -122,6 +125,7 @@ async fn peers_exchange_and_fuse_and_bad_messages_are_dropped() {
     a.publish(&delta("a", 5, 0.25)).await.unwrap();
     let marker = next(&mut b_rx, |e| match e {
         FleetEvent::Message(Message::Map(d)) => Some(d),
+        FleetEvent::Message(Message::Snapshot(_)) => None,
         FleetEvent::Message(other) => panic!("a bad message got through: {other:?}"),
         _ => None,
     })
@@ -165,8 +169,10 @@ async fn a_consumer_that_falls_behind_loses_counted_events_not_the_link() {
     b.announce().await.unwrap();
     next(&mut b_rx, |e| (e == FleetEvent::Alive(name("a"))).then_some(())).await;
     next(&mut a_rx, |e| (e == FleetEvent::Alive(name("b"))).then_some(())).await;
-    // 40 map deltas (published with congestion control Block: none is lost
-    // on the way) while B does not read.
+    // B caught up with A when it saw it (nothing yet).
+    next(&mut b_rx, |e| matches!(e, FleetEvent::Message(Message::Snapshot(_))).then_some(())).await;
+    // 40 map deltas (on one host's loopback none is lost on the way)
+    // while B does not read.
     for seq in 1..=40 {
         a.publish(&delta("a", seq, 0.5)).await.unwrap();
     }
@@ -192,6 +198,141 @@ async fn a_consumer_that_falls_behind_loses_counted_events_not_the_link() {
     .await;
     assert_eq!(seq, 41);
     assert_eq!(b.counters().overflowed(), 32);
+    // The delta after the lost ones shows the gap: B asks A for its
+    // snapshot, which holds every cell to delta 41.
+    let snap = next(&mut b_rx, |e| match e {
+        FleetEvent::Message(Message::Snapshot(s)) if s.map.seq == 41 => Some(s),
+        _ => None,
+    })
+    .await;
+    assert_eq!(snap.map.cells, vec![Cell { key: [3, 4, 0], log_odds: 0.5 }]);
+    assert!(b.counters().stats().gaps >= 1);
+    let digest = b.digest();
+    assert_eq!(digest.iter().find(|d| d.source == name("a")).map(|d| d.map_seq), Some(41), "{digest:?}");
+    assert!(b.counters().stats().dropped >= 32, "the lost events are counted as dropped");
+}
+
+fn photo(source: &str, n: u32) -> [Message; 2] {
+    [
+        Message::Coverage(CoverageSamples {
+            source: name(source),
+            photo: n,
+            dimension: 2,
+            samples: vec![CoverageSample { point: [n as f64, 2.0, 0.0], value: 1.0, site: None }],
+        }),
+        Message::Photo(PhotoRecord {
+            source: name(source),
+            photo: n,
+            time_s: 1.0,
+            position: vec![0.0, 0.0],
+            look_at: vec![1.0, 0.0],
+            gamma_d: 1.0,
+            gamma_s: 1.0,
+            predicted_gain: 1.0,
+            region: None,
+            image: String::new(),
+        }),
+    ]
+}
+
+/// A peer that joins after A published holds, from A's snapshot, all of
+/// A's map and photos; stale copies of a state and an assignment (a
+/// replay, a re-delivery after a reconnection) are dropped and counted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_late_joiner_catches_up_and_stale_copies_are_dropped() {
+    let fleet = name(&format!("late{}", std::process::id()));
+    let (mut a, _a_rx) = FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
+    a.announce().await.unwrap();
+    for m in [delta("a", 1, 1.0), delta("a", 2, 2.0)].into_iter().chain(photo("a", 0)).chain(photo("a", 1)) {
+        a.publish(&m).await.unwrap();
+    }
+    let params = ZenohParams { connect: a.locators().await, ..ZenohParams::default() };
+    let (mut b, mut b_rx) = FleetLink::open(&params, fleet.clone(), name("b"), Role::Agent).await.unwrap();
+    b.announce().await.unwrap();
+    let snap = next(&mut b_rx, |e| match e {
+        FleetEvent::Message(Message::Snapshot(s)) => Some(s),
+        _ => None,
+    })
+    .await;
+    assert_eq!(snap.source, name("a"));
+    assert_eq!((snap.map.seq, snap.map.cells.len(), snap.coverage.len(), snap.photos.len()), (2, 1, 2, 2));
+    assert_eq!(snap.map.cells[0].log_odds, 2.0, "the newest value of the cell");
+    let digest = b.digest();
+    let of_a = digest.iter().find(|d| d.source == name("a")).expect("a in the digest");
+    assert_eq!((of_a.map_seq, of_a.photos), (2, 2));
+    assert_eq!(b.records(&name("a")), 2);
+    // Stale copies: a's state 7 then 5, an assignment of epoch 4 then 3.
+    let state = |seq| {
+        Message::State(bestshot_proto::AgentState {
+            agent: name("a"),
+            seq,
+            time_s: 1.0,
+            position: vec![0.0, 0.0],
+            heading: 0.0,
+            mode: bestshot_proto::Mode::Moving,
+            region: None,
+            photos: 2,
+            path_length_m: 0.0,
+            finished: Vec::new(),
+            assignment_epoch: 0,
+            frame: 0,
+            note: String::new(),
+            map_seq: 2,
+            heard: Vec::new(),
+            link: Default::default(),
+        })
+    };
+    let assignment = |epoch| Message::Assignment(bestshot_proto::Assignment { agent: name("b"), epoch, region: None });
+    for m in [state(7), state(5), assignment(4), assignment(3), state(8)] {
+        a.publish(&m).await.unwrap();
+    }
+    let mut heard = Vec::new();
+    while heard.last() != Some(&("state", 8)) {
+        heard.push(
+            next(&mut b_rx, |e| match e {
+                FleetEvent::Message(Message::State(s)) => Some(("state", s.seq)),
+                FleetEvent::Message(Message::Assignment(a)) => Some(("assignment", a.epoch)),
+                _ => None,
+            })
+            .await,
+        );
+    }
+    assert_eq!(heard, [("state", 7), ("assignment", 4), ("state", 8)]);
+    assert_eq!(b.counters().stale.load(std::sync::atomic::Ordering::Relaxed), 2);
+    a.close().await.unwrap();
+    b.close().await.unwrap();
+}
+
+/// An agent sends its photo records again while the coordinator has not
+/// acknowledged them, and stops once it has.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn photo_records_are_sent_again_until_acknowledged() {
+    let fleet = name(&format!("ack{}", std::process::id()));
+    let (mut a, _a_rx) = FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
+    a.announce().await.unwrap();
+    let params = ZenohParams { connect: a.locators().await, ..ZenohParams::default() };
+    let (mut c, mut c_rx) = FleetLink::open(&params, fleet.clone(), name("coordinator"), Role::Observer).await.unwrap();
+    c.announce().await.unwrap();
+    next(&mut c_rx, |e| (e == FleetEvent::Alive(name("a"))).then_some(())).await;
+    tokio::time::sleep(Duration::from_millis(300)).await; // a sees the coordinator's token
+    for m in photo("a", 0) {
+        a.publish(&m).await.unwrap();
+    }
+    let record = |e: FleetEvent| match e {
+        FleetEvent::Message(Message::Photo(p)) => Some(p.photo),
+        _ => None,
+    };
+    assert_eq!(next(&mut c_rx, record).await, 0);
+    // Not acknowledged: it comes again.
+    assert_eq!(next(&mut c_rx, record).await, 0);
+    assert!(a.counters().resent.load(std::sync::atomic::Ordering::Relaxed) >= 1);
+    c.publish(&Message::Ack(bestshot_proto::PhotoAck { agent: name("a"), received: 1 })).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let resent = a.counters().resent.load(std::sync::atomic::Ordering::Relaxed);
+    tokio::time::sleep(2 * bestshot_link::catchup::RESEND_AFTER).await;
+    assert_eq!(a.counters().resent.load(std::sync::atomic::Ordering::Relaxed), resent, "sent again after the ack");
+    a.close().await.unwrap();
+    c.close().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

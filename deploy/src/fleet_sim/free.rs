@@ -189,7 +189,9 @@ pub(super) async fn judge_mission<const D: usize>(
         };
         match event {
             FleetEvent::Message(m) => {
-                heard.absorb(robots, &m, t);
+                for p in heard.absorb(robots, &m, t) {
+                    judge_record(world, &mut judge, robots, &mut photos, out, &p);
+                }
                 if let Message::State(s) = &m {
                     if let Some(r) = robots.iter_mut().find(|r| r.id == s.agent && r.active && s.mode == Mode::Done) {
                         info!("{} is done: {}", r.id, s.note);
@@ -216,32 +218,6 @@ pub(super) async fn judge_mission<const D: usize>(
                     }
                 }
             }
-            FleetEvent::Robot(RobotMessage::Photo(p)) if p.status == PhotoStatus::Taken => {
-                let Some(r) = robots.iter_mut().find(|r| r.id == p.robot) else { continue };
-                r.vehicle.pose = to_vector::<D>(&p.position[..D]);
-                let look_at = to_vector::<D>(&p.look_at[..D]);
-                let shot = judge.photograph(world, robots_index(&r.id), &mut r.vehicle, &look_at);
-                info!(
-                    "{} photo {} at {:?}: shows {} target points, {} new",
-                    r.id,
-                    r.photos,
-                    p.position,
-                    shot.captured.len(),
-                    shot.new_points
-                );
-                photos.push(FleetPhoto {
-                    robot: r.id.to_string(),
-                    photo: r.photos as u32,
-                    position: p.position[..D].to_vec(),
-                    look_at: p.look_at[..D].to_vec(),
-                    time_s: p.stamp_ns as f64 * 1e-9,
-                    captured_points: shot.captured.len(),
-                    new_points: shot.new_points,
-                    already_by_others: shot.already_by_others,
-                    image: relative(out, &p.image),
-                });
-                r.photos += 1;
-            }
             FleetEvent::Lost(who) => {
                 if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
                     warn!("agent {who} was lost at t = {t:.1} s");
@@ -265,6 +241,48 @@ pub(super) async fn judge_mission<const D: usize>(
     Ok(Judged { t: now(newest_stamp), end_reason, judge, photos, heard })
 }
 
+/// Judges a photo from its record (heard once: live, sent again, or in a
+/// snapshot): what the camera showed of the target, against the truth.
+fn judge_record<const D: usize>(
+    world: &World<D>,
+    judge: &mut Judge,
+    robots: &mut [SimRobot<D>],
+    photos: &mut Vec<FleetPhoto>,
+    out: &Path,
+    p: &bestshot_proto::PhotoRecord,
+) {
+    let Some(r) = robots.iter_mut().find(|r| r.id == p.source) else { return };
+    if p.position.len() != D || p.look_at.len() != D {
+        warn!("{}'s photo {} is not of this scenario's dimension", p.source, p.photo);
+        return;
+    }
+    let at = r.vehicle.pose;
+    r.vehicle.pose = to_vector::<D>(&p.position);
+    let look_at = to_vector::<D>(&p.look_at);
+    let shot = judge.photograph(world, robots_index(&r.id), &mut r.vehicle, &look_at);
+    r.vehicle.pose = at;
+    info!(
+        "{} photo {} at {:?}: shows {} target points, {} new",
+        r.id,
+        p.photo,
+        p.position,
+        shot.captured.len(),
+        shot.new_points
+    );
+    photos.push(FleetPhoto {
+        robot: r.id.to_string(),
+        photo: p.photo,
+        position: p.position.clone(),
+        look_at: p.look_at.clone(),
+        time_s: p.time_s,
+        captured_points: shot.captured.len(),
+        new_points: shot.new_points,
+        already_by_others: shot.already_by_others,
+        image: relative(out, &p.image),
+    });
+    r.photos += 1;
+}
+
 /// The report of a judged mission, after the photo records still in flight.
 pub(super) async fn finish<const D: usize>(
     world: &World<D>,
@@ -277,7 +295,9 @@ pub(super) async fn finish<const D: usize>(
 ) -> anyhow::Result<FleetReport> {
     let t = judged.t;
     while let Ok(Some(FleetEvent::Message(m))) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
-        judged.heard.absorb(robots, &m, t);
+        for p in judged.heard.absorb(robots, &m, t) {
+            judge_record(world, &mut judged.judge, robots, &mut judged.photos, out, &p);
+        }
     }
     let (judge, photos, heard, end_reason) = (judged.judge, judged.photos, judged.heard, judged.end_reason);
     let coverage = judge.coverage();
@@ -300,7 +320,7 @@ pub(super) async fn finish<const D: usize>(
         mission_time_s: t,
         collisions: robots.iter().map(|r| r.vehicle.collisions).sum(),
         end_reason,
-        photo_records_received: heard.photo_records,
+        photo_records_received: heard.photo_records.len(),
         assignments: heard.assignments,
         wall_time_s: started.elapsed().as_secs_f64(),
         photos,

@@ -143,27 +143,42 @@ impl SensorOut {
 /// What the world hears during the mission (beside the commands).
 pub(super) struct Heard {
     pub(super) assignments: Vec<AssignmentRecord>,
-    pub(super) photo_records: usize,
+    /// The photo records heard, once each: (robot, photo).
+    pub(super) photo_records: std::collections::BTreeSet<(Name, u32)>,
     pub(super) fused_maps: PeerMaps,
 }
 
 impl Heard {
     /// Nothing heard yet.
     pub(super) fn new() -> Self {
-        Heard { assignments: Vec::new(), photo_records: 0, fused_maps: PeerMaps::default() }
+        Heard { assignments: Vec::new(), photo_records: Default::default(), fused_maps: PeerMaps::default() }
     }
 
-    /// Accounts and records one fleet message heard at time `t`.
-    pub(super) fn absorb<const D: usize>(&mut self, robots: &mut [SimRobot<D>], m: &Message, t: f64) {
+    /// Accounts and records one fleet message heard at time `t` (the link
+    /// dropped stale states and assignments already); returns the photo
+    /// records it heard for the first time.
+    pub(super) fn absorb<const D: usize>(
+        &mut self,
+        robots: &mut [SimRobot<D>],
+        m: &Message,
+        t: f64,
+    ) -> Vec<bestshot_proto::PhotoRecord> {
         account(robots, m);
         self.assignments.extend(AssignmentRecord::from_message(m, t));
+        let mut new = Vec::new();
         match m {
-            Message::Photo(_) => self.photo_records += 1,
+            Message::Photo(p) => new.push(p.clone()),
             Message::Map(d) => {
                 self.fused_maps.apply(d);
             }
+            Message::Snapshot(s) => {
+                self.fused_maps.apply(&s.map);
+                new.extend(s.photos.iter().cloned());
+            }
             _ => {}
         }
+        new.retain(|p| self.photo_records.insert((p.source.clone(), p.photo)));
+        new
     }
 }
 
