@@ -189,7 +189,7 @@ fn a_hung_agent_is_noticed_by_its_lease_and_its_region_reopened() {
     let (region, next) = region_taken_over(&given, "r1");
     assert!(!next.contains(&"r1".to_string()), "region {region} back to the hung r1: {given:?}");
     let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
-    assert!(log.contains(&format!("r1 lost: region {region} is open again")), "{log}");
+    assert!(log.contains(&format!("r1 lost: released region {region}, which is open again")), "{log}");
     std::fs::remove_dir_all(&out).ok();
 }
 

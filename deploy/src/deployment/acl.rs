@@ -12,6 +12,13 @@
 //!   `status/**`, declare `alive/coordinator`, and subscribe to everything
 //!   of the fleet;
 //! - a viewer may subscribe and query `status/**`, and put nothing;
+//! - a robot serves its own snapshot (`agent/rX/snapshot`), and every
+//!   identity may ask any agent for its snapshot (catch-up); the
+//!   coordinator's acknowledgements of a robot's photo records
+//!   (`coordinator/ack/rX`) reach that robot only;
+//! - the base station's router (common name `router`), linked to a
+//!   robot's own router, passes everything of the fleet (it enforces these
+//!   rules itself);
 //! - every identity sees the fleet's liveliness tokens and declarations
 //!   (a publisher learns from them whether anyone listens);
 //! - a revoked robot, or any other common name, may do nothing.
@@ -43,6 +50,9 @@ pub fn access_control(fleet: &Name, robots: &[String], viewers: &[String]) -> Va
         &["declare_liveliness_subscriber", "liveliness_query"],
         &[k("alive/**")],
     ));
+    // Catch-up: anyone may ask an agent for its snapshot.
+    rules.push(rule("all-fetch", "ingress", &["query"], &[k("agent/*/snapshot")]));
+    rules.push(rule("all-fetched", "egress", &["reply"], &[k("agent/*/snapshot")]));
     let mut everyone: Vec<String> = vec!["coordinator".into()];
     everyone.extend(robots.iter().cloned());
     everyone.extend(viewers.iter().cloned());
@@ -50,13 +60,28 @@ pub fn access_control(fleet: &Name, robots: &[String], viewers: &[String]) -> Va
         let mine = [k(&format!("agent/{id}/**")), k(&format!("robot/{id}/**"))];
         rules.push(rule(&format!("{id}-put"), "ingress", &["put"], &mine));
         rules.push(rule(&format!("{id}-token"), "ingress", &["liveliness_token"], &[k(&format!("alive/{id}"))]));
-        let hears = [k("agent/**"), k(&format!("coordinator/assignment/{id}")), k(&format!("robot/{id}/**"))];
+        let hears = [
+            k("agent/**"),
+            k(&format!("coordinator/assignment/{id}")),
+            k(&format!("coordinator/ack/{id}")),
+            k(&format!("robot/{id}/**")),
+        ];
         rules.push(rule(&format!("{id}-subscribe"), "ingress", &["declare_subscriber"], &hears));
         rules.push(rule(&format!("{id}-hear"), "egress", &["put"], &hears));
+        let snapshot = [k(&format!("agent/{id}/snapshot"))];
+        rules.push(rule(&format!("{id}-serve"), "ingress", &["declare_queryable", "reply"], &snapshot));
+        rules.push(rule(&format!("{id}-asked"), "egress", &["query"], &snapshot));
         subjects.push(json!({ "id": id, "cert_common_names": [id] }));
         policies.push(json!({
             "id": format!("{id}-policy"),
-            "rules": [format!("{id}-put"), format!("{id}-token"), format!("{id}-subscribe"), format!("{id}-hear")],
+            "rules": [
+                format!("{id}-put"),
+                format!("{id}-token"),
+                format!("{id}-subscribe"),
+                format!("{id}-hear"),
+                format!("{id}-serve"),
+                format!("{id}-asked"),
+            ],
             "subjects": [id],
         }));
     }
@@ -90,9 +115,17 @@ pub fn access_control(fleet: &Name, robots: &[String], viewers: &[String]) -> Va
     }
     policies.push(json!({
         "id": "fleet-policy",
-        "rules": ["all-see", "all-declarations", "all-watch-alive"],
+        "rules": ["all-see", "all-declarations", "all-watch-alive", "all-fetch", "all-fetched"],
         "subjects": everyone,
     }));
+    // The base station's router, seen from a robot's own router.
+    let all = ["put", "delete", "query", "reply", "liveliness_token", "liveliness_query"];
+    let mut base = DECLARATIONS.to_vec();
+    base.extend(all);
+    rules.push(rule("router-in", "ingress", &base, &[k("**")]));
+    rules.push(rule("router-out", "egress", &base, &[k("**")]));
+    subjects.push(json!({ "id": "router", "cert_common_names": [super::fleet_file::ROUTER_ID] }));
+    policies.push(json!({ "id": "router-policy", "rules": ["router-in", "router-out"], "subjects": ["router"] }));
     json!({
         "enabled": true,
         "default_permission": "deny",

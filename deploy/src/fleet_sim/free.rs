@@ -10,6 +10,11 @@ use super::*;
 /// Why a robot whose agent's token went away is not judged any more.
 const LOST: &str = "lost (its process ended or hung)";
 
+/// How long the judge waits for lost robots to come back when nobody
+/// else works on (a router restart, a partition of the base station: the
+/// fleet's links return by themselves), wall-clock.
+const LOST_GRACE: Duration = Duration::from_secs(30);
+
 /// How often the judge looks at the clock when nothing arrives.
 const POLL: Duration = Duration::from_millis(50);
 
@@ -148,6 +153,8 @@ pub(super) async fn judge_mission<const D: usize>(
     let mut photos: Vec<FleetPhoto> = Vec::new();
     let mut last_progress = 0.0;
     let mut newest_stamp = 0.0f64;
+    // When each robot whose token went away was lost, wall-clock.
+    let mut lost_at: BTreeMap<Name, Instant> = BTreeMap::new();
     let now = |newest: f64| match clock {
         Clock::Scaled(at, scale) => at.elapsed().as_secs_f64() * scale,
         Clock::Robots => newest,
@@ -157,7 +164,9 @@ pub(super) async fn judge_mission<const D: usize>(
         if let Some(why) = spec.end_reason(judge.coverage(), t) {
             break why;
         }
-        if robots.iter().all(|r| !r.active) {
+        let may_return =
+            |r: &SimRobot<D>| r.end_reason == LOST && lost_at.get(&r.id).is_some_and(|at| at.elapsed() < LOST_GRACE);
+        if robots.iter().all(|r| !r.active) && !robots.iter().any(may_return) {
             break "every robot is done".to_string();
         }
         if let Some(c) = control.as_deref_mut() {
@@ -219,14 +228,17 @@ pub(super) async fn judge_mission<const D: usize>(
                 }
             }
             FleetEvent::Lost(who) => {
+                heard.timeline.push(serde_json::json!({ "unix_s": super::world::unix_s(), "t": t, "lost": who }));
                 if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
                     warn!("agent {who} was lost at t = {t:.1} s");
+                    lost_at.insert(who.clone(), Instant::now());
                     r.active = false;
                     r.end_reason = LOST.into();
                     r.lost_at_s = Some(t);
                 }
             }
             FleetEvent::Alive(who) => {
+                heard.timeline.push(serde_json::json!({ "unix_s": super::world::unix_s(), "t": t, "alive": who }));
                 // A robot whose link came back (its session reconnected)
                 // works on: it is judged on.
                 if let Some(r) = robots.iter_mut().find(|r| r.id == who && !r.active && r.end_reason == LOST) {
@@ -300,6 +312,9 @@ pub(super) async fn finish<const D: usize>(
         }
     }
     let (judge, photos, heard, end_reason) = (judged.judge, judged.photos, judged.heard, judged.end_reason);
+    let timeline: String = heard.timeline.iter().map(|v| format!("{v}\n")).collect();
+    let file = out.join("timeline.jsonl");
+    std::fs::write(&file, timeline).with_context(|| format!("cannot write {}", file.display()))?;
     let coverage = judge.coverage();
     info!("simulation ended: {end_reason}; {} photos, coverage {:.1} %", photos.len(), 100.0 * coverage);
     draw_fleet_map(world, &heard.fused_maps, robots, &judge.covered(), out)?;

@@ -146,12 +146,26 @@ pub(super) struct Heard {
     /// The photo records heard, once each: (robot, photo).
     pub(super) photo_records: std::collections::BTreeSet<(Name, u32)>,
     pub(super) fused_maps: PeerMaps,
+    /// Every state and liveliness change heard, with the wall clock
+    /// (`timeline.jsonl`: how long the fleet took to notice a fault and to
+    /// converge after it).
+    pub(super) timeline: Vec<serde_json::Value>,
+}
+
+/// Seconds since the Unix epoch, now.
+pub(super) fn unix_s() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
 impl Heard {
     /// Nothing heard yet.
     pub(super) fn new() -> Self {
-        Heard { assignments: Vec::new(), photo_records: Default::default(), fused_maps: PeerMaps::default() }
+        Heard {
+            assignments: Vec::new(),
+            photo_records: Default::default(),
+            fused_maps: PeerMaps::default(),
+            timeline: Vec::new(),
+        }
     }
 
     /// Accounts and records one fleet message heard at time `t` (the link
@@ -167,6 +181,18 @@ impl Heard {
         self.assignments.extend(AssignmentRecord::from_message(m, t));
         let mut new = Vec::new();
         match m {
+            Message::State(s) => self.timeline.push(serde_json::json!({
+                "unix_s": unix_s(),
+                "t": t,
+                "agent": s.agent,
+                "mode": s.mode,
+                "region": s.region,
+                "epoch": s.assignment_epoch,
+                "photos": s.photos,
+                "map_seq": s.map_seq,
+                "heard": s.heard,
+                "link": s.link,
+            })),
             Message::Photo(p) => new.push(p.clone()),
             Message::Map(d) => {
                 self.fused_maps.apply(d);
