@@ -7,6 +7,7 @@
 
 pub mod deployment;
 pub mod fleet_sim;
+pub mod flood;
 pub mod heatmap;
 pub mod map;
 pub mod photo;

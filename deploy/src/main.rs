@@ -64,6 +64,10 @@ enum Command {
     Status(StatusArgs),
     /// Refresh `bestshot status` until interrupted.
     Watch(StatusArgs),
+    /// Test a fleet against a flood: with a robot's identity (its agent
+    /// configuration), publish every message its agent publishes TIMES
+    /// times in all, until interrupted.
+    Flood(FloodArgs),
     /// Measure how close PSO lands to the brute-force global optimum of G
     /// over many seeds (2D scenarios) and write DIR/study.json.
     PsoStudy(StudyArgs),
@@ -147,6 +151,16 @@ struct AgentArgs {
     /// Configuration (TOML): fleet, id, mission, seed, [zenoh], [sensor].
     #[arg(long)]
     config: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
+struct FloodArgs {
+    /// The flooded robot's agent configuration (TOML): fleet, id, [zenoh].
+    #[arg(long)]
+    config: PathBuf,
+    /// How many times each message goes out in all (2 to 1000).
+    #[arg(long, default_value_t = 10)]
+    times: u32,
 }
 
 #[derive(Debug, clap::Args)]
@@ -338,6 +352,10 @@ fn main() -> anyhow::Result<()> {
         Command::PsoStudy(args) => run_study(args),
         Command::Sim(args) => runtime()?.block_on(run_sim(args)),
         Command::Agent(args) => runtime()?.block_on(run_agent(args)),
+        Command::Flood(args) => runtime()?.block_on(async {
+            let config = bestshot_link::config::AgentConfig::load(&args.config)?;
+            bestshot::flood::run(&config, args.times, shutdown_signal()).await.map(|_| ())
+        }),
         Command::SimRobot(args) => runtime()?.block_on(run_sim_robot(args)),
         Command::Router(args) => runtime()?.block_on(run_router(args)),
         Command::Judge(args) => runtime()?.block_on(run_judge(args)),

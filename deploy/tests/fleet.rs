@@ -564,3 +564,114 @@ fn an_agent_from_the_documented_standalone_config_steps_on_every_frame_of_a_robo
     );
     std::fs::remove_dir_all(&out).ok();
 }
+
+/// An adversary on the network records 3 s of a running campus mission
+/// and replays it for 6 s: stale copies on their own keys, every
+/// assignment also on every other robot's key, every state also under the
+/// other robots' keys. The agents, the coordinator and the simulation's
+/// judge judge messages by key, epoch and sequence, not by arrival: the
+/// report's history holds only what the coordinator issued, no region is
+/// held twice, and the mission completes.
+#[test]
+fn a_replayed_recording_of_the_mission_leaves_the_reports_history_true() {
+    use bestshot_link::fleet::{FleetEvent, FleetLink, Role, ZenohParams};
+    use bestshot_proto::keys::{self, AgentTopic, Name};
+    use bestshot_proto::Message;
+    use std::time::{Duration, Instant};
+
+    let out = out_dir("replay");
+    let fleet = format!("test-replay-{}", std::process::id());
+    let campus = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/fleet-campus.toml");
+    let mut child = bestshot()
+        .args(["sim", "--robots", "3", "--fleet", &fleet, "--scenario", campus, "--out"])
+        .arg(&out)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let endpoint_file = out.join("endpoint.txt");
+    let until = Instant::now() + Duration::from_secs(60);
+    let endpoint = loop {
+        if let Ok(s) = std::fs::read_to_string(&endpoint_file) {
+            if !s.trim().is_empty() {
+                break s.trim().to_string();
+            }
+        }
+        assert!(Instant::now() < until, "no {}", endpoint_file.display());
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let fleet_name = Name::new("fleet", &fleet).unwrap();
+    let robots: Vec<Name> = (0..3).map(|k| Name::new("id", &format!("r{k}")).unwrap()).collect();
+    let replayed = rt.block_on(async {
+        let params = ZenohParams { connect: vec![endpoint], listen: Vec::new(), ..ZenohParams::default() };
+        let (link, mut events) =
+            FleetLink::open(&params, fleet_name.clone(), Name::new("id", "recorder").unwrap(), Role::Observer)
+                .await
+                .unwrap();
+        link.subscribe(keys::all_assignments(&fleet_name)).await.unwrap();
+        // Record 3 s of the mission once it is under way (an assignment heard).
+        let mut recorded: Vec<(String, Vec<u8>)> = Vec::new();
+        let mut started: Option<tokio::time::Instant> = None;
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
+        while started.is_none_or(|s| s.elapsed() < Duration::from_secs(3)) {
+            assert!(tokio::time::Instant::now() < deadline, "no mission to record");
+            let Ok(Some(FleetEvent::Message(m))) =
+                tokio::time::timeout(Duration::from_millis(200), events.recv()).await
+            else {
+                continue;
+            };
+            let key = match &m {
+                Message::Assignment(a) => {
+                    started.get_or_insert_with(tokio::time::Instant::now);
+                    keys::assignment(&fleet_name, &a.agent)
+                }
+                Message::State(s) => keys::agent(&fleet_name, &s.agent, AgentTopic::State),
+                Message::Map(d) => keys::agent(&fleet_name, &d.source, AgentTopic::Map),
+                Message::Coverage(c) => keys::agent(&fleet_name, &c.source, AgentTopic::Coverage),
+                Message::Photo(p) => keys::agent(&fleet_name, &p.source, AgentTopic::Photo),
+                _ => continue,
+            };
+            recorded.push((key, bestshot_proto::encode(&m).unwrap()));
+        }
+        // Replay it for 6 s, moved copies included.
+        let mut sent = 0usize;
+        let replay_until = tokio::time::Instant::now() + Duration::from_secs(6);
+        while tokio::time::Instant::now() < replay_until {
+            for (key, bytes) in &recorded {
+                let mut targets = vec![key.clone()];
+                for r in &robots {
+                    if key.contains("/coordinator/assignment/") {
+                        targets.push(keys::assignment(&fleet_name, r));
+                    } else if key.ends_with("/state") {
+                        targets.push(keys::agent(&fleet_name, r, AgentTopic::State));
+                    }
+                }
+                for t in targets {
+                    if link.publish_raw(&t, bytes.clone()).await.is_ok() {
+                        sent += 1;
+                    }
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        link.close().await.unwrap();
+        (recorded.len(), sent)
+    });
+    let status = child.wait().unwrap();
+    assert!(status.success(), "the simulation failed: see {}", out.display());
+    eprintln!("recorded {} messages, replayed {} copies", replayed.0, replayed.1);
+    assert!(replayed.0 > 10 && replayed.1 > 100, "{replayed:?}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert!(r["coverage"].as_f64().unwrap() >= 0.95, "{r}");
+    assert_no_region_held_twice(&r);
+    // Only what the coordinator issued: one record per epoch it logged.
+    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+    let issued: std::collections::BTreeSet<u64> =
+        log.lines().filter_map(|l| l.split("epoch ").nth(1)?.split(':').next()?.parse().ok()).collect();
+    let recorded: Vec<u64> =
+        r["assignments"].as_array().unwrap().iter().map(|a| a["epoch"].as_u64().unwrap()).collect();
+    assert!(recorded.iter().all(|e| issued.contains(e)), "epochs on record {recorded:?}, issued {issued:?}");
+    assert!(recorded.len() <= issued.len(), "{} assignments on record for {} issued", recorded.len(), issued.len());
+    std::fs::remove_dir_all(&out).ok();
+}

@@ -132,6 +132,15 @@ elif scenario == "loss":
     lost = [e for e in timeline if e.get("lost") == who]
     check(not lost, f"{who}'s liveliness was lost on a lossy link: {lost}")
     print(f"loss: {events.get('dropped')} packets dropped on {who}'s link")
+elif scenario == "flood":
+    lost = [e for e in timeline if "lost" in e]
+    check(not lost, f"liveliness lost during the flood: {lost}")
+    check(events.get("sent", 0) > 0, "the flood sent nothing")
+    check(fleet["link"]["dropped"] > 0, f"the coordinator counted no drop: {fleet['link']}")
+    peak = events.get("peak_kb", {})
+    check(all(0 < v < 1 << 20 for v in peak.values()), f"memory beyond 1 GiB (or unread): {peak} kB")
+    print(f"flood: {events.get('sent')} extra messages; peak memory {peak} kB; coordinator's link dropped "
+          f"{fleet['link']['dropped']}, r0's {links.get('r0', {}).get('dropped')}")
 print("row: " + json.dumps(row))
 if problems:
     print("netns " + scenario + " FAILED:\n  " + "\n  ".join(problems))

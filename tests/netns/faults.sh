@@ -11,6 +11,9 @@
 #                   mission and started again; every client reconnects
 #   loss            10 % of the packets on robot-1's link are dropped
 #                   (nftables), for the whole mission
+#   flood           with robot-1's identity, `bestshot flood` publishes
+#                   every message of r1's agent 10 times: the others keep
+#                   their liveliness and bounded memory, and count drops
 #
 # Every mission must complete with coverage >= 0.95, no region held twice
 # and every photo the cameras took on record exactly once.
@@ -19,7 +22,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 bin=${BESTSHOT:-$root/target/release/bestshot}
-scenario=${1:?usage: faults.sh late-joiner|partition|router-restart|loss [OUT]}
+scenario=${1:?usage: faults.sh late-joiner|partition|router-restart|loss|flood [OUT]}
 out=$(realpath -m "${2:-$root/target/netns-$scenario}")
 . "$root/tests/netns/lib.sh"
 netns_check
@@ -32,6 +35,7 @@ case "$scenario" in
     partition) routers=true; scale=2 ;;
     router-restart) scale=2 ;;
     loss) command -v nft >/dev/null || fail "nft (nftables) is needed to drop packets" ;;
+    flood) ;;
     *) fail "unknown scenario $scenario" ;;
 esac
 hostlist=(base=10.77.0.1 viewer=10.77.0.20)
@@ -86,11 +90,22 @@ case "$scenario" in
         events="{\"killed\": $t0, \"restarted\": $t1}"
         ;;
     loss) events="{\"robot\": \"r1\"}" ;;
+    flood)
+        bg robot-1 "$bin" flood --config "$out/hosts/robot-1/agent.toml" --times 10 2> "$out/logs/flood.log" &
+        flood_pid=$!
+        pids+=("$flood_pid")
+        ;;
 esac
 wait "$judge_pid" || fail "the judge failed or the mission did not end within 600 s"
 if [ "$scenario" = loss ]; then
     dropped=$(on robot-1 nft list table inet lossy | grep -o 'packets [0-9]*' | awk '{s += $2} END {print s}')
     events="{\"robot\": \"r1\", \"dropped\": $dropped}"
+fi
+if [ "$scenario" = flood ]; then
+    kill -TERM "$flood_pid" 2>/dev/null || true
+    sleep 0.5
+    sent=$(grep -o '[0-9]* messages sent' "$out/logs/flood.log" | awk '{print $1}' | tail -1)
+    events="{\"robot\": \"r1\", \"sent\": ${sent:-0}, \"peak_kb\": {\"r0\": $(peak_kb "${agent_pids[0]}"), \"coordinator\": $(peak_kb "$coordinator_pid"), \"router\": $(peak_kb "$router_pid")}}"
 fi
 echo "$events" > "$out/events.json"
 query_base

@@ -117,6 +117,7 @@ start_router() {
 start_base() {
     start_router
     bg base "$bin" coordinator --config "$out/hosts/base/coordinator.toml" 2> "$out/logs/coordinator.log" &
+    coordinator_pid=$!
     pids+=($!)
 }
 
@@ -149,6 +150,7 @@ certificate = "$out/hosts/$h/r$k.pem"
 private_key = "$out/hosts/$h/r$k.key"
 EOF
     bg "$h" "$bin" agent --config "$out/hosts/$h/agent.toml" 2> "$out/logs/r$k.log" &
+    agent_pids[$k]=$!
     pids+=($!)
     bg "$h" "$bin" sim-robot --config "$out/hosts/$h/sim-robot.toml" 2> "$out/logs/r$k-robot.log" &
     pids+=($!)
@@ -173,3 +175,6 @@ query_base() {
 }
 
 now() { date +%s.%N; }
+
+# The peak resident memory of a process, kB.
+peak_kb() { awk '/VmHWM/ { print $2 }' "/proc/$1/status" 2>/dev/null || echo 0; }
