@@ -243,6 +243,25 @@ where
     let (accepted, rejected) = me.link.counters().snapshot();
     let overflowed = me.link.counters().overflowed();
     info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped as invalid, {overflowed} lost to a full queue");
+    {
+        use std::sync::atomic::Ordering::Relaxed;
+        let c = me.link.counters();
+        let l = c.stats();
+        info!(
+            "agent {id} catch-up: published {} B of map deltas, coverage and records (a late joiner's replay of \
+             the history); its snapshot is {} B now, served {} times; {} gaps, {} snapshots fetched ({} failed), \
+             {} stale copies dropped, {} records sent again, {} reconnections",
+            c.published_bytes.load(Relaxed),
+            me.link.snapshot_bytes(),
+            c.served.load(Relaxed),
+            l.gaps,
+            l.snapshots,
+            c.snapshot_failures.load(Relaxed),
+            c.stale.load(Relaxed),
+            c.resent.load(Relaxed),
+            l.reconnects
+        );
+    }
     let stats = receiver.stats().snapshot();
     let busy = me.busy;
     let share = 100.0 * stats.receiving.as_secs_f64() / (stats.receiving + busy).as_secs_f64().max(1e-12);

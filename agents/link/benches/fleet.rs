@@ -44,8 +44,8 @@ struct Pair {
 }
 
 impl Pair {
-    async fn new() -> Pair {
-        let fleet = name(&format!("bench{}", std::process::id()));
+    async fn new(tag: &str) -> Pair {
+        let fleet = name(&format!("{tag}{}", std::process::id()));
         let (mut a, a_rx) =
             FleetLink::open(&ZenohParams::default(), fleet.clone(), name("a"), Role::Agent).await.unwrap();
         a.announce().await.unwrap();
@@ -81,7 +81,7 @@ impl Pair {
 
 fn propagation(c: &mut Criterion) {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let mut pair = rt.block_on(Pair::new());
+    let mut pair = rt.block_on(Pair::new("delta"));
     for cells in [100usize, 5000] {
         let mut one_way: Vec<Duration> = (0..2000).map(|_| rt.block_on(pair.round_trip(cells)) / 2).collect();
         one_way.sort();
@@ -96,5 +96,69 @@ fn propagation(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, propagation);
+/// Catch-up: B asks A for its snapshot (A published a 5 000-cell map in
+/// 5 deltas and 20 photos of 256 samples each) and its event channel
+/// delivers it decoded and validated. The reference, in the same run, is
+/// one 5 000-cell delta one way (`propagation`, which runs first). Nothing
+/// is published after it: a delta queued behind a snapshot reply may be
+/// dropped (congestion control `drop`; in a fleet the gap it leaves is
+/// caught up), and this bench would wait for it.
+fn snapshot_fetch(c: &mut Criterion) {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let mut pair = rt.block_on(Pair::new("snapshot"));
+    rt.block_on(async {
+        for k in 0..5 {
+            pair.seq += 1;
+            let Message::Map(mut d) = delta("a", pair.seq, 1000) else { unreachable!() };
+            d.cells.iter_mut().for_each(|c| c.key[2] = k);
+            pair.a.publish(&Message::Map(d)).await.unwrap();
+        }
+        for photo in 0..20 {
+            let samples = (0..256)
+                .map(|i| bestshot_proto::CoverageSample {
+                    point: [i as f64, photo as f64, 1.0],
+                    value: 1.0,
+                    site: Some(i),
+                })
+                .collect();
+            let c = bestshot_proto::CoverageSamples { source: name("a"), photo, dimension: 3, samples };
+            pair.a.publish(&Message::Coverage(c)).await.unwrap();
+        }
+    });
+    let bytes = pair.a.snapshot_bytes();
+    let fetch = |pair: &mut Pair| {
+        rt.block_on(async {
+            // What is already queued (A's own deltas reaching B) first.
+            while pair.b_rx.try_recv().is_ok() {}
+            let t = Instant::now();
+            pair.b.fetch_snapshot(&name("a"));
+            loop {
+                match tokio::time::timeout(Duration::from_secs(2), pair.b_rx.recv()).await {
+                    Ok(Some(FleetEvent::Message(Message::Snapshot(s)))) => {
+                        assert_eq!(s.map.cells.len(), 5000);
+                        return t.elapsed();
+                    }
+                    Ok(_) => {}
+                    // A query that coincided with one in flight: ask again.
+                    Err(_) => {
+                        eprintln!("no snapshot within 2 s: asking again");
+                        pair.b.fetch_snapshot(&name("a"));
+                    }
+                }
+            }
+        })
+    };
+    let mut times: Vec<Duration> = (0..200).map(|_| fetch(&mut pair)).collect();
+    times.sort();
+    eprintln!(
+        "snapshot of {bytes} B (5000 cells, 20 photos): fetch p50 {:?}, p99 {:?} over 200",
+        times[times.len() / 2],
+        times[times.len() * 99 / 100]
+    );
+    c.bench_function("snapshot_5000_cells_20_photos_fetch", |bench| {
+        bench.iter_custom(|iters| (0..iters).map(|_| fetch(&mut pair)).sum())
+    });
+}
+
+criterion_group!(benches, propagation, snapshot_fetch);
 criterion_main!(benches);

@@ -49,6 +49,11 @@ pub struct Counters {
     pub reconnects: AtomicU32,
     /// Photo records sent again for want of an acknowledgement.
     pub resent: AtomicU64,
+    /// Bytes of the map deltas, coverage and photo records this agent
+    /// published (what a history a late joiner replays would hold).
+    pub published_bytes: AtomicU64,
+    /// Snapshots this agent served.
+    pub served: AtomicU64,
 }
 
 impl Counters {

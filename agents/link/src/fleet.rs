@@ -527,6 +527,7 @@ impl FleetLink {
                     };
                     match encode(&Message::Snapshot(snapshot)) {
                         Ok(bytes) => {
+                            shared.counters.served.fetch_add(1, Ordering::Relaxed);
                             if let Err(e) = query.reply(keys::snapshot(&fleet, &shared.id), bytes).wait() {
                                 tracing::warn!("could not serve a snapshot: {e}");
                             }
@@ -642,9 +643,6 @@ impl FleetLink {
                         },
                     });
                 }
-                if let Some(p) = &self.shared.published {
-                    p.lock().expect("published lock").record(m);
-                }
                 if let Message::Photo(p) = m {
                     self.shared.unacked.lock().expect("unacked lock").insert(p.photo, std::time::Instant::now());
                 }
@@ -667,7 +665,24 @@ impl FleetLink {
             }
             _ => unreachable!("agent topics carry a source"),
         };
-        self.session.put(key, bytes).congestion_control(congestion).await.map_err(zerr)
+        let mine = matches!(m, Message::Map(_) | Message::Coverage(_) | Message::Photo(_));
+        if mine {
+            self.shared.counters.published_bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+        }
+        let sent = self.session.put(key, bytes).congestion_control(congestion).await.map_err(zerr);
+        // Kept for the snapshot after it is on its way (not in its path).
+        if let (true, Some(p)) = (mine, &self.shared.published) {
+            p.lock().expect("published lock").record(m);
+        }
+        sent
+    }
+
+    /// The encoded size of this agent's snapshot now, bytes (0 if it
+    /// serves none).
+    pub fn snapshot_bytes(&self) -> usize {
+        self.shared.published.as_ref().map_or(0, |p| {
+            encode(&Message::Snapshot(p.lock().expect("published lock").snapshot())).map_or(0, |b| b.len())
+        })
     }
 
     /// Publishes raw bytes under any key of the fleet (for tools and tests
