@@ -237,15 +237,31 @@ pub type FleetEvents = mpsc::Receiver<FleetEvent>;
 /// first, then every 1000th) what a full channel drops. Returns whether it
 /// was handed over.
 fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent) -> bool {
-    match tx.try_send(event) {
-        Ok(()) => return true,
-        Err(mpsc::error::TrySendError::Full(e)) => {
+    forward_then(tx, counters, event, |_| ())
+}
+
+/// As [`forward`], with `before` run on the event once its place in the
+/// channel is reserved and before the consumer can see it: what the link
+/// learns from a message (its digest) is never behind what was delivered.
+fn forward_then(
+    tx: &mpsc::Sender<FleetEvent>,
+    counters: &Counters,
+    event: FleetEvent,
+    before: impl FnOnce(&FleetEvent),
+) -> bool {
+    match tx.try_reserve() {
+        Ok(permit) => {
+            before(&event);
+            permit.send(event);
+            true
+        }
+        Err(mpsc::error::TrySendError::Full(())) => {
             let n = counters.overflowed.fetch_add(1, Ordering::Relaxed) + 1;
             if n == 1 || n % 1000 == 0 {
                 tracing::error!(
                     "the fleet link's consumer is {} events behind: dropped {n} events so far (this one: {})",
                     tx.max_capacity(),
-                    match &e {
+                    match &event {
                         FleetEvent::Message(m) => m.kind(),
                         FleetEvent::Robot(m) => m.topic().as_str(),
                         FleetEvent::Alive(_) => "alive",
@@ -253,10 +269,10 @@ fn forward(tx: &mpsc::Sender<FleetEvent>, counters: &Counters, event: FleetEvent
                     }
                 );
             }
+            false
         }
-        Err(mpsc::error::TrySendError::Closed(_)) => {}
+        Err(mpsc::error::TrySendError::Closed(())) => false,
     }
-    false
 }
 
 /// A valid input from the fleet.
@@ -374,13 +390,13 @@ async fn subscribe(
                         return;
                     }
                     counters.accepted.fetch_add(1, Ordering::Relaxed);
-                    let source = source_of(&m).cloned();
-                    let absorbed = source.map(|s| (s, m.clone()));
-                    if forward(&tx, counters, FleetEvent::Message(m)) {
-                        if let Some((s, m)) = absorbed {
-                            shared.absorb(&s, &m);
+                    forward_then(&tx, counters, FleetEvent::Message(m), |e| {
+                        if let FleetEvent::Message(m) = e {
+                            if let Some(s) = source_of(m) {
+                                shared.absorb(s, m);
+                            }
                         }
-                    }
+                    });
                 }
                 Ok(Some(Accepted::Robot(m))) => {
                     counters.accepted.fetch_add(1, Ordering::Relaxed);
@@ -431,10 +447,12 @@ async fn fetch_snapshot(
                         continue;
                     }
                 };
-                let copy = m.clone();
-                if forward(&tx, &shared.counters, FleetEvent::Message(m)) {
-                    shared.counters.snapshots.fetch_add(1, Ordering::Relaxed);
-                    shared.absorb(&source, &copy);
+                if forward_then(&tx, &shared.counters, FleetEvent::Message(m), |e| {
+                    if let FleetEvent::Message(m) = e {
+                        shared.counters.snapshots.fetch_add(1, Ordering::Relaxed);
+                        shared.absorb(&source, m);
+                    }
+                }) {
                     got = true;
                 }
             }
