@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use bestshot_link::fleet::FleetEvent;
 use bestshot_link::fusion::PeerMaps;
-use bestshot_proto::dashboard::{self, AgentStatus, CoverageReply, FleetStatus, MapSummary, PhotoList};
+use bestshot_proto::dashboard::{self, AgentStatus, CoverageReply, FleetStatus, MapSummary, PhotoList, TargetReply};
 use bestshot_proto::keys::{Name, StatusTopic};
 use bestshot_proto::{LinkStats, Message, PhotoRecord, PROTOCOL_VERSION};
 
@@ -24,6 +24,8 @@ pub struct Dashboard {
     maps: PeerMaps,
     /// What the coordinator's link counted.
     pub link: LinkStats,
+    /// The `status/target` reply (encoded once: the mission does not change).
+    target: Vec<u8>,
 }
 
 /// Whether every live agent holds, of every other live one, the map
@@ -50,7 +52,13 @@ impl Dashboard {
             photos: BTreeMap::new(),
             maps: PeerMaps::default(),
             link: LinkStats::default(),
+            target: Vec::new(),
         }
+    }
+
+    /// Sets what `status/target` answers.
+    pub fn set_target(&mut self, target: &TargetReply) {
+        self.target = dashboard::to_json(target);
     }
 
     /// Takes in one fleet event.
@@ -154,6 +162,7 @@ impl Dashboard {
                 protocol_version: PROTOCOL_VERSION,
                 photos: self.photos.values().cloned().collect(),
             }),
+            StatusTopic::Target => self.target.clone(),
         }
     }
 }

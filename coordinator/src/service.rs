@@ -15,13 +15,40 @@ use bestshot_link::config::CoordinatorConfig;
 use bestshot_link::fleet::{FleetEvent, FleetLink, Role};
 use bestshot_mission::{AnyMission, Mission};
 use bestshot_proto::keys::{self, Key, Name, StatusTopic};
-use bestshot_proto::{Message, PhotoAck};
+use bestshot_proto::dashboard::{RegionInfo, TargetReply};
+use bestshot_proto::{Message, PhotoAck, PROTOCOL_VERSION};
 use tracing::info;
 use zenoh::Wait;
 
 use crate::dashboard::Dashboard;
 use crate::dispatch::{Dispatcher, LISTEN_S};
-use crate::split;
+use crate::{split, Region};
+
+/// What `status/target` answers: the mission's target, world and camera,
+/// and the regions it was split into.
+fn target_reply<const D: usize>(mission: &Mission<D>, regions: &[Region<D>]) -> TargetReply {
+    let mut region_of = vec![0; mission.target.len()];
+    for r in regions {
+        for &p in &r.points {
+            region_of[p as usize] = r.id;
+        }
+    }
+    TargetReply {
+        protocol_version: PROTOCOL_VERSION,
+        dimension: D as u8,
+        world_min: mission.lo.iter().copied().collect(),
+        world_max: mission.hi.iter().copied().collect(),
+        map_resolution: mission.spec.world.map_resolution,
+        points: mission.target.points.iter().map(bestshot_link::wire::to3).collect(),
+        region_of,
+        regions: regions
+            .iter()
+            .map(|r| RegionInfo { id: r.id, centroid: r.centroid.iter().copied().collect(), points: r.points.len() })
+            .collect(),
+        fov_deg: mission.spec.camera.fov_deg.clone(),
+        range_m: mission.spec.camera.range,
+    }
+}
 
 /// Runs the coordinator until `shutdown` resolves.
 pub async fn run(config: CoordinatorConfig, shutdown: impl std::future::Future<Output = ()>) -> anyhow::Result<()> {
@@ -45,6 +72,7 @@ async fn serve<const D: usize>(
     // section is short and none is held across an await.
     let board =
         Arc::new(Mutex::new(Dashboard::new(&fleet, mission.target.len(), D as u8, mission.spec.world.map_resolution)));
+    board.lock().expect("dashboard lock").set_target(&target_reply(&mission, dispatcher.regions()));
     let sizes: Vec<usize> = dispatcher.regions().iter().map(|r| r.points.len()).collect();
     info!("{} regions: {sizes:?}", sizes.len());
     let (mut link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id, Role::Observer).await?;

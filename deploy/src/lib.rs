@@ -5,6 +5,7 @@
 //! the processes themselves live in `bestshot-agent`,
 //! `bestshot-coordinator` and `bestshot-sim`.
 
+pub mod dashboard;
 pub mod deployment;
 pub mod fleet_sim;
 pub mod flood;

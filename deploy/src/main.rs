@@ -64,6 +64,9 @@ enum Command {
     Status(StatusArgs),
     /// Refresh `bestshot status` until interrupted.
     Watch(StatusArgs),
+    /// Serve a live web page of a fleet (map, robots, coverage, photos),
+    /// read-only, from Zenoh subscriptions and queries.
+    Dashboard(DashboardArgs),
     /// Test a fleet against a flood: with a robot's identity (its agent
     /// configuration), publish every message its agent publishes TIMES
     /// times in all, until interrupted.
@@ -119,6 +122,32 @@ struct SimArgs {
     /// Free-running: simulated seconds per real second (1: real time).
     #[arg(long, default_value_t = 1.0, requires = "free_running")]
     time_scale: f64,
+    /// Serve a live dashboard of the simulated fleet; prints its URL (and
+    /// writes it to DIR/dashboard.txt). Add --hold to look at the end.
+    #[arg(long)]
+    dashboard: bool,
+    /// Where the dashboard listens (port 0: any free port).
+    #[arg(long, default_value = "127.0.0.1:8080", requires = "dashboard", value_name = "ADDR:PORT")]
+    dashboard_listen: std::net::SocketAddr,
+}
+
+#[derive(Debug, clap::Args)]
+struct DashboardArgs {
+    /// The fleet's name.
+    #[arg(long)]
+    fleet: String,
+    /// A router or peer of the fleet to connect through (e.g. the endpoint
+    /// `bestshot sim` writes to DIR/endpoint.txt).
+    #[arg(long, required_unless_present = "zenoh")]
+    connect: Vec<String>,
+    /// A Zenoh section to join with (a secured fleet: the viewer's
+    /// zenoh.toml from `bestshot deploy`, with its certificate).
+    #[arg(long)]
+    zenoh: Option<PathBuf>,
+    /// Where to serve the page: loopback unless told otherwise (port 0:
+    /// any free port).
+    #[arg(long, default_value = "127.0.0.1:8080", value_name = "ADDR:PORT")]
+    listen: std::net::SocketAddr,
 }
 
 #[derive(Debug, clap::Args)]
@@ -378,6 +407,7 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Status(args) => runtime()?.block_on(run_status(args, false)),
         Command::Watch(args) => runtime()?.block_on(run_status(args, true)),
+        Command::Dashboard(args) => runtime()?.block_on(run_dashboard(args)),
         Command::Coordinator(args) => runtime()?.block_on(async {
             let config = bestshot_link::config::CoordinatorConfig::load(&args.config)?;
             bestshot_coordinator::service::run(config, shutdown_signal()).await
@@ -431,7 +461,7 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
     let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
     anyhow::ensure!(args.interval.is_finite() && args.interval >= 0.1, "--interval: {} is below 0.1 s", args.interval);
     let topic = bestshot_proto::keys::StatusTopic::parse(&args.topic)
-        .ok_or_else(|| anyhow::anyhow!("--topic: {:?} is not fleet, coverage, map or photos", args.topic))?;
+        .ok_or_else(|| anyhow::anyhow!("--topic: {:?} is not fleet, coverage, map, photos or target", args.topic))?;
     let params = bestshot::status::client_params(&args.connect, args.zenoh.as_deref())?;
     loop {
         if args.json || topic != bestshot_proto::keys::StatusTopic::Fleet {
@@ -452,6 +482,15 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
             _ = tokio::time::sleep(std::time::Duration::from_secs_f64(args.interval)) => {}
         }
     }
+}
+
+async fn run_dashboard(args: DashboardArgs) -> anyhow::Result<()> {
+    let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
+    let zenoh = bestshot::status::client_params(&args.connect, args.zenoh.as_deref())?;
+    let d = bestshot::dashboard::start(bestshot::dashboard::DashboardOptions { fleet, zenoh, listen: args.listen }).await?;
+    println!("dashboard: {}", d.url());
+    shutdown_signal().await;
+    Ok(())
 }
 
 async fn run_judge(args: JudgeArgs) -> anyhow::Result<()> {
@@ -532,6 +571,7 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         record_frames: args.record_frames,
         sensor: args.sensor,
         free_running: args.free_running.then_some(args.time_scale),
+        dashboard: args.dashboard.then_some(args.dashboard_listen),
     };
     let report = match &world {
         AnyWorld::D2(w) => bestshot::fleet_sim::run(w, &options).await?,

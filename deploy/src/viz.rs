@@ -142,11 +142,23 @@ impl Canvas {
     /// Writes the canvas as an 8-bit RGB PNG.
     pub fn save_png(&self, path: &Path) -> anyhow::Result<()> {
         let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-        let mut enc = png::Encoder::new(BufWriter::new(file), self.width as u32, self.height as u32);
+        self.write_png(BufWriter::new(file)).with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// The canvas as the bytes of an 8-bit RGB PNG.
+    pub fn png_bytes(&self) -> anyhow::Result<Vec<u8>> {
+        let mut out = Vec::new();
+        self.write_png(&mut out)?;
+        Ok(out)
+    }
+
+    fn write_png(&self, w: impl std::io::Write) -> anyhow::Result<()> {
+        let mut enc = png::Encoder::new(w, self.width as u32, self.height as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().with_context(|| format!("cannot write {}", path.display()))?;
-        w.write_image_data(&self.pixels).with_context(|| format!("cannot write {}", path.display()))?;
+        let mut w = enc.write_header()?;
+        w.write_image_data(&self.pixels)?;
+        w.finish()?;
         Ok(())
     }
 }

@@ -93,6 +93,44 @@ pub struct PhotoList {
     pub photos: Vec<PhotoRecord>,
 }
 
+/// Reply to `status/target`: what a dashboard draws the fleet on. It
+/// changes only when the mission does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetReply {
+    /// [`PROTOCOL_VERSION`].
+    pub protocol_version: u16,
+    /// 2 or 3.
+    pub dimension: u8,
+    /// The mission's world box: lower corner (2 or 3 coordinates).
+    pub world_min: Vec<f64>,
+    /// Its upper corner.
+    pub world_max: Vec<f64>,
+    /// Occupancy cell edge, m: map cell `[i, j, k]` spans
+    /// `[i, i + 1) * resolution` along each axis.
+    pub map_resolution: f64,
+    /// Every target point, `[x, y, z]`, in the order of `status/coverage`.
+    pub points: Vec<[f64; 3]>,
+    /// The region of each point (`regions[k].id`).
+    pub region_of: Vec<u32>,
+    /// The coordinator's regions.
+    pub regions: Vec<RegionInfo>,
+    /// The camera's field of view, degrees: horizontal (and vertical in 3D).
+    pub fov_deg: Vec<f64>,
+    /// The camera's range, m.
+    pub range_m: f64,
+}
+
+/// One region of a [`TargetReply`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RegionInfo {
+    /// Region id (as in assignments and agents' `region`).
+    pub id: u32,
+    /// Centroid of its points.
+    pub centroid: Vec<f64>,
+    /// How many target points it holds.
+    pub points: usize,
+}
+
 /// A dashboard reply that could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum JsonError {

@@ -9,6 +9,7 @@
 //! | `bestshot/<fleet>/agent/<id>/coverage` | [`crate::CoverageSamples`], reliable | agent |
 //! | `bestshot/<fleet>/agent/<id>/photo` | [`crate::PhotoRecord`], reliable | agent |
 //! | `bestshot/<fleet>/agent/<id>/snapshot` | [`crate::Snapshot`] of all it published (queryable) | agent |
+//! | `bestshot/<fleet>/agent/<id>/photo/<n>/image` | photo `n`'s image, PNG bytes (queryable) | agent |
 //! | `bestshot/<fleet>/coordinator/assignment/<id>` | [`crate::Assignment`] | coordinator |
 //! | `bestshot/<fleet>/coordinator/ack/<id>` | [`crate::PhotoAck`]: the agent's photo records on record | coordinator |
 //! | `bestshot/<fleet>/alive/<id>` | liveliness token | agent |
@@ -143,12 +144,15 @@ pub enum StatusTopic {
     Map,
     /// Every photo record.
     Photos,
+    /// The mission's target, regions, bounds and camera: what a dashboard
+    /// draws the rest on.
+    Target,
 }
 
 impl StatusTopic {
     /// Every status topic.
-    pub const ALL: [StatusTopic; 4] =
-        [StatusTopic::Fleet, StatusTopic::Coverage, StatusTopic::Map, StatusTopic::Photos];
+    pub const ALL: [StatusTopic; 5] =
+        [StatusTopic::Fleet, StatusTopic::Coverage, StatusTopic::Map, StatusTopic::Photos, StatusTopic::Target];
 
     /// The key chunk.
     pub fn as_str(self) -> &'static str {
@@ -157,6 +161,7 @@ impl StatusTopic {
             StatusTopic::Coverage => "coverage",
             StatusTopic::Map => "map",
             StatusTopic::Photos => "photos",
+            StatusTopic::Target => "target",
         }
     }
 
@@ -190,6 +195,19 @@ pub fn assignment(fleet: &Name, id: &Name) -> String {
 /// everything one agent has published ([`crate::Snapshot`]).
 pub fn snapshot(fleet: &Name, id: &Name) -> String {
     format!("{ROOT}/{fleet}/agent/{id}/snapshot")
+}
+
+/// `bestshot/<fleet>/agent/<id>/photo/<n>/image`: the queryable that
+/// serves the image of the agent's photo `n` (the bytes of the camera's
+/// file: PNG from the simulator).
+pub fn photo_image(fleet: &Name, id: &Name, n: u32) -> String {
+    format!("{ROOT}/{fleet}/agent/{id}/photo/{n}/image")
+}
+
+/// `bestshot/<fleet>/agent/<id>/photo/*/image`: every photo image of one
+/// agent (what it declares its queryable on).
+pub fn photo_images(fleet: &Name, id: &Name) -> String {
+    format!("{ROOT}/{fleet}/agent/{id}/photo/*/image")
 }
 
 /// `bestshot/<fleet>/coordinator/ack/<id>`: which of an agent's photo
@@ -255,6 +273,8 @@ pub enum Key {
     Snapshot(Name),
     /// `coordinator/ack/<id>`.
     PhotoAck(Name),
+    /// `agent/<id>/photo/<n>/image`.
+    PhotoImage(Name, u32),
     /// `alive/<id>`.
     Alive(Name),
     /// `status/<what>`.
@@ -270,6 +290,11 @@ pub fn parse(fleet: &Name, key: &str) -> Option<Key> {
     let parts: Vec<&str> = rest.split('/').collect();
     match parts.as_slice() {
         ["agent", id, "snapshot"] => Some(Key::Snapshot(Name::new("agent id", id).ok()?)),
+        ["agent", id, "photo", n, "image"] => {
+            // Digits only: no sign, no leading `+`, at most u32.
+            let n = n.bytes().all(|b| b.is_ascii_digit()).then(|| n.parse().ok()).flatten()?;
+            Some(Key::PhotoImage(Name::new("agent id", id).ok()?, n))
+        }
         ["coordinator", "ack", id] => Some(Key::PhotoAck(Name::new("agent id", id).ok()?)),
         ["agent", id, topic] => Some(Key::Agent(Name::new("agent id", id).ok()?, AgentTopic::parse(topic)?)),
         ["coordinator", "assignment", id] => Some(Key::Assignment(Name::new("agent id", id).ok()?)),
@@ -307,6 +332,11 @@ mod tests {
         assert_eq!(parse(&f, &alive(&f, &a)), Some(Key::Alive(a.clone())));
         assert_eq!(parse(&f, &snapshot(&f, &a)), Some(Key::Snapshot(a.clone())));
         assert_eq!(parse(&f, &photo_ack(&f, &a)), Some(Key::PhotoAck(a.clone())));
+        assert_eq!(photo_image(&f, &a, 7), "bestshot/site-7/agent/uav_2/photo/7/image");
+        assert_eq!(parse(&f, &photo_image(&f, &a, 7)), Some(Key::PhotoImage(a.clone(), 7)));
+        for bad in ["-1", "+1", "x", "", "4294967296"] {
+            assert_eq!(parse(&f, &format!("bestshot/site-7/agent/uav_2/photo/{bad}/image")), None, "{bad}");
+        }
         for topic in RobotTopic::ALL {
             assert_eq!(parse(&f, &robot(&f, &a, topic)), Some(Key::Robot(a.clone(), topic)));
         }

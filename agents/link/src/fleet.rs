@@ -414,6 +414,22 @@ async fn subscribe(
         .map_err(zerr)
 }
 
+/// Largest photo image an agent serves over Zenoh.
+pub const MAX_IMAGE_BYTES: u64 = 32 << 20;
+
+/// The bytes of the camera's image file at `path` (what a photo record's
+/// `image` names), or why it cannot be served.
+fn read_image(path: &str) -> Result<Vec<u8>, String> {
+    if path.is_empty() {
+        return Err("the camera named no image for this photo".into());
+    }
+    let size = std::fs::metadata(path).map_err(|e| format!("image {path}: {e}"))?.len();
+    if size > MAX_IMAGE_BYTES {
+        return Err(format!("image {path}: {size} bytes, more than the {MAX_IMAGE_BYTES} served"));
+    }
+    std::fs::read(path).map_err(|e| format!("image {path}: {e}"))
+}
+
 /// Asks `source` for its snapshot and delivers the valid reply.
 async fn fetch_snapshot(
     session: zenoh::Session,
@@ -534,6 +550,7 @@ impl FleetLink {
             subscribe(&session, ke, &fleet, own.clone(), &tx, &shared).await?;
         }
         if role == Role::Agent {
+            let for_images = (shared.clone(), fleet.clone());
             // Its snapshot, for peers that missed something.
             let (shared, fleet) = (shared.clone(), fleet.clone());
             session
@@ -551,6 +568,45 @@ impl FleetLink {
                             }
                         }
                         Err(e) => tracing::error!("could not encode this agent's snapshot: {e}"),
+                    }
+                })
+                .background()
+                .await
+                .map_err(zerr)?;
+            // Its photos' images, for dashboards.
+            let (shared, fleet) = for_images;
+            session
+                .declare_queryable(keys::photo_images(&fleet, &id))
+                .callback(move |query| {
+                    let asked = query.key_expr().as_str().to_string();
+                    let result = match keys::parse(&fleet, &asked) {
+                        Some(Key::PhotoImage(who, n)) if who == shared.id => {
+                            let image = shared
+                                .published
+                                .as_ref()
+                                .and_then(|p| p.lock().expect("published lock").records_from(n).next().cloned())
+                                .filter(|r| r.photo == n)
+                                .map(|r| r.image);
+                            match image {
+                                Some(path) => read_image(&path).map(|bytes| (keys::photo_image(&fleet, &who, n), bytes)),
+                                None => Err(format!("{} has no photo {n}", shared.id)),
+                            }
+                        }
+                        // A wildcard query: the agent does not send all its images at once.
+                        _ => Err(format!("{asked}: ask for one photo, agent/<id>/photo/<n>/image")),
+                    };
+                    let sent = match result {
+                        Ok((key, bytes)) => {
+                            shared.counters.served.fetch_add(1, Ordering::Relaxed);
+                            query.reply(key, bytes).wait()
+                        }
+                        Err(why) => {
+                            tracing::debug!("{asked}: {why}");
+                            query.reply_err(why).wait()
+                        }
+                    };
+                    if let Err(e) = sent {
+                        tracing::warn!("could not answer {asked}: {e}");
                     }
                 })
                 .background()

@@ -12,8 +12,9 @@
 //!   `status/**`, declare `alive/coordinator`, and subscribe to everything
 //!   of the fleet;
 //! - a viewer may subscribe and query `status/**`, and put nothing;
-//! - a robot serves its own snapshot (`agent/rX/snapshot`), and every
-//!   identity may ask any agent for its snapshot (catch-up); the
+//! - a robot serves its own snapshot (`agent/rX/snapshot`) and its
+//!   photos' images (`agent/rX/photo/<n>/image`), and every identity may
+//!   ask any agent for either (catch-up, dashboards); the
 //!   coordinator's acknowledgements of a robot's photo records
 //!   (`coordinator/ack/rX`) reach that robot only;
 //! - the base station's router (common name `router`), linked to a
@@ -50,9 +51,11 @@ pub fn access_control(fleet: &Name, robots: &[String], viewers: &[String]) -> Va
         &["declare_liveliness_subscriber", "liveliness_query"],
         &[k("alive/**")],
     ));
-    // Catch-up: anyone may ask an agent for its snapshot.
-    rules.push(rule("all-fetch", "ingress", &["query"], &[k("agent/*/snapshot")]));
-    rules.push(rule("all-fetched", "egress", &["reply"], &[k("agent/*/snapshot")]));
+    // Catch-up: anyone may ask an agent for its snapshot; dashboards, for
+    // its photos' images.
+    let served = [k("agent/*/snapshot"), k("agent/*/photo/*/image")];
+    rules.push(rule("all-fetch", "ingress", &["query"], &served));
+    rules.push(rule("all-fetched", "egress", &["reply"], &served));
     let mut everyone: Vec<String> = vec!["coordinator".into()];
     everyone.extend(robots.iter().cloned());
     everyone.extend(viewers.iter().cloned());
@@ -68,7 +71,7 @@ pub fn access_control(fleet: &Name, robots: &[String], viewers: &[String]) -> Va
         ];
         rules.push(rule(&format!("{id}-subscribe"), "ingress", &["declare_subscriber"], &hears));
         rules.push(rule(&format!("{id}-hear"), "egress", &["put"], &hears));
-        let snapshot = [k(&format!("agent/{id}/snapshot"))];
+        let snapshot = [k(&format!("agent/{id}/snapshot")), k(&format!("agent/{id}/photo/*/image"))];
         rules.push(rule(&format!("{id}-serve"), "ingress", &["declare_queryable", "reply"], &snapshot));
         rules.push(rule(&format!("{id}-asked"), "egress", &["query"], &snapshot));
         subjects.push(json!({ "id": id, "cert_common_names": [id] }));

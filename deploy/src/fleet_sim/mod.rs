@@ -106,6 +106,8 @@ pub struct SimOptions {
     /// process of their own, on a clock this many times faster than real
     /// time; `None`: lockstep.
     pub free_running: Option<f64>,
+    /// Serve a live dashboard of the fleet on this address.
+    pub dashboard: Option<std::net::SocketAddr>,
 }
 
 /// Start positions: the scenario's `robot.starts` (unless `shared`), then
@@ -156,6 +158,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         record_frames,
         sensor: sensor_kind,
         free_running,
+        dashboard,
     } = options;
     let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
     let (agent_exe, out) = (agent_exe.as_path(), out.as_path());
@@ -202,6 +205,25 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     let endpoint_file = out.join("endpoint.txt");
     std::fs::write(&endpoint_file, format!("{endpoint}\n"))
         .with_context(|| format!("cannot write {}", endpoint_file.display()))?;
+
+    // The dashboard joins as any viewer would: a client of the router.
+    let _dashboard = match dashboard {
+        Some(listen) => {
+            let zenoh = ZenohParams {
+                mode: "client".into(),
+                listen: Vec::new(),
+                connect: vec![endpoint.clone()],
+                ..ZenohParams::default()
+            };
+            let d = crate::dashboard::start(crate::dashboard::DashboardOptions { fleet: fleet.clone(), zenoh, listen: *listen })
+                .await?;
+            let file = out.join("dashboard.txt");
+            std::fs::write(&file, format!("{}\n", d.url())).with_context(|| format!("cannot write {}", file.display()))?;
+            println!("dashboard: {}", d.url());
+            Some(d)
+        }
+        None => None,
+    };
 
     // Every process is given the mission, never the scenario: the world's
     // truth stays in this process (invariant 2).

@@ -473,7 +473,8 @@ pub(super) fn take_photo<const D: usize>(
         frame: MISSION_FRAME.into(),
         position: to3(&pose),
         look_at: to3(&r.look_at),
-        image: image.clone(),
+        // Where the agent, which serves it, finds it (another process).
+        image: std::path::absolute(out.join(&image))?.to_string_lossy().into_owned(),
         reason: String::new(),
     };
     let row = FleetPhoto {
