@@ -87,6 +87,52 @@ def run(bestshot, out, robots, clients, seed, scenario):
     return r, lags, got.get("bytes")
 
 
+def cpu_seconds(pid):
+    """utime + stime of a process, s."""
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def standalone(bestshot, out, robots, clients, scenario):
+    """One run watched by a `bestshot dashboard` process of its own: its CPU
+    time over the run, with `clients` on its stream."""
+    shutil.rmtree(out, ignore_errors=True)
+    fleet = f"cpu-{os.getpid()}"
+    cmd = [bestshot, "sim", "--robots", str(robots), "--fleet", fleet, "--out", out, "--hold", "3"]
+    if scenario:
+        cmd += ["--scenario", scenario]
+    sim = subprocess.Popen(cmd, stdout=open(out + ".log", "w"), stderr=subprocess.STDOUT)
+    while not os.path.exists(f"{out}/endpoint.txt"):
+        time.sleep(0.02)
+    endpoint = open(f"{out}/endpoint.txt").read().strip()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dash = subprocess.Popen([bestshot, "dashboard", "--fleet", fleet, "--connect", endpoint,
+                             "--listen", f"127.0.0.1:{port}"], stdout=subprocess.DEVNULL, stderr=open(out + ".dash.log", "w"))
+    until = time.time() + 30
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port)).close()
+            break
+        except OSError:
+            if time.time() > until:
+                sys.exit("the dashboard did not come up")
+            time.sleep(0.05)
+    start, cpu0 = time.time(), cpu_seconds(dash.pid)
+    lags, stop, got = [], threading.Event(), {}
+    t = threading.Thread(target=lambda: got.update(bytes=sse_clients(("127.0.0.1", port), clients, stop, lags)))
+    t.start()
+    sim.wait()
+    wall, cpu = time.time() - start, cpu_seconds(dash.pid) - cpu0
+    stop.set()
+    t.join()
+    dash.terminate()
+    dash.wait()
+    return {"clients": clients, "wall_s": round(wall, 2), "dashboard_cpu_s": round(cpu, 3),
+            "dashboard_cores": round(cpu / wall, 4), "frames_timed": len(lags)}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bestshot")
@@ -95,8 +141,17 @@ def main():
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--robots", type=int, default=4)
     ap.add_argument("--scenario", help="scenario file (default: the built-in paper-2d)")
+    ap.add_argument("--cpu", action="store_true",
+                    help="instead: the CPU a `bestshot dashboard` process of its own spends, with 0 and with CLIENTS clients")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
+    if a.cpu:
+        rows = [standalone(a.bestshot, f"{a.out}/cpu-{c}", a.robots, c, a.scenario) for c in (0, a.clients, 0, a.clients)]
+        for r in rows:
+            print(json.dumps(r))
+        print("summary: " + json.dumps({"dashboard_cores_0_clients": [r["dashboard_cores"] for r in rows if not r["clients"]],
+                                        f"dashboard_cores_{a.clients}_clients": [r["dashboard_cores"] for r in rows if r["clients"]]}))
+        return
     bare, watched, all_lags, rows = [], [], [], []
     for k in range(a.pairs):
         # In turns, so drift on the machine falls on both alike.

@@ -487,7 +487,8 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
 async fn run_dashboard(args: DashboardArgs) -> anyhow::Result<()> {
     let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
     let zenoh = bestshot::status::client_params(&args.connect, args.zenoh.as_deref())?;
-    let d = bestshot::dashboard::start(bestshot::dashboard::DashboardOptions { fleet, zenoh, listen: args.listen }).await?;
+    let d =
+        bestshot::dashboard::start(bestshot::dashboard::DashboardOptions { fleet, zenoh, listen: args.listen }).await?;
     println!("dashboard: {}", d.url());
     shutdown_signal().await;
     Ok(())

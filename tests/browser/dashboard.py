@@ -2,7 +2,7 @@
 ChromeDriver over the W3C WebDriver protocol (plain HTTP and JSON, so
 nothing but the Python standard library is needed).
 
-    python3 tests/browser/dashboard.py BESTSHOT OUT [--robots N] [--screenshot FILE]
+    python3 tests/browser/dashboard.py BESTSHOT OUT [--robots N] [--scenario FILE] [--screenshot FILE]
 
 Runs `BESTSHOT sim --robots N --dashboard` (4 robots by default), loads the
 page once the mission is over and the fleet is held up, and checks:
@@ -132,13 +132,15 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--robots", type=int, default=4)
     ap.add_argument("--screenshot", help="also save the whole page's screenshot here")
+    ap.add_argument("--scenario", help="scenario file (default: the built-in paper-2d)")
     a = ap.parse_args()
     shutil.rmtree(a.out, ignore_errors=True)
     os.makedirs(a.out)
     fleet = f"browser-{os.getpid()}"
     log = open(f"{a.out}/sim.log", "w")
     sim = subprocess.Popen([a.bestshot, "sim", "--robots", str(a.robots), "--fleet", fleet, "--out", f"{a.out}/sim",
-                            "--hold", "90", "--dashboard", "--dashboard-listen", "127.0.0.1:0"],
+                            "--hold", "90", "--dashboard", "--dashboard-listen", "127.0.0.1:0"]
+                           + (["--scenario", a.scenario] if a.scenario else []),
                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                            env={**os.environ, "RUST_LOG": "info"})
     port = free_port()

@@ -588,7 +588,9 @@ impl FleetLink {
                                 .filter(|r| r.photo == n)
                                 .map(|r| r.image);
                             match image {
-                                Some(path) => read_image(&path).map(|bytes| (keys::photo_image(&fleet, &who, n), bytes)),
+                                Some(path) => {
+                                    read_image(&path).map(|bytes| (keys::photo_image(&fleet, &who, n), bytes))
+                                }
                                 None => Err(format!("{} has no photo {n}", shared.id)),
                             }
                         }

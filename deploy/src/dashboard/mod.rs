@@ -297,9 +297,14 @@ impl View {
 }
 
 /// Renders the fused map top-down over the mission's world box: white
-/// free, dark occupied (in 3D, a column with any occupied cell), grey
-/// unknown.
+/// free, dark occupied (in 3D, a column with any occupied cell above the
+/// ground layer), grey unknown.
 fn render_map(maps: &PeerMaps, target: &TargetReply) -> anyhow::Result<(Vec<u8>, [f64; 4])> {
+    let (canvas, extent) = map_canvas(maps, target)?;
+    Ok((canvas.png_bytes()?, extent))
+}
+
+fn map_canvas(maps: &PeerMaps, target: &TargetReply) -> anyhow::Result<(Canvas, [f64; 4])> {
     let r = target.map_resolution;
     anyhow::ensure!(r > 0.0 && target.world_min.len() >= 2 && target.world_max.len() >= 2, "no world box");
     let (i0, j0) = ((target.world_min[0] / r).floor() as i64, (target.world_min[1] / r).floor() as i64);
@@ -307,9 +312,18 @@ fn render_map(maps: &PeerMaps, target: &TargetReply) -> anyhow::Result<(Vec<u8>,
     let (w, h) = ((i1 - i0).max(1) as usize, (j1 - j0).max(1) as usize);
     let scale = (MAP_PIXELS / w.max(h)).max(1);
     anyhow::ensure!(w * h <= 4 << 20, "a map of {w} x {h} cells is too large to draw");
+    // In 3D, the lowest layer is the ground the sensors see: a column is
+    // occupied by what stands above it.
+    let ground = match (target.dimension, target.world_min.get(2)) {
+        (3, Some(z)) => Some((z / r).floor() as i32),
+        _ => None,
+    };
     // 0 unknown, 1 free, 2 occupied.
     let mut state = vec![0u8; w * h];
     for key in maps.cells() {
+        if ground.is_some_and(|g| key[2] <= g) {
+            continue;
+        }
         let (i, j) = (key[0] as i64 - i0, key[1] as i64 - j0);
         if i < 0 || j < 0 || i >= w as i64 || j >= h as i64 {
             continue;
@@ -329,7 +343,7 @@ fn render_map(maps: &PeerMaps, target: &TargetReply) -> anyhow::Result<(Vec<u8>,
         c.fill_rect(x, y, x + scale as i64, y + scale as i64, colour);
     }
     let extent = [i0 as f64 * r, j0 as f64 * r, i1 as f64 * r, j1 as f64 * r];
-    Ok((c.png_bytes()?, extent))
+    Ok((c, extent))
 }
 
 /// Starts a dashboard; it serves until dropped.
@@ -383,7 +397,9 @@ async fn ask(session: &zenoh::Session, key: &str) -> Result<Vec<u8>, Reply> {
     while let Ok(reply) = replies.recv_async().await {
         match reply.result() {
             Ok(sample) => return Ok(sample.payload().to_bytes().into_owned()),
-            Err(e) => refused = Some(e.payload().try_to_string().map_or_else(|_| "an error".into(), |s| s.into_owned())),
+            Err(e) => {
+                refused = Some(e.payload().try_to_string().map_or_else(|_| "an error".into(), |s| s.into_owned()))
+            }
         }
     }
     Err(match refused {
@@ -437,7 +453,9 @@ async fn refresh(hub: Arc<Hub>) {
         };
         if let Some((maps, version, target)) = redraw {
             match tokio::task::spawn_blocking(move || render_map(&maps, &target)).await {
-                Ok(Ok((png, extent))) => *hub.map_png.lock().expect("map lock") = MapImage { version, png: Arc::new(png), extent },
+                Ok(Ok((png, extent))) => {
+                    *hub.map_png.lock().expect("map lock") = MapImage { version, png: Arc::new(png), extent }
+                }
                 Ok(Err(e)) => warn!("cannot draw the map: {e}"),
                 Err(e) => warn!("cannot draw the map: {e}"),
             }
@@ -556,7 +574,8 @@ fn router(hub: Arc<Hub>) -> Router {
 
 async fn page(RawQuery(q): RawQuery) -> Result<Response, Reply> {
     no_query("/", &q)?;
-    Ok(([(header::CONTENT_TYPE, "text/html; charset=utf-8"), (header::CACHE_CONTROL, "no-cache")], PAGE).into_response())
+    Ok(([(header::CONTENT_TYPE, "text/html; charset=utf-8"), (header::CACHE_CONTROL, "no-cache")], PAGE)
+        .into_response())
 }
 
 /// One client on the event stream: counted while its stream lives.
@@ -617,14 +636,18 @@ async fn map_png(State(hub): State<Arc<Hub>>, RawQuery(q): RawQuery) -> Result<R
     let params = query_pairs("/api/map.png", q.as_deref(), &["v"])?;
     if let Some(v) = params.get("v") {
         v.parse::<u64>().map_err(|_| {
-            Reply::error(StatusCode::BAD_REQUEST, format!("query string: v: {v:?} is not a map version (a whole number)"))
+            Reply::error(
+                StatusCode::BAD_REQUEST,
+                format!("query string: v: {v:?} is not a map version (a whole number)"),
+            )
         })?;
     }
     let png = hub.map_png.lock().expect("map lock").png.clone();
     if png.is_empty() {
         return Err(Reply::error(StatusCode::SERVICE_UNAVAILABLE, "no map yet: no agent has published one"));
     }
-    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "no-cache")], png.as_ref().clone()).into_response())
+    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "no-cache")], png.as_ref().clone())
+        .into_response())
 }
 
 async fn status(
@@ -672,7 +695,8 @@ async fn photo(
         }
     };
     let kind = if bytes.starts_with(b"\x89PNG") { "image/png" } else { "application/octet-stream" };
-    Ok(([(header::CONTENT_TYPE, kind), (header::CACHE_CONTROL, "max-age=3600")], bytes.as_ref().clone()).into_response())
+    Ok(([(header::CONTENT_TYPE, kind), (header::CACHE_CONTROL, "max-age=3600")], bytes.as_ref().clone())
+        .into_response())
 }
 
 #[cfg(test)]
@@ -688,6 +712,54 @@ mod tests {
         assert!(e.message.contains("no parameter \"w\" (it takes v)"), "{}", e.message);
         let e = query_pairs("/x", Some("v=1&v=2"), &["v"]).unwrap_err();
         assert!(e.message.contains("given twice"), "{}", e.message);
+    }
+
+    fn world(dimension: u8) -> TargetReply {
+        TargetReply {
+            protocol_version: bestshot_proto::PROTOCOL_VERSION,
+            dimension,
+            world_min: vec![0.0; dimension as usize],
+            world_max: vec![10.0, 5.0, 10.0][..dimension as usize].to_vec(),
+            map_resolution: 1.0,
+            points: Vec::new(),
+            region_of: Vec::new(),
+            regions: Vec::new(),
+            fov_deg: vec![90.0],
+            range_m: 10.0,
+        }
+    }
+
+    fn delta(cells: &[([i32; 3], f32)]) -> bestshot_proto::MapDelta {
+        bestshot_proto::MapDelta {
+            source: Name::new("id", "r0").unwrap(),
+            seq: 1,
+            dimension: 2,
+            resolution: 1.0,
+            cells: cells.iter().map(|&(key, log_odds)| bestshot_proto::Cell { key, log_odds }).collect(),
+        }
+    }
+
+    #[test]
+    fn the_map_is_drawn_north_up_with_the_ground_left_out_in_3d() {
+        let mut maps = PeerMaps::default();
+        // Occupied (2, 1), free (3, 1); in 3D also an occupied ground cell
+        // under (5, 1) and free air above it.
+        maps.apply(&delta(&[([2, 1, 1], 2.0), ([3, 1, 1], -1.0), ([5, 1, 0], 2.0), ([5, 1, 1], -1.0)]));
+        let (c, extent) = map_canvas(&maps, &world(3)).unwrap();
+        assert_eq!(extent, [0.0, 0.0, 10.0, 5.0]);
+        let s = c.width / 10;
+        assert_eq!(c.height, 5 * s);
+        // Cell (i, j) spans pixels x in [i s, (i + 1) s), y from the top.
+        let at = |i: usize, j: usize| c.get(i * s + s / 2, (4 - j) * s + s / 2);
+        assert_eq!(at(2, 1), [52, 56, 64], "occupied");
+        assert_eq!(at(3, 1), [250, 250, 250], "free");
+        assert_eq!(at(5, 1), [250, 250, 250], "the ground under free air is not an obstacle");
+        assert_eq!(at(7, 3), [206, 210, 216], "unknown");
+        // In 2D every cell counts.
+        let mut flat = PeerMaps::default();
+        flat.apply(&delta(&[([5, 1, 0], 2.0)]));
+        let (c, _) = map_canvas(&flat, &world(2)).unwrap();
+        assert_eq!(c.get(5 * s + s / 2, 3 * s + s / 2), [52, 56, 64]);
     }
 
     #[test]

@@ -215,10 +215,15 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
                 connect: vec![endpoint.clone()],
                 ..ZenohParams::default()
             };
-            let d = crate::dashboard::start(crate::dashboard::DashboardOptions { fleet: fleet.clone(), zenoh, listen: *listen })
-                .await?;
+            let d = crate::dashboard::start(crate::dashboard::DashboardOptions {
+                fleet: fleet.clone(),
+                zenoh,
+                listen: *listen,
+            })
+            .await?;
             let file = out.join("dashboard.txt");
-            std::fs::write(&file, format!("{}\n", d.url())).with_context(|| format!("cannot write {}", file.display()))?;
+            std::fs::write(&file, format!("{}\n", d.url()))
+                .with_context(|| format!("cannot write {}", file.display()))?;
             println!("dashboard: {}", d.url());
             Some(d)
         }
