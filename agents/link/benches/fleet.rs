@@ -71,11 +71,26 @@ impl Pair {
         self.seq += 1;
         let (ping, pong) = (delta("a", self.seq, cells), delta("b", self.seq, cells));
         let t = Instant::now();
-        self.a.publish(&ping).await.unwrap();
-        assert_eq!(next_map(&mut self.b_rx).await, self.seq);
-        self.b.publish(&pong).await.unwrap();
-        assert_eq!(next_map(&mut self.a_rx).await, self.seq);
+        send_until_heard(&self.a, &ping, &mut self.b_rx, self.seq).await;
+        send_until_heard(&self.b, &pong, &mut self.a_rx, self.seq).await;
         t.elapsed()
+    }
+}
+
+/// Publishes `m` until `rx` delivers delta `seq`. Deltas go with
+/// congestion control `drop` (a fleet repairs a loss from the next delta's
+/// gap; here no next one comes): a loss, rare on loopback, is reported and
+/// sent again, so the bench never waits forever.
+async fn send_until_heard(from: &FleetLink, m: &Message, rx: &mut FleetEvents, seq: u64) {
+    loop {
+        from.publish(m).await.unwrap();
+        match tokio::time::timeout(Duration::from_secs(2), next_map(rx)).await {
+            Ok(got) => {
+                assert_eq!(got, seq);
+                return;
+            }
+            Err(_) => eprintln!("delta {seq} lost on the way (no route yet, or congestion control drop): sent again"),
+        }
     }
 }
 

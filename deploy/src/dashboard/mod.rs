@@ -121,10 +121,13 @@ struct Hub {
     view: Mutex<View>,
     target: Mutex<Option<(TargetReply, Arc<Vec<u8>>)>>,
     map_png: Mutex<MapImage>,
-    photos: Mutex<BTreeMap<(Name, u32), Arc<Vec<u8>>>>,
+    photos: Mutex<PhotoCache>,
     clients: AtomicUsize,
     frames: AtomicU64,
 }
+
+/// Photos' images by (agent, photo number).
+type PhotoCache = BTreeMap<(Name, u32), Arc<Vec<u8>>>;
 
 #[derive(Debug, Default)]
 struct MapImage {
@@ -234,17 +237,11 @@ impl View {
                 seen.time_s = s.time_s;
                 seen.last = Instant::now();
             }
-            FleetEvent::Message(Message::Map(d)) => {
-                if !self.maps.apply(d).is_empty() {
-                    self.map_version += 1;
-                }
-            }
+            FleetEvent::Message(Message::Map(d)) => self.map(d),
             FleetEvent::Message(Message::Coverage(c)) => self.coverage(c),
             FleetEvent::Message(Message::Photo(p)) => self.photo(p),
             FleetEvent::Message(Message::Snapshot(s)) => {
-                if !self.maps.apply(&s.map).is_empty() {
-                    self.map_version += 1;
-                }
+                self.map(&s.map);
                 for c in &s.coverage {
                     self.coverage(c);
                 }
@@ -253,6 +250,12 @@ impl View {
                 }
             }
             _ => {}
+        }
+    }
+
+    fn map(&mut self, d: &bestshot_proto::MapDelta) {
+        if !self.maps.apply(d).is_empty() {
+            self.map_version += 1;
         }
     }
 
