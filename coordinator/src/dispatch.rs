@@ -240,8 +240,11 @@ impl<const D: usize> Dispatcher<D> {
         if let Some((r, stuck_for)) = stalled {
             // Take the region back first (so no two agents ever hold it),
             // then let the matching give it to someone else.
-            info!("{} stalled (no progress for {stuck_for:.0} s): region {r} is open again", s.agent);
             self.epoch += 1;
+            info!(
+                "epoch {}: {} stalled (no progress for {stuck_for:.0} s): released region {r}, which is open again",
+                self.epoch, s.agent
+            );
             k.holds = None;
             k.told_none = true;
             k.restored = false;

@@ -99,6 +99,7 @@ fn every_command_has_help() {
         vec!["coordinator", "--help"],
         vec!["status", "--help"],
         vec!["watch", "--help"],
+        vec!["dashboard", "--help"],
     ] {
         let o = bestshot().args(&args).output().unwrap();
         assert!(o.status.success());

@@ -92,6 +92,9 @@ fn the_dashboard_serves_the_fleet_and_refuses_bad_requests_clearly() {
     let (status, head, body) = get(addr, &format!("/api/photo/{source}/{n}"));
     assert_eq!(status, 200, "{head}");
     assert!(head.contains("image/png") && body.starts_with(b"\x89PNG"), "{head}");
+    let (status, head, thumb) = get(addr, &format!("/api/photo/{source}/{n}?size=thumb"));
+    assert_eq!(status, 200, "{head}");
+    assert!(thumb.starts_with(b"\x89PNG") && thumb.len() < body.len(), "{} B of {} B", thumb.len(), body.len());
     // The map, drawn from the agents' map deltas.
     let (status, head, body) = get(addr, &format!("/api/map.png?v={}", frame["map_version"]));
     assert_eq!(status, 200, "{head}");
@@ -113,6 +116,7 @@ fn the_dashboard_serves_the_fleet_and_refuses_bad_requests_clearly() {
         ("/api/map.png?zoom=2", 400, "has no parameter \"zoom\" (it takes v)"),
         ("/api/map.png?v=1&v=2", 400, "\"v\" is given twice"),
         ("/api/frame?x=1", 400, "/api/frame has no parameter \"x\" (it takes no parameters)"),
+        ("/api/photo/r0/0?size=huge", 400, "size: \"huge\" is not thumb or full"),
         ("/api/photo/r0/first", 400, "photo number \"first\" is not a whole number"),
         ("/api/photo/r%2A/0", 400, "agent id \"r*\" is not a valid name"),
         ("/api/photo/r0/4000", 404, "r0 has no photo 4000"),
@@ -153,4 +157,24 @@ fn the_dashboard_serves_the_fleet_and_refuses_bad_requests_clearly() {
     let status = sim.0.wait().unwrap();
     assert!(status.success(), "the simulation failed: see {}", sim.1.display());
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn bad_dashboard_arguments_are_clear_errors() {
+    let run = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_bestshot")).arg("dashboard").args(args).output().unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let e = run(&["--fleet", "a b", "--connect", "tcp/127.0.0.1:1"]);
+    assert!(e.contains("--fleet") && e.contains("\"a b\""), "{e}");
+    let e = run(&["--fleet", "f", "--connect", "tcp/127.0.0.1:1", "--listen", "localhost"]);
+    assert!(e.contains("--listen"), "{e}");
+    let e = run(&["--fleet", "f"]);
+    assert!(e.contains("--connect"), "{e}");
+    // A port someone else holds.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let e = run(&["--fleet", "f", "--connect", "tcp/127.0.0.1:1", "--listen", &addr]);
+    assert!(e.contains(&format!("the dashboard cannot listen on {addr}")), "{e}");
 }

@@ -213,7 +213,13 @@ fn a_stalled_agent_is_released_and_its_region_reopened() {
     assert!((20.0..=40.0).contains(&released_at), "{history:?}");
     assert!(history[release..].iter().all(|a| a["agent"] != "r1" || a["region"].is_null()), "{history:?}");
     let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
-    assert!(log.contains(&format!("r1 stalled (no progress for 20 s): region {region} is open again")), "{log}");
+    let epoch = history[release]["epoch"].as_u64().unwrap();
+    assert!(
+        log.contains(&format!(
+            "epoch {epoch}: r1 stalled (no progress for 20 s): released region {region}, which is open again"
+        )),
+        "{log}"
+    );
     std::fs::remove_dir_all(&out).ok();
 }
 

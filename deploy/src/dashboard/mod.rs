@@ -28,7 +28,7 @@
 //! | `/api/target` | the `status/target` reply |
 //! | `/api/status/<topic>` | the coordinator's `status/<topic>` reply, verbatim |
 //! | `/api/map.png` | the fused occupancy map, top-down (`?v=N`: a cache-buster) |
-//! | `/api/photo/<agent>/<n>` | photo `n`'s image, from the agent |
+//! | `/api/photo/<agent>/<n>` | photo `n`'s image, from the agent (`?size=thumb`: 264 px wide) |
 //! | `/api/health` | clients connected, frames sent |
 
 use std::collections::BTreeMap;
@@ -126,8 +126,8 @@ struct Hub {
     frames: AtomicU64,
 }
 
-/// Photos' images by (agent, photo number).
-type PhotoCache = BTreeMap<(Name, u32), Arc<Vec<u8>>>;
+/// Photos' images by (agent, photo number, thumbnail or not).
+type PhotoCache = BTreeMap<(Name, u32, bool), Arc<Vec<u8>>>;
 
 #[derive(Debug, Default)]
 struct MapImage {
@@ -353,7 +353,7 @@ fn map_canvas(maps: &PeerMaps, target: &TargetReply) -> anyhow::Result<(Canvas, 
 pub async fn start(options: DashboardOptions) -> anyhow::Result<Dashboard> {
     let listener = tokio::net::TcpListener::bind(options.listen)
         .await
-        .with_context(|| format!("--listen {}: cannot listen", options.listen))?;
+        .with_context(|| format!("the dashboard cannot listen on {}", options.listen))?;
     let addr = listener.local_addr()?;
     let id = Name::new("id", &format!("dashboard-{}-{}", std::process::id(), addr.port()))?;
     let (link, events) = FleetLink::open(&options.zenoh, options.fleet.clone(), id, Role::Observer).await?;
@@ -670,6 +670,58 @@ async fn status(
     Ok(json(bytes))
 }
 
+fn cached(hub: &Hub, agent: &Name, n: u32, thumb: bool) -> Option<Arc<Vec<u8>>> {
+    hub.photos.lock().expect("photos lock").get(&(agent.clone(), n, thumb)).cloned()
+}
+
+fn cache(hub: &Hub, agent: &Name, n: u32, thumb: bool, bytes: Arc<Vec<u8>>) {
+    let mut cache = hub.photos.lock().expect("photos lock");
+    if cache.len() >= MAX_CACHED_PHOTOS {
+        if let Some(k) = cache.keys().next().cloned() {
+            cache.remove(&k);
+        }
+    }
+    cache.insert((agent.clone(), n, thumb), bytes);
+}
+
+/// Thumbnails' width, pixels.
+const THUMB_WIDTH: u32 = 264;
+
+/// A PNG's thumbnail, `THUMB_WIDTH` wide (box filter); `None` if the
+/// image is not an 8-bit RGB or RGBA PNG (a camera's JPEG: served whole).
+fn thumbnail(png_bytes: &[u8]) -> Option<Vec<u8>> {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(png_bytes)).read_info().ok()?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).ok()?;
+    let channels = match (info.color_type, info.bit_depth) {
+        (png::ColorType::Rgb, png::BitDepth::Eight) => 3,
+        (png::ColorType::Rgba, png::BitDepth::Eight) => 4,
+        _ => return None,
+    };
+    let (w, h) = (info.width as usize, info.height as usize);
+    if w <= THUMB_WIDTH as usize {
+        return Some(png_bytes.to_vec());
+    }
+    let k = w.div_ceil(THUMB_WIDTH as usize);
+    let (tw, th) = (w / k, (h / k).max(1));
+    let mut rgb = Vec::with_capacity(tw * th * 3);
+    for y in 0..th {
+        for x in 0..tw {
+            let mut sum = [0u32; 3];
+            for dy in 0..k {
+                for dx in 0..k {
+                    let i = (y * k + dy) * info.line_size + (x * k + dx) * channels;
+                    for (c, s) in sum.iter_mut().enumerate() {
+                        *s += u32::from(buf[i + c]);
+                    }
+                }
+            }
+            rgb.extend(sum.map(|v| (v / (k * k) as u32) as u8));
+        }
+    }
+    Canvas::from_rgb(tw, th, rgb).ok()?.png_bytes().ok()
+}
+
 async fn photo(
     State(hub): State<Arc<Hub>>,
     Path((agent, n)): Path<(String, String)>,
@@ -681,20 +733,33 @@ async fn photo(
         .unwrap_or(&n)
         .parse()
         .map_err(|_| Reply::error(StatusCode::BAD_REQUEST, format!("photo number {n:?} is not a whole number")))?;
-    no_query("/api/photo", &q)?;
-    let cached = hub.photos.lock().expect("photos lock").get(&(agent.clone(), n)).cloned();
-    let bytes = match cached {
+    let params = query_pairs("/api/photo", q.as_deref(), &["size"])?;
+    let thumb = match params.get("size").map(String::as_str) {
+        None | Some("full") => false,
+        Some("thumb") => true,
+        Some(other) => {
+            return Err(Reply::error(
+                StatusCode::BAD_REQUEST,
+                format!("query string: size: {other:?} is not thumb or full"),
+            ))
+        }
+    };
+    let bytes = match cached(&hub, &agent, n, false) {
         Some(b) => b,
         None => {
             let b = Arc::new(ask(&hub.session, &keys::photo_image(&hub.fleet, &agent, n)).await?);
-            let mut cache = hub.photos.lock().expect("photos lock");
-            if cache.len() >= MAX_CACHED_PHOTOS {
-                if let Some(k) = cache.keys().next().cloned() {
-                    cache.remove(&k);
-                }
-            }
-            cache.insert((agent, n), b.clone());
+            cache(&hub, &agent, n, false, b.clone());
             b
+        }
+    };
+    let bytes = match (thumb, cached(&hub, &agent, n, true)) {
+        (false, _) => bytes,
+        (true, Some(t)) => t,
+        (true, None) => {
+            let full = bytes.clone();
+            let t = tokio::task::spawn_blocking(move || thumbnail(&full)).await.ok().flatten().map_or(bytes, Arc::new);
+            cache(&hub, &agent, n, true, t.clone());
+            t
         }
     };
     let kind = if bytes.starts_with(b"\x89PNG") { "image/png" } else { "application/octet-stream" };
@@ -763,6 +828,26 @@ mod tests {
         flat.apply(&delta(&[([5, 1, 0], 2.0)]));
         let (c, _) = map_canvas(&flat, &world(2)).unwrap();
         assert_eq!(c.get(5 * s + s / 2, 3 * s + s / 2), [52, 56, 64]);
+    }
+
+    #[test]
+    fn a_thumbnail_averages_blocks_of_the_photo() {
+        // 800 x 60: left half red, right half blue.
+        let mut rgb = Vec::new();
+        for _ in 0..60 {
+            for x in 0..800 {
+                rgb.extend(if x < 400 { [200, 0, 0] } else { [0, 0, 200] });
+            }
+        }
+        let full = Canvas::from_rgb(800, 60, rgb).unwrap().png_bytes().unwrap();
+        let t = thumbnail(&full).unwrap();
+        let mut r = png::Decoder::new(std::io::Cursor::new(&t)).read_info().unwrap();
+        let mut buf = vec![0; r.output_buffer_size()];
+        let info = r.next_frame(&mut buf).unwrap();
+        assert_eq!((info.width, info.height), (200, 15), "a quarter: the first divisor at most 264 wide");
+        assert_eq!(&buf[..3], &[200, 0, 0]);
+        assert_eq!(&buf[(199 * 3)..(200 * 3)], &[0, 0, 200]);
+        assert!(thumbnail(b"not a png").is_none());
     }
 
     #[test]
