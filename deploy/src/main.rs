@@ -131,8 +131,9 @@ struct SimArgs {
     dashboard_listen: std::net::SocketAddr,
 }
 
+/// How a viewer joins a fleet (`status`, `watch`, `dashboard`).
 #[derive(Debug, clap::Args)]
-struct DashboardArgs {
+struct ViewerArgs {
     /// The fleet's name.
     #[arg(long)]
     fleet: String,
@@ -144,6 +145,20 @@ struct DashboardArgs {
     /// zenoh.toml from `bestshot deploy`, with its certificate).
     #[arg(long)]
     zenoh: Option<PathBuf>,
+}
+
+impl ViewerArgs {
+    /// The fleet's name and the Zenoh parameters to join it with.
+    fn join(&self) -> anyhow::Result<(bestshot_proto::keys::Name, bestshot_link::fleet::ZenohParams)> {
+        let fleet = bestshot_proto::keys::Name::new("--fleet", &self.fleet)?;
+        Ok((fleet, bestshot::status::client_params(&self.connect, self.zenoh.as_deref())?))
+    }
+}
+
+#[derive(Debug, clap::Args)]
+struct DashboardArgs {
+    #[command(flatten)]
+    viewer: ViewerArgs,
     /// Where to serve the page: loopback unless told otherwise (port 0:
     /// any free port).
     #[arg(long, default_value = "127.0.0.1:8080", value_name = "ADDR:PORT")]
@@ -152,23 +167,14 @@ struct DashboardArgs {
 
 #[derive(Debug, clap::Args)]
 struct StatusArgs {
-    /// The fleet's name.
-    #[arg(long)]
-    fleet: String,
-    /// A router or peer of the fleet to connect through (e.g. the endpoint
-    /// `bestshot sim` writes to DIR/endpoint.txt).
-    #[arg(long, required_unless_present = "zenoh")]
-    connect: Vec<String>,
-    /// A Zenoh section to join with (a secured fleet: the viewer's
-    /// zenoh.toml from `bestshot deploy`, with its certificate).
-    #[arg(long)]
-    zenoh: Option<PathBuf>,
+    #[command(flatten)]
+    viewer: ViewerArgs,
     /// Print the JSON reply instead of a table.
     #[arg(long)]
     json: bool,
-    /// What to ask for: fleet (a table, or JSON), or coverage, map or
-    /// photos (JSON; see the README for the schemas).
-    #[arg(long, default_value = "fleet", value_parser = ["fleet", "coverage", "map", "photos"])]
+    /// What to ask for: fleet (a table, or JSON), or coverage, map, photos
+    /// or target (JSON; see the README for the schemas).
+    #[arg(long, default_value = "fleet", value_parser = ["fleet", "coverage", "map", "photos", "target"])]
     topic: String,
     /// `watch`: seconds between refreshes.
     #[arg(long, default_value_t = 1.0)]
@@ -458,11 +464,10 @@ async fn shutdown_signal() {
 }
 
 async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
-    let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
+    let (fleet, params) = args.viewer.join()?;
     anyhow::ensure!(args.interval.is_finite() && args.interval >= 0.1, "--interval: {} is below 0.1 s", args.interval);
     let topic = bestshot_proto::keys::StatusTopic::parse(&args.topic)
         .ok_or_else(|| anyhow::anyhow!("--topic: {:?} is not fleet, coverage, map, photos or target", args.topic))?;
-    let params = bestshot::status::client_params(&args.connect, args.zenoh.as_deref())?;
     loop {
         if args.json || topic != bestshot_proto::keys::StatusTopic::Fleet {
             let bytes = bestshot::status::query_json(&fleet, &params, topic).await?;
@@ -485,8 +490,7 @@ async fn run_status(args: StatusArgs, watch: bool) -> anyhow::Result<()> {
 }
 
 async fn run_dashboard(args: DashboardArgs) -> anyhow::Result<()> {
-    let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
-    let zenoh = bestshot::status::client_params(&args.connect, args.zenoh.as_deref())?;
+    let (fleet, zenoh) = args.viewer.join()?;
     let d =
         bestshot::dashboard::start(bestshot::dashboard::DashboardOptions { fleet, zenoh, listen: args.listen }).await?;
     println!("dashboard: {}", d.url());
