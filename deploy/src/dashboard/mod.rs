@@ -427,14 +427,20 @@ async fn refresh(hub: Arc<Hub>) {
                 Err(e) => tracing::debug!("status/target: {}", e.message),
             }
         }
-        let (status, error) = match ask(&hub.session, &keys::status(&hub.fleet, StatusTopic::Fleet)).await {
+        // Both at once: a coordinator that does not answer costs one
+        // timeout per frame, not two.
+        let (fleet_key, coverage_key) =
+            (keys::status(&hub.fleet, StatusTopic::Fleet), keys::status(&hub.fleet, StatusTopic::Coverage));
+        let (fleet_reply, coverage_reply) =
+            tokio::join!(ask(&hub.session, &fleet_key), ask(&hub.session, &coverage_key));
+        let (status, error) = match fleet_reply {
             Ok(bytes) => match from_json::<FleetStatus>(&bytes) {
                 Ok(s) => (Some(s), None),
                 Err(e) => (None, Some(format!("status/fleet: {e}"))),
             },
             Err(e) => (None, Some(e.message)),
         };
-        let coverage_bits = match ask(&hub.session, &keys::status(&hub.fleet, StatusTopic::Coverage)).await {
+        let coverage_bits = match coverage_reply {
             Ok(bytes) => match from_json::<CoverageReply>(&bytes) {
                 Ok(c) => c.coverage.iter().map(|&v| if v > 0.5 { '1' } else { '0' }).collect(),
                 Err(e) => {
