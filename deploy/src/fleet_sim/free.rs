@@ -15,6 +15,10 @@ const LOST: &str = "lost (its process ended or hung)";
 /// fleet's links return by themselves), wall-clock.
 const LOST_GRACE: Duration = Duration::from_secs(30);
 
+/// How long the judge reads on after the mission ended, for the photo
+/// records still in flight, wall-clock.
+const DRAIN: Duration = Duration::from_millis(500);
+
 /// How often the judge looks at the clock when nothing arrives.
 const POLL: Duration = Duration::from_millis(50);
 
@@ -306,9 +310,16 @@ pub(super) async fn finish<const D: usize>(
     started: Instant,
 ) -> anyhow::Result<FleetReport> {
     let t = judged.t;
-    while let Ok(Some(FleetEvent::Message(m))) = tokio::time::timeout(Duration::from_millis(300), events.recv()).await {
-        for p in judged.heard.absorb(robots, &m, t) {
-            judge_record(world, &mut judged.judge, robots, &mut judged.photos, out, &p);
+    // Everything that arrives within the drain is read, poses and tokens
+    // too: a photo taken as the mission ended may come after a pose of
+    // another robot (stopping at the first event that is not a message lost
+    // such photos: on record at the base station, never judged).
+    let drain = tokio::time::Instant::now() + DRAIN;
+    while let Ok(Some(event)) = tokio::time::timeout_at(drain, events.recv()).await {
+        if let FleetEvent::Message(m) = event {
+            for p in judged.heard.absorb(robots, &m, t) {
+                judge_record(world, &mut judged.judge, robots, &mut judged.photos, out, &p);
+            }
         }
     }
     let (judge, photos, heard, end_reason) = (judged.judge, judged.photos, judged.heard, judged.end_reason);
