@@ -137,6 +137,9 @@ pub struct Dispatcher<const D: usize> {
     /// It waited (or waits) for the fleet's state, and has not yet matched
     /// after that.
     waited: bool,
+    /// Within [`Dispatcher::on_states`]: matchings are held back, and
+    /// whether one was asked for is noted here, for one at the end.
+    batch: Option<bool>,
 }
 
 impl<const D: usize> Dispatcher<D> {
@@ -151,6 +154,7 @@ impl<const D: usize> Dispatcher<D> {
             awaiting: BTreeSet::new(),
             await_until: 0.0,
             waited: false,
+            batch: None,
         }
     }
 
@@ -190,6 +194,10 @@ impl<const D: usize> Dispatcher<D> {
     /// The matching to run after an event: if `trigger`, or once when the
     /// settling has just ended.
     fn after(&mut self, trigger: bool, now_s: f64) -> Vec<Assignment> {
+        if let Some(asked) = self.batch.as_mut() {
+            *asked |= trigger;
+            return Vec::new();
+        }
         let ended = self.waited && !self.settling(now_s);
         if ended {
             self.waited = false;
@@ -252,6 +260,19 @@ impl<const D: usize> Dispatcher<D> {
         }
         let trigger = stalled.is_some() || (k.position.is_some() && k.holds.is_none());
         out.extend(self.after(trigger, now_s));
+        out
+    }
+
+    /// The states of one lockstep tick, in the order given (the caller's
+    /// canonical one), at `now_s`: each is taken in as by
+    /// [`Self::on_state`] (a stalled agent's release included), then one
+    /// matching runs, as it would after the last of them. So the outcome
+    /// depends on the set of states, not on when each one arrived.
+    pub fn on_states(&mut self, states: &[AgentState], now_s: f64) -> Vec<Assignment> {
+        self.batch = Some(false);
+        let mut out: Vec<Assignment> = states.iter().flat_map(|s| self.on_state(s, now_s)).collect();
+        let asked = self.batch.take().unwrap_or(false);
+        out.extend(self.after(asked, now_s));
         out
     }
 
@@ -598,6 +619,22 @@ mod cases {
     fn one_region() -> Vec<Region<2>> {
         let c = Vector2::new(0.0, 10.0);
         vec![Region { id: 0, points: vec![0, 1, 2], centroid: c, viewpoint: c }]
+    }
+
+    #[test]
+    fn a_lockstep_tick_of_states_gives_one_matching_whatever_their_order() {
+        // r0 is near the one region, r1 far; r1's state may arrive first.
+        let (near, far) = (state("r0", 0.0, 0.0, None, 0), state("r1", 0.0, 30.0, None, 0));
+        let one = Dispatcher::new(one_region()).on_states(&[near.clone(), far.clone()], 0.0);
+        let other = Dispatcher::new(one_region()).on_states(&[far.clone(), near.clone()], 0.0);
+        assert_eq!(one, other);
+        let given: Vec<_> = one.iter().filter(|a| a.region.is_some()).map(|a| a.agent.as_str()).collect();
+        assert_eq!(given, ["r0"], "{one:?}");
+        // One at a time, the first to speak is given the region, and it
+        // moves when the nearer one speaks: the arrival order shows.
+        let mut d = Dispatcher::new(one_region());
+        let first = d.on_state(&far, 0.0);
+        assert_eq!(first.iter().find(|a| a.region.is_some()).map(|a| a.agent.as_str()), Some("r1"));
     }
 
     #[test]

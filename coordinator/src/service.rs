@@ -22,6 +22,10 @@ use zenoh::Wait;
 
 use crate::dashboard::Dashboard;
 use crate::dispatch::{Dispatcher, LISTEN_S};
+
+/// Lockstep: the longest the coordinator waits for the states a barrier
+/// lists before it decides on what it has.
+pub const BARRIER_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 use crate::{split, Region};
 
 /// What `status/target` answers: the mission's target, world and camera,
@@ -101,9 +105,21 @@ async fn serve<const D: usize>(
     // Listen first (a restarted coordinator must learn who holds what),
     // then declare the token: the simulated world starts a fleet once it
     // sees it, so a fresh fleet loses no mission time to the listening.
+    if config.lockstep {
+        link.subscribe(keys::world_tick(&fleet)).await?;
+    }
     let started = tokio::time::Instant::now();
     dispatcher.listen(0.0);
     let mut clock = tokio::time::interval(std::time::Duration::from_millis(100));
+    // Lockstep: the states held until the world's barrier lists them, the
+    // mission clock of the last barrier (LISTEN_S on: the listening at the
+    // start is over when the first tick ends), and the newest epoch given
+    // to each agent (what the answer to a barrier lists).
+    let mut held: Vec<bestshot_proto::AgentState> = Vec::new();
+    let mut seen: std::collections::BTreeMap<Name, u64> = Default::default();
+    let mut barrier: Option<(bestshot_proto::TickBarrier, tokio::time::Instant)> = None;
+    let mut lockstep_now = 0.0;
+    let mut epochs: std::collections::BTreeMap<Name, u64> = Default::default();
     tokio::pin!(shutdown);
     loop {
         let event = tokio::select! {
@@ -111,8 +127,10 @@ async fn serve<const D: usize>(
             _ = clock.tick() => None,
             e = events.recv() => match e { Some(e) => Some(e), None => break },
         };
-        let now = started.elapsed().as_secs_f64();
-        let out = match &event {
+        let wall = started.elapsed().as_secs_f64();
+        let now = if config.lockstep { lockstep_now } else { wall };
+        let mut decided = None;
+        let mut out = match &event {
             Some(e) => {
                 let received = {
                     let mut board = board.lock().expect("dashboard lock");
@@ -132,6 +150,16 @@ async fn serve<const D: usize>(
                     link.publish(&Message::Ack(PhotoAck { agent, received })).await?;
                 }
                 match e {
+                    FleetEvent::Message(Message::State(s)) if config.lockstep => {
+                        let newest = seen.entry(s.agent.clone()).or_default();
+                        *newest = (*newest).max(s.seq);
+                        held.push(s.clone());
+                        Vec::new()
+                    }
+                    FleetEvent::Message(Message::Tick(b)) if config.lockstep => {
+                        barrier = Some((b.clone(), tokio::time::Instant::now()));
+                        Vec::new()
+                    }
                     FleetEvent::Message(Message::State(s)) => dispatcher.on_state(s, now),
                     FleetEvent::Lost(who) => dispatcher.on_lost(who, now),
                     FleetEvent::Alive(who) if !keys::is_reserved(who) => {
@@ -141,13 +169,55 @@ async fn serve<const D: usize>(
                     _ => Vec::new(),
                 }
             }
+            // Lockstep: matchings only at the barriers.
+            None if config.lockstep => Vec::new(),
             None => dispatcher.tick(now),
         };
-        if now >= LISTEN_S {
+        // Lockstep: a barrier is decided on once every state it lists is
+        // here (states and the barrier come from different processes, in
+        // any order), exactly those, by time, agent and sequence.
+        if let Some((b, since)) = barrier.as_ref() {
+            let missing: Vec<&Name> = b
+                .agents
+                .iter()
+                .filter(|a| seen.get(&a.agent).is_none_or(|&q| q < a.state_seq))
+                .map(|a| &a.agent)
+                .collect();
+            let waited = since.elapsed() >= BARRIER_WAIT;
+            if missing.is_empty() || waited {
+                if !missing.is_empty() {
+                    tracing::warn!(
+                        "tick {}: no state of {missing:?} the barrier lists within {BARRIER_WAIT:?}: deciding on \
+                         what is here (this tick is not canonical)",
+                        b.tick
+                    );
+                }
+                let (mut now_in, later): (Vec<_>, Vec<_>) = std::mem::take(&mut held)
+                    .into_iter()
+                    .partition(|s| b.agent(&s.agent).is_none_or(|a| s.seq <= a.state_seq));
+                held = later;
+                now_in.sort_by(|x, y| {
+                    x.time_s.total_cmp(&y.time_s).then_with(|| x.agent.cmp(&y.agent)).then(x.seq.cmp(&y.seq))
+                });
+                lockstep_now = LISTEN_S + b.time_s;
+                decided = Some(b.tick);
+                out.extend(dispatcher.on_states(&now_in, lockstep_now));
+                barrier = None;
+            }
+        }
+        if wall >= LISTEN_S {
             link.announce().await?;
         }
         for a in out {
+            epochs.insert(a.agent.clone(), a.epoch);
             link.publish(&Message::Assignment(a)).await?;
+        }
+        if let Some(tick) = decided {
+            let epochs = epochs
+                .iter()
+                .map(|(agent, &epoch)| bestshot_proto::AssignmentEpoch { agent: agent.clone(), epoch })
+                .collect();
+            link.publish(&Message::Decided(bestshot_proto::TickDecided { tick, epochs })).await?;
         }
     }
     link.close().await?;

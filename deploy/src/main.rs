@@ -101,6 +101,11 @@ struct SimArgs {
     /// ignoring its staged `robot.starts`.
     #[arg(long)]
     shared_start: bool,
+    /// End the mission when the judge sees this much true coverage (a
+    /// fraction in (0, 1]), for experiments. By default the mission ends
+    /// when every robot has declared itself done by its own belief.
+    #[arg(long, value_name = "FRACTION", value_parser = parse_fraction)]
+    stop_at_coverage: Option<f64>,
     /// Inject a fault, ACTION:ID@SECONDS (simulated time), repeatable:
     /// kill:r1@20 (SIGKILL), stop:r0@15 (SIGSTOP: only the lease notices),
     /// restart:coordinator@30 (SIGKILL and start it again).
@@ -215,6 +220,11 @@ struct JudgeArgs {
     /// This judge's id on the network.
     #[arg(long, default_value = "judge")]
     id: String,
+    /// End the mission when the judge sees this much true coverage (a
+    /// fraction in (0, 1]), for experiments. By default the mission ends
+    /// when every robot has declared itself done by its own belief.
+    #[arg(long, value_name = "FRACTION", value_parser = parse_fraction)]
+    stop_at_coverage: Option<f64>,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -302,6 +312,11 @@ struct RunArgs {
     /// Random seed (PSO, planners, sensor noise).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// End the mission when the judge sees this much true coverage (a
+    /// fraction in (0, 1]), for experiments. By default the mission ends
+    /// when every robot has declared itself done by its own belief.
+    #[arg(long, value_name = "FRACTION", value_parser = parse_fraction)]
+    stop_at_coverage: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -498,8 +513,31 @@ async fn run_dashboard(args: DashboardArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A `--stop-at-coverage` value: a fraction in (0, 1].
+fn parse_fraction(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if v > 0.0 && v <= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not a fraction in (0, 1]"))
+    }
+}
+
+/// Loads the world; `--stop-at-coverage`, if given, replaces the
+/// scenario's `robot.coverage_goal`.
+fn load_world_stopping(
+    scenario: Option<&std::path::Path>,
+    stop: Option<f64>,
+) -> Result<bestshot_sim::AnyWorld, bestshot_sim::SpecError> {
+    let mut world = load_world(scenario)?;
+    if stop.is_some() {
+        world.set_coverage_goal(stop);
+    }
+    Ok(world)
+}
+
 async fn run_judge(args: JudgeArgs) -> anyhow::Result<()> {
-    let world = load_world(Some(&args.scenario))?;
+    let world = load_world_stopping(Some(&args.scenario), args.stop_at_coverage)?;
     let fleet = bestshot_proto::keys::Name::new("--fleet", &args.fleet)?;
     let id = bestshot_proto::keys::Name::new("--id", &args.id)?;
     let robots =
@@ -561,7 +599,7 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         "--hold: {} is not in [0, 3600] s",
         args.hold
     );
-    let world = load_world(args.scenario.as_deref())?;
+    let world = load_world_stopping(args.scenario.as_deref(), args.stop_at_coverage)?;
     let fleet_name = args.fleet.clone().unwrap_or_else(bestshot::fleet_sim::default_fleet_name);
     let fleet = bestshot_proto::keys::Name::new("--fleet", &fleet_name)?;
     let options = bestshot::fleet_sim::SimOptions {
@@ -633,7 +671,7 @@ fn run_study(args: StudyArgs) -> anyhow::Result<()> {
 }
 
 fn run_mission(args: RunArgs) -> anyhow::Result<()> {
-    let world = load_world(args.scenario.as_deref())?;
+    let world = load_world_stopping(args.scenario.as_deref(), args.stop_at_coverage)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
     let strategy = match args.strategy {

@@ -132,6 +132,37 @@ fn three_agent_processes_cover_the_building_together() {
     std::fs::remove_dir_all(&out).ok();
 }
 
+/// Lockstep is an experiment: one seed gives one mission. The same seeded
+/// fleet, run twice, writes the same report, wall time aside: every photo
+/// (where, when, what it showed), every assignment and its time, every
+/// robot's path, bytes and frames. Without the canonical order of the
+/// barriers the order of arrival moved a seed by 10 to 20 s of mission.
+#[test]
+fn one_seed_gives_one_lockstep_mission() {
+    let run = || {
+        let (mut r, stderr, out) = sim("repeat", 3, &["--seed", "4"]);
+        // Nothing decided on without its whole barrier.
+        assert!(!stderr.contains("not canonical"), "{stderr}");
+        for k in 0..3 {
+            let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
+            assert!(!log.contains("not canonical"), "r{k}: {log}");
+        }
+        let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+        assert!(!log.contains("not canonical"), "coordinator: {log}");
+        r.as_object_mut().unwrap().remove("wall_time_s");
+        r
+    };
+    let (first, second) = (run(), run());
+    let fields = first.as_object().unwrap();
+    let differ: Vec<String> = fields
+        .iter()
+        .filter(|(k, v)| second.get(k.as_str()) != Some(v))
+        .map(|(k, v)| format!("{k}: {v} / {}", second[k.as_str()]))
+        .collect();
+    assert!(differ.is_empty(), "the two runs differ in: {differ:#?}");
+    assert!(first["photos"].as_array().is_some_and(|p| !p.is_empty()), "{first}");
+}
+
 #[test]
 fn a_free_running_fleet_of_robot_processes_covers_the_building() {
     // Each robot's vehicle, sensor and camera are a process of their own

@@ -216,6 +216,18 @@ pub fn photo_ack(fleet: &Name, id: &Name) -> String {
     format!("{ROOT}/{fleet}/coordinator/ack/{id}")
 }
 
+/// `bestshot/<fleet>/world/tick`: the lockstep simulator's barrier at the
+/// end of each tick ([`crate::TickBarrier`]).
+pub fn world_tick(fleet: &Name) -> String {
+    format!("{ROOT}/{fleet}/world/tick")
+}
+
+/// `bestshot/<fleet>/coordinator/tick`: the coordinator's answer to each
+/// barrier ([`crate::TickDecided`]).
+pub fn coordinator_tick(fleet: &Name) -> String {
+    format!("{ROOT}/{fleet}/coordinator/tick")
+}
+
 /// `bestshot/<fleet>/coordinator/assignment/*`: every assignment.
 pub fn all_assignments(fleet: &Name) -> String {
     format!("{ROOT}/{fleet}/coordinator/assignment/*")
@@ -281,6 +293,10 @@ pub enum Key {
     Status(StatusTopic),
     /// `robot/<id>/<topic>`: the robot-side contract.
     Robot(Name, RobotTopic),
+    /// `world/tick`: the lockstep barrier.
+    WorldTick,
+    /// `coordinator/tick`: the coordinator's answer to it.
+    CoordinatorTick,
 }
 
 /// Parses a concrete key of `fleet`; `None` for anything else (another
@@ -296,6 +312,8 @@ pub fn parse(fleet: &Name, key: &str) -> Option<Key> {
             Some(Key::PhotoImage(Name::new("agent id", id).ok()?, n))
         }
         ["coordinator", "ack", id] => Some(Key::PhotoAck(Name::new("agent id", id).ok()?)),
+        ["world", "tick"] => Some(Key::WorldTick),
+        ["coordinator", "tick"] => Some(Key::CoordinatorTick),
         ["agent", id, topic] => Some(Key::Agent(Name::new("agent id", id).ok()?, AgentTopic::parse(topic)?)),
         ["coordinator", "assignment", id] => Some(Key::Assignment(Name::new("agent id", id).ok()?)),
         ["alive", id] => Some(Key::Alive(Name::new("agent id", id).ok()?)),
@@ -332,6 +350,9 @@ mod tests {
         assert_eq!(parse(&f, &alive(&f, &a)), Some(Key::Alive(a.clone())));
         assert_eq!(parse(&f, &snapshot(&f, &a)), Some(Key::Snapshot(a.clone())));
         assert_eq!(parse(&f, &photo_ack(&f, &a)), Some(Key::PhotoAck(a.clone())));
+        assert_eq!(world_tick(&f), "bestshot/site-7/world/tick");
+        assert_eq!(parse(&f, &world_tick(&f)), Some(Key::WorldTick));
+        assert_eq!(parse(&f, &coordinator_tick(&f)), Some(Key::CoordinatorTick));
         assert_eq!(photo_image(&f, &a, 7), "bestshot/site-7/agent/uav_2/photo/7/image");
         assert_eq!(parse(&f, &photo_image(&f, &a, 7)), Some(Key::PhotoImage(a.clone(), 7)));
         for bad in ["-1", "+1", "x", "", "4294967296"] {

@@ -35,9 +35,9 @@ pub mod robot;
 pub mod sensor;
 
 pub use messages::{
-    AgentState, Assignment, Cell, CoverageSample, CoverageSamples, LinkStats, MapDelta, Message, Mode, PeerDigest,
-    PhotoAck, PhotoRecord, Region, Snapshot, MAX_CELLS, MAX_PEERS, MAX_PHOTOS, MAX_REGION_POINTS, MAX_SAMPLES,
-    MAX_TEXT,
+    AgentState, Assignment, AssignmentEpoch, Cell, CoverageSample, CoverageSamples, LinkStats, MapDelta, Message, Mode,
+    PeerDigest, PhotoAck, PhotoRecord, Region, Snapshot, TickAgent, TickBarrier, TickDecided, MAX_CELLS, MAX_PEERS,
+    MAX_PHOTOS, MAX_REGION_POINTS, MAX_SAMPLES, MAX_TEXT,
 };
 
 /// The wire protocol version every encoded message carries.

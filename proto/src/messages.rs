@@ -55,6 +55,10 @@ pub enum Message {
     Snapshot(Snapshot),
     /// The photo records of one agent the coordinator holds.
     Ack(PhotoAck),
+    /// The lockstep simulator's barrier at the end of a tick.
+    Tick(TickBarrier),
+    /// The coordinator's answer to a [`TickBarrier`].
+    Decided(TickDecided),
 }
 
 impl Message {
@@ -68,6 +72,8 @@ impl Message {
             Message::Assignment(_) => "assignment",
             Message::Snapshot(_) => "snapshot",
             Message::Ack(_) => "ack",
+            Message::Tick(_) => "tick",
+            Message::Decided(_) => "decided",
         }
     }
 
@@ -81,6 +87,8 @@ impl Message {
             Message::Assignment(m) => m.validate(),
             Message::Snapshot(m) => m.validate(),
             Message::Ack(_) => Ok(()),
+            Message::Tick(m) => m.validate(),
+            Message::Decided(m) => m.validate(),
         }
     }
 }
@@ -192,6 +200,98 @@ pub struct PhotoAck {
     pub agent: Name,
     /// How many of its records, from photo 0 on, are on record.
     pub received: u32,
+}
+
+/// The lockstep simulator's barrier (`world/tick`), published once every
+/// robot's agent has answered tick `tick` (its photos included): what each
+/// agent in the lockstep had published by then. An agent merges, before it
+/// decides on tick `tick + 1`, exactly its peers' messages up to these
+/// bounds, in a canonical order (by source and sequence), whatever order
+/// they arrived in; the coordinator decides on exactly these states. So one
+/// seed gives one mission.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TickBarrier {
+    /// The tick that ended.
+    pub tick: u64,
+    /// Mission time at the start of that tick, s.
+    pub time_s: f64,
+    /// Every agent of the lockstep (done ones too, not lost ones), by id.
+    pub agents: Vec<TickAgent>,
+}
+
+/// What one agent had published when a tick ended.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TickAgent {
+    /// The agent.
+    pub agent: Name,
+    /// The sequence of its newest state.
+    pub state_seq: u64,
+    /// The sequence of its newest map delta (0: none).
+    pub map_seq: u64,
+    /// Its photos (their coverage) 0 to `photos - 1`.
+    pub photos: u32,
+}
+
+impl TickBarrier {
+    /// The bounds of `agent`, if it is in the lockstep.
+    pub fn agent(&self, agent: &Name) -> Option<&TickAgent> {
+        self.agents.iter().find(|a| a.agent == *agent)
+    }
+
+    /// Checks its time and its list (at most [`MAX_PEERS`], each agent once).
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        if !(self.time_s.is_finite() && self.time_s >= 0.0) {
+            return Err(DecodeError::Invalid { field: "time_s", reason: format!("{} is not a time", self.time_s) });
+        }
+        unique("agents", self.agents.iter().map(|a| &a.agent), self.agents.len())
+    }
+}
+
+/// The coordinator's answer to a [`TickBarrier`] (`coordinator/tick`): it
+/// has decided on the states the barrier lists and published what it
+/// decided; each agent's newest assignment epoch, so that an agent applies
+/// exactly the assignments decided up to this tick.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TickDecided {
+    /// The barrier's tick.
+    pub tick: u64,
+    /// Each agent's newest assignment epoch (agents never assigned are not
+    /// listed).
+    pub epochs: Vec<AssignmentEpoch>,
+}
+
+/// An agent's newest assignment epoch.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AssignmentEpoch {
+    /// The agent.
+    pub agent: Name,
+    /// Its newest assignment's epoch.
+    pub epoch: u64,
+}
+
+impl TickDecided {
+    /// The newest epoch decided for `agent` (0: none).
+    pub fn epoch(&self, agent: &Name) -> u64 {
+        self.epochs.iter().find(|e| e.agent == *agent).map_or(0, |e| e.epoch)
+    }
+
+    /// Checks its list (at most [`MAX_PEERS`], each agent once).
+    pub fn validate(&self) -> Result<(), DecodeError> {
+        unique("epochs", self.epochs.iter().map(|e| &e.agent), self.epochs.len())
+    }
+}
+
+fn unique<'a>(field: &'static str, names: impl Iterator<Item = &'a Name>, len: usize) -> Result<(), DecodeError> {
+    if len > MAX_PEERS {
+        return Err(DecodeError::Invalid { field, reason: format!("{len} entries, at most {MAX_PEERS}") });
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for n in names {
+        if !seen.insert(n) {
+            return Err(DecodeError::Invalid { field, reason: format!("{n} is listed twice") });
+        }
+    }
+    Ok(())
 }
 
 /// One occupancy cell: its integer key (`floor(x / resolution)` per axis)

@@ -8,6 +8,7 @@ use bestshot_proto::{
     decode, decode_kind, encode, AgentState, Assignment, Cell, CoverageSample, CoverageSamples, DecodeError, LinkStats,
     MapDelta, Message, Mode, PeerDigest, PhotoAck, PhotoRecord, Region, Snapshot, MAX_MESSAGE_BYTES, PROTOCOL_VERSION,
 };
+use bestshot_proto::{AssignmentEpoch, TickAgent, TickBarrier, TickDecided};
 use proptest::prelude::*;
 
 fn name(s: &str) -> Name {
@@ -77,6 +78,12 @@ fn samples() -> Vec<Message> {
             photos: Vec::new(),
         }),
         Message::Ack(PhotoAck { agent: name("a1"), received: 3 }),
+        Message::Tick(TickBarrier {
+            tick: 4,
+            time_s: 2.0,
+            agents: vec![TickAgent { agent: name("a1"), state_seq: 9, map_seq: 3, photos: 1 }],
+        }),
+        Message::Decided(TickDecided { tick: 4, epochs: vec![AssignmentEpoch { agent: name("a1"), epoch: 2 }] }),
     ]
 }
 
@@ -241,6 +248,12 @@ fn invalid_fields_are_rejected_on_both_sides() {
         "photos.source",
     ));
     cases.push((Message::Snapshot(Snapshot { source: name("a2"), ..snap }), "map.source"));
+    let Message::Tick(tick) = samples()[7].clone() else { unreachable!() };
+    cases.push((Message::Tick(TickBarrier { time_s: -1.0, ..tick.clone() }), "time_s"));
+    let twice = vec![tick.agents[0].clone(), tick.agents[0].clone()];
+    cases.push((Message::Tick(TickBarrier { agents: twice, ..tick }), "agents"));
+    let e = AssignmentEpoch { agent: name("a1"), epoch: 1 };
+    cases.push((Message::Decided(TickDecided { tick: 1, epochs: vec![e.clone(), e] }), "epochs"));
     for (m, field) in cases {
         match encode(&m) {
             Err(DecodeError::Invalid { field: f, .. }) => assert_eq!(f, field),
@@ -366,7 +379,20 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 Message::Snapshot(Snapshot { source, map, coverage, photos })
             });
     let ack = (arb_name(), any::<u32>()).prop_map(|(agent, received)| Message::Ack(PhotoAck { agent, received }));
-    prop_oneof![state, map, coverage, photo, assignment, snapshot, ack]
+    let tick = (any::<u64>(), 0.0..1e6f64, proptest::collection::btree_map(arb_name(), any::<(u64, u64, u32)>(), 0..4))
+        .prop_map(|(tick, time_s, agents)| {
+            let agents = agents
+                .into_iter()
+                .map(|(agent, (state_seq, map_seq, photos))| TickAgent { agent, state_seq, map_seq, photos })
+                .collect();
+            Message::Tick(TickBarrier { tick, time_s, agents })
+        });
+    let decided =
+        (any::<u64>(), proptest::collection::btree_map(arb_name(), any::<u64>(), 0..4)).prop_map(|(tick, epochs)| {
+            let epochs = epochs.into_iter().map(|(agent, epoch)| AssignmentEpoch { agent, epoch }).collect();
+            Message::Decided(TickDecided { tick, epochs })
+        });
+    prop_oneof![state, map, coverage, photo, assignment, snapshot, ack, tick, decided]
 }
 
 proptest! {

@@ -56,6 +56,7 @@ fn every_shipped_scenario_loads_and_has_a_good_view() {
         "slash-obstacle.toml",
         "house-mesh.toml",
         "fleet-campus.toml",
+        "fleet-district.toml",
     ] {
         let world = AnyWorld::load(&scenario(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
         let (g, gamma_d, gamma_s) = match &world {

@@ -15,6 +15,7 @@
 //! and its peers' messages (invariant 2): it does not depend on
 //! `bestshot-sim` (guarded by `tests/tests/tidy.rs`).
 
+pub mod lockstep;
 pub mod planners;
 pub mod planning;
 pub mod service;

@@ -96,6 +96,14 @@ pub enum Decision<const D: usize> {
     Done(String),
 }
 
+/// The frontier explorer's own stop, besides its coverage belief reaching
+/// `baseline_stop_coverage`: this many photos in a row that did not raise
+/// the belief by [`FRONTIER_PROGRESS`] (it would explore on to the time
+/// limit otherwise, photographing what it has).
+pub const FRONTIER_PATIENCE: usize = 10;
+/// See [`FRONTIER_PATIENCE`]: a fraction of the target.
+pub const FRONTIER_PROGRESS: f64 = 0.005;
+
 /// One robot's planning state.
 pub struct Agent<const D: usize> {
     params: MissionParams,
@@ -130,6 +138,9 @@ pub struct Agent<const D: usize> {
     restart_salt: u64,
     /// The frontier explorer's viewing direction at its current goal.
     frontier_view: Option<Vector<D>>,
+    /// The frontier explorer's best coverage belief after a photo, and the
+    /// photos since that did not raise it by [`FRONTIER_PROGRESS`].
+    frontier_progress: (f64, usize),
     /// Index of the path waypoint the robot last passed nearest to.
     path_progress: usize,
     /// The assigned region: its id and target point indices.
@@ -188,6 +199,7 @@ impl<const D: usize> Agent<D> {
             strategy: StrategyState::Bestshot,
             restart_salt: 0,
             frontier_view: None,
+            frontier_progress: (0.0, 0),
             path_progress: 0,
             focus: None,
             finished: Vec::new(),
@@ -316,6 +328,13 @@ impl<const D: usize> Agent<D> {
     /// The smallest `G` worth a photo.
     fn min_score(&self) -> f64 {
         self.params.min_score_fraction * self.scorer.target().len() as f64
+    }
+
+    /// The fraction of target points the agent's own coverage belief holds
+    /// captured (posterior mean at least 0.5): its photos' and its peers'.
+    pub fn believed_coverage(&self) -> f64 {
+        let mu = self.scorer.coverage().prior_mean();
+        mu.iter().filter(|&&m| m >= 0.5).count() as f64 / mu.len().max(1) as f64
     }
 
     fn near_target(&self, p: &Vector<D>) -> bool {
@@ -558,6 +577,20 @@ impl<const D: usize> Agent<D> {
                 Some(w) => (*w, false),
                 None => return Ok(Err(Decision::Done("orbit complete".into()))),
             },
+            StrategyState::Frontier { .. }
+                if self.goal.is_none() && self.believed_coverage() >= self.params.baseline_stop_coverage =>
+            {
+                return Ok(Err(Decision::Done(format!(
+                    "believes {:.1} % of the target covered",
+                    100.0 * self.believed_coverage()
+                ))))
+            }
+            StrategyState::Frontier { .. } if self.goal.is_none() && self.frontier_progress.1 >= FRONTIER_PATIENCE => {
+                return Ok(Err(Decision::Done(format!(
+                    "its last {FRONTIER_PATIENCE} photos added nothing to its coverage belief ({:.1} % covered)",
+                    100.0 * self.believed_coverage()
+                ))))
+            }
             StrategyState::Frontier { view_radius, centre, region } => match self.goal {
                 Some(g) => (g, false),
                 None => match self.frontier_goal(position, *view_radius, centre, *region) {
@@ -656,7 +689,15 @@ impl<const D: usize> Agent<D> {
         if let StrategyState::Orbit { next, .. } = &mut self.strategy {
             *next += 1;
         }
-        self.frontier_view = None;
+        if let StrategyState::Frontier { .. } = self.strategy {
+            self.frontier_view = None;
+            let belief = self.believed_coverage();
+            self.frontier_progress = if belief >= self.frontier_progress.0 + FRONTIER_PROGRESS {
+                (belief, 0)
+            } else {
+                (self.frontier_progress.0, self.frontier_progress.1 + 1)
+            };
+        }
         // Coverage changed: a fresh swarm searches for the next view.
         self.search_afresh();
         Ok((score, samples))

@@ -32,8 +32,17 @@
 //! The service is one loop over [`Event`]: every input (a sensor frame, a
 //! fleet event, the shutdown) becomes an event, and [`Service::handle`] is
 //! the one place that decides what each does. Heavy compute (map update,
-//! PSO, GP, planning) runs on tokio's blocking pool, never on the async
-//! executor; the async side only moves messages.
+//! PSO, GP, planning) runs in [`tokio::task::block_in_place`] on the worker
+//! the frames woke (the runtime moves its other tasks to another worker):
+//! one cross-thread hop per frame, the receiving thread's.
+//!
+//! # Lockstep
+//!
+//! In `bestshot sim`'s lockstep (`lockstep = true` in its configuration)
+//! the agent decides on tick `k` only once the world's barrier of tick
+//! `k - 1` and the coordinator's answer are in, and merges exactly what
+//! they list, in a canonical order ([`crate::lockstep`]): one seed, one
+//! mission.
 
 use bestshot_core::bayes::Beam;
 use bestshot_core::math::Vector;
@@ -54,6 +63,7 @@ use bestshot_proto::{
 };
 use tracing::{info, warn};
 
+use crate::lockstep::Lockstep;
 use crate::planning::{Agent, Decision};
 use crate::strategy::{BuildAgent, Strategy};
 
@@ -79,6 +89,9 @@ pub enum Event<const D: usize> {
     Fleet(FleetEvent),
     /// Asked to stop (a signal), or the fleet link closed.
     Shutdown,
+    /// Lockstep: the frames waiting for their tick's barrier waited
+    /// [`crate::lockstep::BARRIER_WAIT`].
+    BarrierTimeout,
 }
 
 /// A photo asked for and not answered yet.
@@ -89,7 +102,7 @@ struct Awaited {
     asked_at_s: f64,
 }
 
-/// The agent's state between frames (moved to the blocking pool and back).
+/// The agent's state between frames.
 struct Robot<const D: usize> {
     agent: Agent<D>,
     id: Name,
@@ -181,10 +194,11 @@ struct Tally {
     photos_failed: u64,
 }
 
-/// The agent process's state: its planning state (moved to the blocking
-/// pool and back for each frame), its link, and what it queued.
+/// The agent process's state: its planning state (stepped in place on a
+/// runtime worker, [`tokio::task::block_in_place`]), its link, and what it
+/// queued.
 struct Service<const D: usize> {
-    robot: Option<Robot<D>>,
+    robot: Robot<D>,
     link: FleetLink,
     /// Peers' messages since the last frame, merged before the next.
     pending: Vec<Message>,
@@ -193,6 +207,10 @@ struct Service<const D: usize> {
     answered: Option<(u64, Vec<Out>)>,
     busy: std::time::Duration,
     tally: Tally,
+    /// In lockstep: the barriers, and the frames that wait for theirs
+    /// (since when).
+    lockstep: Option<Lockstep>,
+    waiting: Option<(Vec<SensorFrame<D>>, tokio::time::Instant)>,
 }
 
 /// What [`Service::handle`] says next.
@@ -220,18 +238,26 @@ where
         SensorKind::Points => FrameReceiver::spawn_points::<D>(&node, &service, &config.sensor)?,
     };
     let mut me = Service {
-        robot: Some(Robot::new(agent, id.clone())),
+        robot: Robot::new(agent, id.clone()),
         link,
         pending: Vec::new(),
         answered: None,
         busy: std::time::Duration::ZERO,
         tally: Tally::default(),
+        lockstep: config.lockstep.then(Lockstep::default),
+        waiting: None,
     };
+    if config.lockstep {
+        // The world's barriers and the coordinator's answers.
+        me.link.subscribe(bestshot_proto::keys::world_tick(&fleet)).await?;
+        me.link.subscribe(bestshot_proto::keys::coordinator_tick(&fleet)).await?;
+    }
     me.link.announce().await?;
     info!("agent {id} joined fleet {fleet} at {:?}", me.link.locators().await);
     tokio::pin!(shutdown);
     loop {
-        let event = next_event(&mut shutdown, &mut frames, &mut events).await;
+        let deadline = me.waiting.as_ref().map(|(_, since)| *since + crate::lockstep::BARRIER_WAIT);
+        let event = next_event(&mut shutdown, &mut frames, &mut events, deadline).await;
         let event = match event {
             Some(e) => e,
             None => anyhow::bail!("{service}: the frame receiver stopped"),
@@ -294,12 +320,20 @@ async fn next_event<const D: usize>(
     shutdown: &mut std::pin::Pin<&mut impl std::future::Future<Output = ()>>,
     frames: &mut FrameQueue<SensorFrame<D>>,
     events: &mut FleetEvents,
+    deadline: Option<tokio::time::Instant>,
 ) -> Option<Event<D>> {
+    let timeout = async {
+        match deadline {
+            Some(d) => tokio::time::sleep_until(d).await,
+            None => std::future::pending().await,
+        }
+    };
     tokio::select! {
         biased;
         _ = shutdown => Some(Event::Shutdown),
         e = events.recv() => Some(e.map_or(Event::Shutdown, Event::Fleet)),
         f = frames.recv() => f.map(Event::Frames),
+        _ = timeout => Some(Event::BarrierTimeout),
     }
 }
 
@@ -309,12 +343,31 @@ impl<const D: usize> Service<D> {
         match event {
             Event::Shutdown => return Ok(Next::Stop),
             Event::Frames(frames) => self.on_frames(frames).await?,
+            Event::BarrierTimeout => self.release(true).await?,
             Event::Fleet(FleetEvent::Message(
                 m @ (Message::Map(_) | Message::Coverage(_) | Message::Assignment(_) | Message::Snapshot(_)),
-            )) => self.pending.push(m),
+            )) => {
+                if self.lockstep.is_some() {
+                    Lockstep::queue(&mut self.pending, m);
+                    self.release(false).await?;
+                } else {
+                    self.pending.push(m);
+                }
+            }
+            Event::Fleet(FleetEvent::Message(m @ (Message::Tick(_) | Message::Decided(_)))) => {
+                if let Some(l) = self.lockstep.as_mut() {
+                    l.absorb(&m);
+                    self.release(false).await?;
+                }
+            }
             Event::Fleet(FleetEvent::Message(_)) => {}
             Event::Fleet(FleetEvent::Robot(m)) => self.on_robot(m).await?,
-            Event::Fleet(FleetEvent::Alive(who)) => info!("{who} is up"),
+            Event::Fleet(FleetEvent::Alive(who)) => {
+                info!("{who} is up");
+                if let (Some(l), "coordinator") = (self.lockstep.as_mut(), who.as_str()) {
+                    l.coordinator(true);
+                }
+            }
             Event::Fleet(FleetEvent::Lost(who)) if who.as_str() == "world" => {
                 // A simulated robot does not outlive its world.
                 info!("the simulated world is gone: stopping");
@@ -324,8 +377,10 @@ impl<const D: usize> Service<D> {
                 // Without a coordinator, work on alone: the current region,
                 // then whatever the shared belief says is still uncovered.
                 info!("the coordinator is gone: working on alone");
-                if let Some(r) = self.robot.as_mut() {
-                    r.no_region_left = true;
+                self.robot.no_region_left = true;
+                if let Some(l) = self.lockstep.as_mut() {
+                    l.coordinator(false);
+                    self.release(false).await?;
                 }
             }
             Event::Fleet(FleetEvent::Lost(who)) => info!("{who} is gone"),
@@ -358,18 +413,57 @@ impl<const D: usize> Service<D> {
                 }
             }
         }
-        let mut r = self.robot.take().expect("the robot is back between events");
+        if self.lockstep.is_some() {
+            // Decided on once its tick's barrier is in ([`Self::release`]).
+            match self.waiting.as_mut() {
+                // The world sent the tick again: one wait, from the first.
+                Some((waiting, _)) => waiting.extend(frames),
+                None => self.waiting = Some((frames, tokio::time::Instant::now())),
+            }
+            return self.release(false).await;
+        }
         let peers = std::mem::take(&mut self.pending);
-        r.heard = self.link.digest();
+        self.step_frames(frames, peers).await
+    }
+
+    /// Lockstep: decides on the waiting frames once what their tick's
+    /// barrier lists is here, or, with `force` (the wait ran out), on what
+    /// is here.
+    async fn release(&mut self, force: bool) -> anyhow::Result<()> {
+        let (Some(l), Some((frames, _))) = (self.lockstep.as_mut(), self.waiting.as_ref()) else { return Ok(()) };
+        let tick = frames.last().map_or(0, |f| f.tick);
+        if let Err(missing) = l.ready(&self.robot.id, tick, self.robot.assignment_epoch, &self.pending) {
+            if !force {
+                return Ok(());
+            }
+            l.timeouts += 1;
+            warn!(
+                "{}: tick {tick} waited {:?} for {missing}: deciding on what is here (this tick is not canonical)",
+                self.robot.id,
+                crate::lockstep::BARRIER_WAIT
+            );
+        }
+        let peers = l.admit(tick, &mut self.pending, force);
+        self.robot.heard = l.digest();
+        let (frames, _) = self.waiting.take().expect("frames wait");
+        self.step_frames(frames, peers).await
+    }
+
+    /// Merges `peers`, integrates `frames`, decides on the newest, and
+    /// sends what it decided.
+    async fn step_frames(&mut self, frames: Vec<SensorFrame<D>>, peers: Vec<Message>) -> anyhow::Result<()> {
+        let tick = frames.last().map_or(0, |f| f.tick);
+        let r = &mut self.robot;
+        if self.lockstep.is_none() {
+            r.heard = self.link.digest();
+        }
         r.link = self.link.counters().stats();
-        let (r, outgoing, took) = tokio::task::spawn_blocking(move || {
-            let started = std::time::Instant::now();
-            let out = step(&mut r, peers, &frames);
-            (r, out, started.elapsed())
-        })
-        .await?;
-        self.busy += took;
-        self.robot = Some(r);
+        // Stepped on the thread the frames woke (the runtime hands its other
+        // tasks to another worker): one cross-thread hop per frame, the
+        // receiving thread's, not a second one to the blocking pool.
+        let started = std::time::Instant::now();
+        let outgoing = tokio::task::block_in_place(|| step(r, peers, &frames));
+        self.busy += started.elapsed();
         let (integrated, outgoing) = outgoing?;
         self.tally.integrated += integrated;
         self.tally.decisions += 1;
@@ -383,7 +477,7 @@ impl<const D: usize> Service<D> {
 
     /// A message from its robot: a pose, a motion status, a photo.
     async fn on_robot(&mut self, m: RobotMessage) -> anyhow::Result<()> {
-        let r = self.robot.as_mut().expect("the robot is back between events");
+        let r = &mut self.robot;
         match m {
             RobotMessage::Pose(p) => {
                 if r.pose.as_ref().is_none_or(|(stamp, ..)| p.stamp_ns >= *stamp) {
@@ -409,13 +503,7 @@ impl<const D: usize> Service<D> {
                     warn!("{}: photo request {} failed: {}", r.id, p.request, p.reason);
                     return Ok(());
                 }
-                let mut r = self.robot.take().expect("the robot is back between events");
-                let (r, out) = tokio::task::spawn_blocking(move || {
-                    let out = photo_taken(&mut r, &awaited, &p);
-                    (r, out)
-                })
-                .await?;
-                self.robot = Some(r);
+                let out = tokio::task::block_in_place(|| photo_taken(r, &awaited, &p));
                 self.send(&out?).await?;
             }
             RobotMessage::Goal(_) | RobotMessage::Trigger(_) => {}

@@ -86,6 +86,14 @@ enum Wake {
     /// Spinning on the subscriber (no wake-up at all; not what the agent
     /// does: it shows what the event wake-up costs).
     Spin,
+    /// The agent's whole path before issue 16: `FrameReceiver`, the async
+    /// `FrameQueue::recv` in a task of a multi-thread tokio runtime (as
+    /// `bestshot agent` runs), then `spawn_blocking` to the thread that
+    /// steps the agent: a second cross-thread hop.
+    AgentHop,
+    /// The agent's path since: the same task, which steps the agent where
+    /// it woke (`block_in_place`).
+    AgentInPlace,
 }
 
 /// The echo process (iceoryx2): a frame in on `ping`, its sequence back on
@@ -96,7 +104,33 @@ fn echo_iceoryx2(wait: Wake) {
         FramePublisher::<sensor::Depth>::open(&format!("bench-echo-out-{}", std::process::id()), &pong, &limits())
             .unwrap();
     let node = format!("bench-echo-in-{}", std::process::id());
-    if wait == Wake::Receiver {
+    if matches!(wait, Wake::AgentHop | Wake::AgentInPlace) {
+        let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<sensor::Depth, _>(&node, &ping, &limits(), |h, d| {
+            std::hint::black_box(d[d.len() - 1]);
+            Ok((h.sequence, h.timestamp_ns))
+        })
+        .unwrap();
+        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+        println!("ready");
+        runtime.block_on(async move {
+            while let Some(batch) = rx.recv().await {
+                // In the hands of the code that steps the agent.
+                let arrived = move || -> Vec<(u64, u64)> {
+                    batch.into_iter().map(|(seq, sent)| (seq, now_ns().saturating_sub(sent))).collect()
+                };
+                let acks = if wait == Wake::AgentHop {
+                    tokio::task::spawn_blocking(arrived).await.unwrap()
+                } else {
+                    tokio::task::block_in_place(arrived)
+                };
+                for (seq, one_way) in acks {
+                    let mut ack = header(seq, 2, 2);
+                    ack.tick = one_way;
+                    out.publish(&ack, &[0.0; 4]).unwrap();
+                }
+            }
+        });
+    } else if wait == Wake::Receiver {
         let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<sensor::Depth, _>(&node, &ping, &limits(), |h, d| {
             std::hint::black_box(d[d.len() - 1]);
             Ok((h.sequence, h.timestamp_ns))
@@ -241,6 +275,8 @@ fn iceoryx(wait: Wake) -> (Iceoryx, Child) {
         Wake::Event => "iceoryx2",
         Wake::Receiver => "iceoryx2-receiver",
         Wake::Spin => "iceoryx2-spin",
+        Wake::AgentHop => "iceoryx2-agent-hop",
+        Wake::AgentInPlace => "iceoryx2-agent",
     });
     (Iceoryx { out, acks, ready: None, got: Default::default() }, child)
 }
@@ -427,9 +463,12 @@ fn bench(c: &mut Criterion) {
         assert!(status.success(), "the {role} bench process failed: {status}");
     }
     let mut seq = 1_000u64;
-    for (name, wait) in
-        [("iceoryx2, agent's FrameReceiver", Wake::Receiver), ("iceoryx2, spinning receiver", Wake::Spin)]
-    {
+    for (name, wait) in [
+        ("iceoryx2, agent's FrameReceiver", Wake::Receiver),
+        ("iceoryx2, agent's path: tokio task, then spawn_blocking (before)", Wake::AgentHop),
+        ("iceoryx2, agent's path: tokio task, block_in_place (now)", Wake::AgentInPlace),
+        ("iceoryx2, spinning receiver", Wake::Spin),
+    ] {
         let (mut ice, mut child) = iceoryx(wait);
         percentiles(name, &mut ice, &mut seq);
         let _ = child.kill();
@@ -476,6 +515,8 @@ fn main() {
         Some("iceoryx2") => echo_iceoryx2(Wake::Event),
         Some("iceoryx2-receiver") => echo_iceoryx2(Wake::Receiver),
         Some("iceoryx2-spin") => echo_iceoryx2(Wake::Spin),
+        Some("iceoryx2-agent-hop") => echo_iceoryx2(Wake::AgentHop),
+        Some("iceoryx2-agent") => echo_iceoryx2(Wake::AgentInPlace),
         Some("one-core") => one_core(),
         Some("wake-across") => {
             let p50 = wake_p50((0, 1));

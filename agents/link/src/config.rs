@@ -48,6 +48,12 @@ pub struct AgentConfig {
     /// The depth sensor's shared-memory service limits.
     #[serde(default)]
     pub sensor: SensorConfig,
+    /// In `bestshot sim`'s lockstep: before it decides on a tick, wait for
+    /// the world's barrier of the tick before and the coordinator's answer
+    /// to it, and merge exactly what they list, in a canonical order (one
+    /// seed, one mission). Off on a real robot.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub lockstep: bool,
 }
 
 /// `bestshot coordinator --config FILE`. The coordinator's id is always
@@ -62,6 +68,11 @@ pub struct CoordinatorConfig {
     /// How to join the fleet's network.
     #[serde(default)]
     pub zenoh: ZenohParams,
+    /// In `bestshot sim`'s lockstep: decide on the agents' states once per
+    /// tick, at the world's barrier, in a canonical order, on mission time,
+    /// and answer the barrier (one seed, one mission). Off on a real fleet.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub lockstep: bool,
 }
 
 fn one() -> u64 {

@@ -299,7 +299,7 @@ pub fn source_of(m: &Message) -> Option<&Name> {
         Message::Coverage(c) => Some(&c.source),
         Message::Photo(p) => Some(&p.source),
         Message::Snapshot(s) => Some(&s.source),
-        Message::Assignment(_) | Message::Ack(_) => None,
+        Message::Assignment(_) | Message::Ack(_) | Message::Tick(_) | Message::Decided(_) => None,
     }
 }
 
@@ -309,7 +309,9 @@ fn topic_of(m: &Message) -> Option<AgentTopic> {
         Message::Map(_) => Some(AgentTopic::Map),
         Message::Coverage(_) => Some(AgentTopic::Coverage),
         Message::Photo(_) => Some(AgentTopic::Photo),
-        Message::Assignment(_) | Message::Snapshot(_) | Message::Ack(_) => None,
+        Message::Assignment(_) | Message::Snapshot(_) | Message::Ack(_) | Message::Tick(_) | Message::Decided(_) => {
+            None
+        }
     }
 }
 
@@ -348,6 +350,10 @@ fn accept(fleet: &Name, own: Option<&Name>, key: &str, bytes: &[u8]) -> Result<O
                 Message::Ack(a) => Err(format!("acknowledgement for {} under the key of {agent}", a.agent)),
                 _ => Err("not an acknowledgement".into()),
             }
+        }
+        Some(Key::WorldTick) => Ok(Some(Accepted::Fleet(decode_kind(bytes, "tick").map_err(|e| e.to_string())?))),
+        Some(Key::CoordinatorTick) => {
+            Ok(Some(Accepted::Fleet(decode_kind(bytes, "decided").map_err(|e| e.to_string())?)))
         }
         Some(Key::Robot(id, topic)) => {
             let m = robot::decode(topic, bytes).map_err(|e| e.to_string())?;
@@ -730,6 +736,23 @@ impl FleetLink {
             }
             (_, _, Message::Assignment(a)) => (keys::assignment(&self.fleet, &a.agent), CongestionControl::Block),
             (_, _, Message::Ack(a)) => (keys::photo_ack(&self.fleet, &a.agent), CongestionControl::Drop),
+            (_, _, Message::Tick(_) | Message::Decided(_)) => {
+                let (owner, key) = match m {
+                    Message::Tick(_) => ("world", keys::world_tick(&self.fleet)),
+                    _ => ("coordinator", keys::coordinator_tick(&self.fleet)),
+                };
+                if self.id.as_str() != owner {
+                    return Err(FleetError::Outgoing {
+                        kind: m.kind(),
+                        source: DecodeError::Invalid {
+                            field: "kind",
+                            reason: format!("only the {owner} publishes a {} ({} is not)", m.kind(), self.id),
+                        },
+                    });
+                }
+                // The lockstep waits for it: never dropped.
+                (key, CongestionControl::Block)
+            }
             (_, _, Message::Snapshot(_)) => {
                 return Err(FleetError::Outgoing {
                     kind: m.kind(),

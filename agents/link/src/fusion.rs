@@ -270,7 +270,7 @@ impl Completeness {
                 self.records.extend(s.photos.iter().map(|p| p.photo));
                 false
             }
-            Message::Assignment(_) | Message::Ack(_) => false,
+            Message::Assignment(_) | Message::Ack(_) | Message::Tick(_) | Message::Decided(_) => false,
         }
     }
 

@@ -25,6 +25,10 @@ pub struct MissionParams {
     /// A view is worth a photo only if its `G` is at least this fraction of
     /// the number of target points (the gain is counted in target points).
     pub min_score_fraction: f64,
+    /// The frontier baseline, which does not score views, stops once its own
+    /// coverage belief holds this fraction of the target captured (it would
+    /// explore on to the time limit otherwise).
+    pub baseline_stop_coverage: f64,
     /// Fresh-seeded PSO solves tried before concluding that no view is
     /// worth a photo.
     pub pso_restarts: usize,
@@ -49,6 +53,7 @@ impl Default for MissionParams {
             arrive_tolerance: 0.75,
             replan_distance: 1.5,
             min_score_fraction: 0.02,
+            baseline_stop_coverage: 0.95,
             pso_restarts: 3,
             max_plan_failures: 3,
             map: LogOddsParams::default(),
@@ -78,6 +83,12 @@ impl MissionParams {
             return Err(CoreError::invalid(
                 "mission.min_score_fraction",
                 format!("{} is not in [0, 1]", self.min_score_fraction),
+            ));
+        }
+        if !(self.baseline_stop_coverage > 0.0 && self.baseline_stop_coverage <= 1.0) {
+            return Err(CoreError::invalid(
+                "mission.baseline_stop_coverage",
+                format!("{} is not in (0, 1]", self.baseline_stop_coverage),
             ));
         }
         if self.max_plan_failures == 0 {

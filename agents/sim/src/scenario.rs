@@ -85,21 +85,26 @@ pub struct RobotSpec {
     pub tick: f64,
     /// Give up after this much simulated time, s.
     pub max_time: f64,
-    /// Coverage (fraction of target points, ground truth) that ends the mission.
-    pub coverage_goal: f64,
+    /// The judge's ground-truth stop, for experiments only: the mission ends
+    /// once the true coverage (fraction of target points) reaches this. Off
+    /// by default: a mission ends when every robot has declared itself done
+    /// by its own belief (a real robot has no ground truth), and the judge
+    /// only measures.
+    pub coverage_goal: Option<f64>,
 }
 
 impl Default for RobotSpec {
     fn default() -> Self {
-        RobotSpec { start: None, starts: Vec::new(), speed: 2.0, tick: 0.5, max_time: 900.0, coverage_goal: 0.95 }
+        RobotSpec { start: None, starts: Vec::new(), speed: 2.0, tick: 0.5, max_time: 900.0, coverage_goal: None }
     }
 }
 
 impl RobotSpec {
     /// Why a simulation ends at time `t` with ground-truth `coverage`: the
-    /// coverage goal reached, or the time limit; `None` while it goes on.
+    /// coverage goal reached (if one is set), or the time limit; `None`
+    /// while it goes on (the robots' own stop is the caller's to see).
     pub fn end_reason(&self, coverage: f64, t: f64) -> Option<String> {
-        if coverage >= self.coverage_goal {
+        if self.coverage_goal.is_some_and(|goal| coverage >= goal) {
             Some(format!("target covered ({:.1} %)", 100.0 * coverage))
         } else if t >= self.max_time {
             Some(format!("time limit of {} s reached", self.max_time))
@@ -273,12 +278,8 @@ impl Scenario {
                 return Err(SpecError::invalid(path, key, format!("{v} is not positive")));
             }
         }
-        if !(r.coverage_goal > 0.0 && r.coverage_goal <= 1.0) {
-            return Err(SpecError::invalid(
-                path,
-                "robot.coverage_goal",
-                format!("{} is not in (0, 1]", r.coverage_goal),
-            ));
+        if let Some(goal) = r.coverage_goal.filter(|g| !(*g > 0.0 && *g <= 1.0)) {
+            return Err(SpecError::invalid(path, "robot.coverage_goal", format!("{goal} is not in (0, 1]")));
         }
         if !(s.sensor.noise_std.is_finite() && s.sensor.noise_std >= 0.0) {
             return Err(SpecError::invalid(path, "sensor.noise_std", format!("{} is negative", s.sensor.noise_std)));

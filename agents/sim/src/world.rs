@@ -54,6 +54,15 @@ impl AnyWorld {
         })
     }
 
+    /// Sets (or, with `None`, clears) the judge's ground-truth stop,
+    /// `robot.coverage_goal` (a fraction in (0, 1]: the caller validates).
+    pub fn set_coverage_goal(&mut self, goal: Option<f64>) {
+        match self {
+            AnyWorld::D2(w) => w.scenario.truth.robot.coverage_goal = goal,
+            AnyWorld::D3(w) => w.scenario.truth.robot.coverage_goal = goal,
+        }
+    }
+
     /// The scenario.
     pub fn scenario(&self) -> &Scenario {
         match self {

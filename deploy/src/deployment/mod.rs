@@ -169,6 +169,7 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
             fleet: fleet.fleet.clone(),
             mission: install.join(mission_name),
             zenoh: client_zenoh(fleet, &local, tls_files(install, "coordinator")),
+            lockstep: false,
         };
         write(&dir.join("coordinator.toml"), &toml::to_string(&cc)?)?;
         let b = &fleet.binary;
@@ -234,6 +235,7 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
             seed: r.seed,
             zenoh: client_zenoh(fleet, &connect_to, tls_files(install, id)),
             sensor: SensorConfig::default(),
+            lockstep: false,
         };
         write(&dir.join("agent.toml"), &toml::to_string(&ac)?)?;
         let after = if r.router { "bestshot-router.service" } else { "" };

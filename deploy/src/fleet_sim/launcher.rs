@@ -12,6 +12,9 @@ pub(super) struct Launcher<'a> {
     /// The mission file every process is given (`DIR/mission.toml`).
     pub(super) mission: PathBuf,
     pub(super) sensor: SensorConfig,
+    /// The world steps in lockstep (not free-running): the agents and the
+    /// coordinator keep to its barrier.
+    pub(super) lockstep: bool,
 }
 
 impl Launcher<'_> {
@@ -29,14 +32,19 @@ impl Launcher<'_> {
             seed,
             zenoh: self.zenoh(),
             sensor: self.sensor,
+            lockstep: self.lockstep,
         };
         self.spawn("agent", id.as_str(), &toml::to_string(&config)?)
     }
 
     /// Writes `DIR/agents/coordinator.toml` and starts `bestshot coordinator`.
     pub(super) fn spawn_coordinator(&self) -> anyhow::Result<Child> {
-        let config =
-            CoordinatorConfig { fleet: self.fleet.clone(), mission: self.mission.clone(), zenoh: self.zenoh() };
+        let config = CoordinatorConfig {
+            fleet: self.fleet.clone(),
+            mission: self.mission.clone(),
+            zenoh: self.zenoh(),
+            lockstep: self.lockstep,
+        };
         self.spawn("coordinator", "coordinator", &toml::to_string(&config)?)
     }
 

@@ -52,7 +52,7 @@ use bestshot_proto::robot::{
     CONTRACT_VERSION, MISSION_FRAME,
 };
 use bestshot_proto::sensor::{self, record, CloudPoint, Depth, DepthFrameHeader, PointCloudHeader, Points, SensorKind};
-use bestshot_proto::{AgentState, Message, Mode};
+use bestshot_proto::{AgentState, Message, Mode, TickAgent, TickBarrier};
 use bestshot_sim::sensor::DepthSensor;
 use bestshot_sim::vehicle::{report_photo, Judge, RouteState, SimVehicle};
 use bestshot_sim::World;
@@ -194,6 +194,10 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         link.subscribe_robot(None, &RobotTopic::FROM_AGENT).await?;
     }
     link.subscribe(bestshot_proto::keys::all_assignments(&fleet)).await?;
+    if free_running.is_none() {
+        // The coordinator's answers to the lockstep's barriers.
+        link.subscribe(bestshot_proto::keys::coordinator_tick(&fleet)).await?;
+    }
     link.announce().await?;
     let endpoint = link
         .locators()
@@ -249,6 +253,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         endpoint: endpoint.clone(),
         mission,
         sensor: SensorConfig { kind: *sensor_kind, ..SensorConfig::for_fleet(n_robots) },
+        lockstep: free_running.is_none(),
     };
     for f in faults {
         let known = f.target == "coordinator" || (0..n_robots).any(|k| f.target == format!("r{k}"));

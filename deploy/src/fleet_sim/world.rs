@@ -11,6 +11,10 @@ use super::*;
 pub(super) const TICK_TIMEOUT: Duration = Duration::from_secs(120);
 /// How long the world waits before sending a frame again.
 pub(super) const RESEND_AFTER: Duration = Duration::from_secs(2);
+/// How long the world waits for the coordinator's answer to a barrier
+/// before it goes on without (the coordinator restarting, say: that tick
+/// is then not canonical).
+pub(super) const DECIDED_WAIT: Duration = Duration::from_secs(2);
 
 pub(super) struct SimRobot<const D: usize> {
     pub(super) id: Name,
@@ -579,7 +583,7 @@ pub(super) async fn run_tick<const D: usize>(
     photos: &mut Vec<FleetPhoto>,
     t: f64,
     out: &Path,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<BTreeMap<Name, AgentState>> {
     let mut answers = Answers::default();
     let seq_of: BTreeMap<Name, u64> = robots.iter().map(|r| (r.id.clone(), r.frame_seq)).collect();
     collect_answers(events, robots, frames, heard, &mut answers, t, "its frame", |r, s| {
@@ -614,10 +618,57 @@ pub(super) async fn run_tick<const D: usize>(
             if let Some(g) = more.goals.remove(&id) {
                 apply_goal(&mut robots[k], &g);
             }
+            answers.states.extend(more.states);
         }
         move_and_report(world, link, &mut robots[k], t, t + spec.tick).await?;
     }
-    Ok(())
+    Ok(answers.states)
+}
+
+/// Closes lockstep tick `tick` (begun at mission time `t`): publishes the
+/// barrier, what each agent had published by its end (`last`: the newest
+/// state of every agent not lost), and waits for the coordinator's answer
+/// to it, so that what it decided on these states is out before the next
+/// frames.
+#[allow(clippy::too_many_arguments)]
+pub(super) async fn close_tick<const D: usize>(
+    link: &FleetLink,
+    events: &mut FleetEvents,
+    robots: &mut [SimRobot<D>],
+    heard: &mut Heard,
+    last: &BTreeMap<Name, AgentState>,
+    tick: u64,
+    t: f64,
+) -> anyhow::Result<()> {
+    let agents = last
+        .values()
+        .filter(|s| robots.iter().any(|r| r.id == s.agent && r.lost_at_s.is_none()))
+        .map(|s| TickAgent { agent: s.agent.clone(), state_seq: s.seq, map_seq: s.map_seq, photos: s.photos })
+        .collect();
+    link.publish(&Message::Tick(TickBarrier { tick, time_s: t, agents })).await?;
+    let deadline = tokio::time::Instant::now() + DECIDED_WAIT;
+    loop {
+        match tokio::time::timeout_at(deadline, events.recv()).await {
+            Ok(Some(FleetEvent::Message(Message::Decided(d)))) if d.tick == tick => return Ok(()),
+            Ok(Some(FleetEvent::Message(m))) => {
+                heard.absorb(robots, &m, t);
+            }
+            Ok(Some(FleetEvent::Lost(who))) => {
+                if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
+                    warn!("agent {who} was lost at t = {t:.1} s");
+                    r.active = false;
+                    r.end_reason = "lost (its process ended or hung)".into();
+                    r.lost_at_s = Some(t);
+                }
+            }
+            Ok(Some(_)) => {}
+            Ok(None) => anyhow::bail!("the world's link closed"),
+            Err(_) => {
+                warn!("the coordinator did not answer the barrier of tick {tick} within {DECIDED_WAIT:?}: going on");
+                return Ok(());
+            }
+        }
+    }
 }
 
 pub(super) async fn simulate<const D: usize>(
@@ -637,6 +688,7 @@ pub(super) async fn simulate<const D: usize>(
     let mut judge = Judge::new(world.mission.target.len());
     let mut photos: Vec<FleetPhoto> = Vec::new();
     let (mut t, mut tick, mut last_progress) = (0.0, 0u64, 0.0);
+    let mut last: BTreeMap<Name, AgentState> = BTreeMap::new();
     let end_reason = loop {
         let coverage = judge.coverage();
         if let Some(why) = spec.end_reason(coverage, t) {
@@ -656,7 +708,10 @@ pub(super) async fn simulate<const D: usize>(
             );
         }
         let frames = publish_frames(world, &sensor, &mut rng, robots, t, tick)?;
-        run_tick(world, link, events, robots, &frames, &mut heard, &mut judge, &mut photos, t, out).await?;
+        let states =
+            run_tick(world, link, events, robots, &frames, &mut heard, &mut judge, &mut photos, t, out).await?;
+        last.extend(states);
+        close_tick(link, events, robots, &mut heard, &last, tick, t).await?;
         t += spec.tick;
         tick += 1;
     };
