@@ -1,25 +1,30 @@
 #!/usr/bin/env bash
-# Re-measures the fleet table of docs/results.md ("Fleet on one host"):
-# for each row, `bestshot sim` over seeds 1..5, REPS repetitions each
-# (fleet runs are not deterministic: message order varies), and prints
-# one markdown row per configuration.
+# Re-measures the fleet tables of docs/results.md ("Fleet on one host"):
+# for each row, `bestshot sim` over seeds 1..5, REPS repetitions each, and
+# prints one markdown row per configuration.
 #
 #   deploy/scripts/fleet-table.sh OUT [REPS] [BIN]
+#   ROWS="fleet-district:8: ..." deploy/scripts/fleet-table.sh OUT      # other rows
+#   EXTRA="--stop-at-coverage 0.95" deploy/scripts/fleet-table.sh OUT   # the judge's stop
 #
-# REPS defaults to 3 (15 runs per row), BIN to target/release/bestshot.
+# REPS defaults to 1: lockstep runs are deterministic since issue 16 (one
+# seed, one mission); before, 3 (15 runs per row). BIN defaults to
+# target/release/bestshot. A row is SCENARIO:ROBOTS:FLAG.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 out=$1
-reps=${2:-3}
+reps=${2:-1}
 bin=${3:-target/release/bestshot}
-rows="paper-2d:1: paper-2d:4: paper-2d:4:--shared-start fleet-campus:1: fleet-campus:4:"
+rows=${ROWS:-"paper-2d:1: paper-2d:4: paper-2d:4:--shared-start fleet-campus:1: fleet-campus:4:"}
+extra=${EXTRA:-}
 mkdir -p "$out"
 for row in $rows; do
     IFS=: read -r scenario robots flag <<<"$row"
     for rep in $(seq 1 "$reps"); do
         for seed in 1 2 3 4 5; do
             dir="$out/$scenario-$robots${flag:+-shared}-s$seed-r$rep"
-            "$bin" sim --scenario "deploy/scenarios/$scenario.toml" --robots "$robots" --seed "$seed" $flag \
+            # shellcheck disable=SC2086
+            "$bin" sim --scenario "deploy/scenarios/$scenario.toml" --robots "$robots" --seed "$seed" $flag $extra \
                 --out "$dir" >/dev/null 2>"$dir.log" || { echo "failed: $dir.log" >&2; exit 1; }
         done
     done
@@ -45,8 +50,8 @@ def held_twice(r):
                 return 1
             holder[a["agent"]] = a["region"]
     return 0
-print("| scenario | starts | robots | runs | mission time (s), mean (min-max) | photos, mean | duplicate photos, mean | total path (m), mean | coverage, min | collisions | regions held twice |")
-print("|---|---|---|---|---|---|---|---|---|---|---|")
+print("| scenario | starts | robots | runs | mission time (s), mean (min-max) | photos, mean | duplicate photos, mean | total path (m), mean | coverage, mean (min) | collisions | regions held twice | wall (s), mean | x real time, mean | fleet kB per robot per s |")
+print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 for key, rs in groups.items():
     shared = key.endswith("-shared")
     parts = key.replace("-shared", "").rsplit("-", 1)
@@ -56,6 +61,8 @@ for key, rs in groups.items():
     mean = lambda xs: sum(xs) / len(xs)
     print(f"| {scenario} | {starts} | {robots} | {len(rs)} | {mean(t):.1f} ({min(t):.1f}-{max(t):.1f}) | "
           f"{mean([len(r['photos']) for r in rs]):.1f} | {mean([r['duplicate_photos'] for r in rs]):.1f} | "
-          f"{mean([r['path_length_m'] for r in rs]):.0f} | {min(r['coverage'] for r in rs):.3f} | "
-          f"{sum(r['collisions'] for r in rs)} | {sum(held_twice(r) for r in rs)} |")
+          f"{mean([r['path_length_m'] for r in rs]):.0f} | {mean([r['coverage'] for r in rs]):.3f} ({min(r['coverage'] for r in rs):.3f}) | "
+          f"{sum(r['collisions'] for r in rs)} | {sum(held_twice(r) for r in rs)} | "
+          f"{mean([r['wall_time_s'] for r in rs]):.1f} | {mean([r['mission_time_s'] / r['wall_time_s'] for r in rs]):.1f} | "
+          f"{mean([mean([x['fleet_bytes_per_s'] for x in r['robots']]) for r in rs]) / 1000:.2f} |")
 PY

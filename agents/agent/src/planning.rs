@@ -453,7 +453,10 @@ impl<const D: usize> Agent<D> {
             return Ok(Decision::Move(vec![*position]));
         }
         // Replan if the goal moved, or the path is now blocked.
-        let goal_moved = self.goal.is_none_or(|g| (g - best).norm() > self.params.replan_distance);
+        // A far viewpoint's drift (the swarm refines it every tick) does not
+        // replan the whole path: the threshold grows with the distance left.
+        let drift = self.params.replan_distance.max(self.params.replan_fraction * (best - position).norm());
+        let goal_moved = self.goal.is_none_or(|g| (g - best).norm() > drift);
         let planned = {
             let keep_out = |p: &Vector<D>| self.near_target(p);
             let check = Collision::new(&self.map, self.params.collision, &keep_out, self.lo, self.hi);
@@ -469,6 +472,23 @@ impl<const D: usize> Agent<D> {
                 self.path_progress = 0;
                 self.goal = Some(best);
                 self.plan_failures = 0;
+            }
+            Some(Err(PlanError::StartBlocked(_))) => {
+                // Standing within the collision margin (of an obstacle seen
+                // since, or of the target's keep-out): no planner starts
+                // here, so step out first, to the nearest free point.
+                self.replans += 1;
+                self.path.clear();
+                if let Some(out) = self.escape(position) {
+                    tracing::debug!(
+                        "the start {:?} is in collision: stepping out to {:?}",
+                        position.as_slice(),
+                        out.as_slice()
+                    );
+                    return Ok(Decision::Move(vec![*position, out]));
+                }
+                self.plan_failures += 1;
+                return Ok(Decision::Move(vec![*position]));
             }
             Some(Err(e)) => {
                 self.replans += 1;
@@ -527,6 +547,26 @@ impl<const D: usize> Agent<D> {
         let mut ahead = vec![*position];
         ahead.extend_from_slice(&self.path[next..]);
         Ok(Decision::Move(ahead))
+    }
+
+    /// The nearest point (rings of 8 to 32 directions, out to 4 margins)
+    /// the planners may start from, if any.
+    fn escape(&self, position: &Vector<D>) -> Option<Vector<D>> {
+        let keep_out = |p: &Vector<D>| self.near_target(p);
+        let check = Collision::new(&self.map, self.params.collision, &keep_out, self.lo, self.hi);
+        let step = 0.5 * self.map.resolution();
+        let rings = ((4.0 * self.params.collision.margin.max(step)) / step).ceil() as usize;
+        (1..=rings).find_map(|k| {
+            let r = k as f64 * step;
+            let n = (8 * k).min(32);
+            (0..n).find_map(|j| {
+                let a = std::f64::consts::TAU * j as f64 / n as f64;
+                let mut p = *position;
+                p[0] += r * a.cos();
+                p[1] += r * a.sin();
+                check.free(&p).then_some(p)
+            })
+        })
     }
 
     /// Where the strategy wants to go next: `Ok((viewpoint, bestshot))`,

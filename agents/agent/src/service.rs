@@ -294,8 +294,8 @@ where
     let t = me.tally;
     info!(
         "agent {id}: {} frames received over iceoryx2 service {} ({} missed, {} rejected, {} superseded by newer \
-         frames before the agent took them); {} integrated, {} decisions, {} repeated ticks answered again, \
-         {} photos failed; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
+         frames before the agent took them); {} integrated, {} decisions, {} paths planned, {} repeated ticks \
+         answered again, {} photos failed, {} lockstep ticks not canonical; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
         stats.received,
         receiver.service(),
         stats.missed,
@@ -303,8 +303,10 @@ where
         stats.superseded,
         t.integrated,
         t.decisions,
+        me.robot.agent.replans(),
         t.repeated,
         t.photos_failed,
+        me.lockstep.as_ref().map_or(0, |l| l.timeouts),
         stats.receiving.as_secs_f64() * 1e3,
         (stats.receiving + busy).as_secs_f64() * 1e3
     );

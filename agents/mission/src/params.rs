@@ -22,6 +22,9 @@ pub struct MissionParams {
     pub arrive_tolerance: f64,
     /// Replan when the best viewpoint moves farther than this from the goal.
     pub replan_distance: f64,
+    /// ... or, if more, farther than this fraction of the distance still to
+    /// go (a far viewpoint's drift does not replan the whole path).
+    pub replan_fraction: f64,
     /// A view is worth a photo only if its `G` is at least this fraction of
     /// the number of target points (the gain is counted in target points).
     pub min_score_fraction: f64,
@@ -52,6 +55,7 @@ impl Default for MissionParams {
             collision: CollisionParams::default(),
             arrive_tolerance: 0.75,
             replan_distance: 1.5,
+            replan_fraction: 0.1,
             min_score_fraction: 0.02,
             baseline_stop_coverage: 0.95,
             pso_restarts: 3,
@@ -78,6 +82,12 @@ impl MissionParams {
             if !(v.is_finite() && v > 0.0) {
                 return Err(CoreError::invalid(name, format!("{v} is not positive")));
             }
+        }
+        if !(self.replan_fraction.is_finite() && (0.0..1.0).contains(&self.replan_fraction)) {
+            return Err(CoreError::invalid(
+                "mission.replan_fraction",
+                format!("{} is not in [0, 1)", self.replan_fraction),
+            ));
         }
         if !(self.min_score_fraction.is_finite() && (0.0..=1.0).contains(&self.min_score_fraction)) {
             return Err(CoreError::invalid(
