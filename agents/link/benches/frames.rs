@@ -91,9 +91,14 @@ enum Wake {
     /// `bestshot agent` runs), then `spawn_blocking` to the thread that
     /// steps the agent: a second cross-thread hop.
     AgentHop,
-    /// The agent's path since: the same task, which steps the agent where
-    /// it woke (`block_in_place`).
+    /// The same task, which steps the agent where it woke
+    /// (`block_in_place`), the frames still from the `FrameReceiver`'s
+    /// thread.
     AgentInPlace,
+    /// The agent's path since issue 16: a `FrameStream`, awaited on the
+    /// runtime (epoll on the iceoryx2 listener's file descriptor, no thread
+    /// of its own), then `block_in_place`.
+    AgentStream,
 }
 
 /// The echo process (iceoryx2): a frame in on `ping`, its sequence back on
@@ -104,7 +109,28 @@ fn echo_iceoryx2(wait: Wake) {
         FramePublisher::<sensor::Depth>::open(&format!("bench-echo-out-{}", std::process::id()), &pong, &limits())
             .unwrap();
     let node = format!("bench-echo-in-{}", std::process::id());
-    if matches!(wait, Wake::AgentHop | Wake::AgentInPlace) {
+    if wait == Wake::AgentStream {
+        // The agent's runtime: one thread, which polls epoll itself.
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        runtime.block_on(async move {
+            let mut rx =
+                bestshot_link::shm::FrameStream::open_with::<sensor::Depth>(&node, &ping, &limits(), |h, d| {
+                    std::hint::black_box(d[d.len() - 1]);
+                    Ok((h.sequence, h.timestamp_ns))
+                })
+                .unwrap();
+            println!("ready");
+            while let Ok(batch) = rx.recv().await {
+                let acks: Vec<(u64, u64)> =
+                    batch.into_iter().map(|(seq, sent)| (seq, now_ns().saturating_sub(sent))).collect();
+                for (seq, one_way) in acks {
+                    let mut ack = header(seq, 2, 2);
+                    ack.tick = one_way;
+                    out.publish(&ack, &[0.0; 4]).unwrap();
+                }
+            }
+        });
+    } else if matches!(wait, Wake::AgentHop | Wake::AgentInPlace) {
         let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<sensor::Depth, _>(&node, &ping, &limits(), |h, d| {
             std::hint::black_box(d[d.len() - 1]);
             Ok((h.sequence, h.timestamp_ns))
@@ -276,7 +302,8 @@ fn iceoryx(wait: Wake) -> (Iceoryx, Child) {
         Wake::Receiver => "iceoryx2-receiver",
         Wake::Spin => "iceoryx2-spin",
         Wake::AgentHop => "iceoryx2-agent-hop",
-        Wake::AgentInPlace => "iceoryx2-agent",
+        Wake::AgentInPlace => "iceoryx2-agent-in-place",
+        Wake::AgentStream => "iceoryx2-agent",
     });
     (Iceoryx { out, acks, ready: None, got: Default::default() }, child)
 }
@@ -466,7 +493,8 @@ fn bench(c: &mut Criterion) {
     for (name, wait) in [
         ("iceoryx2, agent's FrameReceiver", Wake::Receiver),
         ("iceoryx2, agent's path: tokio task, then spawn_blocking (before)", Wake::AgentHop),
-        ("iceoryx2, agent's path: tokio task, block_in_place (now)", Wake::AgentInPlace),
+        ("iceoryx2, agent's path: tokio task, block_in_place", Wake::AgentInPlace),
+        ("iceoryx2, agent's path: FrameStream on a one-thread runtime, stepped in place (now)", Wake::AgentStream),
         ("iceoryx2, spinning receiver", Wake::Spin),
     ] {
         let (mut ice, mut child) = iceoryx(wait);
@@ -516,7 +544,8 @@ fn main() {
         Some("iceoryx2-receiver") => echo_iceoryx2(Wake::Receiver),
         Some("iceoryx2-spin") => echo_iceoryx2(Wake::Spin),
         Some("iceoryx2-agent-hop") => echo_iceoryx2(Wake::AgentHop),
-        Some("iceoryx2-agent") => echo_iceoryx2(Wake::AgentInPlace),
+        Some("iceoryx2-agent-in-place") => echo_iceoryx2(Wake::AgentInPlace),
+        Some("iceoryx2-agent") => echo_iceoryx2(Wake::AgentStream),
         Some("one-core") => one_core(),
         Some("wake-across") => {
             let p50 = wake_p50((0, 1));

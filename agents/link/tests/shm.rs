@@ -446,3 +446,46 @@ fn a_driver_that_opens_the_service_with_other_limits_is_told_which() {
         assert!(e.contains(needle), "{needle:?} not in: {e}");
     }
 }
+
+/// A `FrameStream` (awaited on the runtime, no thread of its own) wakes on
+/// frames published after it waits, takes every one in order, validates
+/// each, and counts a gap in the sequence as missed.
+#[test]
+fn a_frame_stream_on_the_runtime_takes_every_frame_in_order() {
+    let service = service("stream");
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let mut rx = shm::FrameStream::open_with::<sensor::Depth>(
+            &format!("test-stream-sub-{}", std::process::id()),
+            &service,
+            &limits(),
+            |h, d| Ok((h.sequence, d.len())),
+        )
+        .unwrap();
+        // Published while the stream waits: it wakes.
+        let name = service.clone();
+        let publish = std::thread::spawn(move || {
+            let mut p = FramePublisher::<sensor::Depth>::open(
+                &format!("test-stream-pub-{}", std::process::id()),
+                &name,
+                &limits(),
+            )
+            .unwrap();
+            std::thread::sleep(Duration::from_millis(50));
+            for seq in [1, 2, 3, 5] {
+                p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
+            }
+            // Open until the frames were taken.
+            std::thread::sleep(Duration::from_millis(500));
+        });
+        let mut got = Vec::new();
+        while got.len() < 4 {
+            let batch = tokio::time::timeout(Duration::from_secs(5), rx.recv()).await.expect("woken").unwrap();
+            got.extend(batch.into_iter().map(|(seq, _)| seq));
+        }
+        publish.join().unwrap();
+        assert_eq!(got, [1, 2, 3, 5]);
+        let c = rx.stats().snapshot();
+        assert_eq!((c.received, c.rejected, c.missed), (4, 0, 1), "{c:?}");
+    });
+}

@@ -7,7 +7,7 @@
 //!
 //! # Threads
 //!
-//! iceoryx2 ports are not `Send` and have no async API, so
+//! iceoryx2 ports are not `Send` and have no async API of their own, so
 //! [`FrameReceiver::spawn`] runs the subscriber on a dedicated thread that
 //! sleeps in a `WaitSet` on the event service (woken by each frame, and by
 //! an interval to notice shutdown), validates each sample in place, turns
@@ -17,6 +17,11 @@
 //! overflows; when the agent falls behind, the oldest frames in the queue
 //! give way to newer ones (counted as superseded). Gaps in the sequence
 //! numbers (counted as missed) are frames the receiver never saw.
+//!
+//! [`FrameStream`] is the other way: no thread of its own, the awaiting task
+//! is woken by epoll on the iceoryx2 listener's file descriptor and takes
+//! the frames itself (one wake-up per frame on a one-thread runtime; see
+//! `BENCHMARKS.md`). It is not `Send`: it is awaited where it was opened.
 //!
 //! # Crash safety
 //!
@@ -36,7 +41,7 @@ mod receiver;
 
 pub use decode::{points_to_frame, BeamDecoder, SensorFrame};
 pub use publisher::{FramePublisher, LoanedFrame};
-pub use receiver::{FrameCounts, FrameQueue, FrameReceiver, FrameStats, FrameSubscriber};
+pub use receiver::{FrameCounts, FrameQueue, FrameReceiver, FrameStats, FrameStream, FrameSubscriber};
 
 /// An agent's sensor: the kind of frames and the service's limits
 /// (iceoryx2's defaults are 2 publishers, 8 subscribers, 20 nodes and a

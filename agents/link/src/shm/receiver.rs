@@ -53,6 +53,171 @@ impl<L: Layout> FrameSubscriber<L> {
     }
 }
 
+/// A raw file descriptor that tokio may watch (the iceoryx2 listener owns
+/// it, and outlives the watch: both live in one [`FrameStream`]).
+struct WatchedFd(std::os::fd::RawFd);
+
+impl std::os::fd::AsRawFd for WatchedFd {
+    fn as_raw_fd(&self) -> std::os::fd::RawFd {
+        self.0
+    }
+}
+
+/// Consumes a listener's notifications and takes every sample there is.
+type Drain<T> = Box<dyn FnMut(&mut Vec<T>)>;
+
+/// One robot's frames, received on the async runtime itself: the task that
+/// awaits [`FrameStream::recv`] is woken by epoll on the iceoryx2
+/// listener's file descriptor and takes the frames itself, so a frame costs
+/// one wake-up, of the task that uses it (a [`FrameReceiver`] costs two: its
+/// thread's, then the task's). Not `Send`: await it where it was opened (the
+/// agent's loop runs in the runtime's `block_on`). Frames wait in the
+/// iceoryx2 subscriber's buffer (`limits.buffer`) until taken; when the
+/// agent is slower than the sensor the oldest are overwritten there, and
+/// counted as missed by their sequence numbers.
+pub struct FrameStream<T> {
+    // Declared first: dropped (deregistered) before the listener it watches.
+    fd: tokio::io::unix::AsyncFd<WatchedFd>,
+    drain: Drain<T>,
+    stats: Arc<FrameStats>,
+    service: String,
+}
+
+impl<T> std::fmt::Debug for FrameStream<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrameStream").field("service", &self.service).finish_non_exhaustive()
+    }
+}
+
+impl<const D: usize> FrameStream<SensorFrame<D>> {
+    /// Opens `service` (depth images) for the calling task, as beams of a
+    /// `D`-dimensional world; must run inside a tokio runtime.
+    pub fn open(node_name: &str, service: &str, limits: &SensorConfig) -> Result<Self, ShmError> {
+        let mut decoder = BeamDecoder::<D>::default();
+        Self::open_with::<Depth>(node_name, service, limits, move |h, d| decoder.decode(h, d))
+    }
+
+    /// [`Self::open`] for a point cloud service.
+    pub fn open_points(node_name: &str, service: &str, limits: &SensorConfig) -> Result<Self, ShmError> {
+        Self::open_with::<Points>(node_name, service, limits, points_to_frame::<D>)
+    }
+}
+
+impl<T: 'static> FrameStream<T> {
+    /// [`FrameStream::open`] with another conversion of each frame, run on
+    /// the sample in shared memory (see [`FrameReceiver::spawn_with`]).
+    pub fn open_with<L: Layout + 'static>(
+        node_name: &str,
+        service: &str,
+        limits: &SensorConfig,
+        mut convert: impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError> + 'static,
+    ) -> Result<Self, ShmError> {
+        let sub = subscribe::<L>(node_name, service, limits)?;
+        // SAFETY (both): the descriptor is the listener's, open as long as
+        // the listener lives; the listener lives in `drain`, beside the
+        // watch, and is dropped after it (field order), and its descriptor
+        // never changes during its life (iceoryx2's `FileDescriptorBased`).
+        #[allow(unsafe_code)]
+        let raw = unsafe { sub.listener.file_descriptor().native_handle() };
+        #[allow(unsafe_code)]
+        let fd =
+            unsafe { tokio::io::unix::AsyncFd::register_with_interest(WatchedFd(raw), tokio::io::Interest::READABLE) }
+                .map_err(|e| shm_err(service, format!("cannot watch the listener's file descriptor: {e}")))?;
+        let stats = Arc::new(FrameStats::default());
+        let (counted, name) = (stats.clone(), service.to_string());
+        let mut last = None;
+        let drain = Box::new(move |out: &mut Vec<T>| {
+            // The notifications first, then every sample there is (a
+            // frame may have come before its notification).
+            let _ = sub.listener.try_wait(|_| {});
+            take_samples::<L, T>(&sub, &mut convert, &mut last, &counted, &name, |frame| out.push(frame));
+        });
+        Ok(FrameStream { fd, drain, stats, service: service.to_string() })
+    }
+
+    /// Waits for frames and takes every one there is, oldest first.
+    pub async fn recv(&mut self) -> Result<Vec<T>, ShmError> {
+        let mut frames = Vec::new();
+        loop {
+            (self.drain)(&mut frames);
+            if !frames.is_empty() {
+                return Ok(frames);
+            }
+            let mut guard = self
+                .fd
+                .readable()
+                .await
+                .map_err(|e| shm_err(&self.service, format!("waiting on the listener failed: {e}")))?;
+            // Cleared before the drain: a notification after it sets the
+            // readiness again, so none is slept through.
+            guard.clear_ready();
+        }
+    }
+
+    /// What it counted so far.
+    pub fn stats(&self) -> &FrameStats {
+        &self.stats
+    }
+
+    /// The service's name.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+/// Takes every sample `sub` holds: checks its layout and sequence, converts
+/// it, counts it, and hands the valid ones to `out`.
+fn take_samples<L: Layout, T>(
+    sub: &Subscription<L>,
+    convert: &mut impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError>,
+    last: &mut Option<u64>,
+    stats: &FrameStats,
+    service: &str,
+    mut out: impl FnMut(T),
+) {
+    loop {
+        let sample = match sub.subscriber.receive() {
+            Ok(Some(s)) => s,
+            Ok(None) => break,
+            Err(e) => {
+                tracing::warn!("{service}: receive failed: {e:?}");
+                break;
+            }
+        };
+        let started = Instant::now();
+        let header = *sample.user_header();
+        // The layout first, whatever the conversion checks.
+        let decoded = L::check(&header).and_then(|()| convert(&header, sample.payload()));
+        drop(sample);
+        // Sequence numbers count on every frame of the publisher, the
+        // rejected ones too: a rejected frame is not also a gap.
+        let seq = L::sequence(&header);
+        match *last {
+            Some(l) if seq > l + 1 => {
+                stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);
+                tracing::warn!("{service}: {} frame(s) missed before frame {seq}", seq - l - 1);
+            }
+            Some(l) if seq < l => tracing::info!(
+                "{service}: the sequence started again (frame {seq} after {l}): a restarted driver or a \
+                 new publisher; its frames are taken as they come"
+            ),
+            _ => {}
+        }
+        *last = Some(seq);
+        match decoded {
+            Ok(frame) => {
+                stats.received.fetch_add(1, Ordering::Relaxed);
+                stats.receive_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                out(frame);
+            }
+            Err(e) => {
+                stats.rejected.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("{service}: rejected frame {seq}: {e}");
+            }
+        }
+    }
+}
+
 /// What a receiver counted.
 #[derive(Debug, Default)]
 pub struct FrameStats {
@@ -359,46 +524,6 @@ fn receive_loop<L: Layout, T>(
         // Consume the notifications, then every sample there is (a frame
         // may have come before its notification, or with a dropped one).
         let _ = sub.listener.try_wait(|_| {});
-        loop {
-            let sample = match sub.subscriber.receive() {
-                Ok(Some(s)) => s,
-                Ok(None) => break,
-                Err(e) => {
-                    tracing::warn!("{service}: receive failed: {e:?}");
-                    break;
-                }
-            };
-            let started = Instant::now();
-            let header = *sample.user_header();
-            // The layout first, whatever the conversion checks.
-            let decoded = L::check(&header).and_then(|()| convert(&header, sample.payload()));
-            drop(sample);
-            // Sequence numbers count on every frame of the publisher, the
-            // rejected ones too: a rejected frame is not also a gap.
-            let seq = L::sequence(&header);
-            match last {
-                Some(l) if seq > l + 1 => {
-                    stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);
-                    tracing::warn!("{service}: {} frame(s) missed before frame {seq}", seq - l - 1);
-                }
-                Some(l) if seq < l => tracing::info!(
-                    "{service}: the sequence started again (frame {seq} after {l}): a restarted driver or a \
-                     new publisher; its frames are taken as they come"
-                ),
-                _ => {}
-            }
-            last = Some(seq);
-            match decoded {
-                Ok(frame) => {
-                    stats.received.fetch_add(1, Ordering::Relaxed);
-                    stats.receive_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                    tx.push(frame, stats);
-                }
-                Err(e) => {
-                    stats.rejected.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!("{service}: rejected frame {seq}: {e}");
-                }
-            }
-        }
+        take_samples::<L, T>(&sub, &mut convert, &mut last, stats, service, |frame| tx.push(frame, stats));
     }
 }
