@@ -142,13 +142,13 @@ fn one_seed_gives_one_lockstep_mission() {
     let run = || {
         let (mut r, stderr, out) = sim("repeat", 3, &["--seed", "4"]);
         // Nothing decided on without its whole barrier.
-        assert!(!stderr.contains("not canonical"), "{stderr}");
+        assert!(!stderr.contains("is not canonical"), "{stderr}");
         for k in 0..3 {
             let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
-            assert!(!log.contains("not canonical"), "r{k}: {log}");
+            assert!(!log.contains("is not canonical"), "r{k}: {log}");
         }
         let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
-        assert!(!log.contains("not canonical"), "coordinator: {log}");
+        assert!(!log.contains("is not canonical"), "coordinator: {log}");
         r.as_object_mut().unwrap().remove("wall_time_s");
         r
     };

@@ -295,7 +295,7 @@ where
     info!(
         "agent {id}: {} frames received over iceoryx2 service {} ({} missed, {} rejected, {} superseded by newer \
          frames before the agent took them); {} integrated, {} decisions, {} paths planned, {} repeated ticks \
-         answered again, {} photos failed, {} lockstep ticks not canonical; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
+         answered again, {} photos failed, {} lockstep ticks decided on without their whole barrier; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
         stats.received,
         receiver.service(),
         stats.missed,

@@ -39,7 +39,9 @@ pub struct RobotReport {
     /// Why it stopped.
     pub end_reason: String,
     /// Bytes of fleet messages (state, map deltas, coverage, photo records;
-    /// encoded, without Zenoh's framing) it published that reached the world.
+    /// encoded, without Zenoh's framing) it published that reached the
+    /// world: each photo record once, however often it was sent, and not
+    /// the snapshots it served to catch-up queries.
     pub fleet_bytes: usize,
     /// `fleet_bytes` per simulated second of the mission.
     pub fleet_bytes_per_s: f64,

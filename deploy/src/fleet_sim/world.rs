@@ -181,7 +181,17 @@ impl Heard {
         m: &Message,
         t: f64,
     ) -> Vec<bestshot_proto::PhotoRecord> {
-        account(robots, m);
+        // What each robot published, once: not the snapshots it served to
+        // catch-up queries, nor a record sent again until acknowledged
+        // (both follow the wall clock, and a report's bytes do not).
+        let first = match m {
+            Message::Photo(p) => !self.photo_records.contains(&(p.source.clone(), p.photo)),
+            Message::Snapshot(_) => false,
+            _ => true,
+        };
+        if first {
+            account(robots, m);
+        }
         self.assignments.extend(AssignmentRecord::from_message(m, t));
         let mut new = Vec::new();
         match m {
@@ -414,14 +424,7 @@ pub(super) async fn collect_answers<const D: usize>(
                     list.push(q);
                 }
             }
-            Ok(Some(FleetEvent::Lost(who))) => {
-                if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
-                    warn!("agent {who} was lost at t = {t:.1} s");
-                    r.active = false;
-                    r.end_reason = "lost (its process ended or hung)".into();
-                    r.lost_at_s = Some(t);
-                }
-            }
+            Ok(Some(FleetEvent::Lost(who))) => mark_lost(robots, &who, t),
             Ok(Some(_)) => {}
             Ok(None) => anyhow::bail!("the world's link closed"),
             Err(_) if tokio::time::Instant::now() < deadline => {}
@@ -625,6 +628,16 @@ pub(super) async fn run_tick<const D: usize>(
     Ok(answers.states)
 }
 
+/// A robot whose agent's token went away at `t` is no longer simulated.
+fn mark_lost<const D: usize>(robots: &mut [SimRobot<D>], who: &Name, t: f64) {
+    if let Some(r) = robots.iter_mut().find(|r| r.id == *who && r.active) {
+        warn!("agent {who} was lost at t = {t:.1} s");
+        r.active = false;
+        r.end_reason = "lost (its process ended or hung)".into();
+        r.lost_at_s = Some(t);
+    }
+}
+
 /// Closes lockstep tick `tick` (begun at mission time `t`): publishes the
 /// barrier, what each agent had published by its end (`last`: the newest
 /// state of every agent not lost), and waits for the coordinator's answer
@@ -653,18 +666,14 @@ pub(super) async fn close_tick<const D: usize>(
             Ok(Some(FleetEvent::Message(m))) => {
                 heard.absorb(robots, &m, t);
             }
-            Ok(Some(FleetEvent::Lost(who))) => {
-                if let Some(r) = robots.iter_mut().find(|r| r.id == who && r.active) {
-                    warn!("agent {who} was lost at t = {t:.1} s");
-                    r.active = false;
-                    r.end_reason = "lost (its process ended or hung)".into();
-                    r.lost_at_s = Some(t);
-                }
-            }
+            Ok(Some(FleetEvent::Lost(who))) => mark_lost(robots, &who, t),
             Ok(Some(_)) => {}
             Ok(None) => anyhow::bail!("the world's link closed"),
             Err(_) => {
-                warn!("the coordinator did not answer the barrier of tick {tick} within {DECIDED_WAIT:?}: going on");
+                warn!(
+                    "the coordinator did not answer the barrier of tick {tick} within {DECIDED_WAIT:?}: going on \
+                     (this tick is not canonical)"
+                );
                 return Ok(());
             }
         }
