@@ -141,6 +141,22 @@ struct SparseSym {
     vals: Vec<f64>,
 }
 
+/// `a` with `jitter` added to its diagonal.
+fn system_with(a: &SparseSym, jitter: f64) -> std::borrow::Cow<'_, SparseSym> {
+    if jitter == 0.0 {
+        return std::borrow::Cow::Borrowed(a);
+    }
+    let mut b = a.clone();
+    for i in 0..b.starts.len() - 1 {
+        for k in b.starts[i]..b.starts[i + 1] {
+            if b.cols[k] as usize == i {
+                b.vals[k] += jitter;
+            }
+        }
+    }
+    std::borrow::Cow::Owned(b)
+}
+
 impl SparseSym {
     fn mul(&self, x: &[f64], y: &mut [f64]) {
         for (i, yi) in y.iter_mut().enumerate() {
@@ -151,8 +167,10 @@ impl SparseSym {
 }
 
 /// Conjugate gradients for `A x = b` from `x`'s initial value; stops at
-/// `|r| <= tol |b|`.
-fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize) {
+/// `|r| <= tol |b|`. Returns whether it got there (not on running out of
+/// iterations, or on a direction with `p^T A p <= 0`: `A` not positive
+/// definite).
+fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize) -> bool {
     let n = b.len();
     let mut ax = vec![0.0; n];
     a.mul(x, &mut ax);
@@ -160,7 +178,7 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
     let b_norm2: f64 = b.iter().map(|v| v * v).sum();
     if b_norm2 == 0.0 {
         x.iter_mut().for_each(|v| *v = 0.0);
-        return;
+        return true;
     }
     let stop = tol * tol * b_norm2;
     let mut p = r.clone();
@@ -187,6 +205,7 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
             p[i] = r[i] + beta * p[i];
         }
     }
+    rr <= stop
 }
 
 /// Relative residual at which a candidate's local solve stops: the gain is
@@ -202,6 +221,7 @@ const KERNEL_TABLE_SIZE: usize = 2048;
 /// at most this many entries (12 bytes each); finer targets use buckets.
 const NEIGHBOUR_LIST_BUDGET: usize = 4_000_000;
 const NO_NODE: u32 = u32::MAX;
+
 
 /// A GP training point after merging identical samples: `n` observations
 /// of `y` at `x` are one observation with noise `sigma_n^2 / n`, which gives
@@ -319,6 +339,8 @@ pub struct LocalCoverage<const D: usize> {
     alpha: Vec<f64>,
     mu_raw: Vec<f64>,
     mu: Vec<f64>,
+    /// Diagonal noise the last prior solve had to add (0 if none).
+    jitter: f64,
 }
 
 impl<const D: usize> LocalCoverage<D> {
@@ -365,9 +387,16 @@ impl<const D: usize> LocalCoverage<D> {
             alpha: Vec::new(),
             mu_raw: vec![0.0; targets.len()],
             mu: vec![0.0; targets.len()],
+            jitter: 0.0,
         };
         me.sites = me.site_neighbours();
         Ok(me)
+    }
+
+    /// The diagonal noise the last capture's prior solve had to add to stay
+    /// positive definite (0: none, the usual case).
+    pub fn jitter(&self) -> f64 {
+        self.jitter
     }
 
     /// Precomputes the target-to-target neighbourhoods, unless too large.
@@ -606,7 +635,9 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
                 }
             }
             let mut delta = vec![0.0; nodes.len()];
-            conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
+            // A breakdown leaves `delta` at its last iterate, which still
+            // ranks the candidate; the prior solve below guards itself.
+            let _ = conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
             // Change of the posterior mean at the target points near L.
             let mut touched: Vec<u32> = Vec::new();
             for (n, d) in nodes.iter().zip(&delta) {
@@ -632,6 +663,7 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
 
     fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError> {
         self.samples.extend_from_slice(samples);
+        self.jitter = 0.0;
         let kept: Vec<Sample<D>> = self.samples.iter().filter(|s| self.keep(s)).copied().collect();
         let old: Vec<(Node<D>, f64)> = self.nodes.iter().copied().zip(self.alpha.iter().copied()).collect();
         self.nodes =
@@ -655,7 +687,22 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         self.free_nodes = free_ids;
         let system = self.system(&self.prior_set());
         let y: Vec<f64> = self.nodes.iter().map(|n| n.y).collect();
-        conjugate_gradient(&system, &y, &mut self.alpha, CG_TOLERANCE_CAPTURE, CG_MAX_ITER);
+        let start = self.alpha.clone();
+        let mut jitter = 0.0;
+        while !conjugate_gradient(&system_with(&system, jitter), &y, &mut self.alpha, CG_TOLERANCE_CAPTURE, CG_MAX_ITER)
+        {
+            // The truncated kernel is not exactly positive definite (it
+            // drops values below `cutoff`), and once a point has been seen
+            // by many rays its merged noise `sigma_n^2 / n` is too small to
+            // make up for it: conjugate gradients then broke down
+            // (`p^T A p <= 0`, residual 0.1 to 16) and a robot's belief fell
+            // after each photo of a face it had photographed before, so it
+            // photographed it again and again. Add noise to the diagonal
+            // until the system is positive definite instead.
+            jitter = if jitter == 0.0 { 0.25 * self.params.sigma_n * self.params.sigma_n } else { 2.0 * jitter };
+            self.alpha.clone_from(&start);
+            self.jitter = jitter;
+        }
         let mut mu_raw = vec![0.0; self.targets.len()];
         for (n, a) in self.nodes.iter().zip(&self.alpha) {
             self.for_each_target(n, |t, k| mu_raw[t] += k * a);
@@ -671,5 +718,63 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
 
     fn params(&self) -> GpParams {
         self.params
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// The paper-3d target: two 10 x 10 m faces 1 m apart, a 0.5 m lattice.
+    fn faces() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+        let (mut points, mut normals) = (Vec::new(), Vec::new());
+        for (y, ny) in [(0.0, -1.0), (1.0, 1.0)] {
+            for i in 0..21 {
+                for k in 0..21 {
+                    points.push(Vector3::new(0.5 * i as f64, y, 0.5 * k as f64));
+                    normals.push(Vector3::new(0.0, ny, 0.0));
+                }
+            }
+        }
+        (points, normals)
+    }
+
+    #[test]
+    fn photographing_a_face_again_never_lowers_its_belief() {
+        let (points, normals) = faces();
+        let params = GpParams { sigma_l: 0.5, ..GpParams::default() };
+        let mut gp = LocalCoverage::new(&points, &normals, params).unwrap();
+        // A photo of a face: a dense ray pattern hits each of its points
+        // about 5 times; a few rays pass its edge.
+        let photo = |face: usize| -> Vec<Sample<3>> {
+            let mut s: Vec<Sample<3>> = (0..441)
+                .flat_map(|i| {
+                    std::iter::repeat_n(
+                        Sample { x: points[441 * face + i], y: 1.0, site: Some((441 * face + i) as u32) },
+                        5,
+                    )
+                })
+                .collect();
+            let y = if face == 0 { -0.6 } else { 1.6 };
+            s.extend((0..11).map(|k| Sample { x: Vector3::new(-0.6, y, k as f64), y: 0.0, site: None }));
+            s
+        };
+        gp.capture(&photo(1)).unwrap();
+        let mut last = 0.0;
+        let mut jittered = false;
+        for n in 1..=8 {
+            gp.capture(&photo(0)).unwrap();
+            let covered = gp.prior_mean().iter().filter(|&&m| m >= 0.5).count();
+            let mean: f64 = gp.prior_mean().iter().sum::<f64>() / points.len() as f64;
+            jittered |= gp.jitter() > 0.0;
+            assert!(covered == points.len(), "photo {n}: {covered} of {} covered", points.len());
+            // The jittered solve is a little less certain: within 0.5 %.
+            assert!(mean >= last - 0.005, "photo {n}: mean belief fell from {last} to {mean}");
+            last = mean;
+        }
+        assert!(last > 0.95, "{last}");
+        // The case this guards: without the jitter the solve broke down.
+        assert!(jittered, "the system stayed positive definite: the test no longer covers the breakdown");
     }
 }
