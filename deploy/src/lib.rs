@@ -12,6 +12,7 @@ pub mod flood;
 pub mod heatmap;
 pub mod map;
 pub mod photo;
+pub mod plan;
 pub mod run;
 pub mod status;
 pub mod study;

@@ -30,6 +30,11 @@ enum Command {
     /// Render the photo a camera at a given pose would take (ground truth),
     /// as a PNG.
     Photo(PhotoArgs),
+    /// Plan one path with the mission's planner (hybrid A* in 2D, RRT* in
+    /// 3D) against the scenario's true obstacles; print its length,
+    /// planning time and clearance, optionally against the shortest path a
+    /// fine lattice search finds; write it as CSV and PNG.
+    Plan(PlanArgs),
     /// Fly (or drive) one robot through a whole mission in simulation and
     /// write DIR/report.json, DIR/photos/*.png and DIR/map.png.
     Run(RunArgs),
@@ -330,6 +335,50 @@ enum StrategyArg {
 }
 
 #[derive(Debug, clap::Args)]
+struct PlanArgs {
+    /// Scenario file (TOML); the built-in paper-2d scenario if omitted.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Start, comma-separated: `x,y` (2D) or `x,y,z` (3D).
+    #[arg(long, value_name = "X,Y[,Z]")]
+    from: String,
+    /// Goal, comma-separated.
+    #[arg(long, value_name = "X,Y[,Z]")]
+    to: String,
+    /// 2D: the vehicle's heading at the start, degrees (default: facing the goal).
+    #[arg(long, value_name = "DEG")]
+    heading: Option<f64>,
+    /// 3D: grow the RRT* tree for this many seconds (default: the
+    /// mission's iteration budget, as a robot plans).
+    #[arg(long, value_name = "S", value_parser = parse_seconds)]
+    time_budget: Option<std::time::Duration>,
+    /// The planner's seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Also find the shortest path on a lattice of this spacing (metres;
+    /// Lazy Theta*, shortcut) and print the planner's length against it.
+    #[arg(long, value_name = "M")]
+    optimum_step: Option<f64>,
+    /// Write the waypoints as CSV (`path,x,y[,z]`).
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Draw the path(s) over the true obstacles as PNG.
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Print the result as JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_seconds(s: &str) -> Result<std::time::Duration, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number of seconds"))?;
+    if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
+        return Err(format!("{v} is not in (0, 3600] seconds"));
+    }
+    Ok(std::time::Duration::from_secs_f64(v))
+}
+
+#[derive(Debug, clap::Args)]
 struct PhotoArgs {
     /// Scenario file (TOML); the built-in paper-2d scenario if omitted.
     #[arg(long)]
@@ -398,6 +447,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Heatmap(args) => run_heatmap(args),
         Command::Photo(args) => run_photo(args),
+        Command::Plan(args) => run_plan(args),
         Command::Run(args) => run_mission(args),
         Command::PsoStudy(args) => run_study(args),
         Command::Sim(args) => runtime()?.block_on(run_sim(args)),
@@ -692,6 +742,35 @@ fn run_mission(args: RunArgs) -> anyhow::Result<()> {
         report.wall_time_s,
         args.out.join("report.json").display()
     );
+    Ok(())
+}
+
+fn run_plan(args: PlanArgs) -> anyhow::Result<()> {
+    let world = load_world(args.scenario.as_deref())?;
+    let req = bestshot::plan::Request {
+        from: args.from,
+        to: args.to,
+        heading_deg: args.heading,
+        time_budget: args.time_budget,
+        seed: args.seed,
+        optimum_step: args.optimum_step,
+        csv: args.csv.clone(),
+        png: args.png.clone(),
+    };
+    let outcome = match &world {
+        AnyWorld::D2(w) => bestshot::plan::run2(w, &req)?,
+        AnyWorld::D3(w) => bestshot::plan::run3(w, &req)?,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&outcome)?);
+    } else {
+        print!("{}", bestshot::plan::summary(&outcome));
+    }
+    for (what, file) in [("CSV", &args.csv), ("PNG", &args.png)] {
+        if let Some(f) = file {
+            info!("wrote {what} {}", f.display());
+        }
+    }
     Ok(())
 }
 

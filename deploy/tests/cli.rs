@@ -92,6 +92,7 @@ fn every_command_has_help() {
         vec!["--help"],
         vec!["heatmap", "--help"],
         vec!["photo", "--help"],
+        vec!["plan", "--help"],
         vec!["run", "--help"],
         vec!["pso-study", "--help"],
         vec!["sim", "--help"],
@@ -191,4 +192,84 @@ fn bad_mission_planner_and_face_keys_name_the_file_and_key() {
         assert!(e.contains(&*bad.to_string_lossy()) && e.contains(key), "case {k}: expected {key} in {e}");
     }
     std::fs::remove_dir_all(&out).ok();
+}
+
+/// Parses `bestshot plan --json`.
+fn plan_json(args: &[&str], scenario_file: &Path) -> serde_json::Value {
+    let o = bestshot().arg("plan").args(args).arg("--json").arg("--scenario").arg(scenario_file).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+#[test]
+fn plan_3d_goes_around_the_obstacle_close_to_the_shortest_path() {
+    let out = out_dir("plan3");
+    std::fs::create_dir_all(&out).unwrap();
+    let (csv, png) = (out.join("path.csv"), out.join("path.png"));
+    // From in front of the paper-3d obstacle (x 11-15, y 14-15, z 0-6) to
+    // between it and the target: around its side or over it.
+    let v = plan_json(
+        &[
+            "--from",
+            "13,8,3",
+            "--to",
+            "13,17.5,3",
+            "--optimum-step",
+            "0.5",
+            "--csv",
+            &csv.to_string_lossy(),
+            "--png",
+            &png.to_string_lossy(),
+        ],
+        &scenario("paper-3d.toml"),
+    );
+    let (path, optimum) = (&v["path"], &v["optimum"]);
+    let length = path["length_m"].as_f64().unwrap();
+    let best = optimum["length_m"].as_f64().unwrap();
+    // The straight line is 9.5 m and blocked; the detour is longer.
+    assert!(best > 9.6 && best < 13.0, "{v}");
+    assert!(length >= best * 0.99, "a planner cannot beat the lattice optimum by more than its discretisation: {v}");
+    assert!(length <= best * 1.15, "{v}");
+    // Clearance: the mission's margin is 0.5 m (to cell surfaces), less half a sample step.
+    assert!(path["clearance_m"].as_f64().unwrap() >= 0.4, "{v}");
+    let first = &path["waypoints"][0];
+    assert_eq!(first, &serde_json::json!([13.0, 8.0, 3.0]));
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(header, ["path", "x", "y", "z"]);
+    assert!(rows.iter().any(|r| r[0] == "planner") && rows.iter().any(|r| r[0] == "optimum"));
+    assert_png(&png);
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn plan_2d_drives_hybrid_astar_and_bad_ends_are_named() {
+    // Across the paper-2d building (x 35-65, y 42.5-57.5): around it.
+    let v = plan_json(&["--from", "20,50", "--to", "80,50", "--optimum-step", "1"], &scenario("paper-2d.toml"));
+    assert!(v["path"]["planner"].as_str().unwrap().contains("hybrid A*"), "{v}");
+    let (length, best) = (v["path"]["length_m"].as_f64().unwrap(), v["optimum"]["length_m"].as_f64().unwrap());
+    assert!(best > 62.0, "{v}");
+    // A car with a 3 m turning radius drives a little more than the
+    // holonomic optimum, never less.
+    assert!(length >= best * 0.99 && length <= best * 1.3, "{v}");
+    for w in v["path"]["waypoints"].as_array().unwrap() {
+        let (x, y) = (w[0].as_f64().unwrap(), w[1].as_f64().unwrap());
+        assert!(!((35.0..=65.0).contains(&x) && (42.5..=57.5).contains(&y)), "through the building: {v}");
+    }
+
+    let o = bestshot().args(["plan", "--from", "3,3", "--to", "1,2,3"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--to: expected 2"), "{}", String::from_utf8_lossy(&o.stderr));
+    // Inside the paper-2d building.
+    let o = bestshot().args(["plan", "--from", "3,3", "--to", "50,50"]).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--to") && e.contains("inside the target"), "{e}");
+    // Within the collision margin of the target's wall (y = 42.5).
+    let o = bestshot().args(["plan", "--from", "50,42", "--to", "3,3"]).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--from") && e.contains("is not free"), "{e}");
+    let o = bestshot().args(["plan", "--from", "3,3", "--to", "27,27", "--time-budget=-1"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--time-budget"));
 }

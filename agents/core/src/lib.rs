@@ -28,6 +28,7 @@ pub mod pso;
 pub mod raycast;
 pub mod rng;
 pub mod scorer;
+pub mod shortest;
 pub mod stats;
 pub mod target;
 

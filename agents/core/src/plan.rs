@@ -287,19 +287,34 @@ fn arc(p: &Pose2, k: f64, s: f64) -> Pose2 {
 pub struct RrtStarParams {
     /// Longest edge, metres.
     pub max_step: f64,
-    /// Iterations.
+    /// Iterations (the tree keeps improving the path after reaching the goal).
     pub iterations: usize,
     /// Probability of sampling the goal.
     pub goal_bias: f64,
-    /// Rewiring radius scale (`gamma` of RRT*).
+    /// Rewiring radius scale (`gamma` of RRT*): the radius is
+    /// `min(gamma (ln n / n)^(1/3), 2 max_step)`. Asymptotic optimality needs
+    /// `gamma > 2 (4/3)^(1/3) (V_free / (4 pi / 3))^(1/3)` (Karaman &
+    /// Frazzoli 2011), about 40 for the paper's 30 x 30 x 30 m box; with 12,
+    /// 1 in 10 plans kept a detour of 40 % or more (`examples/rrt_study.rs`).
     pub rewire_gamma: f64,
     /// Distance from the goal that counts as arrived.
     pub goal_tolerance: f64,
+    /// Once a path is found, sample only where a shorter one can pass: the
+    /// ellipsoid with the start and goal as foci (informed RRT*, Gammell
+    /// et al., IROS 2014).
+    pub informed: bool,
 }
 
 impl Default for RrtStarParams {
     fn default() -> Self {
-        RrtStarParams { max_step: 2.0, iterations: 3000, goal_bias: 0.1, rewire_gamma: 12.0, goal_tolerance: 0.5 }
+        RrtStarParams {
+            max_step: 2.0,
+            iterations: 1500,
+            goal_bias: 0.1,
+            rewire_gamma: 40.0,
+            goal_tolerance: 0.5,
+            informed: true,
+        }
     }
 }
 
@@ -348,6 +363,20 @@ pub fn rrt_star<M: OccupancyQuery<3>>(
     goal: Vector3<f64>,
     seed: u64,
 ) -> Result<Vec<Vector3<f64>>, PlanError> {
+    rrt_star_until(check, params, start, goal, seed, None)
+}
+
+/// [`rrt_star`] with a time budget: with a `deadline`, it grows the tree
+/// until then (`params.iterations` and the early stop after a third of them
+/// no longer apply) and returns the best path found by then.
+pub fn rrt_star_until<M: OccupancyQuery<3>>(
+    check: &Collision<'_, 3, M>,
+    params: &RrtStarParams,
+    start: Vector3<f64>,
+    goal: Vector3<f64>,
+    seed: u64,
+    deadline: Option<std::time::Instant>,
+) -> Result<Vec<Vector3<f64>>, PlanError> {
     if !check.free(&start) {
         return Err(PlanError::StartBlocked(start.iter().copied().collect()));
     }
@@ -361,12 +390,33 @@ pub fn rrt_star<M: OccupancyQuery<3>>(
     let mut pts: Vec<Vector3<f64>> = vec![start];
     let mut parent: Vec<usize> = vec![usize::MAX];
     let mut cost: Vec<f64> = vec![0.0];
+    let mut children: Vec<Vec<usize>> = vec![Vec::new()];
     let mut reached: Option<usize> = None;
-    for it in 0..params.iterations {
+    let mut at_goal: Vec<usize> = Vec::new();
+    let ellipse = Informed::new(&start, &goal);
+    let mut it = 0usize;
+    loop {
+        match deadline {
+            Some(d) => {
+                if it % 16 == 0 && std::time::Instant::now() >= d {
+                    break;
+                }
+            }
+            None => {
+                if it >= params.iterations {
+                    break;
+                }
+            }
+        }
+        it += 1;
+        let c_best = reached.map(|r| cost[r] + (goal - pts[r]).norm());
         let sample = if rng.next_f64() < params.goal_bias {
             goal
         } else {
-            Vector3::from_fn(|a, _| check.lo[a] + (check.hi[a] - check.lo[a]) * rng.next_f64())
+            match c_best.filter(|_| params.informed).and_then(|c| ellipse.sample(c, check, &mut rng)) {
+                Some(s) => s,
+                None => Vector3::from_fn(|a, _| check.lo[a] + (check.hi[a] - check.lo[a]) * rng.next_f64()),
+            }
         };
         let nearest = (0..pts.len())
             .min_by(|&a, &b| (pts[a] - sample).norm_squared().total_cmp(&(pts[b] - sample).norm_squared()));
@@ -390,22 +440,34 @@ pub fn rrt_star<M: OccupancyQuery<3>>(
         pts.push(new);
         parent.push(best_parent);
         cost.push(best_cost);
+        children.push(Vec::new());
         let id = pts.len() - 1;
+        children[best_parent].push(id);
         for &i in &near {
             let c = best_cost + (pts[i] - new).norm();
             if c < cost[i] && check.segment_free(&new, &pts[i]) {
+                let old = parent[i];
+                children[old].retain(|&k| k != i);
+                children[id].push(i);
                 parent[i] = id;
-                cost[i] = c;
+                // The whole subtree below `i` gets cheaper by as much.
+                let delta = cost[i] - c;
+                let mut stack = vec![i];
+                while let Some(k) = stack.pop() {
+                    cost[k] -= delta;
+                    stack.extend_from_slice(&children[k]);
+                }
             }
         }
-        if (new - goal).norm() <= params.goal_tolerance && reached.is_none_or(|r| cost[id] < cost[r]) {
-            reached = Some(id);
+        if (new - goal).norm() <= params.goal_tolerance {
+            at_goal.push(id);
         }
-        if reached.is_some() && it > params.iterations / 3 {
-            break;
-        }
+        // Rewiring may have lowered any arrived node's cost.
+        reached = at_goal.iter().copied().min_by(|&a, &b| {
+            (cost[a] + (goal - pts[a]).norm()).total_cmp(&(cost[b] + (goal - pts[b]).norm())).then(a.cmp(&b))
+        });
     }
-    let Some(end) = reached else { return Err(PlanError::Exhausted(params.iterations)) };
+    let Some(end) = reached else { return Err(PlanError::Exhausted(params.iterations.max(it))) };
     let mut path = vec![goal];
     let mut cur = end;
     while cur != usize::MAX {
@@ -413,18 +475,47 @@ pub fn rrt_star<M: OccupancyQuery<3>>(
         cur = parent[cur];
     }
     path.reverse();
-    // Shortcut: drop waypoints the straight line can skip.
-    let mut smooth = vec![path[0]];
-    let mut i = 0;
-    while i + 1 < path.len() {
-        let mut j = path.len() - 1;
-        while j > i + 1 && !check.segment_free(&path[i], &path[j]) {
-            j -= 1;
-        }
-        smooth.push(path[j]);
-        i = j;
+    let path = crate::shortest::shortcut(check, &path);
+    Ok(crate::shortest::tighten(check, &path))
+}
+
+/// Uniform samples in the prolate spheroid `{x : |x - s| + |x - g| <= c}`.
+struct Informed {
+    centre: Vector3<f64>,
+    c_min: f64,
+    axes: [Vector3<f64>; 3],
+}
+
+impl Informed {
+    fn new(start: &Vector3<f64>, goal: &Vector3<f64>) -> Self {
+        let d = goal - start;
+        let c_min = d.norm();
+        let e1 = if c_min > 0.0 { d / c_min } else { Vector3::x() };
+        let helper = if e1.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let e2 = e1.cross(&helper).normalize();
+        let e3 = e1.cross(&e2);
+        Informed { centre: (start + goal) * 0.5, c_min, axes: [e1, e2, e3] }
     }
-    Ok(smooth)
+
+    /// A sample inside both the spheroid of size `c` and the box, if one
+    /// turns up within a few tries.
+    fn sample<M: OccupancyQuery<3>>(&self, c: f64, check: &Collision<'_, 3, M>, rng: &mut Rng) -> Option<Vector3<f64>> {
+        if c.is_nan() || c <= self.c_min {
+            return None;
+        }
+        let (r1, r2) = (0.5 * c, 0.5 * (c * c - self.c_min * self.c_min).sqrt());
+        for _ in 0..32 {
+            let b = Vector3::from_fn(|_, _| 2.0 * rng.next_f64() - 1.0);
+            if b.norm_squared() > 1.0 {
+                continue;
+            }
+            let x = self.centre + self.axes[0] * (r1 * b.x) + self.axes[1] * (r2 * b.y) + self.axes[2] * (r2 * b.z);
+            if (0..3).all(|a| x[a] >= check.lo[a] && x[a] <= check.hi[a]) {
+                return Some(x);
+            }
+        }
+        None
+    }
 }
 
 #[cfg(test)]

@@ -222,7 +222,6 @@ const KERNEL_TABLE_SIZE: usize = 2048;
 const NEIGHBOUR_LIST_BUDGET: usize = 4_000_000;
 const NO_NODE: u32 = u32::MAX;
 
-
 /// A GP training point after merging identical samples: `n` observations
 /// of `y` at `x` are one observation with noise `sigma_n^2 / n`, which gives
 /// exactly the same posterior mean.
