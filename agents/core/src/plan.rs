@@ -100,6 +100,18 @@ impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
         })
     }
 
+    /// What every planner checks first: both ends free (else the error),
+    /// then the straight segment (`Some` if it is free).
+    pub fn direct(&self, start: &Vector<D>, goal: &Vector<D>) -> Result<Option<Vec<Vector<D>>>, PlanError> {
+        if !self.free(start) {
+            return Err(PlanError::StartBlocked(start.iter().copied().collect()));
+        }
+        if !self.free(goal) {
+            return Err(PlanError::GoalBlocked(goal.iter().copied().collect()));
+        }
+        Ok(self.segment_free(start, goal).then(|| vec![*start, *goal]))
+    }
+
     /// Whether the straight segment `a -> b` is free (sampled at half cells).
     pub fn segment_free(&self, a: &Vector<D>, b: &Vector<D>) -> bool {
         let step = 0.5 * self.map.resolution();
@@ -169,10 +181,12 @@ impl HybridAStarParams {
 /// A pose of the 2D vehicle: position and heading (radians).
 pub type Pose2 = (Vector2<f64>, f64);
 
+/// An open-list entry of the A* searches (hybrid A* here, Lazy Theta* in
+/// [`crate::shortest`]): a min-heap on `f`, ties by `id`.
 #[derive(Debug, Clone, Copy)]
-struct Open {
-    f: f64,
-    id: usize,
+pub(crate) struct Open {
+    pub(crate) f: f64,
+    pub(crate) id: usize,
 }
 
 impl PartialEq for Open {
@@ -377,14 +391,8 @@ pub fn rrt_star_until<M: OccupancyQuery<3>>(
     seed: u64,
     deadline: Option<std::time::Instant>,
 ) -> Result<Vec<Vector3<f64>>, PlanError> {
-    if !check.free(&start) {
-        return Err(PlanError::StartBlocked(start.iter().copied().collect()));
-    }
-    if !check.free(&goal) {
-        return Err(PlanError::GoalBlocked(goal.iter().copied().collect()));
-    }
-    if check.segment_free(&start, &goal) {
-        return Ok(vec![start, goal]);
+    if let Some(straight) = check.direct(&start, &goal)? {
+        return Ok(straight);
     }
     let mut rng = Rng::new(seed);
     let mut pts: Vec<Vector3<f64>> = vec![start];

@@ -10,39 +10,15 @@
 //! spacing `h` the length found lies within a few per cent of the true
 //! optimum, and converges to it as `h` shrinks (unit test below).
 
-use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap};
 
 use crate::math::{for_each_offset, Vector};
 use crate::occupancy::OccupancyQuery;
-use crate::plan::{Collision, PlanError};
+use crate::plan::{Collision, Open, PlanError};
 
 /// The length of a polyline.
 pub fn path_length<const D: usize>(path: &[Vector<D>]) -> f64 {
     path.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Open {
-    f: f64,
-    id: usize,
-}
-
-impl PartialEq for Open {
-    fn eq(&self, o: &Self) -> bool {
-        self.f == o.f && self.id == o.id
-    }
-}
-impl Eq for Open {}
-impl PartialOrd for Open {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Open {
-    fn cmp(&self, o: &Self) -> Ordering {
-        o.f.total_cmp(&self.f).then(o.id.cmp(&self.id))
-    }
 }
 
 struct Node<const D: usize> {
@@ -62,14 +38,8 @@ pub fn lattice_shortest_path<const D: usize, M: OccupancyQuery<D>>(
     step: f64,
     max_expansions: usize,
 ) -> Result<Vec<Vector<D>>, PlanError> {
-    if !check.free(&start) {
-        return Err(PlanError::StartBlocked(start.iter().copied().collect()));
-    }
-    if !check.free(&goal) {
-        return Err(PlanError::GoalBlocked(goal.iter().copied().collect()));
-    }
-    if check.segment_free(&start, &goal) {
-        return Ok(vec![start, goal]);
+    if let Some(straight) = check.direct(&start, &goal)? {
+        return Ok(straight);
     }
     let at = |key: &[i64; D]| -> Vector<D> { Vector::<D>::from_fn(|a, _| start[a] + key[a] as f64 * step) };
     let mut offsets: Vec<[i64; D]> = Vec::new();
