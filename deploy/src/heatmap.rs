@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
+use bestshot_core::aim::AimParams;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
 use bestshot_core::scorer::{Method, Score, Scorer};
@@ -24,6 +25,9 @@ pub struct HeatmapOptions {
     pub slice_axis: usize,
     /// 3D: the fixed coordinate.
     pub slice_at: f64,
+    /// Orientations tried per angle in each cell ([`AimParams::best_on_grid`]);
+    /// 1 keeps the camera on the look-at point.
+    pub aim_steps: usize,
 }
 
 /// The scored grid.
@@ -35,10 +39,13 @@ pub struct Heatmap<const D: usize> {
     pub n: [usize; 2],
     /// Viewpoint of every cell, row-major (v outer).
     pub positions: Vec<Vector<D>>,
-    /// Score of every cell, `None` where the viewpoint is inside an obstacle
-    /// or the target.
+    /// Score of every cell with its best orientation, `None` where the
+    /// viewpoint is inside an obstacle or the target.
     pub scores: Vec<Option<Score>>,
-    /// Where every camera looked.
+    /// Unit viewing direction of every cell's best orientation (zero where
+    /// masked).
+    pub directions: Vec<Vector<D>>,
+    /// The look-at point orientations are offsets from.
     pub look_at: Vector<D>,
     /// Options used.
     pub options: HeatmapOptions,
@@ -55,10 +62,13 @@ impl<const D: usize> Heatmap<D> {
     }
 }
 
-/// Scores the grid. `progress(done, total)` is called after each band of rows.
+/// Scores the grid, each cell with the best orientation `aim` allows on a
+/// grid of `options.aim_steps` offsets per angle. `progress(done, total)` is
+/// called after each band of rows.
 pub fn compute<const D: usize>(
     world: &World<D>,
     scorer: &Scorer<D>,
+    aim: &AimParams,
     options: HeatmapOptions,
     progress: &dyn Fn(usize, usize),
 ) -> anyhow::Result<Heatmap<D>> {
@@ -92,44 +102,54 @@ pub fn compute<const D: usize>(
     let look_at = scorer.default_look_at();
     let total = positions.len();
     let mut scores = Vec::with_capacity(total);
+    let mut directions = Vec::with_capacity(total);
     let band = (total / 20).max(n[0]);
     for chunk in positions.chunks(band) {
-        let part: Vec<Option<Score>> = chunk
+        let part: Vec<Option<(Score, Vector<D>)>> = chunk
             .par_iter()
             .map(|p| {
-                if world.truth.state(p) == CellState::Occupied || world.inside_target(p) {
+                if world.truth.state(p) == CellState::Occupied || world.inside_target(p) || *p == look_at {
                     return Ok(None);
                 }
-                scorer.score(p, &look_at).map(Some)
+                let (at, s) = aim.best_on_grid(scorer, p, &look_at, options.aim_steps)?;
+                Ok::<_, anyhow::Error>(Some((s, at - p)))
             })
             .collect::<Result<_, _>>()?;
-        scores.extend(part);
+        for cell in part {
+            scores.push(cell.map(|c| c.0));
+            directions.push(cell.map_or(Vector::<D>::zeros(), |c| c.1));
+        }
         progress(scores.len(), total);
     }
-    Ok(Heatmap { axes, n, positions, scores, look_at, options })
+    Ok(Heatmap { axes, n, positions, scores, directions, look_at, options })
 }
 
-/// Writes `x,y[,z],valid,G,gamma_d,gamma_s,gain,target_hits`; masked cells
-/// have `valid = 0` and empty score fields.
+/// Writes `x,y[,z],valid,G,gamma_d,gamma_s,gain,target_hits,dir_x,dir_y[,dir_z]`
+/// (the best orientation's unit viewing direction); masked cells have
+/// `valid = 0` and empty score fields.
 pub fn write_csv<const D: usize>(map: &Heatmap<D>, path: &Path) -> anyhow::Result<()> {
     let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut w = std::io::BufWriter::new(file);
-    let coords = if D == 2 { "x,y" } else { "x,y,z" };
-    writeln!(w, "{coords},valid,G,gamma_d,gamma_s,gain,target_hits")?;
-    for (p, s) in map.positions.iter().zip(&map.scores) {
+    let (coords, dirs) = if D == 2 { ("x,y", "dir_x,dir_y") } else { ("x,y,z", "dir_x,dir_y,dir_z") };
+    writeln!(w, "{coords},valid,G,gamma_d,gamma_s,gain,target_hits,{dirs}")?;
+    for ((p, s), dir) in map.positions.iter().zip(&map.scores).zip(&map.directions) {
         let c: Vec<String> = p.iter().map(|v| format!("{v:.3}")).collect();
         match s {
-            Some(s) => writeln!(
-                w,
-                "{},1,{:.6},{:.6},{:.6},{:.6},{}",
-                c.join(","),
-                s.g,
-                s.gamma_d,
-                s.gamma_s,
-                s.gain,
-                s.target_hits
-            )?,
-            None => writeln!(w, "{},0,,,,,", c.join(","))?,
+            Some(s) => {
+                let d: Vec<String> = dir.iter().map(|v| format!("{v:.4}")).collect();
+                writeln!(
+                    w,
+                    "{},1,{:.6},{:.6},{:.6},{:.6},{},{}",
+                    c.join(","),
+                    s.g,
+                    s.gamma_d,
+                    s.gamma_s,
+                    s.gain,
+                    s.target_hits,
+                    d.join(",")
+                )?
+            }
+            None => writeln!(w, "{},0,,,,,{}", c.join(","), ",".repeat(D - 1))?,
         }
     }
     w.flush().with_context(|| format!("cannot write {}", path.display()))?;
@@ -137,7 +157,9 @@ pub fn write_csv<const D: usize>(map: &Heatmap<D>, path: &Path) -> anyhow::Resul
 }
 
 /// Renders the heatmap: G in viridis, obstacles dark grey, the target red,
-/// masked cells light grey, the best cell marked, a colour scale and a title.
+/// masked cells light grey, the best orientation as an arrow in every few
+/// cells (its projection on the picture's plane), the best cell marked, a
+/// colour scale and a title.
 pub fn render_png<const D: usize>(map: &Heatmap<D>, world: &World<D>, path: &Path) -> anyhow::Result<()> {
     let [nu, nv] = map.n;
     let scale = ((760 / nu.max(nv)).max(1)) as i64;
@@ -183,6 +205,22 @@ pub fn render_png<const D: usize>(map: &Heatmap<D>, world: &World<D>, path: &Pat
         let (x, y) = to_px(p[au], p[av]);
         c.disc(x, y, dot, colors::TARGET);
     }
+    // Arrows at least 14 px apart, each as long as the in-plane part of
+    // its direction (a camera looking across the plane draws a short one).
+    let every = (14 / scale).max(1) as usize;
+    let len = 0.45 * (every as i64 * scale) as f64;
+    for iv in (every / 2..nv).step_by(every) {
+        for iu in (every / 2..nu).step_by(every) {
+            let i = iv * nu + iu;
+            if map.scores[i].is_none() {
+                continue;
+            }
+            let (p, d) = (map.positions[i], map.directions[i]);
+            let (x, y) = to_px(p[au], p[av]);
+            let (dx, dy) = (d[au] * len, -d[av] * len);
+            arrow(&mut c, x - 0.5 * dx, y - 0.5 * dy, x + 0.5 * dx, y + 0.5 * dy, colors::WHITE);
+        }
+    }
     let (lx, ly) = to_px(map.look_at[au], map.look_at[av]);
     c.disc(lx, ly, 3.0, colors::BLACK);
     let mut title = format!("{}: G heatmap", world.scenario.name);
@@ -210,6 +248,23 @@ pub fn render_png<const D: usize>(map: &Heatmap<D>, world: &World<D>, path: &Pat
     c.save_png(path)
 }
 
+/// A line from `(x0, y0)` with a head at `(x1, y1)`.
+fn arrow(c: &mut Canvas, x0: f64, y0: f64, x1: f64, y1: f64, col: crate::viz::Rgb) {
+    c.line(x0, y0, x1, y1, 1, col);
+    let (dx, dy) = (x1 - x0, y1 - y0);
+    let n = dx.hypot(dy);
+    if n < 2.0 {
+        c.disc(x1, y1, 1.0, col);
+        return;
+    }
+    let (ux, uy) = (dx / n, dy / n);
+    let head = (0.4 * n).min(5.0);
+    for side in [-1.0, 1.0] {
+        let (hx, hy) = (x1 - head * (ux - side * 0.6 * uy), y1 - head * (uy + side * 0.6 * ux));
+        c.line(x1, y1, hx, hy, 1, col);
+    }
+}
+
 /// What `bestshot heatmap` was asked for (the scenario's `[heatmap]`
 /// fills in what is `None`).
 #[derive(Debug, Clone)]
@@ -222,6 +277,8 @@ pub struct Request {
     pub slice_at: Option<f64>,
     /// The fast path or the paper's reference.
     pub method: Method,
+    /// Orientations tried per angle in each cell (1: the look-at only).
+    pub aim_steps: usize,
     /// Output directory.
     pub out: PathBuf,
 }
@@ -265,7 +322,10 @@ pub fn run<const D: usize>(world: &World<D>, args: &Request) -> anyhow::Result<(
         let secs = start.elapsed().as_secs_f64();
         info!("heatmap {done}/{total} cells ({:.0}%), {:.1} s", 100.0 * done as f64 / total as f64, secs);
     };
-    let map = compute(world, &scorer, HeatmapOptions { step, slice_axis, slice_at }, &progress)?;
+    anyhow::ensure!((1..=33).contains(&args.aim_steps), "--aim-steps: {} is not in 1..=33", args.aim_steps);
+    let aim = world.mission.spec.mission.aim;
+    let options = HeatmapOptions { step, slice_axis, slice_at, aim_steps: args.aim_steps };
+    let map = compute(world, &scorer, &aim, options, &progress)?;
     let csv = args.out.join("heatmap.csv");
     let png = args.out.join("heatmap.png");
     write_csv(&map, &csv)?;

@@ -421,6 +421,11 @@ struct HeatmapArgs {
     /// (Algorithm 1 over every coordinate and the exact dense GP).
     #[arg(long, value_enum, default_value_t = MethodArg::Fast)]
     method: MethodArg,
+    /// Camera orientations tried per angle in each cell, within the
+    /// mission's `[mission.aim]` offsets (1: the camera looks at the
+    /// look-at point, as in the paper).
+    #[arg(long, default_value_t = 7)]
+    aim_steps: usize,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -503,6 +508,7 @@ fn run_heatmap(args: HeatmapArgs) -> anyhow::Result<()> {
         }),
         slice_at: args.slice_at,
         method,
+        aim_steps: args.aim_steps,
         out: args.out.clone(),
     };
     match &world {

@@ -25,6 +25,7 @@
 //! becomes that basin's optimum. "The optimum" is thus the best point
 //! known to the study, and `G` ratios are against it. Standard deviations are population ones (divide by n).
 
+use bestshot_core::aim::AimParams;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
 use bestshot_core::pso::{PsoParams, Swarm};
@@ -100,7 +101,9 @@ pub fn run(
     anyhow::ensure!(!seeds.is_empty(), "--seeds: need at least one seed");
     let mut scorer = world.scorer(Method::Fast)?;
     scorer.set_obstacles(&world.truth);
-    let grid = heatmap::compute(world, &scorer, HeatmapOptions { step, slice_axis: 2, slice_at: 0.0 }, progress)?;
+    // The study searches positions for the paper's camera (fixed on the look-at point).
+    let options = HeatmapOptions { step, slice_axis: 2, slice_at: 0.0, aim_steps: 1 };
+    let grid = heatmap::compute(world, &scorer, &AimParams::fixed(), options, progress)?;
     let (best_idx, best) = grid.best().ok_or_else(|| anyhow::anyhow!("no feasible viewpoint on the grid"))?;
     let optimum = grid.positions[best_idx];
     let [nu, nv] = grid.n;

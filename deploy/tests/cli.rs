@@ -52,7 +52,7 @@ fn heatmap_on_the_built_in_scenario_writes_csv_and_png() {
     assert!(stderr.contains("heatmap") && stderr.contains("%"), "no progress shown: {stderr}");
     assert!(stderr.contains("best viewpoint"), "{stderr}");
     let (header, rows) = read_csv(&out.join("heatmap.csv"));
-    assert_eq!(header, ["x", "y", "valid", "G", "gamma_d", "gamma_s", "gain", "target_hits"]);
+    assert_eq!(header, ["x", "y", "valid", "G", "gamma_d", "gamma_s", "gain", "target_hits", "dir_x", "dir_y"]);
     assert_eq!(rows.len(), 25 * 25);
     let valid: Vec<&Vec<String>> = rows.iter().filter(|r| r[2] == "1").collect();
     assert!(valid.len() > 500 && valid.len() < rows.len(), "the building's cells are masked");
@@ -62,8 +62,25 @@ fn heatmap_on_the_built_in_scenario_writes_csv_and_png() {
         let g: f64 = r[3].parse().unwrap();
         let prod: f64 = r[4].parse::<f64>().unwrap() * r[5].parse::<f64>().unwrap() * r[6].parse::<f64>().unwrap();
         assert!((g - prod).abs() < 1e-3 * (1.0 + g), "G != gamma_d * gamma_s * gain in {r:?}");
+        let (dx, dy): (f64, f64) = (r[8].parse().unwrap(), r[9].parse().unwrap());
+        assert!((dx.hypot(dy) - 1.0).abs() < 1e-3, "the direction is not a unit vector in {r:?}");
     }
     assert_png(&out.join("heatmap.png"));
+    // The paper's camera (looking at the look-at point only): turning the
+    // camera never scores a cell lower, and somewhere it scores higher.
+    let fixed = out.join("fixed");
+    let o = bestshot().args(["heatmap", "--step", "4", "--aim-steps", "1", "--out"]).arg(&fixed).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, fixed_rows) = read_csv(&fixed.join("heatmap.csv"));
+    let mut better = 0;
+    for (a, f) in rows.iter().zip(&fixed_rows).filter(|(a, _)| a[2] == "1") {
+        let (ga, gf): (f64, f64) = (a[3].parse().unwrap(), f[3].parse().unwrap());
+        assert!(ga >= gf - 1e-6, "turning lowered G from {gf} to {ga} at ({}, {})", a[0], a[1]);
+        better += usize::from(ga > gf * 1.01 + 1e-6);
+    }
+    assert!(better > 10, "only {better} cells gain from turning the camera");
+    let o = bestshot().args(["heatmap", "--aim-steps", "0", "--out"]).arg(&fixed).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--aim-steps"));
     std::fs::remove_dir_all(&out).ok();
 }
 
@@ -80,6 +97,7 @@ fn heatmap_3d_takes_a_slice_plane() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (header, rows) = read_csv(&out.join("heatmap.csv"));
     assert_eq!(&header[..3], ["x", "y", "z"]);
+    assert_eq!(&header[9..], ["dir_x", "dir_y", "dir_z"]);
     assert!(rows.iter().all(|r| r[1] == "8.000"), "every row lies on the plane y = 8");
     assert!(rows.iter().any(|r| r[3] == "1" && r[4].parse::<f64>().unwrap() > 1.0));
     assert_png(&out.join("heatmap.png"));

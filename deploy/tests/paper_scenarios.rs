@@ -1,4 +1,4 @@
-//! The paper's four scenarios, end to end through `bestshot run` in a real
+//! The paper's four scenarios (and every face of its 3D box), end to end through `bestshot run` in a real
 //! process: each is covered (95 % of target points, judged against ground
 //! truth), without a collision, within a stated number of photos; the
 //! frontier baseline needs clearly more photos than bestshot in 3D; the T
@@ -52,6 +52,12 @@ fn paper_3d_is_covered_with_at_most_three_photos_and_frontier_needs_far_more() {
     let (bc, fc) = (bestshot["coverage"].as_f64().unwrap(), frontier["coverage"].as_f64().unwrap());
     assert!(f >= 2 * b || (f > b && fc < bc), "frontier took {f} photos for {fc}, bestshot {b} for {bc}");
     assert_eq!(frontier["collisions"].as_u64(), Some(0));
+}
+
+#[test]
+fn every_face_of_the_paper_3d_box_is_covered_with_at_most_six_photos() {
+    // The 1 m end walls and the roof too (issue 14): 5 photos at 0.993.
+    check_covered("paper-3d-all-faces", 6);
 }
 
 #[test]

@@ -8,13 +8,14 @@
 //! along its path or take the photo. The caller (a simulator, or a robot's
 //! runtime) moves the vehicle and feeds frames back.
 
+use bestshot_core::aim::{self, AimVector, AIM_DIMS};
 use bestshot_core::baselines;
 use bestshot_core::bayes::{BayesMap, Beam};
 use bestshot_core::gp::Sample;
 use bestshot_core::math::Vector;
 use bestshot_core::occupancy::{cell_key, cells_near, CellState, OccupancyQuery};
 use bestshot_core::plan::{Collision, PlanError};
-use bestshot_core::pso::Swarm;
+use bestshot_core::pso::{Anchor, Swarm};
 use bestshot_core::scorer::{Score, Scorer};
 use bestshot_core::CoreError;
 use bestshot_link::fusion::{CoverageSet, PeerMaps};
@@ -121,7 +122,9 @@ pub struct Agent<const D: usize> {
     planner: Box<dyn PathPlanner<D>>,
     lo: Vector<D>,
     hi: Vector<D>,
-    swarm: Option<Swarm<D>>,
+    /// The swarm over viewpoints: position and camera orientation
+    /// ([`aim`]: offsets from the look-at direction).
+    swarm: Option<Swarm<AIM_DIMS>>,
     seen_map_version: u64,
     path: Vec<Vector<D>>,
     goal: Option<Vector<D>>,
@@ -431,8 +434,17 @@ impl<const D: usize> Agent<D> {
             Ok(v) => v,
             Err(decided) => return Ok(decided),
         };
-        // The frontier explorer may just have chosen its view.
-        let look = if bestshot { look } else { self.look_at() };
+        let (best, yaw, pitch) = aim::split::<D>(&best);
+        // The camera's orientation chosen at the viewpoint, kept when the
+        // robot takes the photo from within the arrival tolerance of it.
+        // (The frontier explorer may just have chosen its view.)
+        let look = if bestshot && self.params.aim.search {
+            self.params.aim.direction(&best, &look, yaw, pitch).map_or(look, |dir| position + dir)
+        } else if bestshot {
+            look
+        } else {
+            self.look_at()
+        };
         // Arrived: at the goal, or at the end of the path to a goal that
         // has not moved away.
         let at_path_end = self.goal.is_some_and(|g| (g - best).norm() <= self.params.replan_distance)
@@ -580,7 +592,7 @@ impl<const D: usize> Agent<D> {
         position: &Vector<D>,
         look: &Vector<D>,
         map_changed: bool,
-    ) -> Result<Result<(Vector<D>, bool), Decision<D>>, CoreError> {
+    ) -> Result<Result<(AimVector, bool), Decision<D>>, CoreError> {
         Ok(Ok(match &self.strategy {
             StrategyState::Bestshot => {
                 let min_score = self.min_score();
@@ -608,13 +620,13 @@ impl<const D: usize> Agent<D> {
                     }
                     return Ok(Err(Decision::Done(format!(
                         "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?})",
-                        best.as_slice()
+                        aim::split::<D>(&best).0.as_slice()
                     ))));
                 }
                 (best, true)
             }
             StrategyState::Orbit { waypoints, next } => match waypoints.get(*next) {
-                Some(w) => (*w, false),
+                Some(w) => (aim::join(w, 0.0, 0.0), false),
                 None => return Ok(Err(Decision::Done("orbit complete".into()))),
             },
             StrategyState::Frontier { .. }
@@ -632,11 +644,11 @@ impl<const D: usize> Agent<D> {
                 ))))
             }
             StrategyState::Frontier { view_radius, centre, region } => match self.goal {
-                Some(g) => (g, false),
+                Some(g) => (aim::join(&g, 0.0, 0.0), false),
                 None => match self.frontier_goal(position, *view_radius, centre, *region) {
                     Some((g, dir)) => {
                         self.frontier_view = Some(dir);
-                        (g, false)
+                        (aim::join(&g, 0.0, 0.0), false)
                     }
                     None => return Ok(Err(Decision::Done("no frontier left to explore".into()))),
                 },
@@ -645,12 +657,16 @@ impl<const D: usize> Agent<D> {
     }
 
     /// Advances the persistent swarm (a fresh one gets a full solve) and
-    /// returns its global best.
-    fn advance_swarm(&mut self, look: &Vector<D>, map_changed: bool) -> Result<(Vector<D>, f64), CoreError> {
+    /// returns its global best: position and orientation offsets.
+    fn advance_swarm(&mut self, look: &Vector<D>, map_changed: bool) -> Result<(AimVector, f64), CoreError> {
         let previous = self.swarm.take();
         let this = &*self;
-        let feasible = |p: &Vector<D>| this.particle_feasible(p);
-        let score = |p: &Vector<D>| this.scorer.score(p, look).map(|s| s.g).unwrap_or(0.0);
+        let aim = this.params.aim;
+        let feasible = |v: &AimVector| this.particle_feasible(&aim::split::<D>(v).0);
+        let score = |v: &AimVector| {
+            let (p, yaw, pitch) = aim::split::<D>(v);
+            aim.look_point(&p, look, yaw, pitch).and_then(|at| this.scorer.score(&p, &at).ok()).map_or(0.0, |s| s.g)
+        };
         let mut swarm = match previous {
             Some(mut s) => {
                 if map_changed {
@@ -660,11 +676,16 @@ impl<const D: usize> Agent<D> {
             }
             None => {
                 let (lo, hi) = this.search_box();
-                let mut s = Swarm::new(
+                let (lo, hi) = aim.search_box(&lo, &hi);
+                // One particle looks at the look-at point (the paper's
+                // camera) from a random position; the others turn too.
+                let paper = Anchor { at: AimVector::zeros(), axes: std::array::from_fn(|a| a >= D), particles: 1 };
+                let mut s = Swarm::anchored(
                     this.params.pso,
                     lo,
                     hi,
                     this.seed ^ this.ticks ^ this.restart_salt.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+                    Some(paper),
                     &feasible,
                     &score,
                 )?;

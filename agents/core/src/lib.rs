@@ -14,6 +14,7 @@
 //! involved) it is deterministic. Mesh *parsing* lives here because it takes
 //! bytes, not paths.
 
+pub mod aim;
 pub mod baselines;
 pub mod bayes;
 pub mod camera;

@@ -86,6 +86,17 @@ pub struct Particle<const D: usize> {
     pub best_score: f64,
 }
 
+/// Seed particles of a fresh swarm ([`Swarm::anchored`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Anchor<const D: usize> {
+    /// The values anchored axes take.
+    pub at: Vector<D>,
+    /// Which axes are anchored (the others are drawn as usual).
+    pub axes: [bool; D],
+    /// How many particles, from the first, are anchored.
+    pub particles: usize,
+}
+
 /// A persistent swarm over a search box.
 #[derive(Debug, Clone)]
 pub struct Swarm<const D: usize> {
@@ -100,7 +111,8 @@ pub struct Swarm<const D: usize> {
 
 impl<const D: usize> Swarm<D> {
     /// Scatters the particles uniformly over the feasible part of `[lo, hi]`
-    /// and scores them.
+    /// and scores them. An axis with `lo == hi` is fixed (the swarm never
+    /// moves along it).
     pub fn new(
         params: PsoParams,
         lo: Vector<D>,
@@ -109,18 +121,43 @@ impl<const D: usize> Swarm<D> {
         feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
         score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
     ) -> Result<Self, CoreError> {
+        Self::anchored(params, lo, hi, seed, None, feasible, score)
+    }
+
+    /// As [`Swarm::new`], but the first `anchor.particles` particles take
+    /// `anchor.at`'s value on every axis `anchor.axes` marks (seed
+    /// particles: for example the paper's look-at orientation, with the
+    /// position drawn at random).
+    pub fn anchored(
+        params: PsoParams,
+        lo: Vector<D>,
+        hi: Vector<D>,
+        seed: u64,
+        anchor: Option<Anchor<D>>,
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) -> Result<Self, CoreError> {
         params.validate()?;
         check_finite("pso.bounds.min", &lo)?;
         check_finite("pso.bounds.max", &hi)?;
-        if (0..D).any(|a| hi[a] <= lo[a]) {
-            return Err(CoreError::invalid("pso.bounds", "max must exceed min on every axis"));
+        if (0..D).any(|a| hi[a] < lo[a]) || (0..D).all(|a| hi[a] == lo[a]) {
+            return Err(CoreError::invalid(
+                "pso.bounds",
+                "max must not be below min on any axis, and must exceed it on one",
+            ));
         }
         let mut rng = Rng::new(seed);
         let mut positions = Vec::with_capacity(params.particles);
-        for _ in 0..params.particles {
+        for i in 0..params.particles {
             let mut found = None;
             for _ in 0..10_000 {
-                let p = Vector::<D>::from_fn(|a, _| lo[a] + (hi[a] - lo[a]) * rng.next_f64());
+                // A fixed axis (equal bounds) draws nothing; an anchored one
+                // of an anchored particle takes the anchor's value.
+                let p = Vector::<D>::from_fn(|a, _| match &anchor {
+                    Some(an) if i < an.particles && an.axes[a] => an.at[a].clamp(lo[a], hi[a]),
+                    _ if hi[a] == lo[a] => lo[a],
+                    _ => lo[a] + (hi[a] - lo[a]) * rng.next_f64(),
+                });
                 if feasible(&p) {
                     found = Some(p);
                     break;
@@ -310,6 +347,30 @@ mod tests {
         s.rescore(&|_| true, &moved);
         s.solve(&|_| true, &moved);
         assert!((s.best().0 - Vector2::new(-5.0, 5.0)).norm() < 0.1, "{:?}", s.best());
+    }
+
+    #[test]
+    fn a_fixed_axis_stays_put_and_draws_nothing_and_the_anchor_seeds_one_particle() {
+        let bowl3 = |p: &nalgebra::Vector3<f64>| bowl(&Vector2::new(p.x, p.y)) - p.z * p.z;
+        let lo = nalgebra::Vector3::new(-10.0, -10.0, 0.5);
+        let hi = nalgebra::Vector3::new(10.0, 10.0, 0.5);
+        let mut s3 = Swarm::new(PsoParams::default(), lo, hi, 7, &|_| true, &bowl3).unwrap();
+        s3.solve(&|_| true, &bowl3);
+        assert!(s3.particles().iter().all(|p| p.position.z == 0.5 && p.best.z == 0.5));
+        // The same random stream as the 2D swarm: the same search.
+        let mut s2 =
+            Swarm::new(PsoParams::default(), Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0), 7, &|_| true, &bowl)
+                .unwrap();
+        s2.solve(&|_| true, &bowl);
+        assert_eq!(s3.best().0.xy(), s2.best().0);
+        let free = nalgebra::Vector3::new(10.0, 10.0, 3.0);
+        let at = nalgebra::Vector3::new(0.0, 0.0, 2.5);
+        let anchor = Anchor { at, axes: [false, false, true], particles: 2 };
+        let s = Swarm::anchored(PsoParams::default(), lo, free, 7, Some(anchor), &|_| true, &bowl3).unwrap();
+        assert!(s.particles()[..2].iter().all(|p| p.position.z == 2.5));
+        assert!(s.particles()[0].position.x != s.particles()[1].position.x);
+        assert!(s.particles()[2..].iter().all(|p| p.position.z != 2.5));
+        assert!(Swarm::new(PsoParams::default(), lo, lo, 7, &|_| true, &bowl3).is_err());
     }
 
     #[test]

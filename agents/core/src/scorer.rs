@@ -21,9 +21,13 @@
 //! fully captured parts would still look 12 % unseen. Distances (`l_i1`,
 //! `l_i2` of eq. 2) still use `h_min`, exactly as Algorithm 1 returns it.
 //!
-//! One check beyond the paper: a viewpoint whose target hits mostly see the
+//! Two checks beyond the paper: a viewpoint whose target hits mostly see the
 //! *back* of the target surface (ray and outward normal pointing the same
-//! way) is inside the target, and scores 0.
+//! way) is inside the target, and scores 0; and a ray that meets a target
+//! point from behind or edge-on (within `c_r` of a thin wall's far side, or
+//! of the wall around a corner) captures nothing there: it gives no sample
+//! (so `View::samples` may be shorter than `View::hits`). The ground-truth
+//! judge counts a point only if its face looks at the camera, too.
 
 use crate::camera::{Camera, CameraParams};
 use crate::error::CoreError;
@@ -213,17 +217,22 @@ impl<const D: usize> Scorer<D> {
         let samples: Vec<Sample<D>> = hits
             .iter()
             .zip(&dirs)
-            .map(|(h, u)| {
+            .filter_map(|(h, u)| {
                 if let HitKind::Target(i) = h.kind {
                     target_hits += 1;
-                    if self.target.normals[i as usize].dot(u) > 0.0 {
+                    if self.target.normals[i as usize].dot(u) >= 0.0 {
+                        // The ray meets the point's sphere from behind or
+                        // edge-on (a thin wall's far side, or the wall
+                        // around a corner within `c_r`): no photo shows a
+                        // surface from behind, so it is no capture.
                         back_facing += 1;
+                        return None;
                     }
                     // The GP input of a target hit is the target coordinate
                     // the ray captured (see the module docs).
-                    Sample { x: self.target.points[i as usize], y: 1.0, site: Some(i) }
+                    Some(Sample { x: self.target.points[i as usize], y: 1.0, site: Some(i) })
                 } else {
-                    Sample { x: h.point, y: 0.0, site: None }
+                    Some(Sample { x: h.point, y: 0.0, site: None })
                 }
             })
             .collect();

@@ -1,5 +1,6 @@
 //! The agent's `[mission]` parameters and the coordinator's `[regions]`.
 
+use bestshot_core::aim::AimParams;
 use bestshot_core::bayes::LogOddsParams;
 use bestshot_core::plan::CollisionParams;
 use bestshot_core::pso::PsoParams;
@@ -44,6 +45,9 @@ pub struct MissionParams {
     /// with: the photo shows everything in its frame, not only the sparse
     /// rays' targets.
     pub capture_ray_factor: usize,
+    /// How far the camera may turn from the look-at direction: the swarm
+    /// searches these offsets with the position (`[mission.aim]`).
+    pub aim: AimParams,
 }
 
 impl Default for MissionParams {
@@ -62,6 +66,7 @@ impl Default for MissionParams {
             max_plan_failures: 3,
             map: LogOddsParams::default(),
             capture_ray_factor: 4,
+            aim: AimParams::default(),
         }
     }
 }
@@ -76,6 +81,7 @@ impl MissionParams {
         self.pso.validate().map_err(prefixed)?;
         self.map.validate().map_err(prefixed)?;
         self.collision.validate().map_err(prefixed)?;
+        self.aim.validate().map_err(prefixed)?;
         for (name, v) in
             [("mission.arrive_tolerance", self.arrive_tolerance), ("mission.replan_distance", self.replan_distance)]
         {
