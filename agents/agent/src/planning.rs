@@ -328,9 +328,16 @@ impl<const D: usize> Agent<D> {
         }
     }
 
-    /// The smallest `G` worth a photo.
+    /// The smallest `G` worth a photo: the paper's threshold, or the
+    /// smaller one while the robot, on the whole target, believes less than
+    /// `mission.finish_belief` of it captured.
     fn min_score(&self) -> f64 {
-        self.params.min_score_fraction * self.scorer.target().len() as f64
+        let fraction = if self.focus.is_none() && self.believed_coverage() < self.params.finish_belief {
+            self.params.finish_min_score_fraction
+        } else {
+            self.params.min_score_fraction
+        };
+        fraction * self.scorer.target().len() as f64
     }
 
     /// The fraction of target points the agent's own coverage belief holds
@@ -619,8 +626,9 @@ impl<const D: usize> Agent<D> {
                         return Ok(Err(Decision::Move(vec![*position])));
                     }
                     return Ok(Err(Decision::Done(format!(
-                        "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?})",
-                        aim::split::<D>(&best).0.as_slice()
+                        "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?}); believes {:.1} % of the target covered",
+                        aim::split::<D>(&best).0.as_slice(),
+                        100.0 * self.believed_coverage()
                     ))));
                 }
                 (best, true)
@@ -696,6 +704,7 @@ impl<const D: usize> Agent<D> {
         for _ in 0..this.params.pso_steps_per_tick {
             swarm.step(&feasible, &score);
         }
+        swarm.renew(this.params.pso_renew_per_tick, &feasible, &score);
         let best = swarm.best();
         self.swarm = Some(swarm);
         Ok(best)

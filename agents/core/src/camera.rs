@@ -126,6 +126,19 @@ impl<const D: usize> Camera<D> {
         self.local_dirs.len()
     }
 
+    /// Whether a point at offset `v` from the camera (in world
+    /// coordinates) is in the picture: within `range` and inside the field
+    /// of view of every image axis. A ray near the frame's edge or at the
+    /// end of its range can still pass within `c_r` of a point just outside;
+    /// the photo does not show that point.
+    pub fn shows(&self, frame: &Frame<D>, v: &Vector<D>) -> bool {
+        let fwd = v.dot(&frame.forward);
+        if fwd <= 0.0 || v.norm() > self.range {
+            return false;
+        }
+        (0..D - 1).all(|i| (v.dot(&frame.axes[i]) / fwd).atan().abs() <= self.fov[i] / 2.0 + 1e-9)
+    }
+
     /// Unit ray directions `U` in world coordinates for a camera frame.
     pub fn ray_directions(&self, frame: &Frame<D>, out: &mut Vec<Vector<D>>) {
         out.clear();

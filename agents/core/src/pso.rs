@@ -180,6 +180,44 @@ impl<const D: usize> Swarm<D> {
         Ok(swarm)
     }
 
+    /// Redraws the `k` particles with the lowest personal bests at random
+    /// feasible points of the box, at rest ("random immigrants"). A swarm
+    /// that persists across ticks converges on one basin; a few fresh
+    /// particles per tick keep it looking while the robot flies, and the
+    /// global best is never lost.
+    pub fn renew(
+        &mut self,
+        k: usize,
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) {
+        let mut order: Vec<usize> = (0..self.particles.len()).collect();
+        order.sort_by(|&a, &b| self.particles[a].best_score.total_cmp(&self.particles[b].best_score));
+        let (lo, hi) = (self.lo, self.hi);
+        let mut fresh = Vec::new();
+        for &i in order.iter().take(k.min(self.particles.len().saturating_sub(1))) {
+            for _ in 0..100 {
+                let x = Vector::<D>::from_fn(|a, _| {
+                    if hi[a] == lo[a] {
+                        lo[a]
+                    } else {
+                        lo[a] + (hi[a] - lo[a]) * self.rng.next_f64()
+                    }
+                });
+                if feasible(&x) {
+                    fresh.push((i, x));
+                    break;
+                }
+            }
+        }
+        let scores: Vec<f64> = fresh.par_iter().map(|(_, x)| sanitize(score(x))).collect();
+        self.evaluations += scores.len();
+        for ((i, x), s) in fresh.into_iter().zip(scores) {
+            self.particles[i] = Particle { position: x, velocity: Vector::<D>::zeros(), best: x, best_score: s };
+        }
+        self.refresh_global();
+    }
+
     fn refresh_global(&mut self) {
         for p in &self.particles {
             if p.best_score > self.global.1 {
@@ -371,6 +409,42 @@ mod tests {
         assert!(s.particles()[0].position.x != s.particles()[1].position.x);
         assert!(s.particles()[2..].iter().all(|p| p.position.z != 2.5));
         assert!(Swarm::new(PsoParams::default(), lo, lo, 7, &|_| true, &bowl3).is_err());
+    }
+
+    /// A broad low hill and a narrow high peak far from it: a converged
+    /// swarm stays on the hill; fresh particles each tick find the peak,
+    /// and the global best never gets worse.
+    #[test]
+    fn renewed_particles_find_a_second_basin_and_never_lose_the_best() {
+        let hill = |p: &Vector2<f64>| {
+            let far = (p - Vector2::new(8.0, 8.0)).norm_squared();
+            (-(p - Vector2::new(-5.0, -5.0)).norm_squared() / 50.0).exp() + 2.0 * (-far / 2.0).exp()
+        };
+        let (lo, hi) = (Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0));
+        let mut found = [0, 0];
+        for seed in 0..20 {
+            for (k, renew) in [0, 2].into_iter().enumerate() {
+                let mut s = Swarm::new(PsoParams::default(), lo, hi, seed, &|_| true, &hill).unwrap();
+                s.solve(&|_| true, &hill);
+                // 50 ticks of 3 steps, as the agent runs while it flies.
+                for _ in 0..50 {
+                    let before = s.best().1;
+                    for _ in 0..3 {
+                        s.step(&|_| true, &hill);
+                    }
+                    s.renew(renew, &|_| true, &hill);
+                    assert!(s.best().1 >= before);
+                    assert!(s
+                        .particles()
+                        .iter()
+                        .all(|p| (0..2).all(|a| p.position[a] >= lo[a] && p.position[a] <= hi[a])));
+                }
+                found[k] += ((s.best().0 - Vector2::new(8.0, 8.0)).norm() < 1.0) as usize;
+            }
+        }
+        // Without renewal the swarm finds the peak only when its first draw
+        // lands near it.
+        assert!(found[1] > found[0] && found[1] >= 15, "peak found {found:?} of 20 (without, with renewal)");
     }
 
     #[test]

@@ -26,8 +26,10 @@
 //! way) is inside the target, and scores 0; and a ray that meets a target
 //! point from behind or edge-on (within `c_r` of a thin wall's far side, or
 //! of the wall around a corner) captures nothing there: it gives no sample
-//! (so `View::samples` may be shorter than `View::hits`). The ground-truth
-//! judge counts a point only if its face looks at the camera, too.
+//! (so `View::samples` may be shorter than `View::hits`). Nor does a ray
+//! that passes within `c_r` of a point the picture does not show (beyond the
+//! range, or just outside the field of view). The ground-truth judge counts
+//! a point only if its face looks at the camera and it is in the picture.
 
 use crate::camera::{Camera, CameraParams};
 use crate::error::CoreError;
@@ -226,6 +228,11 @@ impl<const D: usize> Scorer<D> {
                         // around a corner within `c_r`): no photo shows a
                         // surface from behind, so it is no capture.
                         back_facing += 1;
+                        return None;
+                    }
+                    if !camera.shows(&frame, &(self.target.points[i as usize] - position)) {
+                        // Within `c_r` of a point just beyond the range or
+                        // the frame's edge: the photo does not show it.
                         return None;
                     }
                     // The GP input of a target hit is the target coordinate

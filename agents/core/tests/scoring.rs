@@ -118,6 +118,54 @@ fn captured_points_have_gain_near_zero() {
     }
 }
 
+/// A photo captures only what its picture shows. With the range ending
+/// between the wall's target points, a ray still reaches within `c_r` of the
+/// first point beyond it, and a ray at the frame's edge passes within `c_r`
+/// of the first point outside the field of view: neither gives a sample (the
+/// judge would not count them either).
+#[test]
+fn a_photo_captures_no_point_beyond_its_range_or_frame() {
+    for method in [Method::Fast, Method::Reference] {
+        let target = wall_2d();
+        // Range: from 3 m in front of the wall's middle, the front points
+        // are 3 m to sqrt(34) m away; a range of 5.1 m ends 0.1 m short of
+        // the point at x = 4.25 and well past x = 4.0.
+        let camera = CameraParams { fov_deg: vec![170.0], range: 5.1, ..camera_2d() };
+        let s = Scorer::new(target.clone(), &camera, MetricParams::default(), gp(), method).unwrap();
+        let from = Vector2::new(0.0, -3.0);
+        let view = s.view(&from, &LOOK).unwrap();
+        let sampled: Vec<usize> =
+            view.samples.iter().filter(|x| x.y > 0.0).filter_map(|x| x.site).map(|i| i as usize).collect();
+        let reached = view.hits.iter().any(|h| {
+            matches!(h.kind, bestshot_core::raycast::HitKind::Target(i) if (target.points[i as usize] - from).norm() > 5.1)
+        });
+        assert!(reached, "{method:?}: no ray reaches a sphere beyond the range; the test shows nothing");
+        assert!(!sampled.is_empty());
+        for &i in &sampled {
+            assert!((target.points[i] - from).norm() <= 5.1, "{method:?}: point {i} beyond the range sampled");
+        }
+        // Field of view: looking straight at the wall from 3 m, the frame's
+        // edge falls at x = 3 tan(fov / 2); over a sweep of fields of view
+        // it falls near points just outside it.
+        let mut shown = 0;
+        for k in 0..40 {
+            let fov = 50.0 + 0.5 * k as f64;
+            let camera = CameraParams { fov_deg: vec![fov], ..camera_2d() };
+            let s = Scorer::new(target.clone(), &camera, MetricParams::default(), gp(), method).unwrap();
+            let view = s.view(&from, &LOOK).unwrap();
+            let edge = 3.0 * (fov / 2.0).to_radians().tan();
+            shown += view.hits.iter().any(|h| {
+                matches!(h.kind, bestshot_core::raycast::HitKind::Target(i) if target.points[i as usize].x.abs() > edge)
+            }) as usize;
+            for x in view.samples.iter().filter(|x| x.y > 0.0) {
+                assert!(x.x.x.abs() <= edge + 1e-9, "{method:?}, {fov} deg: {:?} outside the frame sampled", x.x);
+            }
+            assert!(view.samples.iter().any(|x| x.y > 0.0 && x.x.x.abs() > edge - 0.3));
+        }
+        assert!(shown > 0, "{method:?}: no edge ray reaches a sphere outside the frame; the test shows nothing");
+    }
+}
+
 #[test]
 fn the_normal_gate_keeps_coverage_from_bleeding_through_a_thin_wall() {
     // A 0.5 m thick wall and a long length scale: with the paper's plain

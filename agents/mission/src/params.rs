@@ -15,6 +15,10 @@ pub struct MissionParams {
     pub pso: PsoParams,
     /// PSO steps run each control tick (the swarm persists across ticks).
     pub pso_steps_per_tick: usize,
+    /// Particles with the lowest personal bests redrawn at random each tick
+    /// after the steps (random immigrants: the persistent swarm keeps
+    /// looking beyond the basin it converged on while the robot flies).
+    pub pso_renew_per_tick: usize,
     /// Keep particles out of never-observed space.
     pub particles_avoid_unknown: bool,
     /// Collision checking for planning.
@@ -29,6 +33,15 @@ pub struct MissionParams {
     /// A view is worth a photo only if its `G` is at least this fraction of
     /// the number of target points (the gain is counted in target points).
     pub min_score_fraction: f64,
+    /// The job's goal: while a robot working on the whole target (no region
+    /// of its own) believes less than this fraction of it captured, a view
+    /// is worth a photo from `finish_min_score_fraction` on. The paper's
+    /// threshold alone leaves scattered remnants (a corner here, a frame's
+    /// edge there), each under it; a fleet's splits make more of them.
+    pub finish_belief: f64,
+    /// The smaller threshold that applies below `finish_belief`, as a
+    /// fraction of the target points (at most `min_score_fraction`).
+    pub finish_min_score_fraction: f64,
     /// The frontier baseline, which does not score views, stops once its own
     /// coverage belief holds this fraction of the target captured (it would
     /// explore on to the time limit otherwise).
@@ -55,12 +68,15 @@ impl Default for MissionParams {
         MissionParams {
             pso: PsoParams::default(),
             pso_steps_per_tick: 3,
+            pso_renew_per_tick: 2,
             particles_avoid_unknown: false,
             collision: CollisionParams::default(),
             arrive_tolerance: 0.75,
             replan_distance: 1.5,
             replan_fraction: 0.1,
             min_score_fraction: 0.02,
+            finish_belief: 0.99,
+            finish_min_score_fraction: 0.005,
             baseline_stop_coverage: 0.95,
             pso_restarts: 3,
             max_plan_failures: 3,
@@ -99,6 +115,29 @@ impl MissionParams {
             return Err(CoreError::invalid(
                 "mission.min_score_fraction",
                 format!("{} is not in [0, 1]", self.min_score_fraction),
+            ));
+        }
+        if self.pso_renew_per_tick >= self.pso.particles {
+            return Err(CoreError::invalid(
+                "mission.pso_renew_per_tick",
+                format!("{} is not fewer than mission.pso.particles = {}", self.pso_renew_per_tick, self.pso.particles),
+            ));
+        }
+        if !(self.finish_belief.is_finite() && (0.0..=1.0).contains(&self.finish_belief)) {
+            return Err(CoreError::invalid(
+                "mission.finish_belief",
+                format!("{} is not in [0, 1]", self.finish_belief),
+            ));
+        }
+        if !(self.finish_min_score_fraction.is_finite()
+            && (0.0..=self.min_score_fraction).contains(&self.finish_min_score_fraction))
+        {
+            return Err(CoreError::invalid(
+                "mission.finish_min_score_fraction",
+                format!(
+                    "{} is not in [0, mission.min_score_fraction = {}]",
+                    self.finish_min_score_fraction, self.min_score_fraction
+                ),
             ));
         }
         if !(self.baseline_stop_coverage > 0.0 && self.baseline_stop_coverage <= 1.0) {
