@@ -132,6 +132,27 @@ fn three_agent_processes_cover_the_building_together() {
     std::fs::remove_dir_all(&out).ok();
 }
 
+/// The fleet stops when its robots decide, and what they decide is sound:
+/// two robots on paper-2d, over the seeds that once stopped short (0.956
+/// while both believed 98.9 %, 0.961, 0.967: a ray's brush with points just
+/// beyond the range or the frame counted as captures, and remnants under
+/// the paper's threshold were left), end by their own rule with at least
+/// 98 % of the building in the judge's eyes.
+#[test]
+fn two_robots_stop_by_their_own_belief_with_the_building_covered() {
+    for seed in ["1", "9", "13", "14"] {
+        let (r, _, out) = sim(&format!("own-stop-{seed}"), 2, &["--seed", seed]);
+        assert_eq!(r["end_reason"], "every robot is done", "seed {seed}: {r}");
+        let coverage = r["coverage"].as_f64().unwrap();
+        assert!(coverage >= 0.98, "seed {seed}: coverage {coverage}");
+        for k in 0..2 {
+            let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
+            assert!(log.contains(&format!("r{k} done: ")), "seed {seed}, r{k} did not decide: {log}");
+        }
+        std::fs::remove_dir_all(&out).ok();
+    }
+}
+
 /// Lockstep is an experiment: one seed gives one mission. The same seeded
 /// fleet, run twice, writes the same report, wall time aside: every photo
 /// (where, when, what it showed), every assignment and its time, every

@@ -448,7 +448,9 @@ impl<const D: usize> Agent<D> {
         let look = if bestshot && self.params.aim.search {
             self.params.aim.direction(&best, &look, yaw, pitch).map_or(look, |dir| position + dir)
         } else if bestshot {
-            look
+            // The gimbal's pitch limits bound the paper's camera too, as
+            // the swarm scored it.
+            self.params.aim.paper_look(position, &look)
         } else {
             self.look_at()
         };

@@ -138,6 +138,18 @@ impl AimParams {
         self.direction(position, look_at, yaw, pitch).map(|d| position + d)
     }
 
+    /// Where the paper's camera (no offsets) at `position` looks when the
+    /// robot aims it at `look_at`: that point itself, unless the gimbal's
+    /// pitch limits stop it short, then one metre along the clamped axis
+    /// (what the swarm scored, [`AimParams::look_point`] at offset 0).
+    pub fn paper_look<const D: usize>(&self, position: &Vector<D>, look_at: &Vector<D>) -> Vector<D> {
+        let toward = look_at - position;
+        match self.direction(position, look_at, 0.0, 0.0) {
+            Some(dir) if (dir - toward.normalize()).norm() > 1e-9 => position + dir,
+            _ => *look_at,
+        }
+    }
+
     /// The best orientation from `position` on a grid of `n` offsets per
     /// angle (both ends included), and the look-at view: its look point and
     /// score. Ties keep the look-at view.
@@ -224,6 +236,18 @@ mod tests {
         assert!((d.z.asin().to_degrees() + 30.0).abs() < 1e-9, "{d:?}");
         let d = aim.direction(&Vector3::new(0.0, 0.0, 0.0), &Vector3::new(5.0, 0.0, 0.0), 0.0, 1.0).unwrap();
         assert!((d.z.asin().to_degrees() - 10.0).abs() < 1e-9, "{d:?}");
+    }
+
+    #[test]
+    fn the_paper_camera_looks_at_its_point_unless_the_gimbal_stops_it() {
+        let free = AimParams::default();
+        let (p, at) = (Vector3::new(0.0, 0.0, 10.0), Vector3::new(3.0, 0.0, 0.0));
+        assert_eq!(free.paper_look(&p, &at), at);
+        assert_eq!(free.paper_look(&Vector2::new(1.0, 1.0), &Vector2::new(4.0, 5.0)), Vector2::new(4.0, 5.0));
+        let limited = AimParams { pitch_limits_deg: [-30.0, 10.0], ..AimParams::default() };
+        let look = limited.paper_look(&p, &at);
+        assert_eq!(Some(look), limited.look_point(&p, &at, 0.0, 0.0));
+        assert!((((look - p).z).asin().to_degrees() + 30.0).abs() < 1e-9, "{look:?}");
     }
 
     #[test]
