@@ -5,13 +5,14 @@
 //!
 //! Run: `cargo bench -p bestshot-core --bench scoring`.
 
+use bestshot_core::aim::{self, AimParams, AimVector};
 use bestshot_core::camera::{Camera, CameraParams};
 use bestshot_core::gp::{CoverageModel, ExactCoverage, GpParams, LocalCoverage};
 use bestshot_core::math::{Frame, Vector};
 use bestshot_core::metric::MetricParams;
 use bestshot_core::occupancy::{OccupancyQuery, StaticOccupancy};
 use bestshot_core::pso::{PsoParams, Swarm};
-use bestshot_core::raycast::{cast_reference, SphereGrid, SphereScene};
+use bestshot_core::raycast::{cast_reference, surface_cells, SphereGrid, SphereScene};
 use bestshot_core::scorer::{Method, Scorer, View};
 use bestshot_core::target::Target;
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
@@ -110,6 +111,17 @@ fn ray_casting(c: &mut Criterion) {
         b.iter(|| {
             k = (k + 1) % cands.len();
             grid.cast(&cands[k], &dirs[k], 25.0, &mut out);
+            black_box(out.len())
+        })
+    });
+    // What the scorer's fast path casts against: the solid obstacle as its
+    // shell (`surface_cells`), the same first hits.
+    let shell = surface_cells(&obstacles().occupied_centers(), 0.5, 0.45);
+    let shell_grid = SphereGrid::new(SphereScene::new(&t.points, &shell, 0.4, 0.45), 1.0);
+    g.bench_function("grid_shell", |b| {
+        b.iter(|| {
+            k = (k + 1) % cands.len();
+            shell_grid.cast(&cands[k], &dirs[k], 25.0, &mut out);
             black_box(out.len())
         })
     });
@@ -245,6 +257,26 @@ fn pso_solve(c: &mut Criterion) {
             })
         });
     }
+    // Orientation as decision variables (issue 14): the swarm searches
+    // `[x, y, z, yaw, pitch]` within the default `[mission.aim]` ranges.
+    let aim = AimParams::searched();
+    let (lo, hi) = aim.search_box::<3>(&Vector3::zeros(), &Vector3::new(30.0, 30.0, 40.0));
+    let s = scorer(Method::Fast, 16, 0.5, true);
+    let look = s.default_look_at();
+    let feasible_aim = |v: &AimVector| feasible(&aim::split::<3>(v).0);
+    let score_aim = |v: &AimVector| {
+        let (p, yaw, pitch) = aim::split::<3>(v);
+        aim.look_point(&p, &look, yaw, pitch).and_then(|at| s.score(&p, &at).ok()).map_or(0.0, |x| x.g)
+    };
+    let mut seed = 0;
+    g.bench_function("after_1_photo_with_orientation", |b| {
+        b.iter(|| {
+            seed += 1;
+            let mut swarm = Swarm::new(PsoParams::default(), lo, hi, seed, &feasible_aim, &score_aim).unwrap();
+            swarm.solve(&feasible_aim, &score_aim);
+            black_box(swarm.best())
+        })
+    });
     g.finish();
 }
 

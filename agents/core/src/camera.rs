@@ -49,6 +49,9 @@ pub struct Camera<const D: usize> {
     /// Ray directions in the camera frame: component along `forward` first,
     /// then along each image axis.
     local_dirs: Vec<[f64; 3]>,
+    /// `tan(fov / 2 + 1e-9)` per image axis, infinite from 90 degrees on
+    /// (the test of [`Camera::shows`], without an arctangent per point).
+    half_fov_tan: [f64; 2],
 }
 
 impl<const D: usize> Camera<D> {
@@ -118,7 +121,21 @@ impl<const D: usize> Camera<D> {
                 }
             }
         }
-        Ok(Camera { fov, range: p.range, rays, capture_radius: p.capture_radius, obstacle_radius, angles, local_dirs })
+        // A 2D camera may see 180 degrees or more: no bound along its axis.
+        let half_fov_tan =
+            fov.map(
+                |f| if f / 2.0 + 1e-9 < std::f64::consts::FRAC_PI_2 { (f / 2.0 + 1e-9).tan() } else { f64::INFINITY },
+            );
+        Ok(Camera {
+            fov,
+            range: p.range,
+            rays,
+            capture_radius: p.capture_radius,
+            obstacle_radius,
+            angles,
+            local_dirs,
+            half_fov_tan,
+        })
     }
 
     /// The number of rays `|U|`.
@@ -136,7 +153,7 @@ impl<const D: usize> Camera<D> {
         if fwd <= 0.0 || v.norm() > self.range {
             return false;
         }
-        (0..D - 1).all(|i| (v.dot(&frame.axes[i]) / fwd).atan().abs() <= self.fov[i] / 2.0 + 1e-9)
+        (0..D - 1).all(|i| v.dot(&frame.axes[i]).abs() <= fwd * self.half_fov_tan[i])
     }
 
     /// Unit ray directions `U` in world coordinates for a camera frame.

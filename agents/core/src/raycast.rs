@@ -119,11 +119,16 @@ pub fn ray_sphere_literal<const D: usize>(
 /// [`ray_sphere_literal`] to rounding (unit test below).
 #[inline]
 pub fn ray_sphere<const D: usize>(p: &Vector<D>, u: &Vector<D>, z: &Vector<D>, c_r: f64) -> Option<(f64, f64)> {
+    ray_sphere_r2(p, u, z, c_r * c_r)
+}
+
+/// [`ray_sphere`] with the squared radius given (the grid stores it).
+#[inline(always)]
+fn ray_sphere_r2<const D: usize>(p: &Vector<D>, u: &Vector<D>, z: &Vector<D>, r2: f64) -> Option<(f64, f64)> {
     let w = z - p;
     let d_z = w.dot(u);
     if d_z > 0.0 {
         let center2 = w.norm_squared() - d_z * d_z;
-        let r2 = c_r * c_r;
         if center2 < r2 {
             let t = d_z - (r2 - center2.max(0.0)).sqrt();
             return Some((t.abs(), t));
@@ -155,6 +160,37 @@ pub fn cast_reference<const D: usize>(
     }
 }
 
+/// The cells of `centres` (centres of occupied cells of edge `res`, each
+/// cast as a sphere of `radius`) that a ray can hit first: those with a
+/// free face neighbour. When `radius > res sqrt(D) / 2`, every point of an
+/// inner cell's sphere surface lies strictly inside the sphere of a face
+/// neighbour (for the surface point `c + r n`, take the axis `a` with
+/// `|n_a| >= 1 / sqrt(D)`: its distance to the neighbour `c + res e_a` is
+/// below `r`), so a ray from outside every sphere enters that neighbour
+/// first and the inner sphere is never the nearest hit. A solid obstacle is
+/// then cast as its shell only. For a smaller radius every cell is kept.
+pub fn surface_cells<const D: usize>(centres: &[Vector<D>], res: f64, radius: f64) -> Vec<Vector<D>> {
+    if !(res > 0.0 && radius > res * (D as f64).sqrt() / 2.0 * (1.0 + 1e-9)) {
+        return centres.to_vec();
+    }
+    let key = |c: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (c[a] / res).floor() as i64) };
+    let keys: std::collections::HashSet<[i64; D]> = centres.iter().map(key).collect();
+    centres
+        .iter()
+        .filter(|c| {
+            let k = key(c);
+            !(0..D).all(|a| {
+                [-1, 1].iter().all(|&s| {
+                    let mut n = k;
+                    n[a] += s;
+                    keys.contains(&n)
+                })
+            })
+        })
+        .copied()
+        .collect()
+}
+
 /// A uniform grid over the spheres of a scene: the fast path.
 #[derive(Debug, Clone)]
 pub struct SphereGrid<const D: usize> {
@@ -162,10 +198,22 @@ pub struct SphereGrid<const D: usize> {
     lo: Vector<D>,
     cell: f64,
     dims: [usize; D],
-    /// CSR: spheres of cell `c` are `entries[starts[c]..starts[c + 1]]`,
-    /// ascending.
+    /// Flat-index step per axis.
+    strides: [usize; D],
+    /// CSR: the spheres of cell `c` are `slots[starts[c]..starts[c + 1]]`,
+    /// ascending by index.
     starts: Vec<u32>,
-    entries: Vec<u32>,
+    /// Each cell's spheres, copied in place (centre, squared radius, index):
+    /// a cell's tests read one contiguous run, with no lookup per sphere.
+    slots: Vec<Slot<D>>,
+}
+
+/// One sphere as a cell lists it.
+#[derive(Debug, Clone, Copy)]
+struct Slot<const D: usize> {
+    center: Vector<D>,
+    r2: f64,
+    index: u32,
 }
 
 impl<const D: usize> SphereGrid<D> {
@@ -239,14 +287,21 @@ impl<const D: usize> SphereGrid<D> {
         }
         let starts = counts.clone();
         let mut fill = counts;
-        let mut entries = vec![0u32; starts[n_cells] as usize];
+        let blank = Slot { center: Vector::<D>::zeros(), r2: 0.0, index: 0 };
+        let mut slots = vec![blank; starts[n_cells] as usize];
         for i in 0..scene.centers.len() {
+            let r = scene.radius(i);
+            let slot = Slot { center: scene.centers[i], r2: r * r, index: i as u32 };
             visit(i, &mut |flat| {
-                entries[fill[flat] as usize] = i as u32;
+                slots[fill[flat] as usize] = slot;
                 fill[flat] += 1;
             });
         }
-        SphereGrid { scene, lo, cell, dims, starts, entries }
+        let mut strides = [1usize; D];
+        for a in 1..D {
+            strides[a] = strides[a - 1] * dims[a - 1];
+        }
+        SphereGrid { scene, lo, cell, dims, strides, starts, slots }
     }
 
     /// The scene the grid was built from.
@@ -297,8 +352,10 @@ impl<const D: usize> SphereGrid<D> {
         let mut step = [0isize; D];
         let mut t_max = [f64::INFINITY; D];
         let mut t_delta = [f64::INFINITY; D];
+        let mut flat = 0;
         for a in 0..D {
             idx[a] = Self::axis_cell(self.lo[a], self.cell, self.dims[a], start[a]);
+            flat += idx[a] * self.strides[a];
             if u[a] > 1e-15 {
                 step[a] = 1;
                 let boundary = self.lo[a] + self.cell * (idx[a] + 1) as f64;
@@ -313,27 +370,15 @@ impl<const D: usize> SphereGrid<D> {
         }
         let mut best_d = d_max;
         let mut best_t = 0.0;
-        let mut best_idx = usize::MAX;
-        let finish = |d: f64, t: f64, i: usize| {
-            if i == usize::MAX {
-                miss
-            } else {
-                RayHit { point: p + u * t, distance: d, kind: self.scene.kind(i) }
-            }
-        };
+        let mut best_idx = u32::MAX;
         loop {
-            let mut flat = 0;
-            for a in (0..D).rev() {
-                flat = flat * self.dims[a] + idx[a];
-            }
             let (s, e) = (self.starts[flat] as usize, self.starts[flat + 1] as usize);
-            for &i in &self.entries[s..e] {
-                let i = i as usize;
-                if let Some((d, t)) = ray_sphere(p, u, &self.scene.centers[i], self.scene.radius(i)) {
-                    if d < best_d || (d == best_d && i < best_idx) {
+            for slot in &self.slots[s..e] {
+                if let Some((d, t)) = ray_sphere_r2(p, u, &slot.center, slot.r2) {
+                    if d < best_d || (d == best_d && slot.index < best_idx) {
                         best_d = d;
                         best_t = t;
-                        best_idx = i;
+                        best_idx = slot.index;
                     }
                 }
             }
@@ -346,14 +391,24 @@ impl<const D: usize> SphereGrid<D> {
             }
             let t_exit = t_max[axis];
             if best_d < t_exit || t_exit > t1 {
-                return finish(best_d, best_t, best_idx);
+                break;
             }
             let next = idx[axis] as isize + step[axis];
             if next < 0 || next >= self.dims[axis] as isize {
-                return finish(best_d, best_t, best_idx);
+                break;
             }
             idx[axis] = next as usize;
+            if step[axis] > 0 {
+                flat += self.strides[axis];
+            } else {
+                flat -= self.strides[axis];
+            }
             t_max[axis] += t_delta[axis];
+        }
+        if best_idx == u32::MAX {
+            miss
+        } else {
+            RayHit { point: p + u * best_t, distance: best_d, kind: self.scene.kind(best_idx as usize) }
         }
     }
 }

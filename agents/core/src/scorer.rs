@@ -40,7 +40,7 @@ const MAX_FIT_SAMPLES: usize = 400;
 use crate::math::{check_finite, Frame, Vector};
 use crate::metric::{discounts, MetricParams};
 use crate::occupancy::{cell_key, cells_near, OccupancyQuery};
-use crate::raycast::{cast_reference, HitKind, RayHit, SphereGrid, SphereScene};
+use crate::raycast::{cast_reference, surface_cells, HitKind, RayHit, SphereGrid, SphereScene};
 use crate::target::Target;
 
 /// Which implementation scores candidates.
@@ -97,7 +97,7 @@ impl<const D: usize> std::fmt::Debug for Scorer<D> {
             .field("method", &self.method)
             .field("target_points", &self.target.len())
             .field("rays", &self.camera.n_rays())
-            .field("obstacles", &(self.grid.scene().centers.len() - self.grid.scene().n_target))
+            .field("obstacle_spheres", &(self.grid.scene().centers.len() - self.grid.scene().n_target))
             .finish()
     }
 }
@@ -119,11 +119,29 @@ impl<const D: usize> Scorer<D> {
             return Err(CoreError::invalid("target", "the target has no points"));
         }
         let coverage = Self::empty_coverage(method, &target, gp)?;
-        let grid = Self::build_grid(&target, &camera, &[]);
+        let grid = Self::build_grid(method, &target, &camera, &[], None);
         Ok(Scorer { method, target, camera, camera_params, metric, grid, coverage, fit: None })
     }
 
-    fn build_grid(target: &Target<D>, camera: &Camera<D>, obstacles: &[Vector<D>]) -> SphereGrid<D> {
+    /// The ray-casting scene. The fast path casts against the shell of
+    /// solid obstacles only when they are cells of a lattice of edge
+    /// `lattice` ([`surface_cells`]: the same first hit from any viewpoint
+    /// outside the obstacles); the reference casts against every cell.
+    fn build_grid(
+        method: Method,
+        target: &Target<D>,
+        camera: &Camera<D>,
+        obstacles: &[Vector<D>],
+        lattice: Option<f64>,
+    ) -> SphereGrid<D> {
+        let shell;
+        let obstacles = match (method, lattice) {
+            (Method::Fast, Some(res)) => {
+                shell = surface_cells(obstacles, res, camera.obstacle_radius);
+                &shell[..]
+            }
+            _ => obstacles,
+        };
         let scene = SphereScene::new(&target.points, obstacles, camera.capture_radius, camera.obstacle_radius);
         let cell = target.resolution.max(2.0 * camera.capture_radius).max(2.0 * camera.obstacle_radius);
         SphereGrid::new(scene, cell)
@@ -143,12 +161,12 @@ impl<const D: usize> Scorer<D> {
         let target_cells = cells_near(&self.target.points, res, reach);
         let obstacles: Vec<Vector<D>> =
             map.occupied_centers().into_iter().filter(|c| !target_cells.contains(&cell_key(c, res))).collect();
-        self.grid = Self::build_grid(&self.target, &self.camera, &obstacles);
+        self.grid = Self::build_grid(self.method, &self.target, &self.camera, &obstacles, Some(res));
     }
 
     /// Replaces the known obstacles with explicit cell centres.
     pub fn set_obstacle_points(&mut self, obstacles: &[Vector<D>]) {
-        self.grid = Self::build_grid(&self.target, &self.camera, obstacles);
+        self.grid = Self::build_grid(self.method, &self.target, &self.camera, obstacles, None);
     }
 
     /// The implementation in use.

@@ -2,7 +2,7 @@
 //! reference) for every ray, on random 2D and 3D scenes.
 
 use bestshot_core::math::Vector;
-use bestshot_core::raycast::{cast_reference, SphereGrid, SphereScene};
+use bestshot_core::raycast::{cast_reference, surface_cells, HitKind, SphereGrid, SphereScene};
 use proptest::prelude::*;
 
 fn scene_and_rays<const D: usize>(
@@ -88,4 +88,78 @@ proptest! {
         let (scene, p, dirs) = scene_and_rays::<3>(target.to_vec(), obstacles.to_vec(), (radius, radius), origin, dirs);
         check(scene, p, dirs, spacing, 20.0);
     }
+
+    /// A solid obstacle cast as its shell ([`surface_cells`]) gives every
+    /// ray the same first hit as Algorithm 1 against every cell, from any
+    /// viewpoint outside the spheres.
+    #[test]
+    fn a_solid_obstacle_cast_as_its_shell_hits_like_every_cell(
+        size in prop::collection::vec(1usize..7, 3),
+        res in 0.25f64..1.0,
+        radius_factor in 0.8661f64..1.3,
+        origin in prop::collection::vec(-8.0f64..12.0, 3),
+        dirs in coords(1..60),
+        flat in any::<bool>(),
+    ) {
+        let dims = if flat { 2 } else { 3 };
+        let radius = res * radius_factor;
+        let mut cells = Vec::new();
+        for i in 0..size[0] {
+            for j in 0..size[1] {
+                for k in 0..if dims == 3 { size[2] } else { 1 } {
+                    cells.push(vec![(i as f64 + 0.5) * res, (j as f64 + 0.5) * res, (k as f64 + 0.5) * res]);
+                }
+            }
+        }
+        let target = vec![vec![-1.0, 2.0, 1.0], vec![-1.0, 2.5, 1.0]];
+        if dims == 3 {
+            shell_check::<3>(target, cells, radius, res, origin, dirs);
+        } else {
+            shell_check::<2>(target, cells, radius, res, origin, dirs);
+        }
+    }
+}
+
+fn shell_check<const D: usize>(
+    target: Vec<Vec<f64>>,
+    cells: Vec<Vec<f64>>,
+    radius: f64,
+    res: f64,
+    origin: Vec<f64>,
+    dirs: Vec<Vec<f64>>,
+) {
+    let (scene, p, dirs) = scene_and_rays::<D>(target, cells, (0.3, radius), origin, dirs);
+    let all: Vec<Vector<D>> = scene.centers[scene.n_target..].to_vec();
+    if scene.centers.iter().enumerate().any(|(i, c)| (c - p).norm() <= if i < scene.n_target { 0.3 } else { radius }) {
+        return; // the viewpoint is inside a sphere
+    }
+    let shell = surface_cells(&all, res, radius);
+    let mut reference = Vec::new();
+    cast_reference(&scene, &p, &dirs, 25.0, &mut reference);
+    let grid = SphereGrid::new(
+        SphereScene::new(&scene.centers[..scene.n_target], &shell, scene.target_radius, radius),
+        res.max(radius),
+    );
+    let mut fast = Vec::new();
+    grid.cast(&p, &dirs, 25.0, &mut fast);
+    let class = |k: HitKind| match k {
+        HitKind::Target(i) => (0, i),
+        HitKind::Obstacle(_) => (1, 0),
+        HitKind::Miss => (2, 0),
+    };
+    for (k, (r, f)) in reference.iter().zip(&fast).enumerate() {
+        assert_eq!(class(r.kind), class(f.kind), "ray {k}: {:?}", dirs[k]);
+        assert_eq!(r.distance, f.distance, "ray {k}");
+        assert_eq!(r.point, f.point, "ray {k}");
+    }
+}
+
+#[test]
+fn a_solid_block_keeps_only_its_shell() {
+    let res = 0.5;
+    let cells: Vec<Vector<3>> = (0..27)
+        .map(|f| Vector::<3>::new((f % 3) as f64 + 0.5, ((f / 3) % 3) as f64 + 0.5, (f / 9) as f64 + 0.5) * res)
+        .collect();
+    assert_eq!(surface_cells(&cells, res, 0.45).len(), 26, "the centre cell of a 3 x 3 x 3 block is hidden");
+    assert_eq!(surface_cells(&cells, res, 0.40).len(), 27, "below res sqrt(3) / 2 every cell is kept");
 }

@@ -158,10 +158,24 @@ fn system_with(a: &SparseSym, jitter: f64) -> std::borrow::Cow<'_, SparseSym> {
 }
 
 impl SparseSym {
+    /// `y = A x`. Four running sums per row: one sum's chain of dependent
+    /// additions was the product's limit (rows hold 10 to 30 entries).
     fn mul(&self, x: &[f64], y: &mut [f64]) {
         for (i, yi) in y.iter_mut().enumerate() {
             let (s, e) = (self.starts[i], self.starts[i + 1]);
-            *yi = self.cols[s..e].iter().zip(&self.vals[s..e]).map(|(&c, &v)| v * x[c as usize]).sum();
+            let (cols, vals) = (&self.cols[s..e], &self.vals[s..e]);
+            let mut acc = [0.0f64; 4];
+            let (c4, v4) = (cols.chunks_exact(4), vals.chunks_exact(4));
+            let (c_rest, v_rest) = (c4.remainder(), v4.remainder());
+            for (c, v) in c4.zip(v4) {
+                for l in 0..4 {
+                    acc[l] += v[l] * x[c[l] as usize];
+                }
+            }
+            for (l, (&c, &v)) in c_rest.iter().zip(v_rest).enumerate() {
+                acc[l] += v * x[c as usize];
+            }
+            *yi = (acc[0] + acc[1]) + (acc[2] + acc[3]);
         }
     }
 }
@@ -183,7 +197,7 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
     let stop = tol * tol * b_norm2;
     let mut p = r.clone();
     let mut rr: f64 = r.iter().map(|v| v * v).sum();
-    let mut ap = vec![0.0; n];
+    let mut ap = ax;
     for _ in 0..max_iter {
         if rr <= stop {
             break;
@@ -194,11 +208,12 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
             break;
         }
         let step = rr / pap;
+        let mut rr_new = 0.0;
         for i in 0..n {
             x[i] += step * p[i];
             r[i] -= step * ap[i];
+            rr_new += r[i] * r[i];
         }
-        let rr_new: f64 = r.iter().map(|v| v * v).sum();
         let beta = rr_new / rr;
         rr = rr_new;
         for i in 0..n {
@@ -208,10 +223,12 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
     rr <= stop
 }
 
-/// Relative residual at which a candidate's local solve stops: the gain is
-/// a sum of clamped beliefs; at 1e-4 the gain moves by well under 0.1 %
-/// (measured against 1e-5 and 1e-3 in `tests/gp_fast_vs_exact.rs`).
-const CG_TOLERANCE_CANDIDATE: f64 = 1e-4;
+/// Relative residual at which a candidate's local solve stops. The gain is
+/// a sum of clamped beliefs; against the exact GP (`tests/gp_fast_vs_exact.rs`)
+/// the worst gain error was 1.0 % at 1e-4, 0.93 % at 3e-3 and 3.6 % at 1e-2
+/// (2D, 128 rays), while on the paper-3d bench candidates after one photo the
+/// solve took 19 conjugate-gradient iterations at 3e-3 instead of 28 at 1e-4.
+const CG_TOLERANCE_CANDIDATE: f64 = 3e-3;
 /// Relative residual of the prior solve after a capture (done once a photo).
 const CG_TOLERANCE_CAPTURE: f64 = 1e-9;
 const CG_MAX_ITER: usize = 4000;
@@ -306,6 +323,12 @@ struct Scratch {
     site_pos: Vec<u32>,
     /// Change of the posterior mean per target point (0 outside a call).
     change: Vec<f64>,
+    /// Target index -> the candidate's node on it while merging
+    /// (`NO_NODE` outside a call).
+    merge_pos: Vec<u32>,
+    /// Prior node -> its place among the local unknowns (`NO_NODE`
+    /// outside a call).
+    prior_pos: Vec<u32>,
 }
 
 thread_local! {
@@ -462,6 +485,13 @@ impl<const D: usize> LocalCoverage<D> {
                 }),
             }
         }
+        self.for_each_free_neighbour(probe, set, f);
+    }
+
+    /// The part of [`Self::for_each_neighbour`] over the set's nodes on no
+    /// target point.
+    #[inline]
+    fn for_each_free_neighbour(&self, probe: &Node<D>, set: &NodeSet<'_, D>, mut f: impl FnMut(usize, f64)) {
         if set.free_ids.is_empty() {
             return;
         }
@@ -486,7 +516,32 @@ impl<const D: usize> LocalCoverage<D> {
             vals: Vec::with_capacity(n_nodes * per_row),
         };
         m.starts.push(0);
+        // With at most one node per target point (the usual case), a row
+        // of a node on a target point is its precomputed neighbour list
+        // with the absent points dropped; the drop is done without a
+        // branch (whether a neighbour is present is not predictable).
+        let single = set.next.iter().all(|&j| j == NO_NODE);
         for (i, n) in set.nodes.iter().enumerate() {
+            if let (Some(site), Some(sites), true) = (n.site, &self.sites, single) {
+                let (s, e) = (sites.starts[site as usize] as usize, sites.starts[site as usize + 1] as usize);
+                let mut len = m.cols.len();
+                m.cols.resize(len + (e - s), 0);
+                m.vals.resize(len + (e - s), 0.0);
+                for (&t, &k) in sites.idx[s..e].iter().zip(&sites.k[s..e]) {
+                    let j = set.head[t as usize];
+                    m.cols[len] = j;
+                    m.vals[len] = if j as usize == i { k + n.noise } else { k };
+                    len += usize::from(j != NO_NODE);
+                }
+                m.cols.truncate(len);
+                m.vals.truncate(len);
+                self.for_each_free_neighbour(n, set, |j, k| {
+                    m.cols.push(j as u32);
+                    m.vals.push(k);
+                });
+                m.starts.push(m.cols.len());
+                continue;
+            }
             self.for_each_neighbour(n, set, |j, k| {
                 m.cols.push(j as u32);
                 m.vals.push(if i == j { k + n.noise } else { k });
@@ -536,6 +591,44 @@ impl<const D: usize> LocalCoverage<D> {
         (next, free, free_ids)
     }
 
+    /// A candidate's samples merged into nodes, like [`merge_samples`], but
+    /// without sorting the samples on target points: those merge through
+    /// `pos` (target index -> node, all `NO_NODE` on entry and on return),
+    /// in the order first met. The rest (free samples, and any sample whose
+    /// point is not its target point's) go through [`merge_samples`].
+    fn merge_candidate(&self, samples: &[Sample<D>], pos: &mut Vec<u32>) -> Vec<Node<D>> {
+        let noise = self.params.sigma_n * self.params.sigma_n;
+        if self.sites.is_none() {
+            return merge_samples(samples, noise, false, &self.normals);
+        }
+        pos.resize(self.targets.len(), NO_NODE);
+        let mut nodes: Vec<Node<D>> = Vec::with_capacity(samples.len());
+        let mut counts: Vec<f64> = Vec::with_capacity(samples.len());
+        let mut rest: Vec<Sample<D>> = Vec::new();
+        for s in samples {
+            let Some(site) = s.site.filter(|&i| self.targets.get(i as usize) == Some(&s.x)) else {
+                rest.push(*s);
+                continue;
+            };
+            let at = pos[site as usize];
+            if at == NO_NODE {
+                pos[site as usize] = nodes.len() as u32;
+                nodes.push(Node { x: s.x, y: s.y, noise, site: Some(site), normal: Some(self.normals[site as usize]) });
+                counts.push(1.0);
+            } else if nodes[at as usize].y == s.y {
+                counts[at as usize] += 1.0;
+            } else {
+                rest.push(*s);
+            }
+        }
+        for (n, c) in nodes.iter_mut().zip(counts) {
+            pos[n.site.unwrap_or_default() as usize] = NO_NODE;
+            n.noise = noise / c;
+        }
+        nodes.extend(merge_samples(&rest, noise, true, &self.normals));
+        nodes
+    }
+
     fn keep(&self, s: &Sample<D>) -> bool {
         self.target_buckets.coords(&s.x).is_some()
     }
@@ -572,56 +665,58 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         if kept.is_empty() {
             return 0.0;
         }
-        let new_nodes =
-            merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, self.sites.is_some(), &self.normals);
-        let prior = self.prior_set();
-        // A new node on a target point that already holds a prior node with
-        // the same label is one more observation of it: merging lowers that
-        // node's noise (n observations = noise / n) instead of adding an
-        // unknown. `merged[p]` is the prior node's new noise.
-        let mut merged: Vec<(u32, f64)> = Vec::new();
-        let mut nodes: Vec<Node<D>> = Vec::with_capacity(2 * new_nodes.len());
-        let mut residual = Vec::with_capacity(2 * new_nodes.len());
-        let mut near_prior: Vec<u32> = Vec::new();
-        for n in &new_nodes {
-            let mut m_p = 0.0;
-            self.for_each_neighbour(n, &prior, |j, k| {
-                m_p += k * self.alpha[j];
-                near_prior.push(j as u32);
-            });
-            let twin =
-                n.site.map(|s| self.site_head[s as usize]).filter(|&p| p != NO_NODE && self.nodes[p as usize].y == n.y);
-            match twin {
-                Some(p) => {
-                    let old = self.nodes[p as usize].noise;
-                    merged.push((p, 1.0 / (1.0 / old + 1.0 / n.noise)));
-                }
-                None => {
-                    nodes.push(*n);
-                    residual.push(n.y - m_p);
-                }
-            }
-        }
-        merged.sort_unstable_by_key(|m| m.0);
-        near_prior.sort_unstable();
-        near_prior.dedup();
-        // Local unknowns: the new nodes, then the nearby prior nodes. With
-        // the warm start at the prior weights, a merged node's residual is
-        // `(old noise - new noise) * alpha`; other prior nodes start at 0.
-        for &p in &near_prior {
-            let mut node = self.nodes[p as usize];
-            let mut r = 0.0;
-            if let Ok(m) = merged.binary_search_by_key(&p, |m| m.0) {
-                let new_noise = merged[m].1;
-                r = (node.noise - new_noise) * self.alpha[p as usize];
-                node.noise = new_noise;
-            }
-            nodes.push(node);
-            residual.push(r);
-        }
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
-            let Scratch { site_pos: head, change } = &mut *scratch;
+            let Scratch { site_pos: head, change, merge_pos, prior_pos } = &mut *scratch;
+            let new_nodes = self.merge_candidate(&kept, merge_pos);
+            let prior = self.prior_set();
+            // A new node on a target point that already holds a prior node
+            // with the same label is one more observation of it: merging
+            // lowers that node's noise (n observations = noise / n) instead
+            // of adding an unknown.
+            //
+            // Local unknowns: the new nodes, then the prior nodes near any
+            // new node (in the order first met). With the warm start at the
+            // prior weights, a merged node's residual is `(old noise - new
+            // noise) * alpha`; other prior nodes start at 0.
+            prior_pos.resize(self.nodes.len(), NO_NODE);
+            let mut nodes: Vec<Node<D>> = Vec::with_capacity(2 * new_nodes.len());
+            let mut residual = Vec::with_capacity(2 * new_nodes.len());
+            let mut near_prior: Vec<u32> = Vec::new();
+            let mut near_noise: Vec<f64> = Vec::new();
+            for n in &new_nodes {
+                let mut m_p = 0.0;
+                self.for_each_neighbour(n, &prior, |j, k| {
+                    m_p += k * self.alpha[j];
+                    if prior_pos[j] == NO_NODE {
+                        prior_pos[j] = near_prior.len() as u32;
+                        near_prior.push(j as u32);
+                        near_noise.push(self.nodes[j].noise);
+                    }
+                });
+                let twin = n
+                    .site
+                    .map(|s| self.site_head[s as usize])
+                    .filter(|&p| p != NO_NODE && self.nodes[p as usize].y == n.y);
+                match twin {
+                    // The twin is its own neighbour, so it is listed.
+                    Some(p) => {
+                        let q = prior_pos[p as usize] as usize;
+                        near_noise[q] = 1.0 / (1.0 / near_noise[q] + 1.0 / n.noise);
+                    }
+                    None => {
+                        nodes.push(*n);
+                        residual.push(n.y - m_p);
+                    }
+                }
+            }
+            for (&p, &new_noise) in near_prior.iter().zip(&near_noise) {
+                prior_pos[p as usize] = NO_NODE;
+                let mut node = self.nodes[p as usize];
+                residual.push((node.noise - new_noise) * self.alpha[p as usize]);
+                node.noise = new_noise;
+                nodes.push(node);
+            }
             head.clear();
             head.resize(self.targets.len(), NO_NODE);
             change.resize(self.targets.len(), 0.0);
@@ -637,7 +732,23 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
             // A breakdown leaves `delta` at its last iterate, which still
             // ranks the candidate; the prior solve below guards itself.
             let _ = conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
-            // Change of the posterior mean at the target points near L.
+            // Change of the posterior mean at the target points near L. An
+            // untouched point adds exactly 0 (`mu = clamp01(mu_raw)`), so
+            // when the nodes reach about as many (point, node) pairs as
+            // there are points, one pass over every point is cheaper than
+            // tracking which were touched.
+            let per_node = self.sites.as_ref().map_or(usize::MAX, |s| s.idx.len() / self.targets.len().max(1));
+            if nodes.len().saturating_mul(per_node) >= self.targets.len() {
+                for (n, d) in nodes.iter().zip(&delta) {
+                    self.for_each_target(n, |t, k| change[t] += k * d);
+                }
+                let mut gain = 0.0;
+                for ((c, raw), mu) in change.iter_mut().zip(&self.mu_raw).zip(&self.mu) {
+                    gain += (clamp01(raw + *c) - mu).max(0.0);
+                    *c = 0.0;
+                }
+                return gain;
+            }
             let mut touched: Vec<u32> = Vec::new();
             for (n, d) in nodes.iter().zip(&delta) {
                 if *d == 0.0 {
