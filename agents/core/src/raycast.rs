@@ -382,28 +382,33 @@ impl<const D: usize> SphereGrid<D> {
                     }
                 }
             }
-            // Leave the cell through the nearest boundary.
+            // Leave the cell through the nearest boundary. Every array is
+            // indexed by loop constants only, so the traversal state can
+            // stay in registers.
             let mut axis = 0;
-            for a in 1..D {
-                if t_max[a] < t_max[axis] {
+            let mut t_exit = t_max[0];
+            for (a, &t) in t_max.iter().enumerate().skip(1) {
+                if t < t_exit {
+                    t_exit = t;
                     axis = a;
                 }
             }
-            let t_exit = t_max[axis];
             if best_d < t_exit || t_exit > t1 {
                 break;
             }
-            let next = idx[axis] as isize + step[axis];
-            if next < 0 || next >= self.dims[axis] as isize {
+            let mut inside = true;
+            for a in 0..D {
+                if a == axis {
+                    let next = idx[a] as isize + step[a];
+                    inside = next >= 0 && next < self.dims[a] as isize;
+                    idx[a] = next as usize;
+                    flat = flat.wrapping_add_signed(step[a] * self.strides[a] as isize);
+                    t_max[a] += t_delta[a];
+                }
+            }
+            if !inside {
                 break;
             }
-            idx[axis] = next as usize;
-            if step[axis] > 0 {
-                flat += self.strides[axis];
-            } else {
-                flat -= self.strides[axis];
-            }
-            t_max[axis] += t_delta[axis];
         }
         if best_idx == u32::MAX {
             miss

@@ -226,9 +226,12 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
 /// Relative residual at which a candidate's local solve stops. The gain is
 /// a sum of clamped beliefs; against the exact GP (`tests/gp_fast_vs_exact.rs`)
 /// the worst gain error was 1.0 % at 1e-4, 0.93 % at 3e-3 and 3.6 % at 1e-2
-/// (2D, 128 rays), while on the paper-3d bench candidates after one photo the
-/// solve took 19 conjugate-gradient iterations at 3e-3 instead of 28 at 1e-4.
-const CG_TOLERANCE_CANDIDATE: f64 = 3e-3;
+/// (2D, 128 rays). 3e-3 took 19 conjugate-gradient iterations instead of 28
+/// on the paper-3d bench candidates after one photo, but over 16 seeds of a
+/// 2-robot paper-2d fleet it took 9 photos mostly of what another robot had
+/// already covered (4 at 1e-4) and stopped at 0.983 coverage at worst (0.989):
+/// small gains, where the robots decide, need the tighter solve.
+const CG_TOLERANCE_CANDIDATE: f64 = 1e-4;
 /// Relative residual of the prior solve after a capture (done once a photo).
 const CG_TOLERANCE_CAPTURE: f64 = 1e-9;
 const CG_MAX_ITER: usize = 4000;
