@@ -15,7 +15,7 @@ use bestshot_core::pso::{PsoParams, Swarm};
 use bestshot_core::raycast::{cast_reference, surface_cells, SphereGrid, SphereScene};
 use bestshot_core::scorer::{Method, Scorer, View};
 use bestshot_core::target::Target;
-use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use criterion::{black_box, criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
 use nalgebra::Vector3;
 use std::time::Duration;
 
@@ -208,19 +208,29 @@ fn gp_update(c: &mut Criterion) {
     exact.capture(&first).unwrap();
     let mut g = c.benchmark_group("gp_update_after_capture");
     g.measurement_time(Duration::from_secs(3)).sample_size(15);
+    // The copy of the belief each iteration starts from is made outside the
+    // timing: it copies the precomputed target neighbourhoods (about 1 MB),
+    // which took most of the time measured before and moved with the
+    // machine's memory bandwidth.
     g.bench_function("local_sparse", |b| {
-        b.iter(|| {
-            let mut m = local.clone();
-            m.capture(&second).unwrap();
-            black_box(m.prior_mean()[0])
-        })
+        b.iter_batched(
+            || local.clone(),
+            |mut m| {
+                m.capture(&second).unwrap();
+                black_box(m.prior_mean()[0])
+            },
+            BatchSize::LargeInput,
+        )
     });
     g.bench_function("exact_dense", |b| {
-        b.iter(|| {
-            let mut m = exact.clone();
-            m.capture(&second).unwrap();
-            black_box(m.prior_mean()[0])
-        })
+        b.iter_batched(
+            || exact.clone(),
+            |mut m| {
+                m.capture(&second).unwrap();
+                black_box(m.prior_mean()[0])
+            },
+            BatchSize::LargeInput,
+        )
     });
     g.finish();
 }
