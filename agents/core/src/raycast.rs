@@ -19,6 +19,7 @@
 //! construction per sphere and a tiny per-cell cost; see BENCHMARKS.md.
 
 use crate::math::Vector;
+use crate::occupancy::cell_key;
 
 /// What a ray ended on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -173,12 +174,11 @@ pub fn surface_cells<const D: usize>(centres: &[Vector<D>], res: f64, radius: f6
     if !(res > 0.0 && radius > res * (D as f64).sqrt() / 2.0 * (1.0 + 1e-9)) {
         return centres.to_vec();
     }
-    let key = |c: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (c[a] / res).floor() as i64) };
-    let keys: std::collections::HashSet<[i64; D]> = centres.iter().map(key).collect();
+    let keys: std::collections::HashSet<[i64; D]> = centres.iter().map(|c| cell_key(c, res)).collect();
     centres
         .iter()
         .filter(|c| {
-            let k = key(c);
+            let k = cell_key(c, res);
             !(0..D).all(|a| {
                 [-1, 1].iter().all(|&s| {
                     let mut n = k;

@@ -740,7 +740,9 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
             // when the nodes reach about as many (point, node) pairs as
             // there are points, one pass over every point is cheaper than
             // tracking which were touched.
-            let per_node = self.sites.as_ref().map_or(usize::MAX, |s| s.idx.len() / self.targets.len().max(1));
+            // Without precomputed lists, the points near a node are not
+            // counted: take the tracked path, which costs what it touches.
+            let per_node = self.sites.as_ref().map_or(0, |s| s.idx.len() / self.targets.len().max(1));
             if nodes.len().saturating_mul(per_node) >= self.targets.len() {
                 for (n, d) in nodes.iter().zip(&delta) {
                     self.for_each_target(n, |t, k| change[t] += k * d);
