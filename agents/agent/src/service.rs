@@ -31,10 +31,23 @@
 //!
 //! The service is one loop over [`Event`]: every input (a sensor frame, a
 //! fleet event, the shutdown) becomes an event, and [`Service::handle`] is
-//! the one place that decides what each does. Heavy compute (map update,
-//! PSO, GP, planning) runs in [`tokio::task::block_in_place`] on the worker
-//! the frames woke (the runtime moves its other tasks to another worker):
-//! one cross-thread hop per frame, the receiving thread's.
+//! the one place that decides what each does.
+//!
+//! # One wake-up per frame
+//!
+//! The loop runs on a thread of its own, in a one-thread tokio runtime that
+//! polls epoll itself, and awaits the frames as a
+//! [`bestshot_link::shm::FrameStream`] (the iceoryx2 listener's file
+//! descriptor): a frame wakes that thread, which takes it from shared
+//! memory, integrates it and decides (map update, PSO, GP, planning) where
+//! it woke. No second thread is woken on the way (frames bench,
+//! `BENCHMARKS.md`). Zenoh runs on the process's multi-thread runtime (it
+//! refuses a one-thread one, eclipse-zenoh/zenoh#835): the session is
+//! opened, announced and closed there, its events reach the loop through
+//! the link's channel, and the loop's puts are synchronous calls that need
+//! no runtime. A frame the agent was too slow to take waits in the
+//! subscriber's buffer (`[sensor] buffer` frames); older ones are
+//! overwritten there and counted as superseded.
 //!
 //! # Lockstep
 //!
@@ -49,7 +62,7 @@ use bestshot_core::math::Vector;
 use bestshot_core::occupancy::OccupancyQuery;
 use bestshot_link::config::AgentConfig;
 use bestshot_link::fleet::{FleetEvent, FleetEvents, FleetLink, Role};
-use bestshot_link::shm::{FrameQueue, FrameReceiver, SensorFrame};
+use bestshot_link::shm::{FrameCounts, FrameStream, SensorConfig, SensorFrame};
 use bestshot_link::wire::{to3, to_vector};
 use bestshot_mission::{AnyMission, Mission};
 use bestshot_proto::keys::Name;
@@ -194,9 +207,8 @@ struct Tally {
     photos_failed: u64,
 }
 
-/// The agent process's state: its planning state (stepped in place on a
-/// runtime worker, [`tokio::task::block_in_place`]), its link, and what it
-/// queued.
+/// The agent process's state: its planning state (stepped on the loop's
+/// thread, where the frames woke it), its link, and what it queued.
 struct Service<const D: usize> {
     robot: Robot<D>,
     link: FleetLink,
@@ -229,14 +241,7 @@ where
 {
     let (fleet, id) = (config.fleet.clone(), config.id.clone());
     let agent = mission.build_agent(Strategy::Bestshot, config.seed)?;
-    let (link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
-    // Depth frames: iceoryx2 shared memory, on a thread of their own.
-    let node = sensor::agent_node_name(&fleet, &id);
-    let service = sensor::service_name(&fleet, &id, config.sensor.kind);
-    let (receiver, mut frames) = match config.sensor.kind {
-        SensorKind::Depth => FrameReceiver::spawn::<D>(&node, &service, &config.sensor)?,
-        SensorKind::Points => FrameReceiver::spawn_points::<D>(&node, &service, &config.sensor)?,
-    };
+    let (link, events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
     let mut me = Service {
         robot: Robot::new(agent, id.clone()),
         link,
@@ -252,20 +257,47 @@ where
         me.link.subscribe(bestshot_proto::keys::world_tick(&fleet)).await?;
         me.link.subscribe(bestshot_proto::keys::coordinator_tick(&fleet)).await?;
     }
+    // The loop's thread subscribes to the robot's frames (iceoryx2 shared
+    // memory) before the agent announces itself, so none is missed.
+    let frames = Frames {
+        node: sensor::agent_node_name(&fleet, &id),
+        service: sensor::service_name(&fleet, &id, config.sensor.kind),
+        kind: config.sensor.kind,
+        limits: config.sensor,
+    };
+    let service = frames.service.clone();
+    let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
+    let (start_tx, start_rx) = tokio::sync::oneshot::channel();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel();
+    let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
+    let thread = std::thread::Builder::new()
+        .name(format!("agent {id}"))
+        .spawn(move || {
+            let _ = done_tx.send(run_loop(frames, ready_tx, start_rx, events, stop_rx));
+        })
+        .map_err(|e| anyhow::anyhow!("cannot start the agent's loop thread: {e}"))?;
+    let ready = ready_rx.await.map_err(|_| anyhow::anyhow!("the agent's loop thread ended before it subscribed"));
+    if let Err(e) = ready.and_then(|r| r) {
+        let _ = thread.join();
+        return Err(e);
+    }
     me.link.announce().await?;
     info!("agent {id} joined fleet {fleet} at {:?}", me.link.locators().await);
-    tokio::pin!(shutdown);
-    loop {
-        let deadline = me.waiting.as_ref().map(|(_, since)| *since + crate::lockstep::BARRIER_WAIT);
-        let event = next_event(&mut shutdown, &mut frames, &mut events, deadline).await;
-        let event = match event {
-            Some(e) => e,
-            None => anyhow::bail!("{service}: the frame receiver stopped"),
-        };
-        if let Next::Stop = me.handle(event).await? {
-            break;
-        }
+    if start_tx.send(me).is_err() {
+        let _ = thread.join();
+        anyhow::bail!("{service}: the agent's loop thread ended before it started");
     }
+    tokio::pin!(shutdown);
+    let done = tokio::select! {
+        done = &mut done_rx => done,
+        () = &mut shutdown => {
+            let _ = stop_tx.send(());
+            done_rx.await
+        }
+    };
+    // It has sent its result: it ends now.
+    let _ = thread.join();
+    let (me, stats) = done.map_err(|_| anyhow::anyhow!("the agent's loop thread panicked"))??;
     let (accepted, rejected) = me.link.counters().snapshot();
     let overflowed = me.link.counters().overflowed();
     info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped as invalid, {overflowed} lost to a full queue");
@@ -288,16 +320,15 @@ where
             l.reconnects
         );
     }
-    let stats = receiver.stats().snapshot();
     let busy = me.busy;
     let share = 100.0 * stats.receiving.as_secs_f64() / (stats.receiving + busy).as_secs_f64().max(1e-12);
     let t = me.tally;
     info!(
         "agent {id}: {} frames received over iceoryx2 service {} ({} missed, {} rejected, {} superseded by newer \
-         frames before the agent took them); {} integrated, {} decisions, {} paths planned, {} repeated ticks \
+         frames in its buffer before the agent took them); {} integrated, {} decisions, {} paths planned, {} repeated ticks \
          answered again, {} photos failed, {} lockstep ticks decided on without their whole barrier; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
         stats.received,
-        receiver.service(),
+        service,
         stats.missed,
         stats.rejected,
         stats.superseded,
@@ -310,33 +341,92 @@ where
         stats.receiving.as_secs_f64() * 1e3,
         (stats.receiving + busy).as_secs_f64() * 1e3
     );
-    drop(receiver);
     me.link.close().await?;
     Ok(())
 }
 
-/// The next input as an [`Event`]; `None` when the frame receiver stopped.
+/// Where the agent's frames come from.
+struct Frames {
+    node: String,
+    service: String,
+    kind: SensorKind,
+    limits: SensorConfig,
+}
+
+/// What the loop's thread hands back when it ends: the service (to close
+/// its link on the runtime it was opened on) and the frames it counted.
+type LoopEnd<const D: usize> = anyhow::Result<(Service<D>, FrameCounts)>;
+
+/// The agent's loop, on the calling thread in a one-thread runtime: opens
+/// the frame stream (says so on `ready`), takes the service from `start`,
+/// and handles every event until it stops, `stop` resolves (or is
+/// dropped), or its link closes.
+fn run_loop<const D: usize>(
+    frames: Frames,
+    ready: tokio::sync::oneshot::Sender<anyhow::Result<()>>,
+    start: tokio::sync::oneshot::Receiver<Service<D>>,
+    mut events: FleetEvents,
+    mut stop: tokio::sync::oneshot::Receiver<()>,
+) -> LoopEnd<D> {
+    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            let e = anyhow::anyhow!("cannot build the agent loop's runtime: {e}");
+            let _ = ready.send(Err(anyhow::anyhow!("{e}")));
+            return Err(e);
+        }
+    };
+    runtime.block_on(async move {
+        let opened = match frames.kind {
+            SensorKind::Depth => FrameStream::<SensorFrame<D>>::open(&frames.node, &frames.service, &frames.limits),
+            SensorKind::Points => {
+                FrameStream::<SensorFrame<D>>::open_points(&frames.node, &frames.service, &frames.limits)
+            }
+        };
+        let mut stream = match opened {
+            Ok(s) => {
+                let _ = ready.send(Ok(()));
+                s
+            }
+            Err(e) => {
+                let _ = ready.send(Err(anyhow::anyhow!("{e}")));
+                return Err(e.into());
+            }
+        };
+        let mut me = start.await.map_err(|_| anyhow::anyhow!("the agent's service never started"))?;
+        loop {
+            let deadline = me.waiting.as_ref().map(|(_, since)| *since + crate::lockstep::BARRIER_WAIT);
+            let event = next_event(&mut stop, &mut stream, &mut events, deadline).await?;
+            if let Next::Stop = me.handle(event).await? {
+                break;
+            }
+        }
+        Ok((me, stream.stats().snapshot()))
+    })
+}
+
+/// The next input as an [`Event`]; an error when the frame stream failed.
 /// Fleet events come first when both are ready (a photo's answer before
 /// the next frame).
 async fn next_event<const D: usize>(
-    shutdown: &mut std::pin::Pin<&mut impl std::future::Future<Output = ()>>,
-    frames: &mut FrameQueue<SensorFrame<D>>,
+    stop: &mut tokio::sync::oneshot::Receiver<()>,
+    frames: &mut FrameStream<SensorFrame<D>>,
     events: &mut FleetEvents,
     deadline: Option<tokio::time::Instant>,
-) -> Option<Event<D>> {
+) -> anyhow::Result<Event<D>> {
     let timeout = async {
         match deadline {
             Some(d) => tokio::time::sleep_until(d).await,
             None => std::future::pending().await,
         }
     };
-    tokio::select! {
+    Ok(tokio::select! {
         biased;
-        _ = shutdown => Some(Event::Shutdown),
-        e = events.recv() => Some(e.map_or(Event::Shutdown, Event::Fleet)),
-        f = frames.recv() => f.map(Event::Frames),
-        _ = timeout => Some(Event::BarrierTimeout),
-    }
+        _ = stop => Event::Shutdown,
+        e = events.recv() => e.map_or(Event::Shutdown, Event::Fleet),
+        f = frames.recv() => Event::Frames(f?),
+        () = timeout => Event::BarrierTimeout,
+    })
 }
 
 impl<const D: usize> Service<D> {
@@ -460,11 +550,10 @@ impl<const D: usize> Service<D> {
             r.heard = self.link.digest();
         }
         r.link = self.link.counters().stats();
-        // Stepped on the thread the frames woke (the runtime hands its other
-        // tasks to another worker): one cross-thread hop per frame, the
-        // receiving thread's, not a second one to the blocking pool.
+        // Stepped on the loop's thread, which the frames woke: one wake-up
+        // per frame.
         let started = std::time::Instant::now();
-        let outgoing = tokio::task::block_in_place(|| step(r, peers, &frames));
+        let outgoing = step(r, peers, &frames);
         self.busy += started.elapsed();
         let (integrated, outgoing) = outgoing?;
         self.tally.integrated += integrated;
@@ -505,7 +594,7 @@ impl<const D: usize> Service<D> {
                     warn!("{}: photo request {} failed: {}", r.id, p.request, p.reason);
                     return Ok(());
                 }
-                let out = tokio::task::block_in_place(|| photo_taken(r, &awaited, &p));
+                let out = photo_taken(r, &awaited, &p);
                 self.send(&out?).await?;
             }
             RobotMessage::Goal(_) | RobotMessage::Trigger(_) => {}

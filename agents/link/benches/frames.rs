@@ -95,9 +95,10 @@ enum Wake {
     /// (`block_in_place`), the frames still from the `FrameReceiver`'s
     /// thread.
     AgentInPlace,
-    /// The agent's path since issue 16: a `FrameStream`, awaited on the
-    /// runtime (epoll on the iceoryx2 listener's file descriptor, no thread
-    /// of its own), then `block_in_place`.
+    /// The agent's path now: its loop on a thread of its own in a
+    /// one-thread runtime, awaiting a `FrameStream` (epoll on the iceoryx2
+    /// listener's file descriptor, polled by that thread) beside the
+    /// fleet's events, and stepping where it woke.
     AgentStream,
 }
 
@@ -105,32 +106,52 @@ enum Wake {
 /// `pong`.
 fn echo_iceoryx2(wait: Wake) {
     let (ping, pong) = names();
-    let mut out =
+    let open_out = move || {
         FramePublisher::<sensor::Depth>::open(&format!("bench-echo-out-{}", std::process::id()), &pong, &limits())
-            .unwrap();
+            .unwrap()
+    };
     let node = format!("bench-echo-in-{}", std::process::id());
     if wait == Wake::AgentStream {
-        // The agent's runtime: one thread, which polls epoll itself.
-        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
-        runtime.block_on(async move {
-            let mut rx =
-                bestshot_link::shm::FrameStream::open_with::<sensor::Depth>(&node, &ping, &limits(), |h, d| {
-                    std::hint::black_box(d[d.len() - 1]);
-                    Ok((h.sequence, h.timestamp_ns))
-                })
-                .unwrap();
-            println!("ready");
-            while let Ok(batch) = rx.recv().await {
-                let acks: Vec<(u64, u64)> =
-                    batch.into_iter().map(|(seq, sent)| (seq, now_ns().saturating_sub(sent))).collect();
-                for (seq, one_way) in acks {
-                    let mut ack = header(seq, 2, 2);
-                    ack.tick = one_way;
-                    out.publish(&ack, &[0.0; 4]).unwrap();
+        // Built as `bestshot agent` is: the process's multi-thread runtime
+        // (Zenoh's), and the loop on a thread of its own, in a one-thread
+        // runtime that polls epoll itself, selecting the stop, the fleet's
+        // events and the frames.
+        let main = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+        let (_events_tx, mut events) = tokio::sync::mpsc::channel::<u64>(64);
+        let (_stop_tx, mut stop) = tokio::sync::oneshot::channel::<()>();
+        let agent = std::thread::spawn(move || {
+            let mut out = open_out();
+            let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+            runtime.block_on(async move {
+                let mut rx =
+                    bestshot_link::shm::FrameStream::open_with::<sensor::Depth>(&node, &ping, &limits(), |h, d| {
+                        std::hint::black_box(d[d.len() - 1]);
+                        Ok((h.sequence, h.timestamp_ns))
+                    })
+                    .unwrap();
+                println!("ready");
+                loop {
+                    let batch = tokio::select! {
+                        biased;
+                        _ = &mut stop => break,
+                        _ = events.recv() => continue,
+                        f = rx.recv() => match f { Ok(b) => b, Err(_) => break },
+                    };
+                    let acks: Vec<(u64, u64)> =
+                        batch.into_iter().map(|(seq, sent)| (seq, now_ns().saturating_sub(sent))).collect();
+                    for (seq, one_way) in acks {
+                        let mut ack = header(seq, 2, 2);
+                        ack.tick = one_way;
+                        out.publish(&ack, &[0.0; 4]).unwrap();
+                    }
                 }
-            }
+            });
         });
-    } else if matches!(wait, Wake::AgentHop | Wake::AgentInPlace) {
+        main.block_on(async { tokio::task::spawn_blocking(move || agent.join()).await }).unwrap().unwrap();
+        return;
+    }
+    let mut out = open_out();
+    if matches!(wait, Wake::AgentHop | Wake::AgentInPlace) {
         let (_rx_handle, mut rx) = FrameReceiver::spawn_with::<sensor::Depth, _>(&node, &ping, &limits(), |h, d| {
             std::hint::black_box(d[d.len() - 1]);
             Ok((h.sequence, h.timestamp_ns))
@@ -369,15 +390,48 @@ fn p50_p99(mut v: Vec<Duration>) -> (Duration, Duration) {
     (v[v.len() / 2], v[v.len() * 99 / 100])
 }
 
-/// Prints the round trip and one-way percentiles and the throughput;
-/// returns the one-way p50.
-fn percentiles(name: &str, t: &mut dyn Transport, seq: &mut u64) -> Duration {
-    let (trips, one_way): (Vec<Duration>, Vec<Duration>) = (0..500)
+/// `n` round trips: their times, and the frames' one-way times.
+fn trips(t: &mut dyn Transport, seq: &mut u64, n: usize) -> (Vec<Duration>, Vec<Duration>) {
+    (0..n)
         .map(|_| {
             *seq += 1;
             round_trip(t, *seq)
         })
-        .unzip();
+        .unzip()
+}
+
+/// The agent's frame path against the bare event listener, paired: each
+/// round runs one echo process of each, one after the other, so both see
+/// the same machine (one run's rows, minutes apart, moved up to 1.5x).
+/// Prints each round's one-way p50s and ratio, and the median ratio.
+fn paired(label: &str, seq: &mut u64, rounds: usize) {
+    let mut ratios = Vec::new();
+    for round in 1..=rounds {
+        let mut p50 = |wait| {
+            let (mut ice, mut child) = iceoryx(wait);
+            let (_, one_way) = trips(&mut ice, seq, 500);
+            let _ = child.kill();
+            let _ = child.wait();
+            p50_p99(one_way).0.as_secs_f64() * 1e6
+        };
+        let (listener, agent) = (p50(Wake::Event), p50(Wake::AgentStream));
+        ratios.push(agent / listener);
+        eprintln!(
+            "{label}paired round {round}: one way p50, event listener {listener:.1} us, the agent's path {agent:.1} us: {:.2}x",
+            agent / listener
+        );
+    }
+    ratios.sort_by(f64::total_cmp);
+    eprintln!(
+        "{label}paired: the agent's path / the event listener, median of {rounds} rounds: {:.2}x",
+        ratios[rounds / 2]
+    );
+}
+
+/// Prints the round trip and one-way percentiles and the throughput;
+/// returns the one-way p50.
+fn percentiles(name: &str, t: &mut dyn Transport, seq: &mut u64) -> Duration {
+    let (trips, one_way) = trips(t, seq, 500);
     let (p50, p99) = p50_p99(trips);
     let (s50, _) = p50_p99(SEND.with(|s| std::mem::take(&mut *s.borrow_mut())));
     eprintln!("{name}: the send call itself p50 {:.1} us", s50.as_secs_f64() * 1e6);
@@ -470,6 +524,7 @@ fn one_core() {
     let wake = wake_p50((0, 0));
     eprintln!("one core: waking a sleeping thread on the same core p50 {:.1} us", us(wake));
     let mut seq = 1_000u64;
+    paired("one core: ", &mut seq, 5);
     let (mut ice, mut ice_child) = iceoryx(Wake::Event);
     let ice_p50 = percentiles("one core: iceoryx2, event listener", &mut ice, &mut seq);
     let (mut zen, mut zen_child) = zenoh_pair();
@@ -492,9 +547,9 @@ fn bench(c: &mut Criterion) {
     let mut seq = 1_000u64;
     for (name, wait) in [
         ("iceoryx2, agent's FrameReceiver", Wake::Receiver),
-        ("iceoryx2, agent's path: tokio task, then spawn_blocking (before)", Wake::AgentHop),
-        ("iceoryx2, agent's path: tokio task, block_in_place", Wake::AgentInPlace),
-        ("iceoryx2, agent's path: FrameStream on a one-thread runtime, stepped in place (now)", Wake::AgentStream),
+        ("iceoryx2, agent's path: tokio task, then spawn_blocking (first)", Wake::AgentHop),
+        ("iceoryx2, agent's path: tokio task, block_in_place (before)", Wake::AgentInPlace),
+        ("iceoryx2, agent's path: its loop's thread, one-thread runtime, FrameStream (now)", Wake::AgentStream),
         ("iceoryx2, spinning receiver", Wake::Spin),
     ] {
         let (mut ice, mut child) = iceoryx(wait);
@@ -502,6 +557,7 @@ fn bench(c: &mut Criterion) {
         let _ = child.kill();
         let _ = child.wait();
     }
+    paired("", &mut seq, 5);
     let (mut ice, mut ice_child) = iceoryx(Wake::Event);
     let ice_p50 = percentiles("iceoryx2, event listener", &mut ice, &mut seq);
     let (mut zen, mut zen_child) = zenoh_pair();

@@ -489,3 +489,56 @@ fn a_frame_stream_on_the_runtime_takes_every_frame_in_order() {
         assert_eq!((c.received, c.rejected, c.missed), (4, 0, 1), "{c:?}");
     });
 }
+
+/// A `FrameStream` whose task is busy while the sensor runs on: the
+/// newest `buffer` frames wait in shared memory, in order, and the older
+/// ones, overwritten there, are counted as superseded (not missed, and
+/// not logged as lost): what a `FrameQueue` gives a slow consumer.
+#[test]
+fn a_frame_stream_slower_than_the_sensor_gets_the_newest_frames_and_counts_the_older_superseded() {
+    let service = service("slow-stream");
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let mut rx = shm::FrameStream::open_with::<sensor::Depth>(
+            &format!("test-slow-stream-sub-{}", std::process::id()),
+            &service,
+            &limits(),
+            |h, d| Ok((h.sequence, d[0])),
+        )
+        .unwrap();
+        let mut p = FramePublisher::<sensor::Depth>::open(
+            &format!("test-slow-stream-pub-{}", std::process::id()),
+            &service,
+            &limits(),
+        )
+        .unwrap();
+        // The first frame, taken as it comes.
+        p.publish(&header(1, 0), &depths(1, 0)).unwrap();
+        let first = tokio::time::timeout(Duration::from_secs(5), rx.recv()).await.expect("woken").unwrap();
+        assert_eq!(first.iter().map(|(s, _)| *s).collect::<Vec<_>>(), [1]);
+        // Then 99 while the task does something else.
+        let n = 100u64;
+        for seq in 2..=n {
+            p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
+        }
+        let got = tokio::time::timeout(Duration::from_secs(5), rx.recv()).await.expect("woken").unwrap();
+        let buffer = limits().buffer as u64;
+        let seqs: Vec<u64> = got.iter().map(|(s, _)| *s).collect();
+        assert_eq!(seqs, ((n - buffer + 1)..=n).collect::<Vec<_>>(), "the newest `buffer` frames, in order");
+        assert!(got.iter().all(|(s, d)| *d == depths(*s, 0)[0]), "each frame's own depths");
+        let c = rx.stats().snapshot();
+        assert_eq!((c.received, c.missed, c.superseded), (1 + buffer, 0, n - 1 - buffer), "{c:?}");
+        // Then a real gap, with the task keeping up: missed.
+        for seq in [n + 1, n + 4] {
+            p.publish(&header(seq, 0), &depths(seq, 0)).unwrap();
+        }
+        let mut more = Vec::new();
+        while more.len() < 2 {
+            let batch = tokio::time::timeout(Duration::from_secs(5), rx.recv()).await.expect("woken").unwrap();
+            more.extend(batch.into_iter().map(|(s, _)| s));
+        }
+        assert_eq!(more, [n + 1, n + 4]);
+        let c = rx.stats().snapshot();
+        assert_eq!((c.missed, c.superseded), (2, n - 1 - buffer), "{c:?}");
+    });
+}

@@ -18,10 +18,13 @@
 //! give way to newer ones (counted as superseded). Gaps in the sequence
 //! numbers (counted as missed) are frames the receiver never saw.
 //!
-//! [`FrameStream`] is the other way: no thread of its own, the awaiting task
-//! is woken by epoll on the iceoryx2 listener's file descriptor and takes
-//! the frames itself (one wake-up per frame on a one-thread runtime; see
-//! `BENCHMARKS.md`). It is not `Send`: it is awaited where it was opened.
+//! [`FrameStream`] is the other way, and the agent's: no thread of its own,
+//! the awaiting task is woken by epoll on the iceoryx2 listener's file
+//! descriptor and takes the frames itself (one wake-up per frame on a
+//! one-thread runtime; see `BENCHMARKS.md`). Frames wait in the
+//! subscriber's buffer; when the task falls behind, the oldest are
+//! overwritten there (counted as superseded). It is not `Send`: it is
+//! awaited where it was opened.
 //!
 //! # Crash safety
 //!

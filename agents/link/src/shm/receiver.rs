@@ -71,10 +71,10 @@ type Drain<T> = Box<dyn FnMut(&mut Vec<T>)>;
 /// listener's file descriptor and takes the frames itself, so a frame costs
 /// one wake-up, of the task that uses it (a [`FrameReceiver`] costs two: its
 /// thread's, then the task's). Not `Send`: await it where it was opened (the
-/// agent's loop runs in the runtime's `block_on`). Frames wait in the
+/// agent's loop runs in its runtime's `block_on`). Frames wait in the
 /// iceoryx2 subscriber's buffer (`limits.buffer`) until taken; when the
 /// agent is slower than the sensor the oldest are overwritten there, and
-/// counted as missed by their sequence numbers.
+/// counted as superseded (see [`FrameStats::superseded`]).
 pub struct FrameStream<T> {
     // Declared first: dropped (deregistered) before the listener it watches.
     fd: tokio::io::unix::AsyncFd<WatchedFd>,
@@ -124,13 +124,13 @@ impl<T: 'static> FrameStream<T> {
             unsafe { tokio::io::unix::AsyncFd::register_with_interest(WatchedFd(raw), tokio::io::Interest::READABLE) }
                 .map_err(|e| shm_err(service, format!("cannot watch the listener's file descriptor: {e}")))?;
         let stats = Arc::new(FrameStats::default());
-        let (counted, name) = (stats.clone(), service.to_string());
+        let (counted, name, buffer) = (stats.clone(), service.to_string(), limits.buffer);
         let mut last = None;
         let drain = Box::new(move |out: &mut Vec<T>| {
             // The notifications first, then every sample there is (a
             // frame may have come before its notification).
             let _ = sub.listener.try_wait(|_| {});
-            take_samples::<L, T>(&sub, &mut convert, &mut last, &counted, &name, |frame| out.push(frame));
+            take_samples::<L, T>(&sub, &mut convert, &mut last, &counted, (&name, buffer), |frame| out.push(frame));
         });
         Ok(FrameStream { fd, drain, stats, service: service.to_string() })
     }
@@ -167,14 +167,24 @@ impl<T: 'static> FrameStream<T> {
 
 /// Takes every sample `sub` holds: checks its layout and sequence, converts
 /// it, counts it, and hands the valid ones to `out`.
+///
+/// A gap before the first sample of a drain that finds the subscriber's
+/// buffer full (`buffer` samples or more) is the oldest frames overwritten
+/// in shared memory while nobody took them: superseded, as a
+/// [`FrameQueue`] counts what its consumer was too slow for. Any other gap
+/// (the driver skipped, or frames were lost on the way) is missed, and
+/// logged.
 fn take_samples<L: Layout, T>(
     sub: &Subscription<L>,
     convert: &mut impl FnMut(&L::Header, &[L::Item]) -> Result<T, FrameError>,
     last: &mut Option<u64>,
     stats: &FrameStats,
-    service: &str,
+    (service, buffer): (&str, usize),
     mut out: impl FnMut(T),
 ) {
+    let mut taken = 0usize;
+    // The gap before this drain's first sample, and that sample.
+    let mut first_gap = None;
     loop {
         let sample = match sub.subscriber.receive() {
             Ok(Some(s)) => s,
@@ -193,10 +203,8 @@ fn take_samples<L: Layout, T>(
         // rejected ones too: a rejected frame is not also a gap.
         let seq = L::sequence(&header);
         match *last {
-            Some(l) if seq > l + 1 => {
-                stats.missed.fetch_add(seq - l - 1, Ordering::Relaxed);
-                tracing::warn!("{service}: {} frame(s) missed before frame {seq}", seq - l - 1);
-            }
+            Some(l) if seq > l + 1 && taken == 0 => first_gap = Some((seq - l - 1, seq)),
+            Some(l) if seq > l + 1 => missed(stats, service, seq - l - 1, seq),
             Some(l) if seq < l => tracing::info!(
                 "{service}: the sequence started again (frame {seq} after {l}): a restarted driver or a \
                  new publisher; its frames are taken as they come"
@@ -204,6 +212,7 @@ fn take_samples<L: Layout, T>(
             _ => {}
         }
         *last = Some(seq);
+        taken += 1;
         match decoded {
             Ok(frame) => {
                 stats.received.fetch_add(1, Ordering::Relaxed);
@@ -216,6 +225,19 @@ fn take_samples<L: Layout, T>(
             }
         }
     }
+    match first_gap {
+        Some((gap, _)) if taken >= buffer => {
+            stats.superseded.fetch_add(gap, Ordering::Relaxed);
+        }
+        Some((gap, seq)) => missed(stats, service, gap, seq),
+        None => {}
+    }
+}
+
+/// Counts and logs `gap` frames missing before frame `seq`.
+fn missed(stats: &FrameStats, service: &str, gap: u64, seq: u64) {
+    stats.missed.fetch_add(gap, Ordering::Relaxed);
+    tracing::warn!("{service}: {gap} frame(s) missed before frame {seq}");
 }
 
 /// What a receiver counted.
@@ -228,8 +250,9 @@ pub struct FrameStats {
     /// Frames that never reached the receiver (gaps in the sequence
     /// numbers: the subscriber's buffer overflowed, or the driver skipped).
     pub missed: AtomicU64,
-    /// Frames accepted, then dropped from the [`FrameQueue`] because
-    /// `buffer` newer ones arrived before the consumer took them.
+    /// Frames dropped because `buffer` newer ones arrived before the
+    /// consumer took them: from a [`FrameQueue`], or (a [`FrameStream`])
+    /// overwritten in the subscriber's buffer in shared memory.
     pub superseded: AtomicU64,
     /// Time spent receiving: validating and turning depths into beams, ns.
     pub receive_ns: AtomicU64,
@@ -524,6 +547,8 @@ fn receive_loop<L: Layout, T>(
         // Consume the notifications, then every sample there is (a frame
         // may have come before its notification, or with a dropped one).
         let _ = sub.listener.try_wait(|_| {});
-        take_samples::<L, T>(&sub, &mut convert, &mut last, stats, service, |frame| tx.push(frame, stats));
+        take_samples::<L, T>(&sub, &mut convert, &mut last, stats, (service, limits.buffer), |frame| {
+            tx.push(frame, stats)
+        });
     }
 }
