@@ -542,3 +542,60 @@ fn a_frame_stream_slower_than_the_sensor_gets_the_newest_frames_and_counts_the_o
         assert_eq!((c.missed, c.superseded), (2, n - 1 - buffer), "{c:?}");
     });
 }
+
+/// The agent's receiver (a `FrameStream` on its loop's one-thread runtime)
+/// through a sensor driver's crash: a publisher process SIGKILLed
+/// mid-stream, its resources cleaned up, and a new publisher, whose
+/// sequence starts again, opening the service. The same stream, never
+/// reopened, takes the new driver's frames, intact and in order.
+#[test]
+fn a_frame_stream_survives_a_killed_publisher_and_takes_the_next_ones_frames() {
+    let service = service("stream-cross");
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let mut rx = shm::FrameStream::open_with::<sensor::Depth>(
+            &format!("test-stream-main-{}", std::process::id()),
+            &service,
+            &limits(),
+            |h, d| {
+                h.validate::<3>(d.len())?;
+                Ok((*h, d.to_vec()))
+            },
+        )
+        .unwrap();
+        // Frames from publisher `tag` until `n` came (each checked).
+        async fn frames_from(rx: &mut shm::FrameStream<Raw>, tag: u64, n: usize) -> Vec<u64> {
+            let mut seqs = Vec::new();
+            while seqs.len() < n {
+                let batch = tokio::time::timeout(Duration::from_secs(20), rx.recv())
+                    .await
+                    .unwrap_or_else(|_| panic!("no frame from publisher {tag} within 20 s after {seqs:?}"))
+                    .unwrap();
+                for (h, d) in batch.into_iter().filter(|(h, _)| h.tick == tag) {
+                    assert_eq!(d, depths(h.sequence, tag), "frame {} of publisher {tag} corrupted", h.sequence);
+                    seqs.push(h.sequence);
+                }
+            }
+            seqs
+        }
+        let mut first = me("publisher1", &service, "child_publisher");
+        let got = frames_from(&mut rx, 1, 30).await;
+        assert!(got.windows(2).all(|w| w[0] < w[1]), "{got:?}");
+        let first_node = format!("test-publisher-{}", first.id());
+        kill(&mut first);
+        let until = Instant::now() + Duration::from_secs(5);
+        loop {
+            shm::clean_up_dead_nodes();
+            if shm::node_names().iter().all(|(n, _)| *n != first_node) {
+                break;
+            }
+            assert!(Instant::now() < until, "the dead publisher's node stays: {:?}", shm::node_names());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut second = me("publisher2", &service, "child_publisher");
+        let from_second = frames_from(&mut rx, 2, 20).await;
+        kill(&mut second);
+        assert!(from_second.windows(2).all(|w| w[0] < w[1]), "{from_second:?}");
+        assert_eq!(rx.stats().snapshot().rejected, 0, "no frame rejected");
+    });
+}
