@@ -122,6 +122,24 @@ fn kill(child: &mut Child) {
     child.wait().unwrap();
 }
 
+/// SIGKILLs a `child_publisher` (it cannot clean up), then removes the
+/// dead node's resources, as every process does before it opens a service
+/// (another test's process may have done it already; retried briefly: a
+/// concurrent cleaner may hold the dead node).
+fn kill_publisher(child: &mut Child) {
+    let node = format!("test-publisher-{}", child.id());
+    kill(child);
+    let until = Instant::now() + Duration::from_secs(5);
+    loop {
+        shm::clean_up_dead_nodes();
+        if shm::node_names().iter().all(|(n, _)| *n != node) {
+            break;
+        }
+        assert!(Instant::now() < until, "the dead publisher's node stays: {:?}", shm::node_names());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 type Raw = (DepthFrameHeader, Vec<f32>);
 
 fn raw_receiver(name: &str, service: &str) -> (FrameReceiver, FrameQueue<Raw>) {
@@ -164,19 +182,7 @@ fn frames_cross_processes_intact_and_in_order_and_survive_a_killed_publisher() {
     // same subscriber, never restarted, receives its frames.
     let first_node = format!("test-publisher-{}", first.id());
     assert!(shm::node_names().contains(&(first_node.clone(), true)), "{:?}", shm::node_names());
-    kill(&mut first);
-    // The dead node's resources are removed (every process does this before
-    // it opens a service; another test's process may have done it already).
-    // (Retried briefly: a concurrent cleaner may hold the dead node.)
-    let until = Instant::now() + Duration::from_secs(5);
-    loop {
-        shm::clean_up_dead_nodes();
-        if shm::node_names().iter().all(|(n, _)| *n != first_node) {
-            break;
-        }
-        assert!(Instant::now() < until, "the dead publisher's node stays: {:?}", shm::node_names());
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    kill_publisher(&mut first);
     let mut second = me("publisher2", &service, "child_publisher");
     let until = Instant::now() + Duration::from_secs(20);
     let mut from_second = Vec::new();
@@ -581,17 +587,7 @@ fn a_frame_stream_survives_a_killed_publisher_and_takes_the_next_ones_frames() {
         let mut first = me("publisher1", &service, "child_publisher");
         let got = frames_from(&mut rx, 1, 30).await;
         assert!(got.windows(2).all(|w| w[0] < w[1]), "{got:?}");
-        let first_node = format!("test-publisher-{}", first.id());
-        kill(&mut first);
-        let until = Instant::now() + Duration::from_secs(5);
-        loop {
-            shm::clean_up_dead_nodes();
-            if shm::node_names().iter().all(|(n, _)| *n != first_node) {
-                break;
-            }
-            assert!(Instant::now() < until, "the dead publisher's node stays: {:?}", shm::node_names());
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        kill_publisher(&mut first);
         let mut second = me("publisher2", &service, "child_publisher");
         let from_second = frames_from(&mut rx, 2, 20).await;
         kill(&mut second);
