@@ -248,7 +248,8 @@ pub struct FrameStats {
     /// Frames rejected (bad header or payload).
     pub rejected: AtomicU64,
     /// Frames that never reached the receiver (gaps in the sequence
-    /// numbers: the subscriber's buffer overflowed, or the driver skipped).
+    /// numbers that are not [`Self::superseded`]: the driver skipped, or
+    /// frames were lost on the way).
     pub missed: AtomicU64,
     /// Frames dropped because `buffer` newer ones arrived before the
     /// consumer took them: from a [`FrameQueue`], or (a [`FrameStream`])
