@@ -186,22 +186,25 @@ fn photo_renders_what_the_camera_sees() {
 fn bad_mission_planner_and_face_keys_name_the_file_and_key() {
     let out = out_dir("bad-sections");
     let cases = [
+        // paper-2d's mission has a `[mission]` table of its own.
         (
-            "paper-2d.toml",
+            "paper-3d.toml",
             "[heatmap]",
             "[mission]\nmin_score_fraction = 2.0\n\n[heatmap]",
             "mission.min_score_fraction",
         ),
         (
-            "paper-2d.toml",
+            "paper-3d.toml",
             "[heatmap]",
             "[mission]\nfinish_min_score_fraction = 0.05\n\n[heatmap]",
             "mission.finish_min_score_fraction",
         ),
-        ("paper-2d.toml", "[heatmap]", "[mission]\nfinish_belief = 1.5\n\n[heatmap]", "mission.finish_belief"),
-        ("paper-2d.toml", "[heatmap]", "[mission]\npso_renew_per_tick = 20\n\n[heatmap]", "mission.pso_renew_per_tick"),
-        ("paper-2d.toml", "[heatmap]", "[mission]\npso = { w = 1.5 }\n\n[heatmap]", "mission.pso.w"),
-        ("paper-2d.toml", "[heatmap]", "[mission]\nno_such_key = 1\n\n[heatmap]", "no_such_key"),
+        ("paper-3d.toml", "[heatmap]", "[mission]\nfinish_belief = 1.5\n\n[heatmap]", "mission.finish_belief"),
+        ("paper-3d.toml", "[heatmap]", "[mission]\npso_renew_per_tick = 20\n\n[heatmap]", "mission.pso_renew_per_tick"),
+        ("paper-3d.toml", "[heatmap]", "[mission]\npso = { w = 1.5 }\n\n[heatmap]", "mission.pso.w"),
+        ("paper-3d.toml", "[heatmap]", "[mission]\ntravel_discount = -0.1\n\n[heatmap]", "mission.travel_discount"),
+        ("paper-2d.toml", "travel_discount = 0.01", "travel_discount = 11", "mission.travel_discount"),
+        ("paper-3d.toml", "[heatmap]", "[mission]\nno_such_key = 1\n\n[heatmap]", "no_such_key"),
         ("paper-2d.toml", "[heatmap]", "[planner]\nturning_radius = -1.0\n\n[heatmap]", "planner.turning_radius"),
         ("paper-3d.toml", "[heatmap]", "[planner]\ngoal_bias = 3.0\n\n[heatmap]", "planner.goal_bias"),
         ("paper-3d.toml", "faces = [\"-y\", \"+y\"]", "faces = [\"-y\", \"up\"]", "target.boxes[0].faces[1]"),

@@ -125,6 +125,10 @@ pub struct Agent<const D: usize> {
     /// The swarm over viewpoints: position and camera orientation
     /// ([`aim`]: offsets from the look-at direction).
     swarm: Option<Swarm<AIM_DIMS>>,
+    /// What the swarm's objective discounts travel from (where the robot
+    /// was when the swarm was drawn), and at what rate per metre (0: the
+    /// paper's `G` alone).
+    swarm_origin: (Vector<D>, f64),
     seen_map_version: u64,
     path: Vec<Vector<D>>,
     goal: Option<Vector<D>>,
@@ -189,6 +193,7 @@ impl<const D: usize> Agent<D> {
             lo,
             hi,
             swarm: None,
+            swarm_origin: (Vector::<D>::zeros(), 0.0),
             seen_map_version: u64::MAX,
             path: Vec::new(),
             goal: None,
@@ -605,16 +610,17 @@ impl<const D: usize> Agent<D> {
         Ok(Ok(match &self.strategy {
             StrategyState::Bestshot => {
                 let min_score = self.min_score();
-                let (mut best, mut best_g) = self.advance_swarm(look, map_changed)?;
+                let (mut best, mut best_g) = self.advance_swarm(position, look, map_changed, true)?;
                 // A swarm converges on one basin; before concluding that
-                // nothing is worth a photo, search again from fresh seeds.
+                // nothing is worth a photo, search again from fresh seeds,
+                // on `G` alone (a far view's discount never ends the job).
                 for restart in 1..=self.params.pso_restarts {
                     if best_g >= min_score {
                         break;
                     }
                     self.swarm = None;
                     self.restart_salt = restart as u64;
-                    (best, best_g) = self.advance_swarm(look, map_changed)?;
+                    (best, best_g) = self.advance_swarm(position, look, map_changed, false)?;
                 }
                 self.restart_salt = 0;
                 if best_g < min_score {
@@ -667,15 +673,36 @@ impl<const D: usize> Agent<D> {
     }
 
     /// Advances the persistent swarm (a fresh one gets a full solve) and
-    /// returns its global best: position and orientation offsets.
-    fn advance_swarm(&mut self, look: &Vector<D>, map_changed: bool) -> Result<(AimVector, f64), CoreError> {
+    /// returns its global best: position and orientation offsets, and its
+    /// `G`. A fresh swarm drawn with `discount` maximises `G` times
+    /// `exp(-mission.travel_discount * travel)`, the straight-line travel
+    /// from `position`; its best's `G` is returned undiscounted.
+    fn advance_swarm(
+        &mut self,
+        position: &Vector<D>,
+        look: &Vector<D>,
+        map_changed: bool,
+        discount: bool,
+    ) -> Result<(AimVector, f64), CoreError> {
         let previous = self.swarm.take();
+        if previous.is_none() {
+            self.swarm_origin = (*position, if discount { self.params.travel_discount } else { 0.0 });
+        }
         let this = &*self;
         let aim = this.params.aim;
+        let (origin, rate) = this.swarm_origin;
         let feasible = |v: &AimVector| this.particle_feasible(&aim::split::<D>(v).0);
-        let score = |v: &AimVector| {
+        let raw = |v: &AimVector| {
             let (p, yaw, pitch) = aim::split::<D>(v);
             aim.look_point(&p, look, yaw, pitch).and_then(|at| this.scorer.score(&p, &at).ok()).map_or(0.0, |s| s.g)
+        };
+        let score = |v: &AimVector| {
+            let g = raw(v);
+            if rate > 0.0 {
+                g * (-rate * (aim::split::<D>(v).0 - origin).norm()).exp()
+            } else {
+                g
+            }
         };
         let mut swarm = match previous {
             Some(mut s) => {
@@ -707,9 +734,10 @@ impl<const D: usize> Agent<D> {
             swarm.step(&feasible, &score);
         }
         swarm.renew(this.params.pso_renew_per_tick, &feasible, &score);
-        let best = swarm.best();
+        let (best, g) = swarm.best();
+        let g = if rate > 0.0 { raw(&best) } else { g };
         self.swarm = Some(swarm);
-        Ok(best)
+        Ok((best, g))
     }
 
     /// The frontier explorer's next view ([`baselines::frontier_goal`]) from

@@ -58,6 +58,12 @@ pub struct MissionParams {
     /// with: the photo shows everything in its frame, not only the sparse
     /// rays' targets.
     pub capture_ray_factor: usize,
+    /// Per metre: the swarm prefers nearer views, maximising `G` times
+    /// `exp(-travel_discount * travel)` (straight-line travel from where
+    /// the robot is when it starts a search). 0, the default, is the
+    /// paper's `G` alone. Whether a view is worth a photo, and whether
+    /// anything is left, is still judged on `G` alone.
+    pub travel_discount: f64,
     /// How far the camera may turn from the look-at direction: the swarm
     /// searches these offsets with the position (`[mission.aim]`).
     pub aim: AimParams,
@@ -83,6 +89,7 @@ impl Default for MissionParams {
             map: LogOddsParams::default(),
             capture_ray_factor: 4,
             aim: AimParams::default(),
+            travel_discount: 0.0,
         }
     }
 }
@@ -144,6 +151,12 @@ impl MissionParams {
             return Err(CoreError::invalid(
                 "mission.baseline_stop_coverage",
                 format!("{} is not in (0, 1]", self.baseline_stop_coverage),
+            ));
+        }
+        if !(self.travel_discount.is_finite() && (0.0..=10.0).contains(&self.travel_discount)) {
+            return Err(CoreError::invalid(
+                "mission.travel_discount",
+                format!("{} is not in [0, 10] (per metre)", self.travel_discount),
             ));
         }
         if self.max_plan_failures == 0 {

@@ -1,0 +1,81 @@
+//! `mission.travel_discount`: the swarm prefers the nearer of two equally
+//! good views, and a far view still worth a photo is never given up for it.
+
+use bestshot_agent::planners::HybridAStarPlanner;
+use bestshot_agent::planning::{Agent, Decision};
+use bestshot_core::camera::CameraParams;
+use bestshot_core::gp::GpParams;
+use bestshot_core::metric::MetricParams;
+use bestshot_core::scorer::{Method, Scorer};
+use bestshot_core::target::Target;
+use bestshot_mission::MissionParams;
+use bestshot_proto::keys::Name;
+use bestshot_proto::{CoverageSample, CoverageSamples};
+use nalgebra::Vector2;
+
+/// A 10 m x 1 m wall across y = 30: its two long faces are equally good
+/// to photograph, one from below (y < 30), one from above (y > 31).
+fn agent(travel_discount: f64, seed: u64) -> Agent<2> {
+    let wall =
+        vec![Vector2::new(15.0, 30.0), Vector2::new(25.0, 30.0), Vector2::new(25.0, 31.0), Vector2::new(15.0, 31.0)];
+    let target = Target::from_polygons(&[wall], 0.5).unwrap();
+    let camera = CameraParams {
+        fov_deg: vec![90.0],
+        range: 25.0,
+        rays: vec![64],
+        capture_radius: 0.4,
+        obstacle_radius: Some(0.75),
+    };
+    let scorer = Scorer::new(target, &camera, MetricParams::default(), GpParams::default(), Method::Fast).unwrap();
+    let params = MissionParams { travel_discount, ..MissionParams::default() };
+    Agent::new(params, scorer, Box::new(HybridAStarPlanner::default()), 1.0, Vector2::zeros(), Vector2::new(40.0, 60.0), seed)
+        .unwrap()
+}
+
+/// Where the agent's first decision from `start` sends it.
+fn goal(agent: &mut Agent<2>, start: &Vector2<f64>) -> Vector2<f64> {
+    match agent.decide(start, std::f64::consts::FRAC_PI_2).unwrap() {
+        Decision::Move(_) => *agent.path().last().expect("a path"),
+        other => panic!("expected a move, got {other:?}"),
+    }
+}
+
+#[test]
+fn with_a_travel_discount_the_nearer_of_two_equal_faces_is_chosen_and_without_one_both_are() {
+    let start = Vector2::new(20.0, 2.0);
+    let (mut near, mut far) = (0, 0);
+    for seed in 1..=8 {
+        let g = goal(&mut agent(0.05, seed), &start);
+        assert!(g.y < 30.0, "seed {seed}: with the discount the goal {g:?} is beyond the wall");
+        let g = goal(&mut agent(0.0, seed), &start);
+        if g.y < 30.0 {
+            near += 1;
+        } else {
+            far += 1;
+        }
+    }
+    // The paper's G alone does not know which face is nearer: over the
+    // seeds its swarm goes to both (the discount is what chose above).
+    assert!(near > 0 && far > 0, "without the discount: {near} goals below the wall, {far} above");
+}
+
+#[test]
+fn a_far_view_worth_a_photo_is_not_given_up_for_the_discount() {
+    let mut a = agent(0.5, 1);
+    // The near face is photographed (by a peer): only the far face is left.
+    let target = a.scorer().target().clone();
+    let samples = target
+        .points
+        .iter()
+        .zip(&target.normals)
+        .enumerate()
+        .filter(|(_, (_, n))| n.y < -0.5)
+        .map(|(i, (p, _))| CoverageSample { point: [p.x, p.y, 0.0], value: 1.0, site: Some(i as u32) })
+        .collect();
+    let photo = CoverageSamples { source: Name::new("agent", "peer").unwrap(), photo: 0, dimension: 2, samples };
+    assert!(a.merge_peer_coverage(&photo).unwrap());
+    // At 0.5 per metre the far face's views are discounted to nothing
+    // (e^-15 from 30 m away): only the undiscounted search finds them.
+    let g = goal(&mut a, &Vector2::new(20.0, 2.0));
+    assert!(g.y > 31.0, "the goal {g:?} is not beyond the wall");
+}
