@@ -28,8 +28,16 @@ fn agent(travel_discount: f64, seed: u64) -> Agent<2> {
     };
     let scorer = Scorer::new(target, &camera, MetricParams::default(), GpParams::default(), Method::Fast).unwrap();
     let params = MissionParams { travel_discount, ..MissionParams::default() };
-    Agent::new(params, scorer, Box::new(HybridAStarPlanner::default()), 1.0, Vector2::zeros(), Vector2::new(40.0, 60.0), seed)
-        .unwrap()
+    Agent::new(
+        params,
+        scorer,
+        Box::new(HybridAStarPlanner::default()),
+        1.0,
+        Vector2::zeros(),
+        Vector2::new(40.0, 60.0),
+        seed,
+    )
+    .unwrap()
 }
 
 /// Where the agent's first decision from `start` sends it.
