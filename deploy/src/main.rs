@@ -113,7 +113,9 @@ struct SimArgs {
     stop_at_coverage: Option<f64>,
     /// Inject a fault, ACTION:ID@SECONDS (simulated time), repeatable:
     /// kill:r1@20 (SIGKILL), stop:r0@15 (SIGSTOP: only the lease notices),
-    /// restart:coordinator@30 (SIGKILL and start it again).
+    /// freeze:r2@10 (the vehicle stops), restart:coordinator@30 (SIGKILL
+    /// and start it again), restart:r0@40 with --free-running (a new agent
+    /// process, resuming from its state file).
     #[arg(long = "fault", value_name = "ACTION:ID@SECONDS")]
     faults: Vec<bestshot::fleet_sim::Fault>,
     /// Also write every robot's depth frames to DIR/frames/<id>.bsdf (for

@@ -217,6 +217,54 @@ fn a_free_running_fleet_of_robot_processes_covers_the_building() {
     std::fs::remove_dir_all(&out).ok();
 }
 
+#[test]
+fn a_restarted_agent_resumes_from_its_state_file_and_numbers_its_photos_on() {
+    // r0's agent process is killed mid-mission and started again; its
+    // vehicle lives on. It must take its map and photos back from its
+    // state file: no photo number twice (its peers' grow-only sets and
+    // the base station's records are keyed by them), none lost.
+    let (r, _, out) = sim("resume", 2, &["--free-running", "--time-scale", "4", "--fault", "restart:r0@40"]);
+    let log = std::fs::read_to_string(out.join("logs").join("r0.log")).unwrap();
+    let resumed = log.lines().find(|l| l.contains("resumed its mission from its state file")).unwrap_or_else(|| {
+        panic!("r0 did not resume: {log}");
+    });
+    // "... N photos (N into its belief), its next photo is number N"
+    let next: u32 = resumed.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(next >= 1, "r0 had taken no photo before its restart at 40 s: {resumed}");
+    assert!(resumed.contains(&format!("{next} photos ({next} into its belief)")), "{resumed}");
+    let photos = r["photos"].as_array().unwrap();
+    let after = photos.iter().filter(|p| p["robot"] == "r0" && p["photo"].as_u64() >= Some(u64::from(next))).count();
+    // The restart is what is tested: photos after it, numbered on.
+    assert!(after >= 1, "r0 took no photo after its restart (resumed at photo {next}): {r}");
+    let mut numbers: std::collections::BTreeMap<&str, Vec<u64>> = std::collections::BTreeMap::new();
+    for p in photos {
+        numbers.entry(p["robot"].as_str().unwrap()).or_default().push(p["photo"].as_u64().unwrap());
+    }
+    for (robot, mut n) in numbers {
+        n.sort_unstable();
+        // Every photo reached the judge once, numbered 0, 1, 2, ...
+        assert_eq!(n, (0..n.len() as u64).collect::<Vec<_>>(), "{robot}'s photos: {r}");
+    }
+    assert_eq!(r["photo_records_received"].as_u64(), Some(photos.len() as u64), "{r}");
+    // ... and every photo each camera took is among them: a number used
+    // twice would hide one (the judge, like every peer, keeps one record
+    // per (robot, photo)).
+    for robot in ["r0", "r1"] {
+        let shots = std::fs::read_dir(out.join("photos"))
+            .unwrap()
+            .flatten()
+            .filter(|f| f.file_name().to_string_lossy().starts_with(&format!("{robot}_")))
+            .count();
+        let judged = photos.iter().filter(|p| p["robot"] == robot).count();
+        assert_eq!(judged, shots, "{robot}: {shots} photos taken by its camera, {judged} judged");
+    }
+    let coverage = r["coverage"].as_f64().unwrap();
+    assert!(coverage >= 0.95, "coverage {coverage}: {}", r["end_reason"]);
+    assert_eq!(r["collisions"].as_u64(), Some(0), "{r}");
+    assert_no_region_held_twice(&r);
+    std::fs::remove_dir_all(&out).ok();
+}
+
 /// The region `agent` held when it went away, and who holds it afterwards.
 fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>) {
     let region = given.iter().rev().find(|(a, _)| a == agent).expect("the agent had a region").1;
@@ -368,8 +416,7 @@ fn a_bad_sensor_kind_is_rejected() {
 
 #[test]
 fn a_bad_fault_is_rejected_with_its_form() {
-    for (bad, why) in
-        [("kill:r9@5", "r0..r1"), ("restart:r0@5", "only the coordinator"), ("zap:r0@5", "unknown action")]
+    for (bad, why) in [("kill:r9@5", "r0..r1"), ("restart:r0@5", "with --free-running"), ("zap:r0@5", "unknown action")]
     {
         let o =
             bestshot().args(["sim", "--robots", "2", "--fault", bad, "--out"]).arg(out_dir("bad")).output().unwrap();

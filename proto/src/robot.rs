@@ -131,7 +131,10 @@ pub struct Goal {
     pub contract: u16,
     /// The robot.
     pub robot: Name,
-    /// The goal's number: increasing per agent run (a status names it).
+    /// The goal's number (a status names it): increasing, across restarts
+    /// of the agent too (a run numbers from its start time, microseconds
+    /// since the Unix epoch, under 2^53), so a vehicle may ignore a goal
+    /// numbered below the last it took (a late copy).
     pub goal: u64,
     /// When the agent decided it, ns of the clock of the robot's frames.
     pub stamp_ns: u64,
@@ -189,7 +192,8 @@ pub struct PhotoRequest {
     pub contract: u16,
     /// The robot.
     pub robot: Name,
-    /// The request's number: increasing per agent run.
+    /// The request's number: increasing, across restarts of the agent too
+    /// (as a [`Goal`]'s).
     pub request: u64,
     /// When, ns of the clock of the robot's frames.
     pub stamp_ns: u64,

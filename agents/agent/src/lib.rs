@@ -7,6 +7,8 @@
 //!   2D, RRT* in 3D);
 //! - [`strategy`]: which photographing strategy flies (bestshot, orbit,
 //!   frontier) and how an agent is built for a mission;
+//! - [`resume`]: the agent's state file on the robot, from which a
+//!   restarted agent resumes its mission;
 //! - [`service`]: the agent process (`bestshot agent`): a loop over one
 //!   closed event type (sensor frame, fleet message, shutdown) that feeds
 //!   the planning state and publishes what it decides.
@@ -18,5 +20,6 @@
 pub mod lockstep;
 pub mod planners;
 pub mod planning;
+pub mod resume;
 pub mod service;
 pub mod strategy;

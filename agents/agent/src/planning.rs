@@ -768,6 +768,43 @@ impl<const D: usize> Agent<D> {
         )
     }
 
+    /// Takes back this agent's own history after a restart (its state
+    /// file): `map` is its own sensor evidence as it last published it,
+    /// `photos` its photos' coverage, which enter the belief as they did
+    /// when they were taken. Returns how many photos entered.
+    pub fn restore_own(
+        &mut self,
+        map: &bestshot_proto::MapDelta,
+        photos: &[bestshot_proto::CoverageSamples],
+    ) -> Result<usize, CoreError> {
+        if !map.cells.is_empty() {
+            if map.dimension as usize != D || (map.resolution - self.map.resolution()).abs() > 1e-9 {
+                return Err(CoreError::invalid(
+                    "state.map",
+                    format!(
+                        "a {}D map at {} m does not fit this {D}D mission's {} m map",
+                        map.dimension,
+                        map.resolution,
+                        self.map.resolution()
+                    ),
+                ));
+            }
+            for c in &map.cells {
+                let key: [i32; D] = std::array::from_fn(|a| c.key[a]);
+                self.own_map.set_log_odds(&key, c.log_odds)?;
+            }
+            for (key, own) in self.own_map.changes_since(self.fused_at) {
+                self.map.set_log_odds(&key, own + self.peers.sum(&key3(&key)))?;
+            }
+            self.fused_at = self.own_map.map_version();
+        }
+        let mut entered = 0;
+        for p in photos {
+            entered += usize::from(self.merge_peer_coverage(p)?);
+        }
+        Ok(entered)
+    }
+
     /// Forgets the current path (the vehicle reported it could not follow
     /// it): the next decision plans afresh.
     pub fn drop_path(&mut self) {

@@ -78,6 +78,7 @@ use tracing::{info, warn};
 
 use crate::lockstep::Lockstep;
 use crate::planning::{Agent, Decision};
+use crate::resume::{Identity, StateFile};
 use crate::strategy::{BuildAgent, Strategy};
 
 /// How long the agent waits for the camera's answer, s of the robot's clock.
@@ -135,7 +136,9 @@ struct Robot<const D: usize> {
     no_region_left: bool,
     /// The last goal sent.
     goal: Option<SentGoal>,
-    /// Camera triggers sent.
+    /// Where this process's goal numbers start.
+    goal_base: u64,
+    /// The last camera trigger's number.
     requests: u64,
     awaited: Option<Awaited>,
     /// The newest pose the vehicle reported: stamp, position, heading, moving.
@@ -150,7 +153,9 @@ struct Robot<const D: usize> {
 
 /// Where this process's sequences start: microseconds since the Unix
 /// epoch, so a restarted agent's messages sort after its previous
-/// incarnation's (a peer keeps, per source, the highest sequence).
+/// incarnation's (a peer keeps, per source, the highest sequence), and its
+/// goals and camera triggers are numbered after the ones its vehicle and
+/// camera last saw (under 2^53: exact in a JSON number).
 fn sequence_base() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
 }
@@ -173,7 +178,8 @@ impl<const D: usize> Robot<D> {
             assignment_epoch: 0,
             no_region_left: false,
             goal: None,
-            requests: 0,
+            goal_base: base,
+            requests: base,
             awaited: None,
             pose: None,
             frame: (0, 0, 0.0),
@@ -223,7 +229,13 @@ struct Service<const D: usize> {
     /// (since when).
     lockstep: Option<Lockstep>,
     waiting: Option<(Vec<SensorFrame<D>>, tokio::time::Instant)>,
+    /// Its state file on the robot, and when it was last written.
+    state: Option<(StateFile, std::time::Instant)>,
 }
+
+/// How often the state file is written while the agent only maps (after
+/// every photo, at once).
+pub const SAVE_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// What [`Service::handle`] says next.
 enum Next {
@@ -240,6 +252,27 @@ where
     Mission<D>: BuildAgent<D>,
 {
     let (fleet, id) = (config.fleet.clone(), config.id.clone());
+    let identity = Identity {
+        fleet: fleet.clone(),
+        agent: id.clone(),
+        mission: mission.spec.name.clone(),
+        dimension: D as u8,
+        target_points: mission.target.len(),
+    };
+    let state = match &config.state_dir {
+        Some(dir) => {
+            let file = StateFile::new(dir, identity)?;
+            let saved = file.load()?;
+            Some((file, saved))
+        }
+        None => {
+            warn!(
+                "{id}: no state_dir in its configuration: if this agent restarts, it starts its mission afresh \
+                 (its photo numbers from 0 again, which its peers hold already)"
+            );
+            None
+        }
+    };
     let agent = mission.build_agent(Strategy::Bestshot, config.seed)?;
     let (link, events) = FleetLink::open(&config.zenoh, fleet.clone(), id.clone(), Role::Agent).await?;
     let mut me = Service {
@@ -251,7 +284,14 @@ where
         tally: Tally::default(),
         lockstep: config.lockstep.then(Lockstep::default),
         waiting: None,
+        state: None,
     };
+    if let Some((file, saved)) = state {
+        if let Some(s) = saved {
+            me.resume(&s).map_err(|e| anyhow::anyhow!("{}: cannot resume from it: {e}", file.path().display()))?;
+        }
+        me.state = Some((file, std::time::Instant::now()));
+    }
     if config.lockstep {
         // The world's barriers and the coordinator's answers.
         me.link.subscribe(bestshot_proto::keys::world_tick(&fleet)).await?;
@@ -298,6 +338,11 @@ where
     // It has sent its result: it ends now.
     let _ = thread.join();
     let (me, stats) = done.map_err(|_| anyhow::anyhow!("the agent's loop thread panicked"))??;
+    if let (Some((file, _)), Some(snapshot)) = (&me.state, me.link.own_snapshot()) {
+        if let Err(e) = file.save(&snapshot) {
+            warn!("{id}: {e}");
+        }
+    }
     let (accepted, rejected) = me.link.counters().snapshot();
     let overflowed = me.link.counters().overflowed();
     info!("agent {id} leaving: {accepted} messages accepted, {rejected} dropped as invalid, {overflowed} lost to a full queue");
@@ -490,6 +535,45 @@ impl<const D: usize> Service<D> {
         Ok(())
     }
 
+    /// Takes back what an earlier run of this agent published (its state
+    /// file): its map evidence and photos' coverage into its planning
+    /// state, everything into its snapshot, and its photo numbering after
+    /// its last photo.
+    fn resume(&mut self, s: &Snapshot) -> anyhow::Result<()> {
+        self.link.restore(s)?;
+        let r = &mut self.robot;
+        let entered = r.agent.restore_own(&s.map, &s.coverage)?;
+        // Restored cells are not news to the fleet.
+        r.published_at = r.agent.own_map().map_version();
+        let last = s.coverage.iter().map(|c| c.photo).chain(s.photos.iter().map(|p| p.photo)).max();
+        r.photos = last.map_or(0, |n| n + 1);
+        info!(
+            "{} resumed its mission from its state file: {} map cells of its own, {} photos ({entered} into its \
+             belief), its next photo is number {}",
+            r.id,
+            s.map.cells.len(),
+            s.coverage.len(),
+            r.photos
+        );
+        Ok(())
+    }
+
+    /// Writes the state file after a photo, or every [`SAVE_EVERY`] while
+    /// the map grows. A failed write is logged: the mission goes on.
+    fn persist(&mut self, out: &[Out]) {
+        let Some((file, saved_at)) = &mut self.state else { return };
+        let photo = out.iter().any(|o| matches!(o, Out::Fleet(Message::Photo(_))));
+        let mapped = out.iter().any(|o| matches!(o, Out::Fleet(Message::Map(_))));
+        if !(photo || (mapped && saved_at.elapsed() >= SAVE_EVERY)) {
+            return;
+        }
+        *saved_at = std::time::Instant::now();
+        let Some(snapshot) = self.link.own_snapshot() else { return };
+        if let Err(e) = file.save(&snapshot) {
+            warn!("{}: {e}: a restart would lose what it published since the last write", self.robot.id);
+        }
+    }
+
     /// Integrates a batch of frames, decides on the newest, and sends the
     /// outcome.
     async fn on_frames(&mut self, frames: Vec<SensorFrame<D>>) -> anyhow::Result<()> {
@@ -559,6 +643,7 @@ impl<const D: usize> Service<D> {
         self.tally.integrated += integrated;
         self.tally.decisions += 1;
         self.send(&outgoing).await?;
+        self.persist(&outgoing);
         if tick != 0 {
             let answer = outgoing.into_iter().filter(|o| matches!(o, Out::Robot(_) | Out::Fleet(Message::State(_))));
             self.answered = Some((tick, answer.collect()));
@@ -594,8 +679,9 @@ impl<const D: usize> Service<D> {
                     warn!("{}: photo request {} failed: {}", r.id, p.request, p.reason);
                     return Ok(());
                 }
-                let out = photo_taken(r, &awaited, &p);
-                self.send(&out?).await?;
+                let out = photo_taken(r, &awaited, &p)?;
+                self.send(&out).await?;
+                self.persist(&out);
             }
             RobotMessage::Goal(_) | RobotMessage::Trigger(_) => {}
         }
@@ -741,7 +827,7 @@ fn goal<const D: usize>(r: &mut Robot<D>, path: &[Vector<D>], face: &Vector<D>) 
             return None;
         }
     }
-    let number = r.goal.as_ref().map_or(1, |g| g.0 + 1);
+    let number = r.goal.as_ref().map_or(r.goal_base + 1, |g| g.0 + 1);
     r.goal = Some((number, path.clone(), face));
     Some(Out::Robot(RobotMessage::Goal(Goal {
         contract: CONTRACT_VERSION,

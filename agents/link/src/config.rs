@@ -54,6 +54,15 @@ pub struct AgentConfig {
     /// seed, one mission). Off on a real robot.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub lockstep: bool,
+    /// A directory on the robot where the agent keeps its state file
+    /// (`<id>.state`: what it published, its map, its photos' coverage and
+    /// records), written after every photo and every few seconds of
+    /// mapping, so a restarted agent resumes: it numbers its next photo
+    /// after the last one, keeps what it captured in its belief, and serves
+    /// its whole history to peers again. Relative to this file. Without
+    /// it, a restarted agent starts afresh (and warns).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_dir: Option<PathBuf>,
 }
 
 /// `bestshot coordinator --config FILE`. The coordinator's id is always
@@ -123,6 +132,7 @@ impl AgentConfig {
         c.zenoh.to_config().map_err(|e| error(path, e))?;
         c.sensor.validate().map_err(|e| error(path, e))?;
         c.mission = resolve(path, &c.mission);
+        c.state_dir = c.state_dir.map(|d| resolve(path, &d));
         Ok(c)
     }
 }

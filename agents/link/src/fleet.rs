@@ -23,7 +23,7 @@ use std::sync::Arc;
 
 use bestshot_proto::keys::{self, AgentTopic, Key, Name};
 use bestshot_proto::robot::{self, ContractError, RobotMessage, RobotTopic};
-use bestshot_proto::{decode_kind, encode, DecodeError, Message, PeerDigest};
+use bestshot_proto::{decode_kind, encode, DecodeError, Message, PeerDigest, Snapshot};
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
 use zenoh::qos::CongestionControl;
@@ -774,6 +774,43 @@ impl FleetLink {
             p.lock().expect("published lock").record(m);
         }
         sent
+    }
+
+    /// Everything this agent has published (what it serves as its
+    /// snapshot), if it is an agent.
+    pub fn own_snapshot(&self) -> Option<Snapshot> {
+        self.shared.published.as_ref().map(|p| p.lock().expect("published lock").snapshot())
+    }
+
+    /// Takes back what this agent published before it restarted (its
+    /// state file): served in its snapshot again, and its photo records
+    /// sent again until the coordinator acknowledges them. The snapshot
+    /// must be this agent's own.
+    pub fn restore(&self, s: &Snapshot) -> Result<(), FleetError> {
+        let invalid = |reason: String| FleetError::Outgoing {
+            kind: "snapshot",
+            source: DecodeError::Invalid { field: "source", reason },
+        };
+        if s.source != self.id {
+            return Err(invalid(format!("{} is not this agent ({})", s.source, self.id)));
+        }
+        let Some(published) = &self.shared.published else {
+            return Err(invalid(format!("{} publishes no snapshot", self.id)));
+        };
+        let mut p = published.lock().expect("published lock");
+        p.record(&Message::Map(s.map.clone()));
+        for c in &s.coverage {
+            p.record(&Message::Coverage(c.clone()));
+        }
+        // Due at once: the coordinator acknowledges those it holds.
+        let now = std::time::Instant::now();
+        let due = now.checked_sub(RESEND_AFTER).unwrap_or(now);
+        let mut unacked = self.shared.unacked.lock().expect("unacked lock");
+        for r in &s.photos {
+            p.record(&Message::Photo(r.clone()));
+            unacked.insert(r.photo, due);
+        }
+        Ok(())
     }
 
     /// The encoded size of this agent's snapshot now, bytes (0 if it

@@ -236,6 +236,8 @@ pub fn deploy(fleet: &FleetFile, certs_dir: &Path, out: &Path) -> anyhow::Result
             zenoh: client_zenoh(fleet, &connect_to, tls_files(install, id)),
             sensor: SensorConfig::default(),
             lockstep: false,
+            // The unit's StateDirectory: a restarted agent resumes from it.
+            state_dir: Some(PathBuf::from("/var/lib/bestshot").join(fleet.fleet.as_str())),
         };
         write(&dir.join("agent.toml"), &toml::to_string(&ac)?)?;
         let after = if r.router { "bestshot-router.service" } else { "" };

@@ -10,7 +10,9 @@ pub enum FaultAction {
     Kill,
     /// SIGSTOP: the process hangs; only its lease expiry tells the fleet.
     Stop,
-    /// SIGKILL, then start the process again (the coordinator only).
+    /// SIGKILL, then start the process again: the coordinator, or (with
+    /// `--free-running`, where the vehicle lives on) an agent, which
+    /// resumes from its state file.
     Restart,
     /// The robot's vehicle stops moving (a stuck wheel); its agent lives on
     /// and only the coordinator's stall detection notices (agents only).
@@ -49,9 +51,6 @@ impl std::str::FromStr for Fault {
             return Err(format!("{s:?}: the time must be a non-negative number of seconds"));
         }
         Name::new("fault target", target).map_err(|e| format!("{s:?}: {e}"))?;
-        if action == FaultAction::Restart && target != "coordinator" {
-            return Err(format!("{s:?}: only the coordinator can be restarted"));
-        }
         if action == FaultAction::Freeze && target == "coordinator" {
             return Err(format!("{s:?}: only a robot can be frozen"));
         }
@@ -127,7 +126,15 @@ impl Control<'_> {
                     }
                 }
                 FaultAction::Freeze => r.frozen = true,
-                FaultAction::Restart => unreachable!("only the coordinator restarts (checked when parsed)"),
+                FaultAction::Restart => {
+                    // Free-running only (checked at the start): the vehicle
+                    // lives on, a new agent process takes it over.
+                    if let Some(c) = r.child.as_mut() {
+                        let _ = c.kill();
+                        let _ = c.wait();
+                    }
+                    r.child = Some(self.launcher.spawn_agent(&r.id, r.agent_seed)?);
+                }
             }
         }
         Ok(())

@@ -33,6 +33,8 @@ impl Launcher<'_> {
             zenoh: self.zenoh(),
             sensor: self.sensor,
             lockstep: self.lockstep,
+            // Each robot's disk: a restarted agent resumes from it.
+            state_dir: Some(self.out.join("state")),
         };
         self.spawn("agent", id.as_str(), &toml::to_string(&config)?)
     }

@@ -177,6 +177,12 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
             faults.iter().all(|f| f.action != FaultAction::Freeze),
             "--fault freeze: a free-running robot's vehicle is its own process; kill or stop its agent instead"
         );
+    } else {
+        anyhow::ensure!(
+            faults.iter().all(|f| f.action != FaultAction::Restart || f.target == "coordinator"),
+            "--fault restart: in lockstep the world is every robot, and a robot lost stays lost; restart an agent \
+             with --free-running, where its vehicle lives on"
+        );
     }
     let started = Instant::now();
     for dir in ["photos", "agents", "logs"] {
@@ -240,8 +246,10 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
     std::fs::write(&mission, world.scenario.mission_toml())
         .with_context(|| format!("cannot write {}", mission.display()))?;
     let mission = std::fs::canonicalize(&mission).with_context(|| format!("cannot resolve {}", mission.display()))?;
-    for dir in ["agents", "logs"] {
-        // A fresh log per run (the launcher appends).
+    for dir in ["agents", "logs", "state"] {
+        // A fresh log per run (the launcher appends), and no agent's
+        // state from an earlier run (an agent would resume it).
+        std::fs::create_dir_all(out.join(dir)).with_context(|| format!("cannot create {}", out.join(dir).display()))?;
         for f in std::fs::read_dir(out.join(dir))?.flatten() {
             let _ = std::fs::remove_file(f.path());
         }
@@ -280,8 +288,10 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         } else {
             None
         };
-        let child = launcher.spawn_agent(&id, seed.wrapping_add(k as u64))?;
+        let agent_seed = seed.wrapping_add(k as u64);
+        let child = launcher.spawn_agent(&id, agent_seed)?;
         let mut robot = SimRobot::new(id, start, world.mission.target.centroid(), sensor, frame_service);
+        robot.agent_seed = agent_seed;
         robot.recorder = recorder;
         robot.child = Some(child);
         robots.push(robot);

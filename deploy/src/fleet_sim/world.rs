@@ -42,6 +42,8 @@ pub(super) struct SimRobot<const D: usize> {
     pub(super) recorder: Option<std::io::BufWriter<std::fs::File>>,
     /// Its agent's process (`None`: not ours to start, `bestshot judge`).
     pub(super) child: Option<Child>,
+    /// Its agent's seed (a restarted agent is given it again).
+    pub(super) agent_seed: u64,
 }
 
 impl<const D: usize> SimRobot<D> {
@@ -71,6 +73,7 @@ impl<const D: usize> SimRobot<D> {
             goal: 0,
             reported: None,
             recorder: None,
+            agent_seed: 0,
             child: None,
         }
     }
