@@ -1,32 +1,19 @@
 //! When a new obstacle appears on the robot's path, the agent replans and
 //! its new path keeps clear of it.
 
+mod common;
+
 use bestshot_agent::planners::HybridAStarPlanner;
 use bestshot_agent::planning::{Agent, Decision};
 use bestshot_core::bayes::Beam;
-use bestshot_core::camera::CameraParams;
-use bestshot_core::gp::GpParams;
-use bestshot_core::metric::MetricParams;
 use bestshot_core::occupancy::{CellState, OccupancyQuery};
-use bestshot_core::scorer::{Method, Scorer};
-use bestshot_core::target::Target;
 use bestshot_mission::MissionParams;
 use nalgebra::Vector2;
 
 #[test]
 fn a_newly_seen_obstacle_on_the_path_triggers_a_replan_around_it() {
     // A 10 m wall facing -y at y = 30; the robot starts far below it.
-    let wall =
-        vec![Vector2::new(15.0, 30.0), Vector2::new(25.0, 30.0), Vector2::new(25.0, 31.0), Vector2::new(15.0, 31.0)];
-    let target = Target::from_polygons(&[wall], 0.5).unwrap();
-    let camera = CameraParams {
-        fov_deg: vec![90.0],
-        range: 25.0,
-        rays: vec![64],
-        capture_radius: 0.4,
-        obstacle_radius: Some(0.75),
-    };
-    let scorer = Scorer::new(target, &camera, MetricParams::default(), GpParams::default(), Method::Fast).unwrap();
+    let scorer = common::wall_scorer();
     let lo = Vector2::new(0.0, 0.0);
     let hi = Vector2::new(40.0, 40.0);
     let mut agent =

@@ -1,13 +1,10 @@
 //! `mission.travel_discount`: the swarm prefers the nearer of two equally
 //! good views, and a far view still worth a photo is never given up for it.
 
+mod common;
+
 use bestshot_agent::planners::HybridAStarPlanner;
 use bestshot_agent::planning::{Agent, Decision};
-use bestshot_core::camera::CameraParams;
-use bestshot_core::gp::GpParams;
-use bestshot_core::metric::MetricParams;
-use bestshot_core::scorer::{Method, Scorer};
-use bestshot_core::target::Target;
 use bestshot_mission::MissionParams;
 use bestshot_proto::keys::Name;
 use bestshot_proto::{CoverageSample, CoverageSamples};
@@ -16,17 +13,7 @@ use nalgebra::Vector2;
 /// A 10 m x 1 m wall across y = 30: its two long faces are equally good
 /// to photograph, one from below (y < 30), one from above (y > 31).
 fn agent(travel_discount: f64, seed: u64) -> Agent<2> {
-    let wall =
-        vec![Vector2::new(15.0, 30.0), Vector2::new(25.0, 30.0), Vector2::new(25.0, 31.0), Vector2::new(15.0, 31.0)];
-    let target = Target::from_polygons(&[wall], 0.5).unwrap();
-    let camera = CameraParams {
-        fov_deg: vec![90.0],
-        range: 25.0,
-        rays: vec![64],
-        capture_radius: 0.4,
-        obstacle_radius: Some(0.75),
-    };
-    let scorer = Scorer::new(target, &camera, MetricParams::default(), GpParams::default(), Method::Fast).unwrap();
+    let scorer = common::wall_scorer();
     let params = MissionParams { travel_discount, ..MissionParams::default() };
     Agent::new(
         params,
