@@ -141,6 +141,11 @@ struct SimArgs {
     /// Where the dashboard listens (port 0: any free port).
     #[arg(long, default_value = "127.0.0.1:8080", requires = "dashboard", value_name = "ADDR:PORT")]
     dashboard_listen: std::net::SocketAddr,
+    /// Lockstep: seconds the world waits for an agent's answer to a frame
+    /// before it sends the frame again (an agent answers a tick twice
+    /// without deciding twice, so this changes no mission).
+    #[arg(long, default_value_t = 2.0, value_name = "SECONDS", conflicts_with = "free_running")]
+    resend_after: f64,
 }
 
 /// How a viewer joins a fleet (`status`, `watch`, `dashboard`).
@@ -673,6 +678,10 @@ async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         sensor: args.sensor,
         free_running: args.free_running.then_some(args.time_scale),
         dashboard: args.dashboard.then_some(args.dashboard_listen),
+        resend_after: std::time::Duration::try_from_secs_f64(args.resend_after)
+            .ok()
+            .filter(|d| (0.01..=60.0).contains(&d.as_secs_f64()))
+            .with_context(|| format!("--resend-after: {} is not in [0.01, 60] s", args.resend_after))?,
     };
     let report = match &world {
         AnyWorld::D2(w) => bestshot::fleet_sim::run(w, &options).await?,

@@ -155,6 +155,10 @@ fn bad_input_is_a_clear_error() {
         .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--slice-at"));
+    let o = bestshot().args(["sim", "--resend-after", "0", "--out"]).arg(&out).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--resend-after: 0 is not in [0.01, 60] s"), "{e}");
     std::fs::remove_dir_all(&out).ok();
 }
 

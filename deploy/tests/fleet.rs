@@ -154,26 +154,47 @@ fn two_robots_stop_by_their_own_belief_with_the_building_covered() {
 }
 
 /// Lockstep is an experiment: one seed gives one mission. The same seeded
-/// fleet, run twice, writes the same report, wall time aside: every photo
-/// (where, when, what it showed), every assignment and its time, every
-/// robot's path, bytes and frames. Without the canonical order of the
-/// barriers the order of arrival moved a seed by 10 to 20 s of mission.
+/// fleet, run twice, writes the same report, wall time and the frames the
+/// world sent again aside: every photo (where, when, what it showed), every
+/// assignment and its time, every robot's path and bytes. The second run
+/// has the world send every frame again after 20 ms without an answer
+/// (the default is 2 s, which a slow tick 0 of 8 agents on 2 cores
+/// outlasts): an agent answers a tick it has answered again, and
+/// integrates a frame sent twice once. Without the canonical order of the
+/// barriers the order of arrival moved a seed by 10 to 20 s of mission;
+/// without the repeat rule for tick 0, the 8-robot district moved by 4 s.
 #[test]
 fn one_seed_gives_one_lockstep_mission() {
-    let run = || {
-        let (mut r, stderr, out) = sim("repeat", 3, &["--seed", "4"]);
+    // The count just before `what` in an agent's closing line.
+    fn count_before(line: &str, what: &str) -> u64 {
+        let n = line.split(what).next().and_then(|s| s.rsplit(' ').next());
+        n.and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("no count before {what:?}: {line}"))
+    }
+    let run = |resend: &str| {
+        let (mut r, stderr, out) = sim("repeat", 3, &["--seed", "4", "--resend-after", resend]);
         // Nothing decided on without its whole barrier.
         assert!(!stderr.contains("is not canonical"), "{stderr}");
+        let (mut repeated, mut steps) = (0, Vec::new());
         for k in 0..3 {
             let log = std::fs::read_to_string(out.join("logs").join(format!("r{k}.log"))).unwrap();
             assert!(!log.contains("is not canonical"), "r{k}: {log}");
+            let line = log.lines().find(|l| l.contains(" repeated ticks")).unwrap();
+            repeated += count_before(line, " repeated ticks");
+            steps.push((count_before(line, " integrated"), count_before(line, " decisions")));
         }
         let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
         assert!(!log.contains("is not canonical"), "coordinator: {log}");
         r.as_object_mut().unwrap().remove("wall_time_s");
-        r
+        let mut sent = 0;
+        for robot in r["robots"].as_array_mut().unwrap() {
+            sent += robot.as_object_mut().unwrap().remove("frames_published").unwrap().as_u64().unwrap();
+        }
+        std::fs::remove_dir_all(&out).ok();
+        (r, sent, repeated, steps)
     };
-    let (first, second) = (run(), run());
+    let ((first, sent_once, _, steps), (second, sent_again, repeated, steps_again)) = (run("2"), run("0.02"));
+    assert!(sent_again > sent_once && repeated > 0, "the world sent no frame again: {sent_once} / {sent_again} frames");
+    assert_eq!(steps, steps_again, "frames integrated and decisions per agent");
     let fields = first.as_object().unwrap();
     let differ: Vec<String> = fields
         .iter()

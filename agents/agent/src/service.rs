@@ -220,8 +220,9 @@ struct Service<const D: usize> {
     link: FleetLink,
     /// Peers' messages since the last frame, merged before the next.
     pending: Vec<Message>,
-    /// The last tick decided on (not 0), and the goal, trigger and state
-    /// that answered it (sent again if the simulator asks again).
+    /// The last tick decided on (in lockstep, or a tick other than 0), and
+    /// the goal, trigger and state that answered it (sent again if the
+    /// simulator asks again).
     answered: Option<(u64, Vec<Out>)>,
     busy: std::time::Duration,
     tally: Tally,
@@ -579,21 +580,38 @@ impl<const D: usize> Service<D> {
     async fn on_frames(&mut self, frames: Vec<SensorFrame<D>>) -> anyhow::Result<()> {
         let Some(newest) = frames.last() else { return Ok(()) };
         let tick = newest.tick;
-        if frames.len() == 1 && tick != 0 {
-            if let Some((t, answer)) = &self.answered {
-                if *t == tick {
-                    // The lockstep world asks again: answer again, never
-                    // step twice on one tick.
-                    self.tally.repeated += 1;
-                    return self.send(answer).await;
-                }
+        // Ticks are the simulator's (a real robot's frames are all tick 0,
+        // and no tick 0 is recorded as answered but in lockstep).
+        if let Some((t, answer)) = &self.answered {
+            if *t == tick {
+                // The lockstep world asks again: answer again, never
+                // step twice on one tick.
+                self.tally.repeated += 1;
+                return self.send(answer).await;
+            }
+        }
+        let mut frames = frames;
+        if let (Some(_), Some((t, _))) = (&self.lockstep, &self.answered) {
+            // A tick already answered, sent again before the next: its
+            // frame is in the map once.
+            let t = *t;
+            frames.retain(|f| f.tick > t);
+            if frames.is_empty() {
+                return Ok(());
             }
         }
         if self.lockstep.is_some() {
             // Decided on once its tick's barrier is in ([`Self::release`]).
             match self.waiting.as_mut() {
-                // The world sent the tick again: one wait, from the first.
-                Some((waiting, _)) => waiting.extend(frames),
+                // The world sent the tick again: one wait, from the first,
+                // and each frame integrated once.
+                Some((waiting, _)) => {
+                    for f in frames {
+                        if !waiting.iter().any(|w| w.sequence == f.sequence) {
+                            waiting.push(f);
+                        }
+                    }
+                }
                 None => self.waiting = Some((frames, tokio::time::Instant::now())),
             }
             return self.release(false).await;
@@ -644,7 +662,7 @@ impl<const D: usize> Service<D> {
         self.tally.decisions += 1;
         self.send(&outgoing).await?;
         self.persist(&outgoing);
-        if tick != 0 {
+        if tick != 0 || self.lockstep.is_some() {
             let answer = outgoing.into_iter().filter(|o| matches!(o, Out::Robot(_) | Out::Fleet(Message::State(_))));
             self.answered = Some((tick, answer.collect()));
         }

@@ -147,4 +147,7 @@ pub(super) struct Control<'a> {
     pub(super) coordinator: Child,
     pub(super) seed: u64,
     pub(super) faults: Vec<Fault>,
+    /// Lockstep: how long the world waits for an agent's answer before it
+    /// sends the agent's frame again.
+    pub(super) resend_after: Duration,
 }

@@ -108,6 +108,10 @@ pub struct SimOptions {
     pub free_running: Option<f64>,
     /// Serve a live dashboard of the fleet on this address.
     pub dashboard: Option<std::net::SocketAddr>,
+    /// Lockstep: how long the world waits for an agent's answer before it
+    /// sends the agent's frame again (an agent answers a tick it has
+    /// answered again, without stepping).
+    pub resend_after: Duration,
 }
 
 /// Start positions: the scenario's `robot.starts` (unless `shared`), then
@@ -159,6 +163,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         sensor: sensor_kind,
         free_running,
         dashboard,
+        resend_after,
     } = options;
     let (n_robots, seed, hold_s, fleet) = (*n_robots, *seed, *hold_s, fleet.clone());
     let (agent_exe, out) = (agent_exe.as_path(), out.as_path());
@@ -296,7 +301,7 @@ pub async fn run<const D: usize>(world: &World<D>, options: &SimOptions) -> anyh
         robot.child = Some(child);
         robots.push(robot);
     }
-    let mut control = Control { launcher, coordinator, seed, faults: faults.clone() };
+    let mut control = Control { launcher, coordinator, seed, faults: faults.clone(), resend_after: *resend_after };
     let result = match free_running {
         None => simulate(world, &link, &mut events, &mut robots, &mut control, out, started).await,
         Some(scale) => free::simulate(world, &link, &mut events, &mut robots, &mut control, out, started, *scale).await,

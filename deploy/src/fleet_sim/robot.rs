@@ -144,7 +144,7 @@ async fn robot_loop<const D: usize>(
     let clock = |scale: f64| (now_ns().saturating_sub(epoch)) as f64 * 1e-9 * scale;
     let mut vehicle = SimVehicle::new(start);
     let mut look_at = world.mission.target.centroid();
-    let mut goal = 0u64;
+    let (mut goal, mut last_request) = (0u64, 0u64);
     let mut reported: Option<(u64, MotionState, u64)> = None;
     let mut summary = SimRobotSummary::default();
     let mut last_t = clock(config.time_scale).max(0.0);
@@ -166,14 +166,16 @@ async fn robot_loop<const D: usize>(
             biased;
             _ = &mut shutdown => break,
             e = events.recv() => match e {
-                Some(FleetEvent::Robot(RobotMessage::Goal(g))) if g.goal >= goal => {
+                Some(FleetEvent::Robot(RobotMessage::Goal(g))) if g.goal > goal => {
                     goal = g.goal;
                     vehicle.set_goal(g.path.iter().map(|p| to_vector::<D>(&p[..D])).collect(), g.face.map(|f| to_vector::<D>(&f[..D])));
                     if let Some(f) = vehicle.face {
                         look_at = f;
                     }
                 }
-                Some(FleetEvent::Robot(RobotMessage::Trigger(q))) => {
+                // A request taken already, delivered again, is not a second photo.
+                Some(FleetEvent::Robot(RobotMessage::Trigger(q))) if q.request > last_request => {
+                    last_request = q.request;
                     let t = clock(config.time_scale);
                     let taken = shoot(world, config, &mut vehicle, &mut look_at, &q, t, summary.photos)?;
                     summary.photos += 1;

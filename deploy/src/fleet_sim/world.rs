@@ -9,8 +9,6 @@ use super::*;
 
 /// How long the world waits for one robot's answer before dropping it.
 pub(super) const TICK_TIMEOUT: Duration = Duration::from_secs(120);
-/// How long the world waits before sending a frame again.
-pub(super) const RESEND_AFTER: Duration = Duration::from_secs(2);
 /// How long the world waits for the coordinator's answer to a barrier
 /// before it goes on without (the coordinator restarting, say: that tick
 /// is then not canonical).
@@ -38,6 +36,9 @@ pub(super) struct SimRobot<const D: usize> {
     pub(super) vehicle_child: Option<Child>,
     /// The last goal it was given (0: none), and the motion state reported.
     pub(super) goal: u64,
+    /// The last photo request its camera took (0: none): a request sent
+    /// again, late, is not a second photo.
+    pub(super) last_request: u64,
     pub(super) reported: Option<(u64, MotionState)>,
     pub(super) recorder: Option<std::io::BufWriter<std::fs::File>>,
     /// Its agent's process (`None`: not ours to start, `bestshot judge`).
@@ -71,6 +72,7 @@ impl<const D: usize> SimRobot<D> {
             frame_service,
             vehicle_child: None,
             goal: 0,
+            last_request: 0,
             reported: None,
             recorder: None,
             agent_seed: 0,
@@ -388,6 +390,7 @@ pub(super) async fn collect_answers<const D: usize>(
     heard: &mut Heard,
     answers: &mut Answers,
     t: f64,
+    resend_after: Duration,
     what: &str,
     answered: impl Fn(&SimRobot<D>, &AgentState) -> bool,
 ) -> anyhow::Result<()> {
@@ -395,7 +398,7 @@ pub(super) async fn collect_answers<const D: usize>(
         robots.iter().filter(|r| r.active && !answers.states.get(&r.id).is_some_and(|s| answered(r, s))).count()
     };
     let deadline = tokio::time::Instant::now() + TICK_TIMEOUT;
-    let mut resend_at = tokio::time::Instant::now() + RESEND_AFTER;
+    let mut resend_at = tokio::time::Instant::now() + resend_after;
     while waiting(answers, robots) > 0 {
         if tokio::time::Instant::now() >= resend_at {
             // A frame can be lost to a subscription still propagating: ask
@@ -409,7 +412,7 @@ pub(super) async fn collect_answers<const D: usize>(
                     }
                 }
             }
-            resend_at = tokio::time::Instant::now() + RESEND_AFTER;
+            resend_at = tokio::time::Instant::now() + resend_after;
         }
         match tokio::time::timeout_at(deadline.min(resend_at), events.recv()).await {
             Ok(Some(FleetEvent::Message(m))) => {
@@ -419,7 +422,11 @@ pub(super) async fn collect_answers<const D: usize>(
                 }
             }
             Ok(Some(FleetEvent::Robot(RobotMessage::Goal(g)))) => {
-                answers.goals.insert(g.robot.clone(), g);
+                // An answer sent again (the agent answers a frame sent again)
+                // can come after the newer one: the newest goal stands.
+                if answers.goals.get(&g.robot).is_none_or(|o| g.goal > o.goal) {
+                    answers.goals.insert(g.robot.clone(), g);
+                }
             }
             Ok(Some(FleetEvent::Robot(RobotMessage::Trigger(q)))) => {
                 let list = answers.triggers.entry(q.robot.clone()).or_default();
@@ -514,8 +521,12 @@ pub(super) fn pose_of<const D: usize>(id: &Name, v: &SimVehicle<D>, stamp_ns: u6
     })
 }
 
-/// Gives a robot's vehicle its newest goal.
+/// Gives the vehicle goal `g`, unless it has a goal numbered as high (a
+/// late copy of one it took: taking it again would restart its route).
 pub(super) fn apply_goal<const D: usize>(r: &mut SimRobot<D>, g: &Goal) {
+    if g.goal <= r.goal {
+        return;
+    }
     r.goal = g.goal;
     let route = g.path.iter().map(|p| to_vector::<D>(&p[..D])).collect();
     let face = g.face.map(|f| to_vector::<D>(&f[..D]));
@@ -588,11 +599,12 @@ pub(super) async fn run_tick<const D: usize>(
     judge: &mut Judge,
     photos: &mut Vec<FleetPhoto>,
     t: f64,
+    resend_after: Duration,
     out: &Path,
 ) -> anyhow::Result<BTreeMap<Name, AgentState>> {
     let mut answers = Answers::default();
     let seq_of: BTreeMap<Name, u64> = robots.iter().map(|r| (r.id.clone(), r.frame_seq)).collect();
-    collect_answers(events, robots, frames, heard, &mut answers, t, "its frame", |r, s| {
+    collect_answers(events, robots, frames, heard, &mut answers, t, resend_after, "its frame", |r, s| {
         s.frame >= seq_of.get(&r.id).copied().unwrap_or(0)
     })
     .await?;
@@ -613,14 +625,20 @@ pub(super) async fn run_tick<const D: usize>(
             apply_goal(&mut robots[k], &g);
         }
         for q in answers.triggers.remove(&id).unwrap_or_default() {
+            if q.request <= robots[k].last_request {
+                continue; // a request answered already, sent again
+            }
+            robots[k].last_request = q.request;
             let (taken, row) = take_photo(world, judge, &mut robots[k], &q, t, out)?;
             photos.push(row);
             link.publish_robot(&RobotMessage::Photo(taken)).await?;
             // The agent's state counts the photo once it has taken it in.
             let want = robots[k].photos as u32;
             let mut more = Answers::default();
-            collect_answers(events, &mut robots[k..=k], &[], heard, &mut more, t, "its photo", |_, s| s.photos >= want)
-                .await?;
+            collect_answers(events, &mut robots[k..=k], &[], heard, &mut more, t, resend_after, "its photo", |_, s| {
+                s.photos >= want
+            })
+            .await?;
             if let Some(g) = more.goals.remove(&id) {
                 apply_goal(&mut robots[k], &g);
             }
@@ -694,6 +712,7 @@ pub(super) async fn simulate<const D: usize>(
 ) -> anyhow::Result<FleetReport> {
     let mut heard = Heard::new();
     wait_for_fleet(events, robots, &mut heard, out).await?;
+    let resend_after = control.resend_after;
     let spec = &world.scenario.truth.robot;
     let sensor = world.depth_sensor()?;
     let mut rng = Rng::new(control.seed ^ 0x5eed);
@@ -721,7 +740,8 @@ pub(super) async fn simulate<const D: usize>(
         }
         let frames = publish_frames(world, &sensor, &mut rng, robots, t, tick)?;
         let states =
-            run_tick(world, link, events, robots, &frames, &mut heard, &mut judge, &mut photos, t, out).await?;
+            run_tick(world, link, events, robots, &frames, &mut heard, &mut judge, &mut photos, t, resend_after, out)
+                .await?;
         last.extend(states);
         close_tick(link, events, robots, &mut heard, &last, tick, t).await?;
         t += spec.tick;
