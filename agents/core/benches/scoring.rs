@@ -92,7 +92,8 @@ fn ray_casting(c: &mut Criterion) {
     let t = target(0.5);
     let cam = Camera::<3>::new(&camera(16)).unwrap();
     let scene = SphereScene::new(&t.points, &obstacles().occupied_centers(), 0.4, 0.45);
-    let grid = SphereGrid::new(scene.clone(), 1.0);
+    // The scorer's cell: the target's resolution (0.5 m here).
+    let grid = SphereGrid::new(scene.clone(), 0.5);
     let cands = candidates();
     let look = t.centroid();
     let dirs: Vec<Vec<Vector<3>>> = cands
@@ -117,7 +118,7 @@ fn ray_casting(c: &mut Criterion) {
     // What the scorer's fast path casts against: the solid obstacle as its
     // shell (`surface_cells`), the same first hits.
     let shell = surface_cells(&obstacles().occupied_centers(), 0.5, 0.45);
-    let shell_grid = SphereGrid::new(SphereScene::new(&t.points, &shell, 0.4, 0.45), 1.0);
+    let shell_grid = SphereGrid::new(SphereScene::new(&t.points, &shell, 0.4, 0.45), 0.5);
     g.bench_function("grid_shell", |b| {
         b.iter(|| {
             k = (k + 1) % cands.len();

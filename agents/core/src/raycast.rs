@@ -10,7 +10,9 @@
 //!   uniform grid and each ray walks the grid cells it crosses (a 3D-DDA,
 //!   Amanatides & Woo), testing only the spheres of those cells with the very
 //!   same [`ray_sphere`] function, and stopping once the nearest hit lies
-//!   before the cell it has finished. It returns the same first hit as the
+//!   before the cell it has finished. Where no cell within `k` of the
+//!   current one lists a sphere (its clearance), the ray crosses that empty
+//!   cube in one jump. It returns the same first hit as the
 //!   reference for every ray (ties go to the lower sphere index in both);
 //!   `tests/raycast_equivalence.rs` checks that on random scenes.
 //!
@@ -196,16 +198,88 @@ pub fn surface_cells<const D: usize>(centres: &[Vector<D>], res: f64, radius: f6
 pub struct SphereGrid<const D: usize> {
     scene: SphereScene<D>,
     lo: Vector<D>,
+    /// The far corner of the grid's box.
+    hi: Vector<D>,
     cell: f64,
+    inv_cell: f64,
     dims: [usize; D],
     /// Flat-index step per axis.
     strides: [usize; D],
-    /// CSR: the spheres of cell `c` are `slots[starts[c]..starts[c + 1]]`,
-    /// ascending by index.
-    starts: Vec<u32>,
-    /// Each cell's spheres, copied in place (centre, squared radius, index):
-    /// a cell's tests read one contiguous run, with no lookup per sphere.
+    /// Per cell: where its spheres start in `slots` (ascending by index),
+    /// how many there are, and its clearance, read with one load.
+    cells: Vec<CellRecord>,
+    /// Each cell's spheres, copied in place (centre, squared radius): a
+    /// cell's tests read one contiguous run, with no lookup per sphere.
     slots: Vec<Slot<D>>,
+    /// The scene index of each slot's sphere, read only on a hit.
+    slot_index: Vec<u32>,
+}
+
+/// One grid cell: its spheres are `slots[start..start + len]`. Its
+/// clearance is its Chebyshev distance in cells to the nearest cell that
+/// lists a sphere, capped at [`MAX_CLEARANCE`]: the cube of half-width
+/// `clearance - 1` around the cell lists none, and a ray crosses that cube
+/// in one jump.
+#[derive(Debug, Clone, Copy)]
+struct CellRecord {
+    start: u32,
+    /// `len << 8 | clearance`: 8 bytes a cell keep the cells of a scene
+    /// like the paper's in the second-level cache.
+    len_clearance: u32,
+}
+
+impl CellRecord {
+    #[inline(always)]
+    fn len(self) -> u32 {
+        self.len_clearance >> 8
+    }
+
+    #[inline(always)]
+    fn clearance(self) -> u8 {
+        self.len_clearance as u8
+    }
+}
+
+/// The cap of [`SphereGrid`]'s clearance: a ray jumps at most
+/// `MAX_CLEARANCE - 1` cells along each axis at once.
+const MAX_CLEARANCE: u8 = 8;
+
+/// The clearance of every cell (see [`SphereGrid`]): the Chebyshev distance
+/// transform of the non-empty cells, capped, computed one axis at a time
+/// (`d(c) = min_j max(|c_a - j|, d_{a-1}(c with c_a = j))` is exact for the
+/// maximum norm). Cells outside the grid count as empty: a ray leaving the
+/// grid meets nothing more.
+fn clearance<const D: usize>(starts: &[u32], dims: &[usize; D], strides: &[usize; D]) -> Vec<u8> {
+    let n = starts.len() - 1;
+    let mut d: Vec<u8> = (0..n).map(|c| if starts[c] == starts[c + 1] { MAX_CLEARANCE } else { 0 }).collect();
+    let mut line = Vec::new();
+    for a in 0..D {
+        let (len, stride) = (dims[a], strides[a]);
+        // Every line of cells along axis `a`, by its first cell (index 0
+        // along `a`): the cells below `stride`, in each block of
+        // `stride * len`.
+        let block = stride * len;
+        for first in (0..n).step_by(block).flat_map(|b| b..b + stride) {
+            line.clear();
+            line.extend((0..len).map(|i| d[first + i * stride]));
+            for i in 0..len {
+                // Nearest first: stop once the offset alone reaches the best.
+                let mut best = line[i];
+                let mut r = 1;
+                while (r as u8) < best {
+                    if i >= r {
+                        best = best.min((r as u8).max(line[i - r]));
+                    }
+                    if i + r < len {
+                        best = best.min((r as u8).max(line[i + r]));
+                    }
+                    r += 1;
+                }
+                d[first + i * stride] = best;
+            }
+        }
+    }
+    d
 }
 
 /// One sphere as a cell lists it.
@@ -213,7 +287,6 @@ pub struct SphereGrid<const D: usize> {
 struct Slot<const D: usize> {
     center: Vector<D>,
     r2: f64,
-    index: u32,
 }
 
 impl<const D: usize> SphereGrid<D> {
@@ -287,13 +360,15 @@ impl<const D: usize> SphereGrid<D> {
         }
         let starts = counts.clone();
         let mut fill = counts;
-        let blank = Slot { center: Vector::<D>::zeros(), r2: 0.0, index: 0 };
+        let blank = Slot { center: Vector::<D>::zeros(), r2: 0.0 };
         let mut slots = vec![blank; starts[n_cells] as usize];
+        let mut slot_index = vec![0u32; starts[n_cells] as usize];
         for i in 0..scene.centers.len() {
             let r = scene.radius(i);
-            let slot = Slot { center: scene.centers[i], r2: r * r, index: i as u32 };
+            let slot = Slot { center: scene.centers[i], r2: r * r };
             visit(i, &mut |flat| {
                 slots[fill[flat] as usize] = slot;
+                slot_index[fill[flat] as usize] = i as u32;
                 fill[flat] += 1;
             });
         }
@@ -301,7 +376,21 @@ impl<const D: usize> SphereGrid<D> {
         for a in 1..D {
             strides[a] = strides[a - 1] * dims[a - 1];
         }
-        SphereGrid { scene, lo, cell, dims, strides, starts, slots }
+        let mut hi = lo;
+        for a in 0..D {
+            hi[a] = lo[a] + cell * dims[a] as f64;
+        }
+        let clearance = clearance(&starts, &dims, &strides);
+        let cells = (0..n_cells)
+            .map(|c| {
+                let len = starts[c + 1] - starts[c];
+                // 2^24 spheres in one cell would be 512 MiB of slots for it
+                // alone: no scene a map or target validation admits.
+                assert!(len < 1 << 24, "a ray-casting cell lists {len} spheres (at most 2^24 - 1)");
+                CellRecord { start: starts[c], len_clearance: len << 8 | clearance[c] as u32 }
+            })
+            .collect();
+        SphereGrid { scene, lo, hi, cell, inv_cell: 1.0 / cell, dims, strides, cells, slots, slot_index }
     }
 
     /// The scene the grid was built from.
@@ -317,6 +406,7 @@ impl<const D: usize> SphereGrid<D> {
     /// Casts every ray; same result as [`cast_reference`] on the same scene.
     pub fn cast(&self, p: &Vector<D>, dirs: &[Vector<D>], d_max: f64, out: &mut Vec<RayHit<D>>) {
         out.clear();
+        out.reserve(dirs.len());
         for u in dirs {
             out.push(self.cast_one(p, u, d_max));
         }
@@ -324,61 +414,109 @@ impl<const D: usize> SphereGrid<D> {
 
     /// Casts one ray.
     pub fn cast_one(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64) -> RayHit<D> {
-        let miss = RayHit { point: p + u * d_max, distance: d_max, kind: HitKind::Miss };
-        // Clip the ray to the grid's box (slab test).
+        // Clip the ray to the grid's box (slab test). One division per axis:
+        // its reciprocal also gives the traversal's steps.
         let mut t0: f64 = 0.0;
         let mut t1: f64 = d_max;
+        let mut inv = [0.0f64; D];
         for a in 0..D {
-            let hi = self.lo[a] + self.cell * self.dims[a] as f64;
             if u[a].abs() < 1e-15 {
-                if p[a] < self.lo[a] || p[a] > hi {
-                    return miss;
+                if p[a] < self.lo[a] || p[a] > self.hi[a] {
+                    return self.miss(p, u, d_max);
                 }
             } else {
-                let inv = 1.0 / u[a];
-                let (mut ta, mut tb) = ((self.lo[a] - p[a]) * inv, (hi - p[a]) * inv);
-                if ta > tb {
-                    std::mem::swap(&mut ta, &mut tb);
-                }
-                t0 = t0.max(ta);
-                t1 = t1.min(tb);
+                inv[a] = 1.0 / u[a];
+                let (ta, tb) = ((self.lo[a] - p[a]) * inv[a], (self.hi[a] - p[a]) * inv[a]);
+                t0 = t0.max(ta.min(tb));
+                t1 = t1.min(ta.max(tb));
             }
         }
         if t0 > t1 {
-            return miss;
+            return self.miss(p, u, d_max);
         }
-        let start = p + u * t0;
         let mut idx = [0usize; D];
         let mut step = [0isize; D];
         let mut t_max = [f64::INFINITY; D];
         let mut t_delta = [f64::INFINITY; D];
+        let mut per_t = [0.0f64; D];
         let mut flat = 0;
         for a in 0..D {
-            idx[a] = Self::axis_cell(self.lo[a], self.cell, self.dims[a], start[a]);
+            per_t[a] = u[a].abs() * self.inv_cell;
+            let x = p[a] + u[a] * t0;
+            idx[a] = self.axis_cell_fast(a, x);
             flat += idx[a] * self.strides[a];
             if u[a] > 1e-15 {
                 step[a] = 1;
                 let boundary = self.lo[a] + self.cell * (idx[a] + 1) as f64;
-                t_max[a] = (boundary - p[a]) / u[a];
-                t_delta[a] = self.cell / u[a];
+                t_max[a] = (boundary - p[a]) * inv[a];
+                t_delta[a] = self.cell * inv[a];
             } else if u[a] < -1e-15 {
                 step[a] = -1;
                 let boundary = self.lo[a] + self.cell * idx[a] as f64;
-                t_max[a] = (boundary - p[a]) / u[a];
-                t_delta[a] = -self.cell / u[a];
+                t_max[a] = (boundary - p[a]) * inv[a];
+                t_delta[a] = -self.cell * inv[a];
             }
         }
         let mut best_d = d_max;
         let mut best_t = 0.0;
-        let mut best_idx = u32::MAX;
+        let mut best_slot = usize::MAX;
         loop {
-            let (s, e) = (self.starts[flat] as usize, self.starts[flat + 1] as usize);
-            for slot in &self.slots[s..e] {
+            let record = self.cells[flat];
+            let clear = record.clearance();
+            if clear >= 2 {
+                // No cell within `k` of this one lists a sphere: cross that
+                // cube at once, to where the ray leaves it.
+                let k = (clear - 1) as usize;
+                let mut axis = 0;
+                let mut t_cube = t_max[0] + k as f64 * t_delta[0];
+                for a in 1..D {
+                    let t = t_max[a] + k as f64 * t_delta[a];
+                    if t < t_cube {
+                        t_cube = t;
+                        axis = a;
+                    }
+                }
+                if best_d < t_cube || t_cube > t1 {
+                    break;
+                }
+                let mut inside = true;
+                for a in 0..D {
+                    // The boundaries of axis `a` the ray has crossed by
+                    // `t_cube`; an undercount by rounding is safe (the
+                    // state then lags, and the next step takes that axis).
+                    let crossed = if a == axis {
+                        k + 1
+                    } else if t_max[a] <= t_cube {
+                        (((t_cube - t_max[a]) * per_t[a] * (1.0 - 1e-12)) as usize + 1).min(k + 1)
+                    } else {
+                        0
+                    };
+                    if crossed > 0 {
+                        let moved = step[a] * crossed as isize;
+                        idx[a] = idx[a].wrapping_add_signed(moved);
+                        inside &= idx[a] < self.dims[a];
+                        flat = flat.wrapping_add_signed(moved * self.strides[a] as isize);
+                        t_max[a] += crossed as f64 * t_delta[a];
+                    }
+                }
+                if !inside {
+                    break;
+                }
+                continue;
+            }
+            let (s, e) = (record.start as usize, (record.start + record.len()) as usize);
+            for (k, slot) in self.slots[s..e].iter().enumerate() {
                 if let Some((d, t)) = ray_sphere_r2(p, u, &slot.center, slot.r2) {
-                    if d < best_d || (d == best_d && slot.index < best_idx) {
+                    // Ties go to the lower sphere index, as in the reference;
+                    // the index is read only on a hit.
+                    if d < best_d
+                        || (d == best_d
+                            && best_slot != usize::MAX
+                            && self.slot_index[s + k] < self.slot_index[best_slot])
+                    {
                         best_d = d;
                         best_t = t;
-                        best_idx = slot.index;
+                        best_slot = s + k;
                     }
                 }
             }
@@ -410,11 +548,33 @@ impl<const D: usize> SphereGrid<D> {
                 break;
             }
         }
-        if best_idx == u32::MAX {
-            miss
+        if best_slot == usize::MAX {
+            self.miss(p, u, d_max)
         } else {
-            RayHit { point: p + u * best_t, distance: best_d, kind: self.scene.kind(best_idx as usize) }
+            let i = self.slot_index[best_slot] as usize;
+            RayHit { point: p + u * best_t, distance: best_d, kind: self.scene.kind(i) }
         }
+    }
+
+    #[inline]
+    fn miss(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64) -> RayHit<D> {
+        RayHit { point: p + u * d_max, distance: d_max, kind: HitKind::Miss }
+    }
+
+    /// The cell along axis `a` holding coordinate `x`, clamped to the grid,
+    /// without a division or a call to `floor`: a multiplication by the
+    /// reciprocal, then corrected by one cell where rounding put `x` on the
+    /// wrong side of the boundary the traversal will use.
+    #[inline(always)]
+    fn axis_cell_fast(&self, a: usize, x: f64) -> usize {
+        let last = self.dims[a] - 1;
+        let mut i = (((x - self.lo[a]) * self.inv_cell).max(0.0) as usize).min(last);
+        if i > 0 && self.lo[a] + self.cell * i as f64 > x {
+            i -= 1;
+        } else if i < last && self.lo[a] + self.cell * (i + 1) as f64 <= x {
+            i += 1;
+        }
+        i
     }
 }
 
@@ -472,6 +632,34 @@ mod tests {
             }
         }
         assert!(hits > 1000);
+    }
+
+    #[test]
+    fn clearance_is_the_capped_chebyshev_distance_to_a_listed_cell() {
+        let dims = [7usize, 5, 9];
+        let strides = [1, 7, 35];
+        let n = 7 * 5 * 9;
+        let mut state = 99u64;
+        for round in 0..20 {
+            // A few listed cells (none in one round: every cell is clear).
+            let mut starts = vec![0u32; n + 1];
+            for c in 0..n {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let listed = round > 0 && (state >> 33) % 40 == 0;
+                starts[c + 1] = starts[c] + listed as u32;
+            }
+            let got = clearance(&starts, &dims, &strides);
+            for c in 0..n {
+                let at = |c: usize| [c % 7, (c / 7) % 5, c / 35];
+                let here = at(c);
+                let want = (0..n)
+                    .filter(|&q| starts[q + 1] > starts[q])
+                    .map(|q| (0..3).map(|a| here[a].abs_diff(at(q)[a])).max().unwrap())
+                    .min()
+                    .map_or(MAX_CLEARANCE, |d| (d as u8).min(MAX_CLEARANCE));
+                assert_eq!(got[c], want, "round {round}, cell {here:?}");
+            }
+        }
     }
 
     #[test]

@@ -143,7 +143,13 @@ impl<const D: usize> Scorer<D> {
             _ => obstacles,
         };
         let scene = SphereScene::new(&target.points, obstacles, camera.capture_radius, camera.obstacle_radius);
-        let cell = target.resolution.max(2.0 * camera.capture_radius).max(2.0 * camera.obstacle_radius);
+        // The cell size by measurement (BENCHMARKS.md, "Ray casting with
+        // jumps"): a target surface in 3D crowds a cell with spheres as its
+        // area, so cells of the target's resolution (the traversal crosses
+        // empty ones in jumps); a target outline in 2D crowds it only as its
+        // length, and cells twice the larger radius cost less there.
+        let r_max = camera.capture_radius.max(camera.obstacle_radius);
+        let cell = if D == 3 { target.resolution.max(r_max) } else { target.resolution.max(2.0 * r_max) };
         SphereGrid::new(scene, cell)
     }
 
