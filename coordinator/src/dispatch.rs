@@ -29,11 +29,23 @@
 //!   [`AWAIT_MAX_S`]). It adopts what each agent reports it holds, and
 //!   continues above the highest epoch. One that later hears an epoch
 //!   above its own from an agent it did not know listens for [`SETTLE_S`].
+//! - An agent left with no region while others still work helps the
+//!   holder of the largest region it can reach about as soon as that
+//!   holder (at most `split_margin_m` farther from the half it would take:
+//!   farther, the holder gets there first, and a helper would cross the
+//!   site for a remnant): the region is halved ([`crate::halve`]),
+//!   the holder keeps the half nearer to it (and its standing in the
+//!   matching: it has photos in it), the helper gets the other. A half
+//!   holds at least `split_min_points` points. So the regions become
+//!   smaller as the work runs out, and only where a second robot can
+//!   join. Split regions are named by their place under the region they
+//!   came from ([`crate::child_id`]): a restarted coordinator rebuilds the
+//!   partition from the ids the agents hold and finished.
 //! - Assignments carry an increasing epoch, and they are returned in an
-//!   order that never lets two agents hold one region, if each agent
-//!   applies them in order: a region is given only after its holder was
-//!   moved off it (a cycle of swaps is broken by releasing one agent
-//!   first).
+//!   order that never lets two agents hold one region, or a region and a
+//!   part of it, if each agent applies them in order: a region is given
+//!   only after its holder was moved off it (a cycle of swaps is broken by
+//!   releasing one agent first).
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -42,7 +54,9 @@ use bestshot_proto::keys::Name;
 use bestshot_proto::{AgentState, Assignment};
 use tracing::info;
 
-use crate::{assign_weighted, Region};
+use bestshot_core::target::Target;
+
+use crate::{assign_weighted, halve, overlaps, parent_id, Region, MAX_BASE_REGIONS};
 
 /// See the module documentation.
 pub const STALL_S: f64 = 20.0;
@@ -120,10 +134,25 @@ impl<const D: usize> Known<D> {
     }
 }
 
+/// What the coordinator needs to halve regions.
+#[derive(Debug)]
+struct Splitter<const D: usize> {
+    target: Target<D>,
+    standoff: f64,
+    min_points: usize,
+    margin_m: f64,
+}
+
 /// The coordinator's state: see the module documentation.
 #[derive(Debug)]
 pub struct Dispatcher<const D: usize> {
-    regions: Vec<Region<D>>,
+    /// Every region known: those of the split, and the halves made since.
+    regions: BTreeMap<u32, Region<D>>,
+    /// The current partition of the target: the regions not split (yet).
+    leaves: BTreeSet<u32>,
+    /// Changes whenever `leaves` does.
+    partition_version: u64,
+    splitter: Option<Splitter<D>>,
     agents: BTreeMap<Name, Known<D>>,
     done: BTreeSet<u32>,
     epoch: u64,
@@ -146,7 +175,10 @@ impl<const D: usize> Dispatcher<D> {
     /// A coordinator for `regions` (their ids are their indices).
     pub fn new(regions: Vec<Region<D>>) -> Self {
         Dispatcher {
-            regions,
+            leaves: regions.iter().map(|r| r.id).collect(),
+            regions: regions.into_iter().map(|r| (r.id, r)).collect(),
+            partition_version: 0,
+            splitter: None,
             agents: BTreeMap::new(),
             done: BTreeSet::new(),
             epoch: 0,
@@ -156,6 +188,20 @@ impl<const D: usize> Dispatcher<D> {
             waited: false,
             batch: None,
         }
+    }
+
+    /// Lets helpers split regions (see the module documentation): halves of
+    /// at least `min_points` points, with viewpoint guesses `standoff`
+    /// metres out, of `target` (the one the regions were split from), for a
+    /// helper at most `margin_m` farther from its half than the holder.
+    /// Off for more than [`MAX_BASE_REGIONS`] regions.
+    pub fn with_splits(mut self, target: Target<D>, standoff: f64, min_points: usize, margin_m: f64) -> Self {
+        if self.regions.len() <= MAX_BASE_REGIONS && self.regions.keys().all(|&id| parent_id(id).is_none()) {
+            self.splitter = Some(Splitter { target, standoff, min_points: min_points.max(1), margin_m });
+        } else {
+            tracing::warn!("{} regions: more than {MAX_BASE_REGIONS}, so none is split", self.regions.len());
+        }
+        self
     }
 
     /// Listen from `now_s` on (a coordinator's start): nothing is assigned
@@ -176,9 +222,61 @@ impl<const D: usize> Dispatcher<D> {
         }
     }
 
-    /// The regions.
-    pub fn regions(&self) -> &[Region<D>] {
-        &self.regions
+    /// The current partition: the regions not split, by id.
+    pub fn regions(&self) -> Vec<&Region<D>> {
+        self.leaves.iter().map(|id| &self.regions[id]).collect()
+    }
+
+    /// Changes whenever [`Self::regions`] does (a region was split).
+    pub fn partition_version(&self) -> u64 {
+        self.partition_version
+    }
+
+    /// Whether region `id` is done: it, or a region it was split from, was
+    /// finished.
+    fn is_done(&self, id: u32) -> bool {
+        let mut at = Some(id);
+        while let Some(r) = at {
+            if self.done.contains(&r) {
+                return true;
+            }
+            at = parent_id(r);
+        }
+        false
+    }
+
+    /// Makes region `id` part of the partition if it is one the splits can
+    /// make (an id an agent holds or finished, after a restart): splits its
+    /// ancestors as needed. Whether it now is one.
+    fn learn(&mut self, id: u32) -> bool {
+        if self.leaves.contains(&id) {
+            return true;
+        }
+        if self.regions.contains_key(&id) {
+            // Split already: the claim is older than the split.
+            return false;
+        }
+        let Some(parent) = parent_id(id) else { return false };
+        if !self.learn(parent) {
+            return false;
+        }
+        // Whoever split it checked the halves' size: any split is valid.
+        self.split_leaf(parent, 1).is_some() && self.leaves.contains(&id)
+    }
+
+    /// Replaces leaf `id` by its halves (each of at least `min_points`);
+    /// their ids, or `None` if it cannot be halved.
+    fn split_leaf(&mut self, id: u32, min_points: usize) -> Option<[u32; 2]> {
+        let sp = self.splitter.as_ref()?;
+        let halves = halve(&sp.target, self.regions.get(&id)?, sp.standoff, min_points)?;
+        let ids = [halves[0].id, halves[1].id];
+        self.leaves.remove(&id);
+        for h in halves {
+            self.leaves.insert(h.id);
+            self.regions.insert(h.id, h);
+        }
+        self.partition_version += 1;
+        Some(ids)
     }
 
     /// Who holds which region, as far as the coordinator knows.
@@ -213,7 +311,12 @@ impl<const D: usize> Dispatcher<D> {
     /// An agent's state at `now_s` (the caller's clock, s); returns the
     /// assignments to publish, in order.
     pub fn on_state(&mut self, s: &AgentState, now_s: f64) -> Vec<Assignment> {
-        self.done.extend(s.finished.iter().copied());
+        for &f in &s.finished {
+            // A finished half tells a restarted coordinator of the split
+            // (its sibling may still be open).
+            self.learn(f);
+            self.done.insert(f);
+        }
         self.awaiting.remove(&s.agent);
         if s.assignment_epoch > self.epoch {
             // Assignments from before a restart: continue above them, and
@@ -228,19 +331,22 @@ impl<const D: usize> Dispatcher<D> {
         let first = !self.agents.contains_key(&s.agent);
         let held_by_others: BTreeSet<u32> =
             self.agents.iter().filter(|(n, _)| **n != s.agent).filter_map(|(_, k)| k.holds).collect();
-        let n_regions = self.regions.len();
+        // Learn what the agent holds from it (a restarted coordinator):
+        // kept, never moved, unless another holds it or a part of it.
+        let restore = (first && s.assignment_epoch > 0)
+            .then_some(s.region)
+            .flatten()
+            .filter(|&r| self.learn(r) && !held_by_others.iter().any(|&o| overlaps(o, r)));
+        let current = restore.or_else(|| self.agents.get(&s.agent).and_then(|k| k.holds));
+        let holds_done = current.is_some_and(|h| self.is_done(h));
         let k = self.agents.entry(s.agent.clone()).or_default();
         let stalled = k.observe(s);
-        if first && s.assignment_epoch > 0 {
-            // Learn what the agent holds from it (a restarted coordinator):
-            // kept, never moved, unless another holds it.
-            if let Some(r) = s.region.filter(|r| (*r as usize) < n_regions && !held_by_others.contains(r)) {
-                info!("{} holds region {r} (from its state)", s.agent);
-                k.holds = Some(r);
-                k.restored = true;
-            }
+        if let Some(r) = restore {
+            info!("{} holds region {r} (from its state)", s.agent);
+            k.holds = Some(r);
+            k.restored = true;
         }
-        if k.holds.is_some_and(|h| self.done.contains(&h)) {
+        if holds_done {
             k.holds = None;
             k.restored = false;
         }
@@ -313,28 +419,47 @@ impl<const D: usize> Dispatcher<D> {
         if self.settling(now_s) {
             return Vec::new();
         }
-        let pool: Vec<(&Name, Vector<D>, Option<u32>)> = self
+        let pool: Vec<(Name, Vector<D>, Option<u32>)> = self
             .agents
             .iter()
             .filter(|(_, k)| k.movable())
-            .filter_map(|(n, k)| k.position.map(|p| (n, p, k.holds)))
+            .filter_map(|(n, k)| k.position.map(|p| (n.clone(), p, k.holds)))
             .collect();
         let fixed: BTreeSet<u32> = self.agents.values().filter(|k| !k.movable()).filter_map(|k| k.holds).collect();
-        let open: Vec<&Region<D>> =
-            self.regions.iter().filter(|r| !self.done.contains(&r.id) && !fixed.contains(&r.id)).collect();
+        let open: Vec<&Region<D>> = self
+            .leaves
+            .iter()
+            .filter(|&&id| !self.is_done(id) && !fixed.contains(&id))
+            .map(|id| &self.regions[id])
+            .collect();
         // The joint matching, with the holders' discount.
         let positions: Vec<(usize, Vector<D>)> = pool.iter().enumerate().map(|(i, (_, p, _))| (i, *p)).collect();
         let matched = assign_weighted(&positions, &open, |i, r| if pool[i].2 == Some(r) { KEEP } else { 1.0 });
+        // What each agent with a position will hold: the pool as matched,
+        // the others as they are.
+        let mut plan: BTreeMap<Name, Option<u32>> = self
+            .agents
+            .iter()
+            .filter(|(_, k)| k.position.is_some() && !k.movable())
+            .map(|(n, k)| (n.clone(), k.holds))
+            .collect();
+        for (i, (name, _, _)) in pool.iter().enumerate() {
+            plan.insert(name.clone(), matched.iter().find(|m| m.0 == i).map(|m| m.1));
+        }
+        // Agents left without a region help: split a held one.
+        let kept = self.split_for_helpers(&pool, &mut plan);
         let mut changes: Vec<(Name, Option<u32>)> = Vec::new();
-        for (i, (name, _, holds)) in pool.iter().enumerate() {
-            let choice = matched.iter().find(|m| m.0 == i).map(|m| m.1);
-            if choice != *holds || (choice.is_none() && !self.agents[*name].told_none) {
-                changes.push(((*name).clone(), choice));
+        for (name, choice) in &plan {
+            let k = &self.agents[name];
+            let in_pool = pool.iter().any(|(n, _, _)| n == name);
+            if *choice != k.holds || (in_pool && choice.is_none() && !k.told_none) {
+                changes.push((name.clone(), *choice));
             }
         }
         let mut out = Vec::new();
         while !changes.is_empty() {
-            let held_by_another = |r: u32, me: &Name| self.agents.iter().any(|(n, k)| n != me && k.holds == Some(r));
+            let held_by_another =
+                |r: u32, me: &Name| self.agents.iter().any(|(n, k)| n != me && k.holds.is_some_and(|h| overlaps(h, r)));
             let next = changes.iter().position(|(n, c)| c.is_none_or(|r| !held_by_another(r, n)));
             let (name, choice, release) = match next {
                 Some(at) => {
@@ -346,7 +471,7 @@ impl<const D: usize> Dispatcher<D> {
             self.epoch += 1;
             let epoch = self.epoch;
             let region = choice.map(|r| {
-                let region = &self.regions[r as usize];
+                let region = &self.regions[&r];
                 bestshot_proto::Region {
                     id: region.id,
                     target_indices: region.points.clone(),
@@ -363,16 +488,80 @@ impl<const D: usize> Dispatcher<D> {
             k.holds = choice;
             k.restored = false;
             k.told_none = choice.is_none() && !release;
-            k.photos_at_assign = k.photos;
+            if !kept.contains(&name) || release {
+                // A holder moved to the half of its region it is in keeps
+                // its photos there: it stays where it is in the matching.
+                k.photos_at_assign = k.photos;
+            }
             out.push(Assignment { agent: name, epoch, region });
         }
         out
+    }
+
+    /// For each agent `plan` leaves without a region (in name order): the
+    /// largest region another agent will hold that can be halved, where
+    /// the helper is at most `split_margin_m` farther from the half it
+    /// would take than the holder is; the holder gets the half nearer to
+    /// it, the helper the other. Returns the holders so moved.
+    fn split_for_helpers(
+        &mut self,
+        pool: &[(Name, Vector<D>, Option<u32>)],
+        plan: &mut BTreeMap<Name, Option<u32>>,
+    ) -> BTreeSet<Name> {
+        let mut kept = BTreeSet::new();
+        let Some((min_points, margin)) = self.splitter.as_ref().map(|s| (s.min_points, s.margin_m)) else {
+            return kept;
+        };
+        let helpers: Vec<(Name, Vector<D>)> = pool
+            .iter()
+            .filter(|(n, _, _)| plan.get(n).is_some_and(|c| c.is_none()))
+            .map(|(n, p, _)| (n.clone(), *p))
+            .collect();
+        for (helper, at) in helpers {
+            let mut best: Option<(usize, u32, Name, [Region<D>; 2])> = None;
+            for (holder, choice) in plan.iter() {
+                let (Some(leaf), Some(pos)) = (*choice, self.agents[holder].position) else { continue };
+                if *holder == helper || self.is_done(leaf) {
+                    continue;
+                }
+                let sp = self.splitter.as_ref().expect("checked");
+                let Some(mut halves) = halve(&sp.target, &self.regions[&leaf], sp.standoff, min_points) else {
+                    continue;
+                };
+                if (halves[1].viewpoint - pos).norm() < (halves[0].viewpoint - pos).norm() {
+                    halves.swap(0, 1);
+                }
+                let far = &halves[1].viewpoint;
+                let reach = (far - at).norm() <= (far - pos).norm() + margin;
+                let size = self.regions[&leaf].points.len();
+                if reach && best.as_ref().is_none_or(|b| size > b.0 || (size == b.0 && leaf < b.1)) {
+                    best = Some((size, leaf, holder.clone(), halves));
+                }
+            }
+            let Some((_, leaf, holder, [near, far])) = best else { continue };
+            info!(
+                "{helper} helps {holder}: region {leaf} ({} points) split into {} ({} points, {holder}) and {} ({} points, {helper})",
+                self.regions[&leaf].points.len(),
+                near.id,
+                near.points.len(),
+                far.id,
+                far.points.len()
+            );
+            if self.split_leaf(leaf, min_points).is_none() {
+                continue;
+            }
+            plan.insert(holder.clone(), Some(near.id));
+            plan.insert(helper, Some(far.id));
+            kept.insert(holder);
+        }
+        kept
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::split;
     use bestshot_proto::Mode;
     use nalgebra::Vector2;
     use proptest::prelude::*;
@@ -415,6 +604,8 @@ mod tests {
         finished: Vec<u32>,
         epoch: u64,
         region: Option<u32>,
+        /// The points of `region`, as assigned.
+        points: Vec<u32>,
         /// When (the coordinator's clock) it last published its state.
         heard_at: f64,
     }
@@ -428,7 +619,7 @@ mod tests {
             .enumerate()
             .map(|(i, &(x, y, n))| Region {
                 id: i as u32,
-                points: (0..n as u32).collect(),
+                points: (0..n as u32).map(|p| 100 * i as u32 + p).collect(),
                 centroid: Vector2::new(x, y),
                 viewpoint: Vector2::new(x, y - 5.0),
             })
@@ -440,11 +631,13 @@ mod tests {
     }
 
     /// The agents apply `out` in order; checks each assignment against
-    /// what its agent applied, and the holdings after each one.
+    /// what its agent applied, and the holdings after each one: no two
+    /// live agents hold a point (a region, or a region and a part of it).
+    /// `points_of` gives a region's points from its id alone.
     fn apply(
         out: &[Assignment],
         agents: &mut [Agent],
-        regions: &[Region<2>],
+        points_of: &dyn Fn(u32) -> Option<Vec<u32>>,
         last_epoch: &mut u64,
     ) -> Result<(), TestCaseError> {
         for a in out {
@@ -460,17 +653,174 @@ mod tests {
             prop_assert!(a.epoch > agent.epoch, "{} would ignore epoch {} (has {})", a.agent, a.epoch, agent.epoch);
             agent.epoch = a.epoch;
             agent.region = a.region.as_ref().map(|r| r.id);
+            agent.points = a.region.as_ref().map(|r| r.target_indices.clone()).unwrap_or_default();
             if let Some(r) = &a.region {
-                prop_assert_eq!(&r.target_indices, &regions[r.id as usize].points);
+                prop_assert_eq!(Some(r.target_indices.clone()), points_of(r.id), "region {}", r.id);
             }
-            let mut held = BTreeSet::new();
-            for (j, b) in agents.iter().enumerate() {
-                if let Some(r) = b.region.filter(|_| b.alive) {
-                    prop_assert!(held.insert(r), "region {r} held twice (r{j} too) after {a:?}");
+            let mut held = BTreeMap::new();
+            for (j, b) in agents.iter().enumerate().filter(|(_, b)| b.alive) {
+                for &p in &b.points {
+                    if let Some(other) = held.insert(p, j) {
+                        prop_assert!(false, "point {p} held by r{other} and r{j} after {a:?}");
+                    }
                 }
             }
         }
         Ok(())
+    }
+
+    /// Runs `events` against coordinators made by `fresh` (one at the start
+    /// and after each restart), checking the properties of the tests below.
+    fn run_fleet(
+        n: usize,
+        events: Vec<Event>,
+        fresh: &dyn Fn() -> Dispatcher<2>,
+        points_of: &dyn Fn(u32) -> Option<Vec<u32>>,
+    ) -> Result<(), TestCaseError> {
+        let events: Vec<Event> = events
+            .into_iter()
+            .filter(|e| match e {
+                Event::State { who, .. } | Event::Lost { who } => *who < n,
+                _ => true,
+            })
+            .collect();
+        let mut coordinator = fresh();
+        coordinator.listen(0.0);
+        let mut agents: Vec<Agent> =
+            (0..n).map(|k| Agent { alive: true, position: [10.0 * k as f64, 0.0], ..Agent::default() }).collect();
+        for k in 0..n {
+            coordinator.on_alive(&name(k), 0.0);
+        }
+        let mut now = 0.0;
+        let mut last_epoch = 0u64;
+        for e in events {
+            let (out, reporter) = match e {
+                Event::State { who, dx, dy, dt, photo, finish } => {
+                    let a = &mut agents[who];
+                    if !a.alive {
+                        // A new process: nothing held, nothing applied.
+                        *a = Agent { alive: true, position: a.position, time_s: a.time_s, ..Agent::default() };
+                    }
+                    a.heard_at = now;
+                    a.position[0] += dx;
+                    a.position[1] += dy;
+                    a.time_s += dt;
+                    if let Some(r) = a.region {
+                        if photo {
+                            a.photos += 1;
+                        }
+                        if finish && !a.finished.contains(&r) {
+                            a.finished.push(r);
+                        }
+                    }
+                    let s = AgentState {
+                        agent: name(who),
+                        seq: 0,
+                        time_s: a.time_s,
+                        position: a.position.to_vec(),
+                        heading: 0.0,
+                        mode: Mode::Moving,
+                        region: a.region,
+                        photos: a.photos,
+                        path_length_m: 0.0,
+                        finished: a.finished.clone(),
+                        assignment_epoch: a.epoch,
+                        frame: 0,
+                        note: String::new(),
+                        map_seq: 0,
+                        heard: Vec::new(),
+                        link: Default::default(),
+                    };
+                    (coordinator.on_state(&s, now), Some(who))
+                }
+                Event::Lost { who } => {
+                    agents[who].alive = false;
+                    agents[who].region = None;
+                    (coordinator.on_lost(&name(who), now), None)
+                }
+                Event::Restart => {
+                    // The new one learns who is up from their tokens.
+                    coordinator = fresh();
+                    coordinator.listen(now);
+                    for k in (0..n).filter(|&k| agents[k].alive) {
+                        coordinator.on_alive(&name(k), now);
+                    }
+                    last_epoch = 0;
+                    (Vec::new(), None)
+                }
+                Event::Wait { dt } => {
+                    now += dt;
+                    let out = coordinator.tick(now);
+                    apply(&out, &mut agents, points_of, &mut last_epoch)?;
+                    for k in 0..n {
+                        if agents[k].alive && now - agents[k].heard_at > LEASE_S {
+                            agents[k].alive = false;
+                            agents[k].region = None;
+                            let out = coordinator.on_lost(&name(k), now);
+                            apply(&out, &mut agents, points_of, &mut last_epoch)?;
+                        }
+                    }
+                    (Vec::new(), None)
+                }
+            };
+            apply(&out, &mut agents, points_of, &mut last_epoch)?;
+            if let Some(who) = reporter {
+                let k = &coordinator.agents[&name(who)];
+                if !coordinator.settling(now) && !k.stalled && k.holds.is_none() {
+                    let held: Vec<u32> = coordinator.agents.values().filter_map(|k| k.holds).collect();
+                    let idle_beside = coordinator
+                        .regions()
+                        .into_iter()
+                        .find(|r| !coordinator.is_done(r.id) && !held.iter().any(|&h| overlaps(h, r.id)));
+                    prop_assert!(
+                        idle_beside.is_none(),
+                        "r{who} idle while region {:?} is open",
+                        idle_beside.map(|r| r.id)
+                    );
+                }
+                // What the coordinator thinks the agent holds, it holds.
+                prop_assert!(
+                    k.holds.is_none() || k.holds == agents[who].region,
+                    "r{who}: {:?} vs {:?}",
+                    k.holds,
+                    agents[who].region
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Buildings (squares of side 4 to 20 m, 1 m apart points) at `spots`.
+    fn buildings(spots: &[(f64, f64, usize)]) -> Target<2> {
+        let polys: Vec<Vec<Vector2<f64>>> = spots
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y, n))| {
+                let (x, y, side) = (x + 100.0 * i as f64, y, 4.0 + (n % 17) as f64);
+                vec![
+                    Vector2::new(x, y),
+                    Vector2::new(x + side, y),
+                    Vector2::new(x + side, y + side),
+                    Vector2::new(x, y + side),
+                ]
+            })
+            .collect();
+        Target::from_polygons(&polys, 1.0).unwrap()
+    }
+
+    /// A region's points from its id alone: its base region halved down
+    /// the path its id names.
+    fn points_by_id(target: &Target<2>, base: &[Region<2>], id: u32) -> Option<Vec<u32>> {
+        let mut path = vec![id];
+        while let Some(p) = parent_id(*path.last().unwrap()) {
+            path.push(p);
+        }
+        let root = path.pop()?;
+        let mut region = base.iter().find(|r| r.id == root)?.clone();
+        while let Some(next) = path.pop() {
+            region = halve(target, &region, 10.0, 1)?.into_iter().find(|h| h.id == next)?;
+        }
+        Some(region.points)
     }
 
     proptest! {
@@ -486,105 +836,25 @@ mod tests {
             spots in prop::collection::vec((0.0f64..60.0, 0.0f64..60.0, 1usize..40), 1..6),
             events in (1usize..5).prop_flat_map(|n| prop::collection::vec(event(n), 1..80)),
         ) {
-            let events: Vec<Event> = events.into_iter().filter(|e| match e {
-                Event::State { who, .. } | Event::Lost { who } => *who < n,
-                _ => true,
-            }).collect();
             let regions = regions(&spots);
-            let mut coordinator = Dispatcher::new(regions.clone());
-            coordinator.listen(0.0);
-            let mut agents: Vec<Agent> = (0..n).map(|k| Agent {
-                alive: true,
-                position: [10.0 * k as f64, 0.0],
-                ..Agent::default()
-            }).collect();
-            for k in 0..n {
-                coordinator.on_alive(&name(k), 0.0);
-            }
-            let mut now = 0.0;
-            let mut last_epoch = 0u64;
-            for e in events {
-                let (out, reporter) = match e {
-                    Event::State { who, dx, dy, dt, photo, finish } => {
-                        let a = &mut agents[who];
-                        if !a.alive {
-                            // A new process: nothing held, nothing applied.
-                            *a = Agent { alive: true, position: a.position, time_s: a.time_s, ..Agent::default() };
-                        }
-                        a.heard_at = now;
-                        a.position[0] += dx;
-                        a.position[1] += dy;
-                        a.time_s += dt;
-                        if let Some(r) = a.region {
-                            if photo {
-                                a.photos += 1;
-                            }
-                            if finish && !a.finished.contains(&r) {
-                                a.finished.push(r);
-                            }
-                        }
-                        let s = AgentState {
-                            agent: name(who),
-                            seq: 0,
-                            time_s: a.time_s,
-                            position: a.position.to_vec(),
-                            heading: 0.0,
-                            mode: Mode::Moving,
-                            region: a.region,
-                            photos: a.photos,
-                            path_length_m: 0.0,
-                            finished: a.finished.clone(),
-                            assignment_epoch: a.epoch,
-                            frame: 0,
-                            note: String::new(),
-                            map_seq: 0,
-                            heard: Vec::new(),
-                            link: Default::default(),
-                        };
-                        (coordinator.on_state(&s, now), Some(who))
-                    }
-                    Event::Lost { who } => {
-                        agents[who].alive = false;
-                        agents[who].region = None;
-                        (coordinator.on_lost(&name(who), now), None)
-                    }
-                    Event::Restart => {
-                        // The new one learns who is up from their tokens.
-                        coordinator = Dispatcher::new(regions.clone());
-                        coordinator.listen(now);
-                        for k in (0..n).filter(|&k| agents[k].alive) {
-                            coordinator.on_alive(&name(k), now);
-                        }
-                        last_epoch = 0;
-                        (Vec::new(), None)
-                    }
-                    Event::Wait { dt } => {
-                        now += dt;
-                        let out = coordinator.tick(now);
-                        apply(&out, &mut agents, &regions, &mut last_epoch)?;
-                        for k in 0..n {
-                            if agents[k].alive && now - agents[k].heard_at > LEASE_S {
-                                agents[k].alive = false;
-                                agents[k].region = None;
-                                let out = coordinator.on_lost(&name(k), now);
-                                apply(&out, &mut agents, &regions, &mut last_epoch)?;
-                            }
-                        }
-                        (Vec::new(), None)
-                    }
-                };
-                apply(&out, &mut agents, &regions, &mut last_epoch)?;
-                if let Some(who) = reporter {
-                    let k = &coordinator.agents[&name(who)];
-                    if !coordinator.settling(now) && !k.stalled && k.holds.is_none() {
-                        let held: BTreeSet<u32> = coordinator.agents.values().filter_map(|k| k.holds).collect();
-                        let idle_beside = regions.iter().find(|r| !coordinator.done.contains(&r.id) && !held.contains(&r.id));
-                        prop_assert!(idle_beside.is_none(), "r{who} idle while region {:?} is open", idle_beside.map(|r| r.id));
-                    }
-                    // What the coordinator thinks the agent holds, it holds.
-                    prop_assert!(k.holds.is_none() || k.holds == agents[who].region, "r{who}: {:?} vs {:?}", k.holds, agents[who].region);
-                }
-            }
+            let points_of = |id: u32| regions.get(id as usize).map(|r| r.points.clone());
+            run_fleet(n, events, &|| Dispatcher::new(regions.clone()), &points_of)?;
+        }
+
+        /// The same with helpers splitting regions (into halves of 3 points
+        /// or more): no point is ever held by two live agents, a split
+        /// region's points follow from its id (so a restarted coordinator
+        /// gives out the same halves), and nobody idles beside open work.
+        #[test]
+        fn splits_keep_every_point_held_once(
+            n in 2usize..5,
+            spots in prop::collection::vec((0.0f64..60.0, 0.0f64..60.0, 1usize..40), 1..3),
+            events in (2usize..5).prop_flat_map(|n| prop::collection::vec(event(n), 1..80)),
+        ) {
+            let target = buildings(&spots);
+            let base = split(&target, 1, 10.0);
+            let fresh = || Dispatcher::new(base.clone()).with_splits(target.clone(), 10.0, 3, 10.0);
+            run_fleet(n, events, &fresh, &|id| points_by_id(&target, &base, id))?;
         }
     }
 }
@@ -698,5 +968,70 @@ mod cases {
         let got: Vec<(&str, Option<u32>)> =
             out.iter().map(|a| (a.agent.as_str(), a.region.as_ref().map(|r| r.id))).collect();
         assert_eq!(got, [("r1", None), ("r0", Some(0))]);
+    }
+
+    /// A wall from (0, 0) to (40, 0), points 1 m apart: one region (its
+    /// south side) and its halves, the west one and the east one.
+    fn wall() -> (Target<2>, Vec<Region<2>>) {
+        let poly =
+            vec![Vector2::new(0.0, 0.0), Vector2::new(40.0, 0.0), Vector2::new(40.0, 1.0), Vector2::new(0.0, 1.0)];
+        let t = Target::from_polygons(&[poly], 1.0).unwrap();
+        let south: Vec<u32> = (0..t.len() as u32).filter(|&i| t.normals[i as usize][1] < -0.9).collect();
+        let c = Vector2::new(20.0, 0.0);
+        (t, vec![Region { id: 0, points: south, centroid: c, viewpoint: Vector2::new(20.0, -10.0) }])
+    }
+
+    fn with_photos(mut s: AgentState, photos: u32) -> AgentState {
+        s.photos = photos;
+        s
+    }
+
+    #[test]
+    fn a_robot_with_nothing_left_helps_by_splitting_a_held_region() {
+        let (t, base) = wall();
+        let mut d = Dispatcher::new(base.clone()).with_splits(t.clone(), 10.0, 5, 10.0);
+        let r0 = Name::new("a", "r0").unwrap();
+        // r0 takes the wall and photographs its west end.
+        let given = d.on_state(&state("r0", 0.0, 5.0, None, 0), 0.0);
+        assert_eq!(given[0].region.as_ref().map(|r| r.id), Some(0));
+        assert!(d.on_state(&with_photos(state("r0", 5.0, 5.0, Some(0), 1), 1), 5.0).is_empty());
+        // r1 turns up near the east end with nothing to do: the wall is
+        // halved, r0 keeps the west half it works in, r1 takes the east.
+        let out = d.on_state(&state("r1", 5.0, 38.0, None, 0), 5.0);
+        let ids: Vec<(String, Option<u32>)> =
+            out.iter().map(|a| (a.agent.as_str().to_string(), a.region.as_ref().map(|r| r.id))).collect();
+        let (west, east) = (crate::child_id(0, 0).unwrap(), crate::child_id(0, 1).unwrap());
+        assert_eq!(ids, [("r0".to_string(), Some(west)), ("r1".to_string(), Some(east))], "{out:?}");
+        let points = |k: usize| out[k].region.as_ref().unwrap().target_indices.clone();
+        let x = |i: &u32| t.points[*i as usize][0];
+        assert!(points(0).iter().all(|i| x(i) <= 20.0) && points(1).iter().all(|i| x(i) >= 20.0));
+        assert_eq!(points(0).len() + points(1).len(), base[0].points.len());
+        assert_eq!(d.regions().len(), 2);
+        // r0 stays invested in its half: a nearer newcomer does not take it.
+        assert!(!d.agents[&r0].movable());
+        // A restarted coordinator learns the split from the ids alone.
+        let mut again = Dispatcher::new(base.clone()).with_splits(t.clone(), 10.0, 5, 10.0);
+        again.on_state(&with_photos(state("r1", 6.0, 38.0, Some(east), 3), 0), 6.0);
+        let east_again = again.regions().into_iter().find(|r| r.id == east).map(|r| r.points.clone());
+        assert_eq!(east_again, Some(points(1)));
+        // The other half is open there: a third robot gets it.
+        // (It listens first: r1 reported an epoch it did not give.)
+        let out = again.on_state(&state("r2", 6.0, 0.0, None, 0), 6.0 + SETTLE_S);
+        assert_eq!(
+            out.iter().find(|a| a.agent.as_str() == "r2").and_then(|a| a.region.as_ref()).map(|r| r.id),
+            Some(west)
+        );
+    }
+
+    #[test]
+    fn a_helper_farther_than_the_holder_from_the_half_does_not_split() {
+        let (t, base) = wall();
+        let mut d = Dispatcher::new(base).with_splits(t, 10.0, 5, 10.0);
+        d.on_state(&state("r0", 0.0, 20.0, None, 0), 0.0);
+        d.on_state(&with_photos(state("r0", 5.0, 20.0, Some(0), 1), 1), 5.0);
+        // r1 is 100 m west of the wall: r0 reaches either half first.
+        let out = d.on_state(&state("r1", 5.0, -100.0, None, 0), 5.0);
+        assert!(out.iter().all(|a| a.agent.as_str() == "r1" && a.region.is_none()), "{out:?}");
+        assert_eq!(d.regions().len(), 1);
     }
 }

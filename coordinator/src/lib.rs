@@ -119,30 +119,97 @@ pub fn split<const D: usize>(target: &Target<D>, min_regions: usize, standoff: f
             break;
         }
         let part = parts.swap_remove(k);
-        let (lo, hi) =
-            part.iter().fold((Vector::<D>::repeat(f64::MAX), Vector::<D>::repeat(f64::MIN)), |(lo, hi), &i| {
-                let p = target.points[i as usize];
-                (lo.inf(&p), hi.sup(&p))
-            });
-        let axis = (0..D).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap_or(0);
-        let mut sorted = part;
-        sorted.sort_by(|&a, &b| target.points[a as usize][axis].total_cmp(&target.points[b as usize][axis]));
-        let second = sorted.split_off(sorted.len() / 2);
-        parts.push(sorted);
+        let (first, second) = halve_points(target, part);
+        parts.push(first);
         parts.push(second);
     }
-    parts
-        .into_iter()
-        .enumerate()
-        .map(|(id, mut points)| {
-            points.sort_unstable();
-            let n = points.len() as f64;
-            let centroid = points.iter().map(|&i| target.points[i as usize]).sum::<Vector<D>>() / n;
-            let normal = points.iter().map(|&i| target.normals[i as usize]).sum::<Vector<D>>();
-            let normal = if normal.norm() > 1e-9 { normal / normal.norm() } else { Vector::<D>::zeros() };
-            Region { id: id as u32, points, centroid, viewpoint: centroid + normal * standoff }
-        })
-        .collect()
+    parts.into_iter().enumerate().map(|(id, points)| make_region(target, id as u32, points, standoff)).collect()
+}
+
+/// A region of `points` (any order) with id `id`.
+fn make_region<const D: usize>(target: &Target<D>, id: u32, mut points: Vec<u32>, standoff: f64) -> Region<D> {
+    points.sort_unstable();
+    let n = points.len() as f64;
+    let centroid = points.iter().map(|&i| target.points[i as usize]).sum::<Vector<D>>() / n;
+    let normal = points.iter().map(|&i| target.normals[i as usize]).sum::<Vector<D>>();
+    let normal = if normal.norm() > 1e-9 { normal / normal.norm() } else { Vector::<D>::zeros() };
+    Region { id, points, centroid, viewpoint: centroid + normal * standoff }
+}
+
+/// Halves `points` across their longest extent, at the median (ties by
+/// index, so the halves depend on the set only).
+fn halve_points<const D: usize>(target: &Target<D>, mut points: Vec<u32>) -> (Vec<u32>, Vec<u32>) {
+    let (lo, hi) =
+        points.iter().fold((Vector::<D>::repeat(f64::MAX), Vector::<D>::repeat(f64::MIN)), |(lo, hi), &i| {
+            let p = target.points[i as usize];
+            (lo.inf(&p), hi.sup(&p))
+        });
+    let axis = (0..D).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap_or(0);
+    points
+        .sort_by(|&a, &b| target.points[a as usize][axis].total_cmp(&target.points[b as usize][axis]).then(a.cmp(&b)));
+    let second = points.split_off(points.len() / 2);
+    (points, second)
+}
+
+/// Regions the coordinator splits while the fleet works ([`halve`]) are
+/// named by their place in a binary tree under a region of [`split`]: the
+/// low 8 bits of an id are that base region, the bits above are the node's
+/// heap index minus one (0 for the base region itself; node `h` has the
+/// children `2h` and `2h + 1`). So any coordinator, a restarted one too,
+/// knows a split region's points from its id alone. Splitting needs at
+/// most this many base regions.
+pub const MAX_BASE_REGIONS: usize = 256;
+
+fn heap_index(id: u32) -> u64 {
+    (id >> 8) as u64 + 1
+}
+
+/// The id of child `side` (0 or 1) of region `id`; `None` when the tree is
+/// too deep for an id.
+pub fn child_id(id: u32, side: u32) -> Option<u32> {
+    let h = heap_index(id) * 2 + side as u64;
+    let above = u32::try_from(h - 1).ok().filter(|&v| v < 1 << 24)?;
+    Some((above << 8) | (id & 0xff))
+}
+
+/// The id of the region `id` was split from; `None` for a base region.
+pub fn parent_id(id: u32) -> Option<u32> {
+    let h = heap_index(id);
+    (h > 1).then(|| (((h / 2 - 1) as u32) << 8) | (id & 0xff))
+}
+
+/// Whether region `a` is region `b` or lies within it (a part split from it).
+pub fn is_within(a: u32, b: u32) -> bool {
+    if a & 0xff != b & 0xff {
+        return false;
+    }
+    let (mut ha, hb) = (heap_index(a), heap_index(b));
+    while ha > hb {
+        ha /= 2;
+    }
+    ha == hb
+}
+
+/// Whether two regions share points: one lies within the other.
+pub fn overlaps(a: u32, b: u32) -> bool {
+    is_within(a, b) || is_within(b, a)
+}
+
+/// The two halves of `region` ([`child_id`] 0 and 1), split as [`split`]
+/// halves; `None` if a half would hold fewer than `min_points` points or
+/// the ids run out.
+pub fn halve<const D: usize>(
+    target: &Target<D>,
+    region: &Region<D>,
+    standoff: f64,
+    min_points: usize,
+) -> Option<[Region<D>; 2]> {
+    if region.points.len() < 2 * min_points.max(1) {
+        return None;
+    }
+    let (a, b) = (child_id(region.id, 0)?, child_id(region.id, 1)?);
+    let (first, second) = halve_points(target, region.points.clone());
+    Some([make_region(target, a, first, standoff), make_region(target, b, second, standoff)])
 }
 
 /// The cost of sending an agent at `p` to `r`: travel to its viewpoint

@@ -30,7 +30,7 @@ use crate::{split, Region};
 
 /// What `status/target` answers: the mission's target, world and camera,
 /// and the regions it was split into.
-fn target_reply<const D: usize>(mission: &Mission<D>, regions: &[Region<D>]) -> TargetReply {
+fn target_reply<const D: usize>(mission: &Mission<D>, regions: &[&Region<D>]) -> TargetReply {
     let mut region_of = vec![0; mission.target.len()];
     for r in regions {
         for &p in &r.points {
@@ -72,11 +72,16 @@ async fn serve<const D: usize>(
     let regions = mission.spec.regions;
     let standoff = regions.standoff * mission.spec.camera.range;
     let mut dispatcher = Dispatcher::new(split(&mission.target, regions.min_regions, standoff));
+    if regions.split {
+        dispatcher =
+            dispatcher.with_splits(mission.target.clone(), standoff, regions.split_min_points, regions.split_margin_m);
+    }
     // The queryables run on Zenoh's threads; a std Mutex is fine: every
     // section is short and none is held across an await.
     let board =
         Arc::new(Mutex::new(Dashboard::new(&fleet, mission.target.len(), D as u8, mission.spec.world.map_resolution)));
-    board.lock().expect("dashboard lock").set_target(&target_reply(&mission, dispatcher.regions()));
+    board.lock().expect("dashboard lock").set_target(&target_reply(&mission, &dispatcher.regions()));
+    let mut partition = dispatcher.partition_version();
     let sizes: Vec<usize> = dispatcher.regions().iter().map(|r| r.points.len()).collect();
     info!("{} regions: {sizes:?}", sizes.len());
     let (mut link, mut events) = FleetLink::open(&config.zenoh, fleet.clone(), id, Role::Observer).await?;
@@ -207,6 +212,11 @@ async fn serve<const D: usize>(
         }
         if wall >= LISTEN_S {
             link.announce().await?;
+        }
+        if dispatcher.partition_version() != partition {
+            // A region was split: the dashboards' map of regions follows.
+            partition = dispatcher.partition_version();
+            board.lock().expect("dashboard lock").set_target(&target_reply(&mission, &dispatcher.regions()));
         }
         for a in out {
             epochs.insert(a.agent.clone(), a.epoch);

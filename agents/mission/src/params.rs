@@ -181,11 +181,19 @@ pub struct RegionParams {
     /// A region's viewpoint guess stands this fraction of the camera's
     /// range in front of it (the travel cost is measured to it).
     pub standoff: f64,
+    /// An agent left with no region helps on a held one, splitting it in
+    /// two (the coordinator's rules); `false` keeps the split of the start.
+    pub split: bool,
+    /// Each half of such a split holds at least this many target points.
+    pub split_min_points: usize,
+    /// A helper splits a region only if it is at most this much farther
+    /// from the half it would take than the region's holder is, m.
+    pub split_margin_m: f64,
 }
 
 impl Default for RegionParams {
     fn default() -> Self {
-        RegionParams { min_regions: 1, standoff: 0.4 }
+        RegionParams { min_regions: 1, standoff: 0.4, split: true, split_min_points: 20, split_margin_m: 10.0 }
     }
 }
 
@@ -197,6 +205,15 @@ impl RegionParams {
         }
         if !(self.standoff.is_finite() && self.standoff > 0.0 && self.standoff <= 1.0) {
             return Err(CoreError::invalid("regions.standoff", format!("{} is not in (0, 1]", self.standoff)));
+        }
+        if self.split_min_points == 0 {
+            return Err(CoreError::invalid("regions.split_min_points", "0 is not a number of points (at least 1)"));
+        }
+        if !(self.split_margin_m.is_finite() && self.split_margin_m >= 0.0) {
+            return Err(CoreError::invalid(
+                "regions.split_margin_m",
+                format!("{} is not a distance (finite, 0 or more)", self.split_margin_m),
+            ));
         }
         Ok(())
     }
