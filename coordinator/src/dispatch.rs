@@ -29,16 +29,17 @@
 //!   [`AWAIT_MAX_S`]). It adopts what each agent reports it holds, and
 //!   continues above the highest epoch. One that later hears an epoch
 //!   above its own from an agent it did not know listens for [`SETTLE_S`].
-//! - An agent left with no region while others still work helps the
-//!   holder of the largest region it can reach about as soon as that
-//!   holder (at most `split_margin_m` farther from the half it would take:
-//!   farther, the holder gets there first, and a helper would cross the
-//!   site for a remnant): the region is halved ([`crate::halve`]),
-//!   the holder keeps the half nearer to it (and its standing in the
-//!   matching: it has photos in it), the helper gets the other. A half
-//!   holds at least `split_min_points` points. So the regions become
-//!   smaller as the work runs out, and only where a second robot can
-//!   join. Split regions are named by their place under the region they
+//! - With splits on ([`Dispatcher::with_splits`], the mission's
+//!   `[regions] split`), an agent left with no region while others still
+//!   work helps the holder of the largest region it can reach about as
+//!   soon as that holder (at most `split_margin_m` farther from the half it
+//!   would take: farther, the holder gets there first, and a helper would
+//!   cross the site for a remnant): the region is halved
+//!   ([`crate::halve`]), the holder keeps the half nearer to it (and its
+//!   standing in the matching: it has photos in it), the helper gets the
+//!   other. A half holds at least `split_min_points` points. So the
+//!   regions become smaller as the work runs out, and only where a second
+//!   robot can join. Split regions are named by their place under the region they
 //!   came from ([`crate::child_id`]): a restarted coordinator rebuilds the
 //!   partition from the ids the agents hold and finished.
 //! - Assignments carry an increasing epoch, and they are returned in an
@@ -240,9 +241,25 @@ impl<const D: usize> Dispatcher<D> {
             if self.done.contains(&r) {
                 return true;
             }
-            at = parent_id(r);
+            at = self.parent(r);
         }
         false
+    }
+
+    /// The region `id` was split from. Without splits every region is a
+    /// base region (more than [`MAX_BASE_REGIONS`] of them use the bits of
+    /// the split's names).
+    fn parent(&self, id: u32) -> Option<u32> {
+        self.splitter.as_ref().and(parent_id(id))
+    }
+
+    /// Whether regions `a` and `b` share points (see [`Self::parent`]).
+    fn overlap(&self, a: u32, b: u32) -> bool {
+        if self.splitter.is_some() {
+            overlaps(a, b)
+        } else {
+            a == b
+        }
     }
 
     /// Makes region `id` part of the partition if it is one the splits can
@@ -256,7 +273,7 @@ impl<const D: usize> Dispatcher<D> {
             // Split already: the claim is older than the split.
             return false;
         }
-        let Some(parent) = parent_id(id) else { return false };
+        let Some(parent) = self.parent(id) else { return false };
         if !self.learn(parent) {
             return false;
         }
@@ -336,7 +353,7 @@ impl<const D: usize> Dispatcher<D> {
         let restore = (first && s.assignment_epoch > 0)
             .then_some(s.region)
             .flatten()
-            .filter(|&r| self.learn(r) && !held_by_others.iter().any(|&o| overlaps(o, r)));
+            .filter(|&r| self.learn(r) && !held_by_others.iter().any(|&o| self.overlap(o, r)));
         let current = restore.or_else(|| self.agents.get(&s.agent).and_then(|k| k.holds));
         let holds_done = current.is_some_and(|h| self.is_done(h));
         let k = self.agents.entry(s.agent.clone()).or_default();
@@ -458,8 +475,9 @@ impl<const D: usize> Dispatcher<D> {
         }
         let mut out = Vec::new();
         while !changes.is_empty() {
-            let held_by_another =
-                |r: u32, me: &Name| self.agents.iter().any(|(n, k)| n != me && k.holds.is_some_and(|h| overlaps(h, r)));
+            let held_by_another = |r: u32, me: &Name| {
+                self.agents.iter().any(|(n, k)| n != me && k.holds.is_some_and(|h| self.overlap(h, r)))
+            };
             let next = changes.iter().position(|(n, c)| c.is_none_or(|r| !held_by_another(r, n)));
             let (name, choice, release) = match next {
                 Some(at) => {
@@ -771,7 +789,7 @@ mod tests {
                     let idle_beside = coordinator
                         .regions()
                         .into_iter()
-                        .find(|r| !coordinator.is_done(r.id) && !held.iter().any(|&h| overlaps(h, r.id)));
+                        .find(|r| !coordinator.is_done(r.id) && !held.iter().any(|&h| coordinator.overlap(h, r.id)));
                     prop_assert!(
                         idle_beside.is_none(),
                         "r{who} idle while region {:?} is open",
@@ -1033,5 +1051,31 @@ mod cases {
         let out = d.on_state(&state("r1", 5.0, -100.0, None, 0), 5.0);
         assert!(out.iter().all(|a| a.agent.as_str() == "r1" && a.region.is_none()), "{out:?}");
         assert_eq!(d.regions().len(), 1);
+    }
+
+    #[test]
+    fn without_splits_more_than_256_regions_are_all_their_own() {
+        // Ids above 255 name base regions here, not halves of region id & 255.
+        let regions: Vec<Region<2>> = (0..301u32)
+            .map(|id| {
+                let at = match id {
+                    44 => Vector2::new(0.0, 0.0),
+                    300 => Vector2::new(50.0, 0.0),
+                    _ => Vector2::new(1000.0, 1000.0),
+                };
+                Region { id, points: vec![id], centroid: at, viewpoint: at }
+            })
+            .collect();
+        let mut d = Dispatcher::new(regions);
+        let out = d.on_states(&[state("r0", 0.0, 0.0, None, 0), state("r1", 0.0, 50.0, None, 0)], 0.0);
+        let given: Vec<(&str, Option<u32>)> =
+            out.iter().map(|a| (a.agent.as_str(), a.region.as_ref().map(|r| r.id))).collect();
+        assert_eq!(given, [("r0", Some(44)), ("r1", Some(300))]);
+        // r0 finishes 44: 300 is not done with it.
+        let mut done = state("r0", 1.0, 0.0, Some(44), 1);
+        done.finished = vec![44];
+        d.on_state(&done, 1.0);
+        assert_eq!(d.holdings()[&Name::new("a", "r1").unwrap()], Some(300));
+        assert!(!d.is_done(300));
     }
 }

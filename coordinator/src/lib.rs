@@ -151,49 +151,7 @@ fn halve_points<const D: usize>(target: &Target<D>, mut points: Vec<u32>) -> (Ve
     (points, second)
 }
 
-/// Regions the coordinator splits while the fleet works ([`halve`]) are
-/// named by their place in a binary tree under a region of [`split`]: the
-/// low 8 bits of an id are that base region, the bits above are the node's
-/// heap index minus one (0 for the base region itself; node `h` has the
-/// children `2h` and `2h + 1`). So any coordinator, a restarted one too,
-/// knows a split region's points from its id alone. Splitting needs at
-/// most this many base regions.
-pub const MAX_BASE_REGIONS: usize = 256;
-
-fn heap_index(id: u32) -> u64 {
-    (id >> 8) as u64 + 1
-}
-
-/// The id of child `side` (0 or 1) of region `id`; `None` when the tree is
-/// too deep for an id.
-pub fn child_id(id: u32, side: u32) -> Option<u32> {
-    let h = heap_index(id) * 2 + side as u64;
-    let above = u32::try_from(h - 1).ok().filter(|&v| v < 1 << 24)?;
-    Some((above << 8) | (id & 0xff))
-}
-
-/// The id of the region `id` was split from; `None` for a base region.
-pub fn parent_id(id: u32) -> Option<u32> {
-    let h = heap_index(id);
-    (h > 1).then(|| (((h / 2 - 1) as u32) << 8) | (id & 0xff))
-}
-
-/// Whether region `a` is region `b` or lies within it (a part split from it).
-pub fn is_within(a: u32, b: u32) -> bool {
-    if a & 0xff != b & 0xff {
-        return false;
-    }
-    let (mut ha, hb) = (heap_index(a), heap_index(b));
-    while ha > hb {
-        ha /= 2;
-    }
-    ha == hb
-}
-
-/// Whether two regions share points: one lies within the other.
-pub fn overlaps(a: u32, b: u32) -> bool {
-    is_within(a, b) || is_within(b, a)
-}
+pub use bestshot_proto::region_ids::{child_id, is_within, overlaps, parent_id, MAX_BASE_REGIONS};
 
 /// The two halves of `region` ([`child_id`] 0 and 1), split as [`split`]
 /// halves; `None` if a half would hold fewer than `min_points` points or

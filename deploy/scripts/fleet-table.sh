@@ -38,15 +38,23 @@ for f in sorted(glob.glob(f"{out}/*/report.json")):
     name = os.path.basename(os.path.dirname(f))
     key = name.rsplit("-s", 1)[0]
     groups.setdefault(key, []).append(json.load(open(f)))
+def within(a, b):
+    # Region a is b or a part split from it (coordinator/src/lib.rs: the
+    # low 8 bits name the base region, the rest its heap index minus one).
+    if a & 0xff != b & 0xff:
+        return False
+    ha, hb = (a >> 8) + 1, (b >> 8) + 1
+    while ha > hb:
+        ha //= 2
+    return ha == hb
 def held_twice(r):
-    # Replays the assignment history: a region held by two agents at once.
+    # Replays the assignment history: a region (or a region and a part of
+    # it) held by two agents at once.
     holder = {}
     for a in r["assignments"]:
-        for agent, region in list(holder.items()):
-            if agent == a["agent"]:
-                del holder[agent]
+        holder.pop(a["agent"], None)
         if a["region"] is not None:
-            if a["region"] in holder.values():
+            if any(within(a["region"], h) or within(h, a["region"]) for h in holder.values()):
                 return 1
             holder[a["agent"]] = a["region"]
     return 0

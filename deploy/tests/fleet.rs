@@ -36,8 +36,9 @@ fn sim(name: &str, robots: usize, args: &[&str]) -> (serde_json::Value, String, 
     (r, stderr, out)
 }
 
-/// Replays the assignment history: no region is ever held by two agents at
-/// once (a lost agent holds nothing from when the world saw it go). Returns
+/// Replays the assignment history: no region (nor a part of one) is ever
+/// held by two agents at once (a lost agent holds nothing from when the
+/// world saw it go). Returns
 /// the assignments of regions in order, as (agent, region).
 fn assert_no_region_held_twice(r: &serde_json::Value) -> Vec<(String, u64)> {
     let history = r["assignments"].as_array().expect("assignments in the report");
@@ -62,7 +63,12 @@ fn assert_no_region_held_twice(r: &serde_json::Value) -> Vec<(String, u64)> {
         holds.insert(agent.clone(), region);
         if let Some(g) = region {
             given.push((agent.clone(), g));
-            let holders: Vec<&String> = holds.iter().filter(|(_, h)| **h == Some(g)).map(|(n, _)| n).collect();
+            // A region, or a region and a part split from it.
+            let holders: Vec<&String> = holds
+                .iter()
+                .filter(|(_, h)| h.is_some_and(|h| bestshot_coordinator::overlaps(h as u32, g as u32)))
+                .map(|(n, _)| n)
+                .collect();
             assert_eq!(holders.len(), 1, "region {g} held by {holders:?} at once: {history:?}");
         }
     }
@@ -291,6 +297,35 @@ fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>)
     let region = given.iter().rev().find(|(a, _)| a == agent).expect("the agent had a region").1;
     let at = given.iter().rposition(|(a, _)| a == agent).unwrap();
     (region, given[at + 1..].iter().filter(|(_, g)| *g == region).map(|(a, _)| a.clone()).collect())
+}
+
+/// With `[regions] split = true`, a robot left without a region helps: on
+/// paper-2d, seed 1, the first to finish is given half of the long south
+/// side that another still works on (that holder keeps the half it is in,
+/// and its search goes on). No point is ever held twice, and the fleet
+/// still covers the building by its own stop.
+#[test]
+fn a_robot_with_nothing_left_helps_by_splitting_a_held_region() {
+    let dir = out_dir("split-files");
+    std::fs::create_dir_all(&dir).unwrap();
+    let deploy = env!("CARGO_MANIFEST_DIR");
+    let mission = std::fs::read_to_string(format!("{deploy}/missions/paper-2d.toml")).unwrap();
+    std::fs::write(dir.join("mission.toml"), format!("{mission}\n[regions]\nsplit = true\n")).unwrap();
+    let scenario = std::fs::read_to_string(format!("{deploy}/scenarios/paper-2d.toml")).unwrap();
+    let scenario = scenario.replace("../missions/paper-2d.toml", dir.join("mission.toml").to_str().unwrap());
+    assert!(scenario.contains("mission.toml"), "the scenario names its mission file");
+    std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
+    let (r, _, out) = sim("split", 4, &["--scenario", dir.join("scenario.toml").to_str().unwrap(), "--seed", "1"]);
+    let given = assert_no_region_held_twice(&r);
+    let halves: Vec<&(String, u64)> = given.iter().filter(|(_, g)| *g > 255).collect();
+    assert!(halves.len() >= 2, "no region was split: {given:?}");
+    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+    assert!(log.contains(" helps ") && log.contains("split into"), "{log}");
+    assert_eq!(r["end_reason"], "every robot is done", "{r}");
+    let coverage = r["coverage"].as_f64().unwrap();
+    assert!(coverage >= 0.95, "coverage {coverage}");
+    std::fs::remove_dir_all(&out).ok();
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -31,6 +31,7 @@
 pub mod dashboard;
 pub mod keys;
 mod messages;
+pub mod region_ids;
 pub mod robot;
 pub mod sensor;
 

@@ -270,7 +270,9 @@ impl<const D: usize> Agent<D> {
     /// Works on a region (the coordinator's assignment) or, with `None`,
     /// on the whole target. While focused, the camera looks at the
     /// region's uncovered part and the swarm searches the box around the
-    /// region that the camera's range reaches. Indices must be in range.
+    /// region that the camera's range reaches. A new region starts a new
+    /// search, unless it is a part of the one before. Indices must be in
+    /// range.
     pub fn set_focus(&mut self, region: Option<(u32, Vec<u32>)>) -> Result<(), CoreError> {
         let n = self.scorer.target().len();
         let focus = match region {
@@ -285,10 +287,21 @@ impl<const D: usize> Agent<D> {
                         format!("target index {bad} is out of range for {n} points"),
                     ));
                 }
-                Some((id, points.into_iter().map(|i| i as usize).collect()))
+                Some((id, points.into_iter().map(|i| i as usize).collect::<Vec<usize>>()))
             }
         };
-        if focus.as_ref().map(|f| f.0) != self.focus.as_ref().map(|f| f.0) {
+        let (new, old) = (focus.as_ref().map(|f| f.0), self.focus.as_ref().map(|f| f.0));
+        // A part of the region it works on (the coordinator split it for a
+        // helper, and this agent keeps the half it is in): the search goes
+        // on where it is.
+        let narrowed = match (&focus, &self.focus) {
+            (Some((_, part)), Some((_, whole))) => {
+                let whole: std::collections::HashSet<&usize> = whole.iter().collect();
+                part.iter().all(|p| whole.contains(p))
+            }
+            _ => false,
+        };
+        if new != old && !narrowed {
             self.search_afresh();
         }
         self.focus = focus;

@@ -182,7 +182,8 @@ pub struct RegionParams {
     /// range in front of it (the travel cost is measured to it).
     pub standoff: f64,
     /// An agent left with no region helps on a held one, splitting it in
-    /// two (the coordinator's rules); `false` keeps the split of the start.
+    /// two (the coordinator's rules). Off by default: it did not shorten
+    /// the measured missions (docs/results.md, "Helpers that split").
     pub split: bool,
     /// Each half of such a split holds at least this many target points.
     pub split_min_points: usize,
@@ -193,7 +194,7 @@ pub struct RegionParams {
 
 impl Default for RegionParams {
     fn default() -> Self {
-        RegionParams { min_regions: 1, standoff: 0.4, split: true, split_min_points: 20, split_margin_m: 10.0 }
+        RegionParams { min_regions: 1, standoff: 0.4, split: false, split_min_points: 20, split_margin_m: 10.0 }
     }
 }
 
