@@ -101,6 +101,9 @@ struct Known<const D: usize> {
     progress: Option<(Vector<D>, u32, f64)>,
     /// Stalled: gets no region until it moves again.
     stalled: bool,
+    /// The region it last reported, and the points its belief leaves
+    /// uncovered there.
+    left: Option<(u32, Vec<u32>)>,
 }
 
 impl<const D: usize> Known<D> {
@@ -118,6 +121,7 @@ impl<const D: usize> Known<D> {
         let here = Vector::<D>::from_fn(|a, _| s.position.get(a).copied().unwrap_or(0.0));
         self.position = Some(here);
         self.photos = s.photos;
+        self.left = s.region.map(|r| (r, s.region_left.clone()));
         let moved = self.progress.is_none_or(|(p, n, _)| (here - p).norm() >= STALL_MOVE_M || s.photos != n);
         if moved {
             self.progress = Some((here, s.photos, s.time_s));
@@ -517,7 +521,8 @@ impl<const D: usize> Dispatcher<D> {
     }
 
     /// For each agent `plan` leaves without a region (in name order): the
-    /// largest region another agent will hold that can be halved, where
+    /// region another agent will hold with the most points left (by the
+    /// holder's belief, each half keeping `min_points` of them), where
     /// the helper is at most `split_margin_m` farther from the half it
     /// would take than the holder is; the holder gets the half nearer to
     /// it, the helper the other. Returns the holders so moved.
@@ -546,12 +551,23 @@ impl<const D: usize> Dispatcher<D> {
                 let Some(mut halves) = halve(&sp.target, &self.regions[&leaf], sp.standoff, min_points) else {
                     continue;
                 };
+                // What the holder's belief leaves of the region (all of it
+                // if it has not reported on this region): each half must
+                // keep at least `min_points` of it.
+                let left: BTreeSet<u32> = match &self.agents[holder].left {
+                    Some((r, left)) if *r == leaf => left.iter().copied().collect(),
+                    _ => self.regions[&leaf].points.iter().copied().collect(),
+                };
+                let left_in = |h: &Region<D>| h.points.iter().filter(|p| left.contains(p)).count();
+                if left_in(&halves[0]) < min_points || left_in(&halves[1]) < min_points {
+                    continue;
+                }
                 if (halves[1].viewpoint - pos).norm() < (halves[0].viewpoint - pos).norm() {
                     halves.swap(0, 1);
                 }
                 let far = &halves[1].viewpoint;
                 let reach = (far - at).norm() <= (far - pos).norm() + margin;
-                let size = self.regions[&leaf].points.len();
+                let size = left.len();
                 if reach && best.as_ref().is_none_or(|b| size > b.0 || (size == b.0 && leaf < b.1)) {
                     best = Some((size, leaf, holder.clone(), halves));
                 }
@@ -739,6 +755,8 @@ mod tests {
                         heading: 0.0,
                         mode: Mode::Moving,
                         region: a.region,
+                        // Its photos leave the far half of its region.
+                        region_left: a.points[a.points.len().min(a.photos as usize)..].to_vec(),
                         photos: a.photos,
                         path_length_m: 0.0,
                         finished: a.finished.clone(),
@@ -892,6 +910,7 @@ mod cases {
             heading: 0.0,
             mode: Mode::Moving,
             region,
+            region_left: Vec::new(),
             photos: 0,
             path_length_m: 0.0,
             finished: Vec::new(),
@@ -999,6 +1018,11 @@ mod cases {
         (t, vec![Region { id: 0, points: south, centroid: c, viewpoint: Vector2::new(20.0, -10.0) }])
     }
 
+    /// Every point of the dispatcher's only region.
+    fn base_points(d: &Dispatcher<2>) -> Vec<u32> {
+        d.regions()[0].points.clone()
+    }
+
     fn with_photos(mut s: AgentState, photos: u32) -> AgentState {
         s.photos = photos;
         s
@@ -1012,7 +1036,10 @@ mod cases {
         // r0 takes the wall and photographs its west end.
         let given = d.on_state(&state("r0", 0.0, 5.0, None, 0), 0.0);
         assert_eq!(given[0].region.as_ref().map(|r| r.id), Some(0));
-        assert!(d.on_state(&with_photos(state("r0", 5.0, 5.0, Some(0), 1), 1), 5.0).is_empty());
+        // Its belief leaves the wall east of x = 10.
+        let mut working = with_photos(state("r0", 5.0, 5.0, Some(0), 1), 1);
+        working.region_left = base[0].points.iter().copied().filter(|&i| t.points[i as usize][0] > 10.0).collect();
+        assert!(d.on_state(&working, 5.0).is_empty());
         // r1 turns up near the east end with nothing to do: the wall is
         // halved, r0 keeps the west half it works in, r1 takes the east.
         let out = d.on_state(&state("r1", 5.0, 38.0, None, 0), 5.0);
@@ -1042,11 +1069,28 @@ mod cases {
     }
 
     #[test]
+    fn a_region_its_holder_believes_nearly_done_is_not_split() {
+        let (t, base) = wall();
+        let mut d = Dispatcher::new(base.clone()).with_splits(t.clone(), 10.0, 5, 10.0);
+        d.on_state(&state("r0", 0.0, 5.0, None, 0), 0.0);
+        // Left: 2 points at the east end, fewer than a half's 5.
+        let mut working = with_photos(state("r0", 5.0, 5.0, Some(0), 1), 1);
+        working.region_left = base[0].points.iter().copied().filter(|&i| t.points[i as usize][0] > 37.5).collect();
+        assert_eq!(working.region_left.len(), 2);
+        d.on_state(&working, 5.0);
+        let out = d.on_state(&state("r1", 5.0, 38.0, None, 0), 5.0);
+        assert!(out.iter().all(|a| a.agent.as_str() == "r1" && a.region.is_none()), "{out:?}");
+        assert_eq!(d.regions().len(), 1);
+    }
+
+    #[test]
     fn a_helper_farther_than_the_holder_from_the_half_does_not_split() {
         let (t, base) = wall();
         let mut d = Dispatcher::new(base).with_splits(t, 10.0, 5, 10.0);
         d.on_state(&state("r0", 0.0, 20.0, None, 0), 0.0);
-        d.on_state(&with_photos(state("r0", 5.0, 20.0, Some(0), 1), 1), 5.0);
+        let mut working = with_photos(state("r0", 5.0, 20.0, Some(0), 1), 1);
+        working.region_left = base_points(&d);
+        d.on_state(&working, 5.0);
         // r1 is 100 m west of the wall: r0 reaches either half first.
         let out = d.on_state(&state("r1", 5.0, -100.0, None, 0), 5.0);
         assert!(out.iter().all(|a| a.agent.as_str() == "r1" && a.region.is_none()), "{out:?}");

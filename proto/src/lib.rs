@@ -42,7 +42,7 @@ pub use messages::{
 };
 
 /// The wire protocol version every encoded message carries.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 
 /// The first two bytes of every binary message.
 pub const MAGIC: [u8; 2] = *b"BS";

@@ -126,6 +126,9 @@ pub struct AgentState {
     pub mode: Mode,
     /// The region it works on, if any.
     pub region: Option<u32>,
+    /// The target points of `region` its belief holds uncovered (sorted):
+    /// what is left there, for the coordinator's splits.
+    pub region_left: Vec<u32>,
     /// Photos taken so far.
     pub photos: u32,
     /// Distance travelled so far, m.
@@ -440,6 +443,13 @@ impl AgentState {
         finite("heading", self.heading)?;
         finite("path_length_m", self.path_length_m)?;
         at_most("finished", self.finished.len(), 4096)?;
+        at_most("region_left", self.region_left.len(), MAX_REGION_POINTS)?;
+        if self.region_left.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(DecodeError::Invalid { field: "region_left", reason: "not sorted and unique".into() });
+        }
+        if self.region.is_none() && !self.region_left.is_empty() {
+            return Err(DecodeError::Invalid { field: "region_left", reason: "points left of no region".into() });
+        }
         at_most("heard", self.heard.len(), MAX_PEERS)?;
         at_most("note", self.note.len(), MAX_TEXT)
     }

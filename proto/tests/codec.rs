@@ -25,6 +25,7 @@ fn samples() -> Vec<Message> {
             heading: 0.5,
             mode: Mode::Moving,
             region: Some(3),
+            region_left: vec![4, 9, 10],
             photos: 2,
             path_length_m: 10.0,
             finished: vec![1],
@@ -93,11 +94,12 @@ fn hex(bytes: &[u8]) -> String {
 
 #[test]
 fn wire_bytes_are_pinned() {
-    // Header "BS" 04 00, then postcard: variant index, fields in order.
+    // Header "BS" 05 00, then postcard: variant index, fields in order.
     let expected = [
-        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), 2 photos, 10 m,
+        // State: variant 0, "a1", seq 7, time 1.5, [1, 2], heading 0.5, Moving (1), Some(3), left [4, 9, 10],
+        // 2 photos, 10 m,
         // finished [1], epoch 5, frame 9, note "", map seq 11, heard [("a2", 4, 1)], link (1, 2, 3, 0).
-        "42530400\
+        "42530500\
          00\
          026131\
          07\
@@ -106,6 +108,7 @@ fn wire_bytes_are_pinned() {
          000000000000e03f\
          01\
          0103\
+         0304090a\
          02\
          0000000000002440\
          0101\
@@ -117,7 +120,7 @@ fn wire_bytes_are_pinned() {
          0401\
          01020300",
         // Map: variant 1, "a1", seq 300 (varint ac 02), dim 2, res 0.5, one cell [-1, 2, 0] zig-zag 01 04 00, 0.5f32.
-        "42530400\
+        "42530500\
          01\
          026131\
          ac02\
@@ -126,7 +129,7 @@ fn wire_bytes_are_pinned() {
          01010400\
          0000003f",
         // Coverage: variant 2, "a1", photo 1, dim 3, one sample [1, -1, 2], 1.0f32, no site.
-        "42530400\
+        "42530500\
          02\
          026131\
          01\
@@ -135,7 +138,7 @@ fn wire_bytes_are_pinned() {
          0000803f\
          00",
         // Photo: variant 3.
-        "42530400\
+        "42530500\
          03\
          026131\
          01\
@@ -148,7 +151,7 @@ fn wire_bytes_are_pinned() {
          00\
          05702e706e67",
         // Assignment: variant 4, "a1", epoch 2, Some(region 1, [0, 5], centroid [1, 2]).
-        "42530400\
+        "42530500\
          04\
          026131\
          02\
@@ -157,7 +160,7 @@ fn wire_bytes_are_pinned() {
          020005\
          02000000000000f03f0000000000000040",
         // Snapshot: variant 5, "a1", the map (as a delta: seq 3, one cell), no coverage, no photos.
-        "42530400\
+        "42530500\
          05\
          026131\
          026131\
@@ -169,7 +172,7 @@ fn wire_bytes_are_pinned() {
          00\
          00",
         // Ack: variant 6, "a1", 3 records.
-        "42530400\
+        "42530500\
          06\
          026131\
          03",
@@ -215,6 +218,8 @@ fn invalid_fields_are_rejected_on_both_sides() {
     let Message::State(state) = samples()[0].clone() else { unreachable!() };
     cases.push((Message::State(AgentState { time_s: f64::NAN, ..state.clone() }), "time_s"));
     cases.push((Message::State(AgentState { position: vec![1.0], ..state.clone() }), "position"));
+    cases.push((Message::State(AgentState { region_left: vec![9, 4], ..state.clone() }), "region_left"));
+    cases.push((Message::State(AgentState { region: None, ..state.clone() }), "region_left"));
     let Message::Map(map) = samples()[1].clone() else { unreachable!() };
     cases.push((Message::Map(MapDelta { dimension: 4, ..map.clone() }), "dimension"));
     cases.push((Message::Map(MapDelta { resolution: 0.0, ..map.clone() }), "resolution"));
@@ -286,6 +291,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 heading,
                 mode,
                 region,
+                region_left: region.map(|r| vec![r / 2, r / 2 + 1]).unwrap_or_default(),
                 photos: seq as u32,
                 path_length_m: time_s,
                 finished: region.into_iter().collect(),

@@ -313,6 +313,16 @@ impl<const D: usize> Agent<D> {
         self.focus.as_ref().map(|f| f.0)
     }
 
+    /// The points of the region being worked on that the coverage belief
+    /// holds uncovered (mean below one half), sorted; empty without one.
+    pub fn region_left(&self) -> Vec<u32> {
+        let Some((_, points)) = &self.focus else { return Vec::new() };
+        let mu = self.scorer.coverage().prior_mean();
+        let mut left: Vec<u32> = points.iter().filter(|&&j| mu[j] < 0.5).map(|&j| j as u32).collect();
+        left.sort_unstable();
+        left
+    }
+
     /// Regions finished so far (grow-only).
     pub fn finished_regions(&self) -> &[u32] {
         &self.finished

@@ -93,6 +93,10 @@ pub async fn run(config: AgentConfig, shutdown: impl std::future::Future<Output 
 }
 
 /// Every input of the agent process.
+// A fleet message is held inline: an event lives on the stack from its
+// arrival to its match, once, and boxing it would add an allocation to
+// every message for nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Event<const D: usize> {
     /// The frames of the robot's sensor that arrived since the last
@@ -750,6 +754,7 @@ fn state<const D: usize>(r: &mut Robot<D>) -> Message {
         heading,
         mode: r.mode,
         region: r.agent.focus(),
+        region_left: r.agent.region_left(),
         photos: r.photos,
         path_length_m: r.path_length,
         finished: r.agent.finished_regions().to_vec(),

@@ -271,6 +271,7 @@ async fn a_late_joiner_catches_up_and_stale_copies_are_dropped() {
             heading: 0.0,
             mode: bestshot_proto::Mode::Moving,
             region: None,
+            region_left: Vec::new(),
             photos: 2,
             path_length_m: 0.0,
             finished: Vec::new(),
