@@ -300,22 +300,27 @@ fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>)
 }
 
 /// With `[regions] split = true`, a robot left without a region helps: on
-/// paper-2d, seed 1, the first to finish is given half of the long south
-/// side that another still works on (that holder keeps the half it is in,
-/// and its search goes on). No point is ever held twice, and the fleet
-/// still covers the building by its own stop.
+/// paper-2d with three robots, seed 1 (halves of 5 points left or more, a
+/// helper up to 40 m farther than the holder), a robot that finished is
+/// given half of a side another still works on (that holder keeps the half
+/// it is in, and its search goes on). No point is ever held twice, and the
+/// fleet still covers the building by its own stop.
 #[test]
 fn a_robot_with_nothing_left_helps_by_splitting_a_held_region() {
     let dir = out_dir("split-files");
     std::fs::create_dir_all(&dir).unwrap();
     let deploy = env!("CARGO_MANIFEST_DIR");
     let mission = std::fs::read_to_string(format!("{deploy}/missions/paper-2d.toml")).unwrap();
-    std::fs::write(dir.join("mission.toml"), format!("{mission}\n[regions]\nsplit = true\n")).unwrap();
+    std::fs::write(
+        dir.join("mission.toml"),
+        format!("{mission}\n[regions]\nsplit = true\nsplit_margin_m = 40.0\nsplit_min_points = 5\n"),
+    )
+    .unwrap();
     let scenario = std::fs::read_to_string(format!("{deploy}/scenarios/paper-2d.toml")).unwrap();
     let scenario = scenario.replace("../missions/paper-2d.toml", dir.join("mission.toml").to_str().unwrap());
     assert!(scenario.contains("mission.toml"), "the scenario names its mission file");
     std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
-    let (r, _, out) = sim("split", 4, &["--scenario", dir.join("scenario.toml").to_str().unwrap(), "--seed", "1"]);
+    let (r, _, out) = sim("split", 3, &["--scenario", dir.join("scenario.toml").to_str().unwrap(), "--seed", "1"]);
     let given = assert_no_region_held_twice(&r);
     let halves: Vec<&(String, u64)> = given.iter().filter(|(_, g)| *g > 255).collect();
     assert!(halves.len() >= 2, "no region was split: {given:?}");
