@@ -159,6 +159,48 @@ fn two_robots_stop_by_their_own_belief_with_the_building_covered() {
     }
 }
 
+/// Until `stop`, stops the process started with `config` on its command
+/// line for 50 ms in every 80 (SIGSTOP, SIGCONT); returns how many times.
+fn pause_repeatedly(
+    config: PathBuf,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<u32> {
+    std::thread::spawn(move || {
+        let want = config.to_string_lossy().into_owned();
+        let find = || {
+            std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+                let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+                let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+                String::from_utf8_lossy(&cmdline).contains(&want).then_some(pid)
+            })
+        };
+        let signal = |name: &str, pid: u32| {
+            Command::new("kill")
+                .args([name, &pid.to_string()])
+                .stderr(std::process::Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        };
+        let mut pauses = 0;
+        let mut pid = None;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let Some(p) = pid.or_else(find) else {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+                continue;
+            };
+            pid = Some(p);
+            if !signal("-STOP", p) {
+                break; // the process has ended
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            signal("-CONT", p);
+            pauses += 1;
+            std::thread::sleep(std::time::Duration::from_millis(30));
+        }
+        pauses
+    })
+}
+
 /// Lockstep is an experiment: one seed gives one mission. The same seeded
 /// fleet, run twice, writes the same report, wall time and the frames the
 /// world sent again aside: every photo (where, when, what it showed), every
@@ -166,7 +208,10 @@ fn two_robots_stop_by_their_own_belief_with_the_building_covered() {
 /// has the world send every frame again after 20 ms without an answer
 /// (the default is 2 s, which a slow tick 0 of 8 agents on 2 cores
 /// outlasts): an agent answers a tick it has answered again, and
-/// integrates a frame sent twice once. Without the canonical order of the
+/// integrates a frame sent twice once; r1's process is also paused again
+/// and again, so that it wakes to a frame and its repeats in one batch
+/// (a loaded CI host did this once, and r1 integrated 83 frames for 82
+/// decisions). Without the canonical order of the
 /// barriers the order of arrival moved a seed by 10 to 20 s of mission;
 /// without the repeat rule for tick 0, the 8-robot district moved by 4 s.
 #[test]
@@ -198,7 +243,17 @@ fn one_seed_gives_one_lockstep_mission() {
         std::fs::remove_dir_all(&out).ok();
         (r, sent, repeated, steps)
     };
-    let ((first, sent_once, _, steps), (second, sent_again, repeated, steps_again)) = (run("2"), run("0.02"));
+    let first_run = run("2");
+    // The second run also pauses r1's process again and again, so that the
+    // world sends its frame again while it sleeps: it wakes to the frame
+    // and its repeats in one batch (what a loaded host did to CI once).
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let pauser = pause_repeatedly(out_dir("repeat").join("agents").join("r1.toml"), stop.clone());
+    let second_run = run("0.02");
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let pauses = pauser.join().unwrap();
+    assert!(pauses > 0, "r1's process was never paused");
+    let ((first, sent_once, _, steps), (second, sent_again, repeated, steps_again)) = (first_run, second_run);
     assert!(sent_again > sent_once && repeated > 0, "the world sent no frame again: {sent_once} / {sent_again} frames");
     assert_eq!(steps, steps_again, "frames integrated and decisions per agent");
     let fields = first.as_object().unwrap();

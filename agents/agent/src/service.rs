@@ -581,7 +581,10 @@ impl<const D: usize> Service<D> {
 
     /// Integrates a batch of frames, decides on the newest, and sends the
     /// outcome.
-    async fn on_frames(&mut self, frames: Vec<SensorFrame<D>>) -> anyhow::Result<()> {
+    async fn on_frames(&mut self, mut frames: Vec<SensorFrame<D>>) -> anyhow::Result<()> {
+        if self.lockstep.is_some() {
+            once_each(&mut frames);
+        }
         let Some(newest) = frames.last() else { return Ok(()) };
         let tick = newest.tick;
         // Ticks are the simulator's (a real robot's frames are all tick 0,
@@ -594,7 +597,6 @@ impl<const D: usize> Service<D> {
                 return self.send(answer).await;
             }
         }
-        let mut frames = frames;
         if let (Some(_), Some((t, _))) = (&self.lockstep, &self.answered) {
             // A tick already answered, sent again before the next: its
             // frame is in the map once.
@@ -709,6 +711,21 @@ impl<const D: usize> Service<D> {
         }
         Ok(())
     }
+}
+
+/// Keeps the first of the frames that share a sequence number. The
+/// lockstep world sends a frame again when its answer is slow; on a loaded
+/// host the first and the repeat can reach the agent in one batch, and
+/// the frame must be in the map once (a real robot's sensor numbers every
+/// frame anew, but a restarted driver numbers from 0 again: hence lockstep
+/// only).
+fn once_each<const D: usize>(frames: &mut Vec<SensorFrame<D>>) {
+    let mut seen = Vec::with_capacity(frames.len());
+    frames.retain(|f| {
+        let first = !seen.contains(&f.sequence);
+        seen.push(f.sequence);
+        first
+    });
 }
 
 /// One batch of frames: merge the peers' messages, integrate every frame,
@@ -957,4 +974,33 @@ fn photo_taken<const D: usize>(r: &mut Robot<D>, awaited: &Awaited, p: &PhotoTak
     );
     out.push(Out::Fleet(state(r)));
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(sequence: u64, tick: u64) -> SensorFrame<2> {
+        SensorFrame {
+            sequence,
+            tick,
+            timestamp_ns: tick * 500_000_000,
+            time_s: tick as f64 * 0.5,
+            position: Vector::<2>::new(sequence as f64, 0.0),
+            heading: 0.0,
+            moving: false,
+            beams: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_frame_and_its_repeat_in_one_batch_are_integrated_once() {
+        let mut batch = vec![frame(7, 3), frame(7, 3), frame(8, 4), frame(7, 3), frame(8, 4)];
+        once_each(&mut batch);
+        let kept: Vec<(u64, u64)> = batch.iter().map(|f| (f.sequence, f.tick)).collect();
+        assert_eq!(kept, [(7, 3), (8, 4)]);
+        let mut distinct = vec![frame(1, 1), frame(2, 2)];
+        once_each(&mut distinct);
+        assert_eq!(distinct.len(), 2);
+    }
 }
