@@ -308,6 +308,11 @@ struct StudyArgs {
     /// as an equivalent optimum.
     #[arg(long, default_value_t = 0.99)]
     equivalent: f64,
+    /// Grid step of the fixed reference: each basin's best point on a grid
+    /// of this step over a 5 m square around its grid maximum, metres
+    /// (at least 0.01, at most --step).
+    #[arg(long, default_value_t = 0.05)]
+    reference_step: f64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -712,7 +717,12 @@ fn run_study(args: StudyArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
     let pso = world.mission.spec.mission.pso;
     let progress = |done: usize, total: usize| info!("brute-force grid: {done}/{total} viewpoints");
-    let report = bestshot::study::run(&world, pso, 1..args.seeds + 1, args.step, args.equivalent, &progress)?;
+    let grids = bestshot::study::StudyGrids {
+        step: args.step,
+        reference_step: args.reference_step,
+        equivalent: args.equivalent,
+    };
+    let report = bestshot::study::run(&world, pso, 1..args.seeds + 1, grids, &progress)?;
     info!(
         "optimum G {:.3} at ({:.2}, {:.2}); {} equivalent optima",
         report.optimum_g,
@@ -729,6 +739,16 @@ fn run_study(args: StudyArgs) -> anyhow::Result<()> {
         report.distance_to_nearest_optimum_m.1,
         report.g_ratio.0,
         report.g_ratio.1
+    );
+    info!(
+        "against the fixed reference ({} optima, {} viewpoints at {} m): distance {:.4} +- {:.4} m, G/G* {:.4} +- {:.4}",
+        report.reference_optima.len(),
+        report.reference_evaluations,
+        report.reference_step_m,
+        report.distance_to_reference_m.0,
+        report.distance_to_reference_m.1,
+        report.g_ratio_reference.0,
+        report.g_ratio_reference.1
     );
     let path = args.out.join("study.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)

@@ -23,7 +23,20 @@
 //! spacing, so a swarm can end higher than any grid point: every swarm
 //! result is polished the same way and, where it beats its basin's best,
 //! becomes that basin's optimum. "The optimum" is thus the best point
-//! known to the study, and `G` ratios are against it. Standard deviations are population ones (divide by n).
+//! known to the study, and `G` ratios are against it.
+//!
+//! That optimum moves with the sample: with more seeds some swarm finds a
+//! higher bump of the rugged `G`, and every seed's distance is then measured
+//! to it (docs/results.md, session 16: the same swarm 0.32 m from it over
+//! seeds 1-20, 0.60 m over seeds 1-60). So the study also reports against a
+//! *fixed reference*, which depends on the scenario and the grid settings
+//! only: for each basin (the merged grid maxima, before any swarm runs), the
+//! best point of a grid of step `reference_step` over the square of
+//! half-width `BASIN_M / 2` around the basin's grid maximum. The reference
+//! optima are those within `equivalent` of the best of them; distances and
+//! `G` ratios against them are reported beside the others.
+//!
+//! Standard deviations are population ones (divide by n).
 
 use bestshot_core::aim::AimParams;
 use bestshot_core::math::Vector;
@@ -32,6 +45,7 @@ use bestshot_core::pso::{PsoParams, Swarm};
 use bestshot_core::scorer::Method;
 use bestshot_core::stats::mean_std;
 use bestshot_sim::World;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::heatmap::{self, HeatmapOptions};
@@ -54,6 +68,10 @@ pub struct SeedResult {
     pub distance_to_argmax_m: f64,
     /// Distance to the nearest equivalent optimum, m.
     pub distance_to_nearest_optimum_m: f64,
+    /// Distance to the nearest fixed reference optimum, m.
+    pub distance_to_reference_m: f64,
+    /// `G(pso) / G(best fixed reference optimum)`.
+    pub g_ratio_reference: f64,
 }
 
 /// `study.json`.
@@ -83,8 +101,30 @@ pub struct StudyReport {
     pub distance_to_nearest_optimum_m: (f64, f64),
     /// Mean and standard deviation of `g_ratio`.
     pub g_ratio: (f64, f64),
+    /// Step of the fixed reference's grids, m.
+    pub reference_step_m: f64,
+    /// The fixed reference optima (within `equivalent` of the best): position and `G`.
+    pub reference_optima: Vec<(Vec<f64>, f64)>,
+    /// Viewpoints scored for the fixed reference.
+    pub reference_evaluations: usize,
+    /// Mean and standard deviation of `distance_to_reference_m`.
+    pub distance_to_reference_m: (f64, f64),
+    /// Mean and standard deviation of `g_ratio_reference`.
+    pub g_ratio_reference: (f64, f64),
     /// Mean PSO evaluations per solve.
     pub evaluations: f64,
+}
+
+/// The grids of the study.
+#[derive(Debug, Clone, Copy)]
+pub struct StudyGrids {
+    /// Step of the brute-force grid over the mission box, m.
+    pub step: f64,
+    /// Step of the fixed reference's grid around each basin, m.
+    pub reference_step: f64,
+    /// A grid local maximum with `G` at least this fraction of the best is
+    /// an equivalent optimum.
+    pub equivalent: f64,
 }
 
 /// Runs the study on a 2D world.
@@ -92,11 +132,15 @@ pub fn run(
     world: &World<2>,
     pso: PsoParams,
     seeds: std::ops::Range<u64>,
-    step: f64,
-    equivalent: f64,
+    grids: StudyGrids,
     progress: &dyn Fn(usize, usize),
 ) -> anyhow::Result<StudyReport> {
+    let StudyGrids { step, reference_step, equivalent } = grids;
     anyhow::ensure!(step.is_finite() && step > 0.0, "--step: {step} is not positive");
+    anyhow::ensure!(
+        reference_step.is_finite() && reference_step >= 0.01 && reference_step <= step,
+        "--reference-step: {reference_step} is not in [0.01, --step = {step}] m"
+    );
     anyhow::ensure!((0.0..=1.0).contains(&equivalent), "--equivalent: {equivalent} is not in [0, 1]");
     anyhow::ensure!(!seeds.is_empty(), "--seeds: need at least one seed");
     let mut scorer = world.scorer(Method::Fast)?;
@@ -142,6 +186,27 @@ pub fn run(
             basins.push((p, g));
         }
     }
+    // The fixed reference: each basin's best point on a fine grid around its
+    // grid maximum, before any swarm has run.
+    let half = (0.5 * BASIN_M / reference_step).round() as i64;
+    let mut reference: Vec<(Vector<2>, f64)> = Vec::new();
+    let mut reference_evaluations = 0;
+    for &(centre, g) in &basins {
+        let points: Vec<Vector<2>> = (-half..=half)
+            .flat_map(|i| (-half..=half).map(move |j| (i, j)))
+            .map(|(i, j)| centre + Vector::<2>::new(i as f64, j as f64) * reference_step)
+            .filter(|q| feasible(q))
+            .collect();
+        reference_evaluations += points.len();
+        let best = points
+            .par_iter()
+            .map(|q| (*q, score(q)))
+            .reduce(|| (centre, g), |a, b| if b.1 > a.1 || (b.1 == a.1 && point_lt(&b.0, &a.0)) { b } else { a });
+        reference.push(best);
+    }
+    reference.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let reference_g = reference.first().map_or(best.g, |r| r.1);
+    reference.retain(|r| r.1 >= equivalent * reference_g);
     let polish = |start: (Vector<2>, f64)| {
         let mut best = start;
         let mut h = step;
@@ -193,6 +258,7 @@ pub fn run(
     let mut results = Vec::new();
     for (seed, (p, g)) in swarm_results {
         let nearest = optima.iter().map(|(o, _)| (o - p).norm()).fold(f64::INFINITY, f64::min);
+        let nearest_reference = reference.iter().map(|(o, _)| (o - p).norm()).fold(f64::INFINITY, f64::min);
         results.push(SeedResult {
             seed,
             position: p.iter().copied().collect(),
@@ -200,6 +266,8 @@ pub fn run(
             g_ratio: g / optimum_g,
             distance_to_argmax_m: (p - optimum).norm(),
             distance_to_nearest_optimum_m: nearest,
+            distance_to_reference_m: nearest_reference,
+            g_ratio_reference: g / reference_g,
         });
     }
     let stat = |f: &dyn Fn(&SeedResult) -> f64| mean_std(&results.iter().map(f).collect::<Vec<_>>());
@@ -215,7 +283,18 @@ pub fn run(
         distance_to_argmax_m: stat(&|r| r.distance_to_argmax_m),
         distance_to_nearest_optimum_m: stat(&|r| r.distance_to_nearest_optimum_m),
         g_ratio: stat(&|r| r.g_ratio),
+        reference_step_m: reference_step,
+        reference_optima: reference.iter().map(|(p, g)| (p.iter().copied().collect(), *g)).collect(),
+        reference_evaluations,
+        distance_to_reference_m: stat(&|r| r.distance_to_reference_m),
+        g_ratio_reference: stat(&|r| r.g_ratio_reference),
         evaluations: evaluations as f64 / results.len() as f64,
         seeds: results,
     })
+}
+
+/// Lexicographic order of two points, so that ties between equal `G`s
+/// resolve the same way whatever order the threads finish in.
+fn point_lt(a: &Vector<2>, b: &Vector<2>) -> bool {
+    (a[0], a[1]) < (b[0], b[1])
 }

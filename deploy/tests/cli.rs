@@ -159,6 +159,11 @@ fn bad_input_is_a_clear_error() {
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("--resend-after: 0 is not in [0.01, 60] s"), "{e}");
+    let o =
+        bestshot().args(["pso-study", "--step", "0.5", "--reference-step", "1", "--out"]).arg(&out).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--reference-step: 1 is not in [0.01, --step = 0.5] m"), "{e}");
     std::fs::remove_dir_all(&out).ok();
 }
 

@@ -78,7 +78,7 @@ fn pso_lands_near_an_optimum_of_the_paper_2d_landscape() {
     let out = std::env::temp_dir().join(format!("bestshot-pso-study-{}", std::process::id()));
     let o = Command::new(env!("CARGO_BIN_EXE_bestshot"))
         .env_remove("RUST_BACKTRACE")
-        .args(["pso-study", "--seeds", "4", "--step", "1.0", "--out"])
+        .args(["pso-study", "--seeds", "4", "--step", "1.0", "--reference-step", "0.25", "--out"])
         .arg(&out)
         .output()
         .unwrap();
@@ -88,8 +88,15 @@ fn pso_lands_near_an_optimum_of_the_paper_2d_landscape() {
     assert_eq!(r["seeds"].as_array().unwrap().len(), 4);
     // The building's four corners are equivalent optima.
     assert_eq!(r["equivalent_optima"].as_array().unwrap().len(), 4, "{}", r["equivalent_optima"]);
+    // So are the fixed reference's, found on the finer grid around each.
+    let reference = r["reference_optima"].as_array().unwrap();
+    assert_eq!(reference.len(), 4, "{}", r["reference_optima"]);
+    let best = reference.iter().map(|o| o[1].as_f64().unwrap()).fold(0.0, f64::max);
+    assert!(best >= r["equivalent_optima"][0][1].as_f64().unwrap() * 0.99, "{}", r["reference_optima"]);
     for s in r["seeds"].as_array().unwrap() {
         assert!(s["g_ratio"].as_f64().unwrap() > 0.95, "{s}");
         assert!(s["distance_to_nearest_optimum_m"].as_f64().unwrap() < 3.0, "{s}");
+        assert!(s["g_ratio_reference"].as_f64().unwrap() > 0.95, "{s}");
+        assert!(s["distance_to_reference_m"].as_f64().unwrap() < 3.0, "{s}");
     }
 }
