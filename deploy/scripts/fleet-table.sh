@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Re-measures the fleet tables of docs/results.md ("Fleet on one host"):
-# for each row, `bestshot sim` over seeds 1..5, REPS repetitions each, and
-# prints one markdown row per configuration.
+# for each row, `bestshot sim` over seeds 1..5 (or SEEDS), REPS repetitions
+# each, and prints one markdown row per configuration.
 #
 #   deploy/scripts/fleet-table.sh OUT [REPS] [BIN]
 #   ROWS="fleet-district:8: ..." deploy/scripts/fleet-table.sh OUT      # other rows
 #   EXTRA="--stop-at-coverage 0.95" deploy/scripts/fleet-table.sh OUT   # the judge's stop
+#   SEEDS="$(seq -s ' ' 1 10)" deploy/scripts/fleet-table.sh OUT         # other seeds
+#   SCENARIOS=DIR deploy/scripts/fleet-table.sh OUT   # scenario files from DIR
 #
 # REPS defaults to 1: lockstep runs are deterministic since issue 16 (one
 # seed, one mission); before, 3 (15 runs per row). BIN defaults to
@@ -17,14 +19,16 @@ reps=${2:-1}
 bin=${3:-target/release/bestshot}
 rows=${ROWS:-"paper-2d:1: paper-2d:4: paper-2d:4:--shared-start fleet-campus:1: fleet-campus:4:"}
 extra=${EXTRA:-}
+seeds=${SEEDS:-"1 2 3 4 5"}
+scenarios=${SCENARIOS:-deploy/scenarios}
 mkdir -p "$out"
 for row in $rows; do
     IFS=: read -r scenario robots flag <<<"$row"
     for rep in $(seq 1 "$reps"); do
-        for seed in 1 2 3 4 5; do
+        for seed in $seeds; do
             dir="$out/$scenario-$robots${flag:+-shared}-s$seed-r$rep"
             # shellcheck disable=SC2086
-            "$bin" sim --scenario "deploy/scenarios/$scenario.toml" --robots "$robots" --seed "$seed" $flag $extra \
+            "$bin" sim --scenario "$scenarios/$scenario.toml" --robots "$robots" --seed "$seed" $flag $extra \
                 --out "$dir" >/dev/null 2>"$dir.log" || { echo "failed: $dir.log" >&2; exit 1; }
         done
     done

@@ -313,6 +313,10 @@ struct StudyArgs {
     /// (at least 0.01, at most --step).
     #[arg(long, default_value_t = 0.05)]
     reference_step: f64,
+    /// PSO iterations of each solve, instead of the mission's
+    /// `[mission.pso] iterations` (to compare searches at one solve cost).
+    #[arg(long)]
+    iterations: Option<usize>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -715,7 +719,11 @@ fn run_study(args: StudyArgs) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output directory {}", args.out.display()))?;
-    let pso = world.mission.spec.mission.pso;
+    let mut pso = world.mission.spec.mission.pso;
+    if let Some(iterations) = args.iterations {
+        anyhow::ensure!((1..=100_000).contains(&iterations), "--iterations: {iterations} is not in 1..=100000");
+        pso.iterations = iterations;
+    }
     let progress = |done: usize, total: usize| info!("brute-force grid: {done}/{total} viewpoints");
     let grids = bestshot::study::StudyGrids {
         step: args.step,

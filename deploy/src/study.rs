@@ -6,8 +6,9 @@
 //! `step` is scored (nothing captured yet, true obstacles known, the camera
 //! looking at the target's centroid), exactly as `bestshot heatmap` does.
 //! Each seed then runs one fresh PSO solve (the scenario's `[mission.pso]`
-//! parameters; the paper's 20 particles and 30 iterations by default) over
-//! the same function and the same feasible set.
+//! parameters, the solve's inertia `solve_w` included; the paper's 20
+//! particles and 30 iterations by default, or `--iterations`) over the same
+//! function and the same feasible set.
 //!
 //! A landscape can have several optima of practically equal height: the
 //! four-sided paper 2D building has one at each corner, within 0.001 % of
@@ -85,6 +86,8 @@ pub struct StudyReport {
     pub particles: usize,
     /// PSO iterations.
     pub iterations: usize,
+    /// The inertia of the solve (`[mission.pso] solve_w`).
+    pub solve_w: f64,
     /// The grid's argmax.
     pub optimum: Vec<f64>,
     /// `G` there.
@@ -276,6 +279,7 @@ pub fn run(
         grid_step_m: step,
         particles: pso.particles,
         iterations: pso.iterations,
+        solve_w: pso.solve_w,
         optimum: optimum.iter().copied().collect(),
         optimum_g,
         equivalent,

@@ -164,6 +164,10 @@ fn bad_input_is_a_clear_error() {
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("--reference-step: 1 is not in [0.01, --step = 0.5] m"), "{e}");
+    let o = bestshot().args(["pso-study", "--iterations", "0", "--out"]).arg(&out).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--iterations: 0 is not in 1..=100000"), "{e}");
     std::fs::remove_dir_all(&out).ok();
 }
 
