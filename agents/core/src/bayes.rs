@@ -96,7 +96,10 @@ impl Hasher for KeyHasher {
     }
 }
 
-type KeyMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
+/// A hash map on integer keys with [`KeyHasher`].
+pub type KeyMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
+/// A hash set of integer keys with [`KeyHasher`].
+pub type KeySet<K> = std::collections::HashSet<K, BuildHasherDefault<KeyHasher>>;
 
 /// Cells per chunk edge.
 const CHUNK: i32 = 8;
@@ -187,7 +190,13 @@ impl<const D: usize> BayesMap<D> {
 
     /// The belief about a cell.
     pub fn cell_state(&self, key: &CellKey<D>) -> CellState {
-        match self.log_odds(key) {
+        self.state_of(self.log_odds(key))
+    }
+
+    /// The state a cell's log-odds (`None`: never observed) stands for.
+    #[inline]
+    fn state_of(&self, log_odds: Option<f32>) -> CellState {
+        match log_odds {
             None => CellState::Unknown,
             Some(l) if l > self.params.occupied_above => CellState::Occupied,
             Some(_) => CellState::Free,
@@ -406,6 +415,27 @@ impl<const D: usize> OccupancyQuery<D> for BayesMap<D> {
     fn version(&self) -> u64 {
         self.occupied_version
     }
+
+    /// As the default, but a chunk looked up once serves the following
+    /// points in it (a collision check's cells are mostly in one chunk).
+    fn all_cells(&self, points: impl Iterator<Item = Vector<D>>, clear: impl Fn(CellState) -> bool) -> bool {
+        let mut last: Option<(CellKey<D>, Option<&Chunk>)> = None;
+        for q in points {
+            let (c, l) = Self::split(&self.key(&q));
+            let chunk = match last {
+                Some((k, chunk)) if k == c => chunk,
+                _ => {
+                    let chunk = self.chunks.get(&c);
+                    last = Some((c, chunk));
+                    chunk
+                }
+            };
+            if !clear(self.state_of(chunk.map(|ch| ch.log_odds[l]).filter(|v| !v.is_nan()))) {
+                return false;
+            }
+        }
+        true
+    }
 }
 
 #[cfg(test)]
@@ -415,6 +445,37 @@ mod tests {
 
     fn map2() -> BayesMap<2> {
         BayesMap::new(1.0, LogOddsParams::default()).unwrap()
+    }
+
+    /// The chunk-sharing `all_cells` answers what a lookup per point does,
+    /// for every predicate, over points that cross chunk boundaries and
+    /// negative keys, observed and never-observed cells.
+    #[test]
+    fn all_cells_agrees_with_a_lookup_per_point() {
+        let mut m = BayesMap::<2>::new(0.5, LogOddsParams::default()).unwrap();
+        let mut rng = crate::rng::Rng::new(11);
+        for _ in 0..400 {
+            let key = [(rng.next_f64() * 60.0 - 30.0) as i32, (rng.next_f64() * 60.0 - 30.0) as i32];
+            m.set_log_odds(&key, if rng.next_f64() < 0.3 { 2.0 } else { -1.0 }).unwrap();
+        }
+        let preds: [fn(CellState) -> bool; 3] =
+            [|s| s != CellState::Occupied, |s| s == CellState::Free, |s| s != CellState::Unknown];
+        let (mut passed, mut failed) = (0, 0);
+        for _ in 0..2000 {
+            let p = Vector2::new(rng.next_f64() * 30.0 - 15.0, rng.next_f64() * 30.0 - 15.0);
+            let points: Vec<Vector2<f64>> =
+                (0..9).map(|k| p + Vector2::new((k % 3) as f64 - 1.0, (k / 3) as f64 - 1.0) * 0.5).collect();
+            for pred in preds {
+                let want = points.iter().all(|q| pred(m.state(q)));
+                assert_eq!(m.all_cells(points.iter().copied(), pred), want, "{p:?}");
+                if want {
+                    passed += 1;
+                } else {
+                    failed += 1;
+                }
+            }
+        }
+        assert!(passed > 500 && failed > 500, "{passed} {failed}");
     }
 
     #[test]
