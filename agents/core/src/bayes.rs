@@ -20,7 +20,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use serde::Deserialize;
 
 use crate::error::CoreError;
-use crate::math::{check_finite, Vector};
+use crate::math::{check_finite, floor_i64, Vector};
 use crate::occupancy::{CellState, OccupancyQuery};
 
 /// Log-odds update parameters; the defaults are OctoMap's.
@@ -82,13 +82,48 @@ pub struct Beam<const D: usize> {
 #[derive(Debug, Default, Clone, Copy)]
 pub struct KeyHasher(u64);
 
+impl KeyHasher {
+    #[inline(always)]
+    fn mix(&mut self, word: u32) {
+        self.0 = (self.0.rotate_left(5) ^ word as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+}
+
 impl Hasher for KeyHasher {
+    #[inline]
     fn write(&mut self, bytes: &[u8]) {
-        for chunk in bytes.chunks(4) {
-            let mut w = [0u8; 4];
-            w[..chunk.len()].copy_from_slice(chunk);
-            self.0 = (self.0.rotate_left(5) ^ u32::from_le_bytes(w) as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
+        // Whole words without a copy (integer arrays hash their bytes
+        // through here), then the rest padded with zeros.
+        let words = bytes.chunks_exact(4);
+        let rest = words.remainder();
+        for w in words {
+            self.mix(u32::from_le_bytes([w[0], w[1], w[2], w[3]]));
         }
+        if !rest.is_empty() {
+            let mut w = [0u8; 4];
+            w[..rest.len()].copy_from_slice(rest);
+            self.mix(u32::from_le_bytes(w));
+        }
+    }
+
+    // Integers mix as `write` would mix their little-endian bytes (the
+    // same hash), without going through a byte slice: the keys of the
+    // map's chunks, of hybrid A*'s lattice and of the keep-out cells are
+    // integers, and the byte loop was 16 % of a hybrid A* plan.
+    #[inline]
+    fn write_u32(&mut self, i: u32) {
+        self.mix(i);
+    }
+
+    #[inline]
+    fn write_u64(&mut self, i: u64) {
+        self.mix(i as u32);
+        self.mix((i >> 32) as u32);
+    }
+
+    #[inline]
+    fn write_usize(&mut self, i: usize) {
+        self.write_u64(i as u64);
     }
 
     fn finish(&self) -> u64 {
@@ -158,7 +193,7 @@ impl<const D: usize> BayesMap<D> {
     pub fn key(&self, x: &Vector<D>) -> CellKey<D> {
         let mut k = [0i32; D];
         for a in 0..D {
-            k[a] = (x[a] / self.resolution).floor().clamp(i32::MIN as f64 + 1.0, i32::MAX as f64 - 1.0) as i32;
+            k[a] = floor_i64(x[a] / self.resolution).clamp(i32::MIN as i64 + 1, i32::MAX as i64 - 1) as i32;
         }
         k
     }
@@ -445,6 +480,39 @@ mod tests {
 
     fn map2() -> BayesMap<2> {
         BayesMap::new(1.0, LogOddsParams::default()).unwrap()
+    }
+
+    /// The integer paths of `KeyHasher` give the hash of the bytes.
+    #[test]
+    fn key_hasher_hashes_integers_as_their_bytes() {
+        // Against the byte loop this hasher had first.
+        let reference = |bytes: &[u8]| {
+            let mut h = 0u64;
+            for chunk in bytes.chunks(4) {
+                let mut w = [0u8; 4];
+                w[..chunk.len()].copy_from_slice(chunk);
+                h = (h.rotate_left(5) ^ u32::from_le_bytes(w) as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
+            }
+            h
+        };
+        let bytes: Vec<u8> = (0..23u8).map(|b| b.wrapping_mul(37)).collect();
+        for n in 0..bytes.len() {
+            let mut a = KeyHasher::default();
+            a.write(&bytes[..n]);
+            assert_eq!(a.finish(), reference(&bytes[..n]), "{n} bytes");
+        }
+        for v in [0u64, 1, 0xdead_beef, u64::MAX, 0x0123_4567_89ab_cdef] {
+            let (mut a, mut b) = (KeyHasher::default(), KeyHasher::default());
+            a.write_u64(v);
+            b.write(&v.to_le_bytes());
+            assert_eq!(a.finish(), b.finish());
+            let (mut a, mut b) = (KeyHasher::default(), KeyHasher::default());
+            a.write_u32(v as u32);
+            a.write_usize(v as usize);
+            b.write(&(v as u32).to_le_bytes());
+            b.write(&(v as usize).to_le_bytes());
+            assert_eq!(a.finish(), b.finish());
+        }
     }
 
     /// The chunk-sharing `all_cells` answers what a lookup per point does,

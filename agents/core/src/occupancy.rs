@@ -46,7 +46,7 @@ pub trait OccupancyQuery<const D: usize> {
 /// The integer key of the cell containing `x` on a grid of edge `res`
 /// anchored at the origin (the grid `BayesMap` uses).
 pub fn cell_key<const D: usize>(x: &Vector<D>, res: f64) -> [i64; D] {
-    std::array::from_fn(|a| (x[a] / res).floor() as i64)
+    std::array::from_fn(|a| crate::math::floor_i64(x[a] / res))
 }
 
 /// The keys of every cell (edge `res`, anchored at the origin) whose centre

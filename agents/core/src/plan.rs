@@ -15,7 +15,7 @@ use serde::Deserialize;
 
 use crate::bayes::KeyMap;
 use crate::error::CoreError;
-use crate::math::{for_each_offset, Vector};
+use crate::math::{floor_i64, for_each_offset, Vector};
 use crate::occupancy::{CellState, OccupancyQuery};
 use crate::rng::Rng;
 
@@ -228,8 +228,8 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
     }
     let bins = params.heading_bins as i64;
     let key = |p: &Pose2| -> (i64, i64, i64) {
-        let h = (p.1.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * bins as f64).floor() as i64 % bins;
-        ((p.0.x / params.cell).floor() as i64, (p.0.y / params.cell).floor() as i64, h)
+        let h = floor_i64(p.1.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * bins as f64) % bins;
+        (floor_i64(p.0.x / params.cell), floor_i64(p.0.y / params.cell), h)
     };
     let mut nodes: Vec<(Pose2, f64, usize)> = vec![(start, 0.0, usize::MAX)];
     let mut best_g: KeyMap<(i64, i64, i64), f64> = KeyMap::default();
