@@ -40,11 +40,12 @@ pub struct PsoParams {
     /// between map updates ([`Swarm::step`]).
     pub w: f64,
     /// Inertia of a full solve ([`Swarm::solve`]: a fresh swarm's search,
-    /// and the one-shot solve `pso-study` measures), in `[0, 1)`. The paper
-    /// gives no value for `w`. Measured (docs/results.md): a one-shot solve
-    /// lands nearer the optimum with 0.6 than with 0.7 at equal cost, while
-    /// the persistent swarm, stepped a few iterations a tick, keeps 0.7
-    /// (0.6 there made fleets slower).
+    /// and the one-shot solve `pso-study` measures), in `[0, 1)`; 0.7 by
+    /// default, as `w`. The paper gives no value for `w`. Measured
+    /// (docs/results.md, session 19): a one-shot solve lands nearer the
+    /// optimum with 0.6 at equal cost, and most fleet rows get faster, but
+    /// two robots on paper-2d seed 1 then stop at 0.972 coverage, below
+    /// the fleet test's 0.98, so 0.6 is not the default.
     pub solve_w: f64,
     /// Personal-best weight `c_1 >= 0`.
     pub c1: f64,
@@ -56,7 +57,7 @@ pub struct PsoParams {
 
 impl Default for PsoParams {
     fn default() -> Self {
-        PsoParams { particles: 20, iterations: 30, w: 0.7, solve_w: 0.6, c1: 1.5, c2: 1.5, max_velocity: 0.2 }
+        PsoParams { particles: 20, iterations: 30, w: 0.7, solve_w: 0.7, c1: 1.5, c2: 1.5, max_velocity: 0.2 }
     }
 }
 
@@ -464,8 +465,8 @@ mod tests {
             }
         }
         // Without renewal the swarm finds the peak only when its first draw
-        // lands near it. (With the first solve at `solve_w` 0.6: 9 and 14
-        // of 20; at 0.7, 10 and 15.)
+        // lands near it. (With the first solve at `solve_w` 0.7: 10 and 15
+        // of 20; at 0.6, 9 and 14.)
         assert!(found[1] >= found[0] + 4 && found[1] >= 14, "peak found {found:?} of 20 (without, with renewal)");
     }
 
@@ -475,7 +476,7 @@ mod tests {
     #[test]
     fn a_solve_steps_with_solve_w_and_a_step_with_w() {
         let (lo, hi) = (Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0));
-        let shipped = PsoParams::default();
+        let shipped = PsoParams { solve_w: 0.6, ..PsoParams::default() };
         assert_ne!(shipped.w, shipped.solve_w);
         let mut solved = Swarm::new(shipped, lo, hi, 5, &|_| true, &bowl).unwrap();
         solved.solve(&|_| true, &bowl);
