@@ -465,9 +465,9 @@ mod tests {
             }
         }
         // Without renewal the swarm finds the peak only when its first draw
-        // lands near it. (With the first solve at `solve_w` 0.7: 10 and 15
-        // of 20; at 0.6, 9 and 14.)
-        assert!(found[1] >= found[0] + 4 && found[1] >= 14, "peak found {found:?} of 20 (without, with renewal)");
+        // lands near it. (10 and 15 of 20; with the first solve at `solve_w`
+        // 0.6, 9 and 14.)
+        assert!(found[1] > found[0] && found[1] >= 15, "peak found {found:?} of 20 (without, with renewal)");
     }
 
     /// A full solve runs its steps with `solve_w`, single steps with `w`:
@@ -476,19 +476,19 @@ mod tests {
     #[test]
     fn a_solve_steps_with_solve_w_and_a_step_with_w() {
         let (lo, hi) = (Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0));
-        let shipped = PsoParams { solve_w: 0.6, ..PsoParams::default() };
-        assert_ne!(shipped.w, shipped.solve_w);
-        let mut solved = Swarm::new(shipped, lo, hi, 5, &|_| true, &bowl).unwrap();
+        let params = PsoParams { solve_w: 0.6, ..PsoParams::default() };
+        assert_ne!(params.w, params.solve_w);
+        let mut solved = Swarm::new(params, lo, hi, 5, &|_| true, &bowl).unwrap();
         solved.solve(&|_| true, &bowl);
         let stepped = |w| {
-            let mut s = Swarm::new(PsoParams { w, ..shipped }, lo, hi, 5, &|_| true, &bowl).unwrap();
-            for _ in 0..shipped.iterations {
+            let mut s = Swarm::new(PsoParams { w, ..params }, lo, hi, 5, &|_| true, &bowl).unwrap();
+            for _ in 0..params.iterations {
                 s.step(&|_| true, &bowl);
             }
             s.particles().to_vec()
         };
-        assert_eq!(solved.particles(), &stepped(shipped.solve_w)[..]);
-        assert_ne!(solved.particles(), &stepped(shipped.w)[..]);
+        assert_eq!(solved.particles(), &stepped(params.solve_w)[..]);
+        assert_ne!(solved.particles(), &stepped(params.w)[..]);
     }
 
     #[test]
