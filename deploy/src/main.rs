@@ -111,12 +111,14 @@ struct SimArgs {
     /// when every robot has declared itself done by its own belief.
     #[arg(long, value_name = "FRACTION", value_parser = parse_fraction)]
     stop_at_coverage: Option<f64>,
-    /// Inject a fault, ACTION:ID@SECONDS (simulated time), repeatable:
-    /// kill:r1@20 (SIGKILL), stop:r0@15 (SIGSTOP: only the lease notices),
+    /// Inject a fault, ACTION:ID@SECONDS (simulated time) or
+    /// ACTION:ID@photos=N (once the judge has N photos from that robot, or
+    /// from the fleet for the coordinator), repeatable: kill:r1@20
+    /// (SIGKILL), stop:r0@15 (SIGSTOP: only the lease notices),
     /// freeze:r2@10 (the vehicle stops), restart:coordinator@30 (SIGKILL
-    /// and start it again), restart:r0@40 with --free-running (a new agent
-    /// process, resuming from its state file).
-    #[arg(long = "fault", value_name = "ACTION:ID@SECONDS")]
+    /// and start it again), restart:r0@photos=1 with --free-running (a new
+    /// agent process, resuming from its state file).
+    #[arg(long = "fault", value_name = "ACTION:ID@WHEN")]
     faults: Vec<bestshot::fleet_sim::Fault>,
     /// Also write every robot's depth frames to DIR/frames/<id>.bsdf (for
     /// `cargo run --example replay_frames`).

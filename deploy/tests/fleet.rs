@@ -304,15 +304,17 @@ fn a_restarted_agent_resumes_from_its_state_file_and_numbers_its_photos_on() {
     // r0's agent process is killed mid-mission and started again; its
     // vehicle lives on. It must take its map and photos back from its
     // state file: no photo number twice (its peers' grow-only sets and
-    // the base station's records are keyed by them), none lost.
-    let (r, _, out) = sim("resume", 2, &["--free-running", "--time-scale", "4", "--fault", "restart:r0@40"]);
+    // the base station's records are keyed by them), none lost. It is
+    // restarted once the judge has its first photo, not at a fixed time:
+    // when that photo comes depends on how fast the agents compute.
+    let (r, _, out) = sim("resume", 2, &["--free-running", "--time-scale", "4", "--fault", "restart:r0@photos=1"]);
     let log = std::fs::read_to_string(out.join("logs").join("r0.log")).unwrap();
     let resumed = log.lines().find(|l| l.contains("resumed its mission from its state file")).unwrap_or_else(|| {
         panic!("r0 did not resume: {log}");
     });
     // "... N photos (N into its belief), its next photo is number N"
     let next: u32 = resumed.rsplit(' ').next().unwrap().parse().unwrap();
-    assert!(next >= 1, "r0 had taken no photo before its restart at 40 s: {resumed}");
+    assert!(next >= 1, "r0 had taken no photo before its restart: {resumed}");
     assert!(resumed.contains(&format!("{next} photos ({next} into its belief)")), "{resumed}");
     let photos = r["photos"].as_array().unwrap();
     let after = photos.iter().filter(|p| p["robot"] == "r0" && p["photo"].as_u64() >= Some(u64::from(next))).count();
@@ -532,8 +534,14 @@ fn a_bad_sensor_kind_is_rejected() {
 
 #[test]
 fn a_bad_fault_is_rejected_with_its_form() {
-    for (bad, why) in [("kill:r9@5", "r0..r1"), ("restart:r0@5", "with --free-running"), ("zap:r0@5", "unknown action")]
-    {
+    for (bad, why) in [
+        ("kill:r9@5", "r0..r1"),
+        ("restart:r0@5", "with --free-running"),
+        ("zap:r0@5", "unknown action"),
+        ("kill:r0@photos=0", "at least 1"),
+        ("kill:r0@photos=two", "whole number of photos"),
+        ("kill:r0@soon", "photos=N"),
+    ] {
         let o =
             bestshot().args(["sim", "--robots", "2", "--fault", bad, "--out"]).arg(out_dir("bad")).output().unwrap();
         assert!(!o.status.success());

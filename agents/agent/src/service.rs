@@ -563,8 +563,11 @@ impl<const D: usize> Service<D> {
         Ok(())
     }
 
-    /// Writes the state file after a photo, or every [`SAVE_EVERY`] while
-    /// the map grows. A failed write is logged: the mission goes on.
+    /// Writes the state file, with `out` in it, before `out` is sent: on a
+    /// photo, or every [`SAVE_EVERY`] while the map grows. Written ahead,
+    /// so that an agent killed just after it published a photo resumes
+    /// after that photo's number (its peers and the judge already hold
+    /// it). A failed write is logged: the mission goes on.
     fn persist(&mut self, out: &[Out]) {
         let Some((file, saved_at)) = &mut self.state else { return };
         let photo = out.iter().any(|o| matches!(o, Out::Fleet(Message::Photo(_))));
@@ -573,6 +576,11 @@ impl<const D: usize> Service<D> {
             return;
         }
         *saved_at = std::time::Instant::now();
+        for o in out {
+            if let Out::Fleet(m) = o {
+                self.link.keep_own(m);
+            }
+        }
         let Some(snapshot) = self.link.own_snapshot() else { return };
         if let Err(e) = file.save(&snapshot) {
             warn!("{}: {e}: a restart would lose what it published since the last write", self.robot.id);
@@ -666,8 +674,8 @@ impl<const D: usize> Service<D> {
         let (integrated, outgoing) = outgoing?;
         self.tally.integrated += integrated;
         self.tally.decisions += 1;
-        self.send(&outgoing).await?;
         self.persist(&outgoing);
+        self.send(&outgoing).await?;
         if tick != 0 || self.lockstep.is_some() {
             let answer = outgoing.into_iter().filter(|o| matches!(o, Out::Robot(_) | Out::Fleet(Message::State(_))));
             self.answered = Some((tick, answer.collect()));
@@ -704,8 +712,8 @@ impl<const D: usize> Service<D> {
                     return Ok(());
                 }
                 let out = photo_taken(r, &awaited, &p)?;
-                self.send(&out).await?;
                 self.persist(&out);
+                self.send(&out).await?;
             }
             RobotMessage::Goal(_) | RobotMessage::Trigger(_) => {}
         }

@@ -782,6 +782,18 @@ impl FleetLink {
         self.shared.published.as_ref().map(|p| p.lock().expect("published lock").snapshot())
     }
 
+    /// Keeps `m`, one of this agent's own map deltas, coverage or photo
+    /// records, in what it serves as its snapshot before it is published
+    /// (publishing keeps it too; keeping twice changes nothing). The agent
+    /// writes its state file from that snapshot ahead of publishing a
+    /// photo, so a crash between the two never gives a photo's number out
+    /// twice. Other messages are ignored.
+    pub fn keep_own(&self, m: &Message) {
+        if let Some(p) = &self.shared.published {
+            p.lock().expect("published lock").record(m);
+        }
+    }
+
     /// Takes back what this agent published before it restarted (its
     /// state file): served in its snapshot again, and its photo records
     /// sent again until the coordinator acknowledges them. The snapshot

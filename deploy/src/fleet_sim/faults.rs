@@ -1,5 +1,6 @@
-//! Fault injection (`bestshot sim --fault ACTION:ID@SECONDS`) and the
-//! signals that stop the fleet's processes.
+//! Fault injection (`bestshot sim --fault ACTION:ID@WHEN`, `WHEN` a
+//! simulated time or a photo count) and the signals that stop the fleet's
+//! processes.
 
 use super::*;
 
@@ -19,24 +20,49 @@ pub enum FaultAction {
     Freeze,
 }
 
-/// A fault injected into the simulation: `ACTION:ID@SECONDS`, e.g.
+/// When a [`Fault`] strikes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultAt {
+    /// At this simulated time, in seconds (`@40`).
+    Seconds(f64),
+    /// As soon as the judge has this many photos from the target robot, or
+    /// from the whole fleet when the target is the coordinator
+    /// (`@photos=2`): a point in the mission that does not move with how
+    /// fast the machine computes.
+    Photos(usize),
+}
+
+/// A fault injected into the simulation: `ACTION:ID@WHEN`, e.g.
 /// `kill:r1@20`, `stop:r0@15`, `freeze:r2@10`, `restart:coordinator@30`
-/// (simulated time).
+/// (simulated time), `restart:r0@photos=1` (once r0's first photo is in).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fault {
     /// What to do.
     pub action: FaultAction,
     /// `coordinator` or an agent id (`r0`, `r1`, ...).
     pub target: String,
-    /// When, in simulated seconds.
-    pub at_s: f64,
+    /// When.
+    pub at: FaultAt,
+}
+
+impl Fault {
+    /// Whether the fault is due at simulated time `t`, with `photos` judged
+    /// per robot.
+    fn due<const D: usize>(&self, t: f64, robots: &[SimRobot<D>]) -> bool {
+        match self.at {
+            FaultAt::Seconds(at_s) => at_s <= t,
+            FaultAt::Photos(n) if self.target == "coordinator" => robots.iter().map(|r| r.photos).sum::<usize>() >= n,
+            FaultAt::Photos(n) => robots.iter().any(|r| r.id.as_str() == self.target && r.photos >= n),
+        }
+    }
 }
 
 impl std::str::FromStr for Fault {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
-        let form = "expected ACTION:ID@SECONDS, e.g. kill:r1@20 (actions: kill, stop, freeze, restart)";
+        let form = "expected ACTION:ID@SECONDS or ACTION:ID@photos=N, e.g. kill:r1@20 or restart:r0@photos=1 \
+                    (actions: kill, stop, freeze, restart)";
         let (action, rest) = s.split_once(':').ok_or_else(|| format!("{s:?}: {form}"))?;
         let (target, at) = rest.split_once('@').ok_or_else(|| format!("{s:?}: {form}"))?;
         let action = match action {
@@ -46,15 +72,24 @@ impl std::str::FromStr for Fault {
             "freeze" => FaultAction::Freeze,
             other => return Err(format!("{s:?}: unknown action {other:?}; {form}")),
         };
-        let at_s: f64 = at.parse().map_err(|_| format!("{s:?}: {at:?} is not a number of seconds"))?;
-        if !at_s.is_finite() || at_s < 0.0 {
-            return Err(format!("{s:?}: the time must be a non-negative number of seconds"));
-        }
+        let at = match at.strip_prefix("photos=") {
+            Some(n) => match n.parse::<usize>() {
+                Ok(n) if n >= 1 => FaultAt::Photos(n),
+                _ => return Err(format!("{s:?}: photos={n:?} is not a whole number of photos of at least 1")),
+            },
+            None => {
+                let at_s: f64 = at.parse().map_err(|_| format!("{s:?}: {at:?} is not a number of seconds; {form}"))?;
+                if !at_s.is_finite() || at_s < 0.0 {
+                    return Err(format!("{s:?}: the time must be a non-negative number of seconds"));
+                }
+                FaultAt::Seconds(at_s)
+            }
+        };
         Name::new("fault target", target).map_err(|e| format!("{s:?}: {e}"))?;
         if action == FaultAction::Freeze && target == "coordinator" {
             return Err(format!("{s:?}: only a robot can be frozen"));
         }
-        Ok(Fault { action, target: target.to_string(), at_s })
+        Ok(Fault { action, target: target.to_string(), at })
     }
 }
 
@@ -89,10 +124,11 @@ pub(super) async fn shut_down(child: &mut Child, name: &str, grace: Duration) {
 }
 
 impl Control<'_> {
-    /// Injects the faults due at simulated time `t`.
+    /// Injects the faults due at simulated time `t` (or by the photos
+    /// judged so far).
     pub(super) async fn inject<const D: usize>(&mut self, t: f64, robots: &mut [SimRobot<D>]) -> anyhow::Result<()> {
         let (due, later): (Vec<Fault>, Vec<Fault>) =
-            std::mem::take(&mut self.faults).into_iter().partition(|f| f.at_s <= t);
+            std::mem::take(&mut self.faults).into_iter().partition(|f| f.due(t, robots));
         self.faults = later;
         for f in due {
             warn!("t = {t:.1} s: fault {:?} on {}", f.action, f.target);
