@@ -70,7 +70,7 @@ pub struct Outcome {
 /// cells and the operating box (checked against the truth).
 #[derive(Debug)]
 pub struct Rules<const D: usize> {
-    keep_out: std::collections::HashSet<[i64; D]>,
+    keep_out: bestshot_core::bayes::KeySet<[i64; D]>,
     res: f64,
     /// The operating box's lower corner.
     pub lo: Vector<D>,

@@ -137,7 +137,7 @@ pub struct Agent<const D: usize> {
     rejected: Vec<Vector<D>>,
     seed: u64,
     ticks: u64,
-    keep_out: std::collections::HashSet<[i64; D]>,
+    keep_out: bestshot_core::bayes::KeySet<[i64; D]>,
     keep_out_res: f64,
     replans: usize,
     strategy: StrategyState<D>,

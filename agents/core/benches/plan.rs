@@ -7,12 +7,20 @@
 //! iterations), in the same run. Path lengths against the lattice optimum
 //! are in `docs/results.md` (`examples/rrt_study.rs`).
 //!
+//! Hybrid A* on the campus (`deploy/scenarios/fleet-campus.toml`: two 30 x
+//! 15 m buildings, 1 m map cells, the mission's margin), against the map
+//! type the robots plan on (`BayesMap`, the buildings' and obstacles'
+//! cells occupied, the rest observed free) and with the robot's keep-out
+//! cells around the known target: across the site, and around a building.
+//!
 //! Run: `cargo bench -p bestshot-core --bench plan`.
 
-use bestshot_core::occupancy::StaticOccupancy;
-use bestshot_core::plan::{rrt_star, Collision, CollisionParams, RrtStarParams};
+use bestshot_core::bayes::{BayesMap, LogOddsParams};
+use bestshot_core::occupancy::{cell_key, cells_near, StaticOccupancy};
+use bestshot_core::plan::{hybrid_astar, rrt_star, Collision, CollisionParams, HybridAStarParams, RrtStarParams};
+use bestshot_core::target::Target;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 use std::time::Duration;
 
 fn rrt(c: &mut Criterion) {
@@ -51,5 +59,49 @@ fn rrt(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, rrt);
+fn hybrid(c: &mut Criterion) {
+    let buildings = [[25.0, 42.5, 55.0, 57.5], [105.0, 42.5, 135.0, 57.5]];
+    let polygons: Vec<Vec<Vector2<f64>>> = buildings
+        .iter()
+        .map(|&[x0, y0, x1, y1]| {
+            vec![Vector2::new(x0, y0), Vector2::new(x1, y0), Vector2::new(x1, y1), Vector2::new(x0, y1)]
+        })
+        .collect();
+    let target = Target::from_polygons(&polygons, 0.5).unwrap();
+    let occupied = |p: Vector2<f64>| {
+        let inside = |x0: f64, y0: f64, x1: f64, y1: f64| p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1;
+        buildings.iter().any(|&[x0, y0, x1, y1]| inside(x0, y0, x1, y1))
+            || inside(34.0, 33.0, 42.0, 34.5)
+            || (p - Vector2::new(63.0, 52.0)).norm() <= 2.0
+            || inside(110.0, 65.0, 117.0, 66.5)
+            || inside(110.0, 65.0, 111.5, 70.0)
+            || (p - Vector2::new(97.0, 45.0)).norm() <= 1.5
+    };
+    let res = 1.0;
+    let mut map = BayesMap::<2>::new(res, LogOddsParams::default()).unwrap();
+    for i in 0..160 {
+        for j in 0..100 {
+            let centre = Vector2::new(i as f64 + 0.5, j as f64 + 0.5);
+            map.set_log_odds(&[i, j], if occupied(centre) { 3.5 } else { -2.0 }).unwrap();
+        }
+    }
+    let collision = CollisionParams::default();
+    // The agent's keep-out cells (bestshot_agent's planning).
+    let keep_out = cells_near(&target.points, res, collision.margin + 0.5 * res * (1.0 + 2f64.sqrt()));
+    let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, res));
+    let check = Collision::new(&map, collision, &blocked, Vector2::zeros(), Vector2::new(160.0, 100.0));
+    let params = HybridAStarParams::default();
+    let pairs = [
+        ("across_the_site", (Vector2::new(5.0, 5.0), 0.0), Vector2::new(80.0, 75.0)),
+        ("around_a_building", (Vector2::new(40.0, 38.0), 0.0), Vector2::new(40.0, 62.0)),
+    ];
+    let mut g = c.benchmark_group("hybrid_astar_campus");
+    g.measurement_time(Duration::from_secs(6)).sample_size(10);
+    for (pair, from, to) in pairs {
+        g.bench_function(pair, |b| b.iter(|| black_box(hybrid_astar(&check, &params, from, to).map(|p| p.len()).ok())));
+    }
+    g.finish();
+}
+
+criterion_group!(benches, rrt, hybrid);
 criterion_main!(benches);

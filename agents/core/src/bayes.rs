@@ -20,7 +20,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use serde::Deserialize;
 
 use crate::error::CoreError;
-use crate::math::{check_finite, Vector};
+use crate::math::{check_finite, floor_i64, Vector};
 use crate::occupancy::{CellState, OccupancyQuery};
 
 /// Log-odds update parameters; the defaults are OctoMap's.
@@ -82,13 +82,48 @@ pub struct Beam<const D: usize> {
 #[derive(Debug, Default, Clone, Copy)]
 pub struct KeyHasher(u64);
 
+impl KeyHasher {
+    #[inline(always)]
+    fn mix(&mut self, word: u32) {
+        self.0 = (self.0.rotate_left(5) ^ word as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+}
+
 impl Hasher for KeyHasher {
+    #[inline]
     fn write(&mut self, bytes: &[u8]) {
-        for chunk in bytes.chunks(4) {
-            let mut w = [0u8; 4];
-            w[..chunk.len()].copy_from_slice(chunk);
-            self.0 = (self.0.rotate_left(5) ^ u32::from_le_bytes(w) as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
+        // Whole words without a copy (integer arrays hash their bytes
+        // through here), then the rest padded with zeros.
+        let words = bytes.chunks_exact(4);
+        let rest = words.remainder();
+        for w in words {
+            self.mix(u32::from_le_bytes([w[0], w[1], w[2], w[3]]));
         }
+        if !rest.is_empty() {
+            let mut w = [0u8; 4];
+            w[..rest.len()].copy_from_slice(rest);
+            self.mix(u32::from_le_bytes(w));
+        }
+    }
+
+    // Integers mix as `write` would mix their little-endian bytes (the
+    // same hash), without going through a byte slice: the keys of the
+    // map's chunks, of hybrid A*'s lattice and of the keep-out cells are
+    // integers, and the byte loop was 16 % of a hybrid A* plan.
+    #[inline]
+    fn write_u32(&mut self, i: u32) {
+        self.mix(i);
+    }
+
+    #[inline]
+    fn write_u64(&mut self, i: u64) {
+        self.mix(i as u32);
+        self.mix((i >> 32) as u32);
+    }
+
+    #[inline]
+    fn write_usize(&mut self, i: usize) {
+        self.write_u64(i as u64);
     }
 
     fn finish(&self) -> u64 {
@@ -96,7 +131,10 @@ impl Hasher for KeyHasher {
     }
 }
 
-type KeyMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
+/// A hash map on integer keys with [`KeyHasher`].
+pub type KeyMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
+/// A hash set of integer keys with [`KeyHasher`].
+pub type KeySet<K> = std::collections::HashSet<K, BuildHasherDefault<KeyHasher>>;
 
 /// Cells per chunk edge.
 const CHUNK: i32 = 8;
@@ -155,7 +193,7 @@ impl<const D: usize> BayesMap<D> {
     pub fn key(&self, x: &Vector<D>) -> CellKey<D> {
         let mut k = [0i32; D];
         for a in 0..D {
-            k[a] = (x[a] / self.resolution).floor().clamp(i32::MIN as f64 + 1.0, i32::MAX as f64 - 1.0) as i32;
+            k[a] = floor_i64(x[a] / self.resolution).clamp(i32::MIN as i64 + 1, i32::MAX as i64 - 1) as i32;
         }
         k
     }
@@ -187,7 +225,13 @@ impl<const D: usize> BayesMap<D> {
 
     /// The belief about a cell.
     pub fn cell_state(&self, key: &CellKey<D>) -> CellState {
-        match self.log_odds(key) {
+        self.state_of(self.log_odds(key))
+    }
+
+    /// The state a cell's log-odds (`None`: never observed) stands for.
+    #[inline]
+    fn state_of(&self, log_odds: Option<f32>) -> CellState {
+        match log_odds {
             None => CellState::Unknown,
             Some(l) if l > self.params.occupied_above => CellState::Occupied,
             Some(_) => CellState::Free,
@@ -406,6 +450,27 @@ impl<const D: usize> OccupancyQuery<D> for BayesMap<D> {
     fn version(&self) -> u64 {
         self.occupied_version
     }
+
+    /// As the default, but a chunk looked up once serves the following
+    /// points in it (a collision check's cells are mostly in one chunk).
+    fn all_cells(&self, points: impl Iterator<Item = Vector<D>>, clear: impl Fn(CellState) -> bool) -> bool {
+        let mut last: Option<(CellKey<D>, Option<&Chunk>)> = None;
+        for q in points {
+            let (c, l) = Self::split(&self.key(&q));
+            let chunk = match last {
+                Some((k, chunk)) if k == c => chunk,
+                _ => {
+                    let chunk = self.chunks.get(&c);
+                    last = Some((c, chunk));
+                    chunk
+                }
+            };
+            if !clear(self.state_of(chunk.map(|ch| ch.log_odds[l]).filter(|v| !v.is_nan()))) {
+                return false;
+            }
+        }
+        true
+    }
 }
 
 #[cfg(test)]
@@ -415,6 +480,70 @@ mod tests {
 
     fn map2() -> BayesMap<2> {
         BayesMap::new(1.0, LogOddsParams::default()).unwrap()
+    }
+
+    /// The integer paths of `KeyHasher` give the hash of the bytes.
+    #[test]
+    fn key_hasher_hashes_integers_as_their_bytes() {
+        // Against the byte loop this hasher had first.
+        let reference = |bytes: &[u8]| {
+            let mut h = 0u64;
+            for chunk in bytes.chunks(4) {
+                let mut w = [0u8; 4];
+                w[..chunk.len()].copy_from_slice(chunk);
+                h = (h.rotate_left(5) ^ u32::from_le_bytes(w) as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
+            }
+            h
+        };
+        let bytes: Vec<u8> = (0..23u8).map(|b| b.wrapping_mul(37)).collect();
+        for n in 0..bytes.len() {
+            let mut a = KeyHasher::default();
+            a.write(&bytes[..n]);
+            assert_eq!(a.finish(), reference(&bytes[..n]), "{n} bytes");
+        }
+        for v in [0u64, 1, 0xdead_beef, u64::MAX, 0x0123_4567_89ab_cdef] {
+            let (mut a, mut b) = (KeyHasher::default(), KeyHasher::default());
+            a.write_u64(v);
+            b.write(&v.to_le_bytes());
+            assert_eq!(a.finish(), b.finish());
+            let (mut a, mut b) = (KeyHasher::default(), KeyHasher::default());
+            a.write_u32(v as u32);
+            a.write_usize(v as usize);
+            b.write(&(v as u32).to_le_bytes());
+            b.write(&(v as usize).to_le_bytes());
+            assert_eq!(a.finish(), b.finish());
+        }
+    }
+
+    /// The chunk-sharing `all_cells` answers what a lookup per point does,
+    /// for every predicate, over points that cross chunk boundaries and
+    /// negative keys, observed and never-observed cells.
+    #[test]
+    fn all_cells_agrees_with_a_lookup_per_point() {
+        let mut m = BayesMap::<2>::new(0.5, LogOddsParams::default()).unwrap();
+        let mut rng = crate::rng::Rng::new(11);
+        for _ in 0..400 {
+            let key = [(rng.next_f64() * 60.0 - 30.0) as i32, (rng.next_f64() * 60.0 - 30.0) as i32];
+            m.set_log_odds(&key, if rng.next_f64() < 0.3 { 2.0 } else { -1.0 }).unwrap();
+        }
+        let preds: [fn(CellState) -> bool; 3] =
+            [|s| s != CellState::Occupied, |s| s == CellState::Free, |s| s != CellState::Unknown];
+        let (mut passed, mut failed) = (0, 0);
+        for _ in 0..2000 {
+            let p = Vector2::new(rng.next_f64() * 30.0 - 15.0, rng.next_f64() * 30.0 - 15.0);
+            let points: Vec<Vector2<f64>> =
+                (0..9).map(|k| p + Vector2::new((k % 3) as f64 - 1.0, (k / 3) as f64 - 1.0) * 0.5).collect();
+            for pred in preds {
+                let want = points.iter().all(|q| pred(m.state(q)));
+                assert_eq!(m.all_cells(points.iter().copied(), pred), want, "{p:?}");
+                if want {
+                    passed += 1;
+                } else {
+                    failed += 1;
+                }
+            }
+        }
+        assert!(passed > 500 && failed > 500, "{passed} {failed}");
     }
 
     #[test]

@@ -95,6 +95,15 @@ pub fn vector_from_slice<const D: usize>(what: &str, s: &[f64]) -> Result<Vector
     Ok(v)
 }
 
+/// `x.floor() as i64`, exactly (saturating as `as` does, NaN to 0), without
+/// the library call that `floor` is on x86-64's baseline instruction set
+/// (6 % of a hybrid A* plan went to it).
+#[inline(always)]
+pub fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    t.saturating_sub(i64::from(t as f64 > x))
+}
+
 /// Calls `f` for every integer offset in `[-n, n]^D` (first axis fastest)
 /// until `f` returns false; returns whether every offset was visited.
 pub fn for_each_offset<const D: usize>(n: i64, mut f: impl FnMut([i64; D]) -> bool) -> bool {
@@ -118,6 +127,38 @@ pub fn for_each_offset<const D: usize>(n: i64, mut f: impl FnMut([i64; D]) -> bo
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_i64_is_floor_as_i64() {
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.0 - f64::EPSILON,
+            1.0 - f64::EPSILON / 2.0,
+            2f64.powi(52) + 0.5,
+            -(2f64.powi(52)) - 0.5,
+            2f64.powi(53),
+            2f64.powi(63),
+            -(2f64.powi(63)),
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        let mut rng = crate::rng::Rng::new(3);
+        xs.extend((0..10_000).map(|_| (rng.next_f64() - 0.5) * 1e4));
+        xs.extend((0..1_000).map(|i| i as f64 * 0.1 - 50.0));
+        for x in xs {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
+    }
 
     #[test]
     fn offsets_cover_the_cube_once_and_stop_on_request() {

@@ -30,19 +30,30 @@ pub trait OccupancyQuery<const D: usize> {
     fn occupied_centers(&self) -> Vec<Vector<D>>;
     /// Changes whenever the set of occupied cells changes.
     fn version(&self) -> u64;
+    /// Whether `clear` holds for the state of the cell of every point of
+    /// `points` (stopping at the first that fails). A map whose lookup is
+    /// costly overrides it to share work between nearby points.
+    fn all_cells(&self, points: impl Iterator<Item = Vector<D>>, clear: impl Fn(CellState) -> bool) -> bool {
+        for q in points {
+            if !clear(self.state(&q)) {
+                return false;
+            }
+        }
+        true
+    }
 }
 
 /// The integer key of the cell containing `x` on a grid of edge `res`
 /// anchored at the origin (the grid `BayesMap` uses).
 pub fn cell_key<const D: usize>(x: &Vector<D>, res: f64) -> [i64; D] {
-    std::array::from_fn(|a| (x[a] / res).floor() as i64)
+    std::array::from_fn(|a| crate::math::floor_i64(x[a] / res))
 }
 
 /// The keys of every cell (edge `res`, anchored at the origin) whose centre
 /// lies within `reach` of one of `points`.
-pub fn cells_near<const D: usize>(points: &[Vector<D>], res: f64, reach: f64) -> std::collections::HashSet<[i64; D]> {
+pub fn cells_near<const D: usize>(points: &[Vector<D>], res: f64, reach: f64) -> crate::bayes::KeySet<[i64; D]> {
     let span = (reach / res).ceil() as i64 + 1;
-    let mut cells = std::collections::HashSet::new();
+    let mut cells = crate::bayes::KeySet::default();
     for p in points {
         let k = cell_key(p, res);
         for_each_offset::<D>(span, |offset| {

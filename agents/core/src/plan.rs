@@ -8,13 +8,14 @@
 //! yet). Planners are deterministic for a given seed.
 
 use std::cmp::Ordering;
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::BinaryHeap;
 
 use nalgebra::{Vector2, Vector3};
 use serde::Deserialize;
 
+use crate::bayes::KeyMap;
 use crate::error::CoreError;
-use crate::math::{for_each_offset, Vector};
+use crate::math::{floor_i64, for_each_offset, Vector};
 use crate::occupancy::{CellState, OccupancyQuery};
 use crate::rng::Rng;
 
@@ -55,6 +56,9 @@ pub struct Collision<'a, const D: usize, M: OccupancyQuery<D>> {
     blocked: &'a dyn Fn(&Vector<D>) -> bool,
     lo: Vector<D>,
     hi: Vector<D>,
+    /// The offsets (whole cells) from a position to the points whose cells
+    /// [`Collision::free`] checks: those within the margin plus half a cell.
+    offsets: Vec<Vector<D>>,
 }
 
 impl<const D: usize, M: OccupancyQuery<D>> std::fmt::Debug for Collision<'_, D, M> {
@@ -72,7 +76,18 @@ impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
         lo: Vector<D>,
         hi: Vector<D>,
     ) -> Self {
-        Collision { map, params, blocked, lo, hi }
+        let res = map.resolution();
+        let n = (params.margin / res).ceil() as i64;
+        let mut offsets = Vec::new();
+        for_each_offset::<D>(n, |offset| {
+            let q = Vector::<D>::from_fn(|a, _| offset[a] as f64 * res);
+            let d2: f64 = (0..D).map(|a| (offset[a] as f64 * res).powi(2)).sum();
+            if d2 <= (params.margin + 0.5 * res).powi(2) {
+                offsets.push(q);
+            }
+            true
+        });
+        Collision { map, params, blocked, lo, hi, offsets }
     }
 
     /// Whether the robot may stand at `p`.
@@ -80,23 +95,11 @@ impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
         if (0..D).any(|a| p[a] < self.lo[a] || p[a] > self.hi[a]) || (self.blocked)(p) {
             return false;
         }
-        let res = self.map.resolution();
-        let n = (self.params.margin / res).ceil() as i64;
-        for_each_offset::<D>(n, |offset| {
-            let mut q = *p;
-            let mut d2 = 0.0;
-            for a in 0..D {
-                q[a] += offset[a] as f64 * res;
-                d2 += (offset[a] as f64 * res).powi(2);
-            }
-            if d2 > (self.params.margin + 0.5 * res).powi(2) {
-                return true;
-            }
-            match self.map.state(&q) {
-                CellState::Occupied => false,
-                CellState::Unknown => self.params.unknown_is_free,
-                CellState::Free => true,
-            }
+        let unknown_is_free = self.params.unknown_is_free;
+        self.map.all_cells(self.offsets.iter().map(|o| p + o), |state| match state {
+            CellState::Occupied => false,
+            CellState::Unknown => unknown_is_free,
+            CellState::Free => true,
         })
     }
 
@@ -225,11 +228,11 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
     }
     let bins = params.heading_bins as i64;
     let key = |p: &Pose2| -> (i64, i64, i64) {
-        let h = (p.1.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * bins as f64).floor() as i64 % bins;
-        ((p.0.x / params.cell).floor() as i64, (p.0.y / params.cell).floor() as i64, h)
+        let h = floor_i64(p.1.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * bins as f64) % bins;
+        (floor_i64(p.0.x / params.cell), floor_i64(p.0.y / params.cell), h)
     };
     let mut nodes: Vec<(Pose2, f64, usize)> = vec![(start, 0.0, usize::MAX)];
-    let mut best_g: HashMap<(i64, i64, i64), f64> = HashMap::new();
+    let mut best_g: KeyMap<(i64, i64, i64), f64> = KeyMap::default();
     best_g.insert(key(&start), 0.0);
     let mut open = BinaryHeap::new();
     open.push(Open { f: (goal - start.0).norm(), id: 0 });
@@ -256,12 +259,14 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
             break;
         }
         let directions: &[f64] = if params.reverse_cost > 0.0 { &[1.0, -1.0] } else { &[1.0] };
+        // The heading's sine and cosine, shared by every sample of every arc.
+        let (sin, cos) = pose.1.sin_cos();
         for (&k, &dir) in curvatures.iter().flat_map(|k| directions.iter().map(move |d| (k, d))) {
             let mut ok = true;
             let mut p = pose;
             for s in 1..=samples {
                 let ds = dir * params.step * s as f64 / samples as f64;
-                p = arc(&pose, k, ds);
+                p = arc_from(&pose, sin, cos, k, ds);
                 if !check.free(&p.0) {
                     ok = false;
                     break;
@@ -284,14 +289,17 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
     Err(PlanError::Exhausted(expansions.min(params.max_expansions)))
 }
 
-/// The pose after driving arc length `s` with curvature `k` from `p`.
-fn arc(p: &Pose2, k: f64, s: f64) -> Pose2 {
+/// The pose after driving arc length `s` with curvature `k` from `p`, given
+/// the sine and cosine of `p`'s heading.
+#[inline]
+fn arc_from(p: &Pose2, sin: f64, cos: f64, k: f64, s: f64) -> Pose2 {
     let (x, th) = (p.0, p.1);
     if k.abs() < 1e-12 {
-        (x + Vector2::new(th.cos(), th.sin()) * s, th)
+        (x + Vector2::new(cos, sin) * s, th)
     } else {
         let th2 = th + k * s;
-        (x + Vector2::new(th2.sin() - th.sin(), th.cos() - th2.cos()) / k, th2)
+        let (sin2, cos2) = th2.sin_cos();
+        (x + Vector2::new(sin2 - sin, cos - cos2) / k, th2)
     }
 }
 
