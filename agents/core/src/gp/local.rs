@@ -15,8 +15,15 @@ struct Buckets<const D: usize> {
     /// Cells to scan on each side of a query point's cell.
     reach: isize,
     dims: [usize; D],
+    /// Dense form: CSR offsets, one per cell and one more (empty in the
+    /// sparse form).
     starts: Vec<u32>,
     entries: Vec<u32>,
+    /// Sparse form: each entry's flat cell, ascending (entries within a cell
+    /// in the order given, as in the dense form). For a few points over a
+    /// large grid: a candidate's free nodes over the target's whole box
+    /// (the dense offsets cost a pass over every cell, per candidate).
+    cells: Vec<u32>,
 }
 
 impl<const D: usize> Buckets<D> {
@@ -30,16 +37,16 @@ impl<const D: usize> Buckets<D> {
             dims[a] = (((hi[a] - lo[a]) / cell).ceil() as usize).max(1);
         }
         let n: usize = dims.iter().product();
-        Buckets { lo, cell, reach: 2, dims, starts: vec![0; n + 1], entries: Vec::new() }
+        Buckets { lo, cell, reach: 2, dims, starts: vec![0; n + 1], entries: Vec::new(), cells: Vec::new() }
     }
 
     /// Empty buckets over the same grid.
     fn same_geometry(&self) -> Self {
-        Buckets { starts: vec![0; self.starts.len()], entries: Vec::new(), ..*self }
+        Buckets { starts: vec![0; self.n_cells() + 1], entries: Vec::new(), cells: Vec::new(), ..*self }
     }
 
     fn n_cells(&self) -> usize {
-        self.starts.len() - 1
+        self.dims.iter().product()
     }
 
     /// Cell coordinates of `x`, or `None` outside the grid.
@@ -91,6 +98,20 @@ impl<const D: usize> Buckets<D> {
         }
     }
 
+    /// Rebuilds the buckets from points in the sparse form (those outside
+    /// the grid are skipped): the same queries, in the same order, as
+    /// [`Self::fill`], at a cost that grows with the points, not the cells.
+    fn fill_sparse(&mut self, points: impl Iterator<Item = Vector<D>>) {
+        debug_assert!(u32::try_from(self.n_cells()).is_ok(), "a sparse grid's cells are numbered in u32");
+        let mut pairs: Vec<(u32, u32)> =
+            points.enumerate().filter_map(|(i, p)| self.coords(&p).map(|c| (self.flat(&c) as u32, i as u32))).collect();
+        // By cell, then by index: within a cell, the order given.
+        pairs.sort_unstable();
+        self.starts.clear();
+        self.cells = pairs.iter().map(|&(c, _)| c).collect();
+        self.entries = pairs.iter().map(|&(_, i)| i).collect();
+    }
+
     /// Calls `f(i)` for every bucketed index in the cells within `reach` of
     /// `x`'s cell: a superset of the points within `radius` of `x`.
     #[inline]
@@ -113,7 +134,12 @@ impl<const D: usize> Buckets<D> {
         loop {
             let row_start = self.flat(&idx);
             let row_end = row_start + (hi[0] - lo[0]);
-            let (s, e) = (self.starts[row_start] as usize, self.starts[row_end + 1] as usize);
+            let (s, e) = if self.starts.is_empty() {
+                let (first, last) = (row_start as u32, row_end as u32);
+                (self.cells.partition_point(|&c| c < first), self.cells.partition_point(|&c| c <= last))
+            } else {
+                (self.starts[row_start] as usize, self.starts[row_end + 1] as usize)
+            };
             for &i in &self.entries[s..e] {
                 f(i as usize);
             }
@@ -586,10 +612,16 @@ impl<const D: usize> LocalCoverage<D> {
         }
         // Queries skip the free buckets when there are no free nodes, so an
         // unfilled (empty) index is enough then.
-        let mut free = Buckets { starts: Vec::new(), entries: Vec::new(), ..self.target_buckets };
-        if !free_ids.is_empty() {
-            free.starts = vec![0; self.target_buckets.starts.len()];
-            free.fill(free_ids.iter().map(|&i| nodes[i as usize].x));
+        // Few nodes over many cells (a candidate's, over a large target's
+        // box) take the sparse form: the same queries, in the same order.
+        let mut free = Buckets { starts: Vec::new(), entries: Vec::new(), cells: Vec::new(), ..self.target_buckets };
+        let n_cells = free.n_cells();
+        let points = free_ids.iter().map(|&i| nodes[i as usize].x);
+        if free_ids.len().saturating_mul(8) < n_cells && u32::try_from(n_cells).is_ok() {
+            free.fill_sparse(points);
+        } else if !free_ids.is_empty() {
+            free.starts = vec![0; n_cells + 1];
+            free.fill(points);
         }
         (next, free, free_ids)
     }
@@ -853,6 +885,34 @@ mod tests {
             }
         }
         (points, normals)
+    }
+
+    #[test]
+    fn sparse_buckets_answer_every_query_as_the_dense_ones_in_the_same_order() {
+        let mut rng = crate::rng::Rng::new(7);
+        let lo = Vector3::new(-1.0, -2.0, 0.0);
+        let hi = Vector3::new(30.0, 12.0, 9.0);
+        let mut dense = Buckets::empty(lo, hi, 1.5);
+        let mut sparse = dense.same_geometry();
+        let mut points: Vec<Vector3<f64>> =
+            (0..300).map(|_| Vector3::from_fn(|a, _| lo[a] - 0.5 + rng.next_f64() * (hi[a] - lo[a] + 1.0))).collect();
+        // Repeated points share a cell: their order within it must hold.
+        points.extend_from_within(0..40);
+        dense.fill(points.iter().copied());
+        sparse.fill_sparse(points.iter().copied());
+        assert!(sparse.starts.is_empty() && sparse.entries.len() == dense.entries.len());
+        assert!(dense.entries.len() < points.len(), "some points lie outside the grid");
+        for q in 0..2000 {
+            let x = if q % 2 == 0 {
+                points[q % points.len()]
+            } else {
+                Vector3::from_fn(|a, _| lo[a] - 3.0 + rng.next_f64() * (hi[a] - lo[a] + 6.0))
+            };
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            dense.for_each_near(&x, |i| a.push(i));
+            sparse.for_each_near(&x, |i| b.push(i));
+            assert_eq!(a, b, "query {x:?}");
+        }
     }
 
     #[test]
