@@ -291,5 +291,56 @@ fn pso_solve(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, per_candidate, ray_casting, scaling, gp_update, pso_solve);
+/// One candidate on a large 2D target: the four buildings of
+/// `deploy/scenarios/fleet-district.toml` (a 160 x 105 m box of target
+/// points), its camera (128 rays) and GP, a wall before one side; fresh and after
+/// one photo of the first building's south side. The paper-3d target above
+/// is small: costs that grow with the target's box, not with what a
+/// candidate sees, show here.
+fn per_candidate_district(c: &mut Criterion) {
+    use nalgebra::Vector2;
+    let poly = |p: &[(f64, f64)]| p.iter().map(|&(x, y)| Vector2::new(x, y)).collect::<Vec<_>>();
+    let polygons = [
+        poly(&[(35.0, 30.0), (70.0, 30.0), (70.0, 45.0), (35.0, 45.0)]),
+        poly(&[(150.0, 25.0), (175.0, 25.0), (175.0, 50.0), (150.0, 50.0)]),
+        poly(&[(30.0, 110.0), (70.0, 110.0), (70.0, 122.0), (30.0, 122.0)]),
+        poly(&[(150.0, 100.0), (190.0, 100.0), (190.0, 112.0), (165.0, 112.0), (165.0, 130.0), (150.0, 130.0)]),
+    ];
+    let camera = CameraParams {
+        fov_deg: vec![90.0],
+        range: 25.0,
+        rays: vec![128],
+        capture_radius: 0.4,
+        obstacle_radius: Some(0.75),
+    };
+    let gp = GpParams { sigma_n: 0.2, sigma_l: 0.6, sigma_f: 1.0, ..GpParams::default() };
+    let cands: Vec<Vector2<f64>> =
+        (0..16).map(|k| Vector2::new(37.0 + 2.0 * k as f64, 18.0 + (k % 4) as f64 * 2.0)).collect();
+    let mut g = c.benchmark_group("candidate_district_2d");
+    g.measurement_time(Duration::from_secs(3)).sample_size(20);
+    for (name, prior) in [("fast", false), ("fast_after_1_photo", true)] {
+        let target = Target::from_polygons(&polygons, 0.5).unwrap();
+        let mut s = Scorer::new(target, &camera, MetricParams::default(), gp, Method::Fast).unwrap();
+        // A low wall before part of the side: rays that end on it are
+        // samples on no target point (the GP's free nodes).
+        let mut map = StaticOccupancy::<2>::new(Vector2::zeros(), Vector2::new(220.0, 150.0), 1.0).unwrap();
+        map.fill_where(|c| c.x >= 40.0 && c.x <= 48.0 && c.y >= 26.0 && c.y <= 27.0);
+        s.set_obstacles(&map);
+        let look = Vector2::new(52.5, 37.5);
+        if prior {
+            let v: View<2> = s.view(&Vector2::new(52.5, 20.0), &look).unwrap();
+            s.capture(&v.samples).unwrap();
+        }
+        let mut k = 0;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                k = (k + 1) % cands.len();
+                black_box(s.score(&cands[k], &look).unwrap())
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, per_candidate, per_candidate_district, ray_casting, scaling, gp_update, pso_solve);
 criterion_main!(benches);

@@ -614,10 +614,14 @@ impl<const D: usize> LocalCoverage<D> {
         // unfilled (empty) index is enough then.
         // Few nodes over many cells (a candidate's, over a large target's
         // box) take the sparse form: the same queries, in the same order.
+        // The dense form costs a few passes over the cells; the sparse one
+        // two binary searches per row of cells a query scans (5 in 2D, 25
+        // in 3D), and every node queries.
         let mut free = Buckets { starts: Vec::new(), entries: Vec::new(), cells: Vec::new(), ..self.target_buckets };
         let n_cells = free.n_cells();
+        let rows = (2 * free.reach as usize + 1).pow(D as u32 - 1);
         let points = free_ids.iter().map(|&i| nodes[i as usize].x);
-        if free_ids.len().saturating_mul(8) < n_cells && u32::try_from(n_cells).is_ok() {
+        if nodes.len().saturating_mul(rows).saturating_mul(8) < n_cells && u32::try_from(n_cells).is_ok() {
             free.fill_sparse(points);
         } else if !free_ids.is_empty() {
             free.starts = vec![0; n_cells + 1];
