@@ -77,15 +77,26 @@ fn per_candidate(c: &mut Criterion) {
     ] {
         let s = scorer(method, 16, 0.5, prior);
         let look = s.default_look_at();
-        let mut k = 0;
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                k = (k + 1) % cands.len();
-                black_box(s.score(&cands[k], &look).unwrap())
-            })
-        });
+        bench_scores(&mut g, name, &s, &cands, &look);
     }
     g.finish();
+}
+
+/// Benches one candidate's score, cycling through `cands`.
+fn bench_scores<const D: usize>(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    s: &Scorer<D>,
+    cands: &[Vector<D>],
+    look: &Vector<D>,
+) {
+    let mut k = 0;
+    g.bench_function(name, |b| {
+        b.iter(|| {
+            k = (k + 1) % cands.len();
+            black_box(s.score(&cands[k], look).unwrap())
+        })
+    });
 }
 
 fn ray_casting(c: &mut Criterion) {
@@ -331,13 +342,7 @@ fn per_candidate_district(c: &mut Criterion) {
             let v: View<2> = s.view(&Vector2::new(52.5, 20.0), &look).unwrap();
             s.capture(&v.samples).unwrap();
         }
-        let mut k = 0;
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                k = (k + 1) % cands.len();
-                black_box(s.score(&cands[k], &look).unwrap())
-            })
-        });
+        bench_scores(&mut g, name, &s, &cands, &look);
     }
     g.finish();
 }
