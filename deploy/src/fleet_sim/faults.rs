@@ -46,8 +46,8 @@ pub struct Fault {
 }
 
 impl Fault {
-    /// Whether the fault is due at simulated time `t`, with `photos` judged
-    /// per robot.
+    /// Whether the fault is due at simulated time `t`, given the photos
+    /// judged so far of each of `robots`.
     fn due<const D: usize>(&self, t: f64, robots: &[SimRobot<D>]) -> bool {
         match self.at {
             FaultAt::Seconds(at_s) => at_s <= t,
