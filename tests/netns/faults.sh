@@ -2,9 +2,9 @@
 # A mission across hosts (see lib.sh) under one network fault, then its
 # checks and measurements (check.py):
 #
-#   late-joiner     a third robot starts 20 s of mission time in; it must
-#                   hold the others' map and coverage, and photograph none
-#                   of what they covered
+#   late-joiner     a third robot starts 20 s of mission time in, after
+#                   the fleet's first photo; it must hold the others' map
+#                   and coverage, and photograph none of what they covered
 #   partition       robot-1's link is cut for longer than the lease, then
 #                   healed; robots have routers of their own
 #   router-restart  the base station's router is killed (SIGKILL) mid-
@@ -60,8 +60,16 @@ events="{}"
 case "$scenario" in
     late-joiner)
         # 20 s of mission time after the others start (they start once the
-        # judge sees them and the coordinator; the agents come up in ~1 s).
+        # judge sees them and the coordinator; the agents come up in ~1 s),
+        # and not before the base station has a photo on record: the judge
+        # waits for the whole fleet, and must still judge what was taken
+        # before it saw the late joiner.
         sleep $(python3 -c "print(1 + 20 / $scale)")
+        for _ in $(seq 150); do
+            query_base
+            [ "$(python3 -c "import json; print(len(json.load(open('$out/photos.json'))['photos']))")" -ge 1 ] && break
+            sleep 0.2
+        done
         t=$(now)
         start_robot $((robots - 1)) "$scale"
         events="{\"late\": \"r$((robots - 1))\", \"started_late\": $t}"

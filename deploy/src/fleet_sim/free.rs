@@ -41,8 +41,7 @@ pub(super) async fn simulate<const D: usize>(
     started: Instant,
     time_scale: f64,
 ) -> anyhow::Result<FleetReport> {
-    let mut heard = Heard::new();
-    wait_for_fleet(events, robots, &mut heard, out).await?;
+    let held = wait_for_fleet(events, robots, out).await?;
     // The simulated robots' processes read the whole scenario: they are
     // the simulator.
     let scenario = out.join("world.toml");
@@ -70,7 +69,7 @@ pub(super) async fn simulate<const D: usize>(
     }
     info!("{} simulated robots started, free-running at {time_scale}x real time", robots.len());
     let clock = Clock::Scaled(epoch_at, time_scale);
-    let judged = judge_mission(world, events, robots, Some(control), out, &clock, heard).await?;
+    let judged = judge_mission(world, events, robots, Some(control), out, &clock, held).await?;
     // The robots stop (they write what they did), then photo records still in flight.
     for r in robots.iter_mut() {
         if let Some(c) = r.vehicle_child.as_mut() {
@@ -115,9 +114,8 @@ pub async fn judge_fleet<const D: usize>(
         .zip(starts)
         .map(|(id, start)| SimRobot::new(id.clone(), start, world.mission.target.centroid(), None, String::new()))
         .collect();
-    let mut heard = Heard::new();
-    wait_for_fleet(&mut events, &mut robots, &mut heard, out).await?;
-    let judged = judge_mission(world, &mut events, &mut robots, None, out, &Clock::Robots, heard).await?;
+    let held = wait_for_fleet(&mut events, &mut robots, out).await?;
+    let judged = judge_mission(world, &mut events, &mut robots, None, out, &Clock::Robots, held).await?;
     let report = finish(world, &link, &mut events, &mut robots, judged, out, started).await?;
     link.close().await?;
     Ok(report)
@@ -142,7 +140,8 @@ pub(super) struct Judged {
 
 /// Judges a free-running mission from what its robots report (poses,
 /// the photos their cameras took) until the scenario's end rule, or every
-/// agent is done or lost.
+/// agent is done or lost; `held` first (what was heard while the fleet
+/// came up), then the link's events.
 pub(super) async fn judge_mission<const D: usize>(
     world: &World<D>,
     events: &mut FleetEvents,
@@ -150,8 +149,10 @@ pub(super) async fn judge_mission<const D: usize>(
     mut control: Option<&mut Control<'_>>,
     out: &Path,
     clock: &Clock,
-    mut heard: Heard,
+    held: Vec<FleetEvent>,
 ) -> anyhow::Result<Judged> {
+    let mut heard = Heard::new();
+    let mut held = held.into_iter();
     let spec = &world.scenario.truth.robot;
     let mut judge = Judge::new(world.mission.target.len());
     let mut photos: Vec<FleetPhoto> = Vec::new();
@@ -195,10 +196,13 @@ pub(super) async fn judge_mission<const D: usize>(
                 );
             }
         }
-        let event = match tokio::time::timeout(POLL, events.recv()).await {
-            Ok(Some(e)) => e,
-            Ok(None) => anyhow::bail!("the judge's link closed"),
-            Err(_) => continue,
+        let event = match held.next() {
+            Some(e) => e,
+            None => match tokio::time::timeout(POLL, events.recv()).await {
+                Ok(Some(e)) => e,
+                Ok(None) => anyhow::bail!("the judge's link closed"),
+                Err(_) => continue,
+            },
         };
         match event {
             FleetEvent::Message(m) => {

@@ -227,13 +227,16 @@ impl Heard {
     }
 }
 
-/// Waits until every agent and the coordinator are up.
+/// Waits until every agent and the coordinator are up; returns what else
+/// it heard meanwhile, in order. A judge that joins a fleet already at
+/// work (a robot that starts late) must judge the photos taken before it
+/// saw the whole fleet: it hands these on instead of dropping them.
 pub(super) async fn wait_for_fleet<const D: usize>(
     events: &mut FleetEvents,
     robots: &mut [SimRobot<D>],
-    heard: &mut Heard,
     out: &Path,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Vec<FleetEvent>> {
+    let mut held = Vec::new();
     let mut alive: std::collections::BTreeSet<Name> = Default::default();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
     let coordinator = Name::new("id", "coordinator")?;
@@ -242,8 +245,7 @@ pub(super) async fn wait_for_fleet<const D: usize>(
             Ok(Some(FleetEvent::Alive(who))) => {
                 alive.insert(who);
             }
-            Ok(Some(FleetEvent::Message(m))) => heard.assignments.extend(AssignmentRecord::from_message(&m, 0.0)),
-            Ok(Some(_)) => {}
+            Ok(Some(e)) => held.push(e),
             Ok(None) => anyhow::bail!("the world's link closed"),
             Err(_) => {
                 for r in robots.iter_mut() {
@@ -256,7 +258,7 @@ pub(super) async fn wait_for_fleet<const D: usize>(
         }
     }
     info!("all {} agents and the coordinator are up", robots.len());
-    Ok(())
+    Ok(held)
 }
 
 /// Casts every active robot's sensor frame for `tick` (ray casting: a
@@ -711,7 +713,13 @@ pub(super) async fn simulate<const D: usize>(
     started: Instant,
 ) -> anyhow::Result<FleetReport> {
     let mut heard = Heard::new();
-    wait_for_fleet(events, robots, &mut heard, out).await?;
+    // In lockstep nothing moves before the first tick: of what the agents
+    // said while they came up, only the coordinator's assignments count.
+    for e in wait_for_fleet(events, robots, out).await? {
+        if let FleetEvent::Message(m) = e {
+            heard.assignments.extend(AssignmentRecord::from_message(&m, 0.0));
+        }
+    }
     let resend_after = control.resend_after;
     let spec = &world.scenario.truth.robot;
     let sensor = world.depth_sensor()?;
