@@ -65,6 +65,7 @@ use crate::error::CoreError;
 use crate::math::Vector;
 
 mod dense;
+mod envelope;
 mod exact;
 mod fit;
 mod kernel;
