@@ -5,7 +5,6 @@
 use crate::error::CoreError;
 use crate::math::Vector;
 
-use super::envelope::Envelope;
 use super::{clamp01, CoverageModel, GpParams, Sample};
 
 /// A uniform grid with CSR buckets, for radius-`R` neighbour queries.
@@ -249,25 +248,6 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
     }
     rr <= stop
 }
-
-/// Solves a candidate's local system `A x = b` directly ([`Envelope`])
-/// where its factor is narrow: at most [`DIRECT_FLOPS_PER_ENTRY`]
-/// multiply-adds per non-zero of `A`. False if it did not (too wide, or
-/// `A` not positive definite).
-fn solve_direct(a: &SparseSym, b: &[f64], x: &mut [f64]) -> bool {
-    let mut env = Envelope::new(&a.starts, &a.cols);
-    if env.flops() > DIRECT_FLOPS_PER_ENTRY * a.cols.len() || env.factor(&a.starts, &a.cols, &a.vals).is_none() {
-        return false;
-    }
-    env.solve(b, x);
-    true
-}
-
-/// Where the direct solve pays against conjugate gradients (whose 10 to
-/// 40 iterations each cost a product with every non-zero): measured on
-/// the bench candidates (BENCHMARKS.md), a 2D target's systems take 2 to
-/// 5 multiply-adds per non-zero to factor, a 3D surface patch's 15 to 65.
-const DIRECT_FLOPS_PER_ENTRY: usize = 8;
 
 /// Relative residual at which a candidate's local solve stops. The gain is
 /// a sum of clamped beliefs; against the exact GP (`tests/gp_fast_vs_exact.rs`)
@@ -788,11 +768,9 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
                 }
             }
             let mut delta = vec![0.0; nodes.len()];
-            if !solve_direct(&system, &residual, &mut delta) {
-                // A breakdown leaves `delta` at its last iterate, which still
-                // ranks the candidate; the prior solve below guards itself.
-                let _ = conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
-            }
+            // A breakdown leaves `delta` at its last iterate, which still
+            // ranks the candidate; the prior solve below guards itself.
+            let _ = conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
             // Change of the posterior mean at the target points near L. An
             // untouched point adds exactly 0 (`mu = clamp01(mu_raw)`), so
             // when the nodes reach about as many (point, node) pairs as

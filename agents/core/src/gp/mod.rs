@@ -65,7 +65,6 @@ use crate::error::CoreError;
 use crate::math::Vector;
 
 mod dense;
-mod envelope;
 mod exact;
 mod fit;
 mod kernel;
