@@ -129,6 +129,14 @@ pub struct Agent<const D: usize> {
     /// was when the swarm was drawn), and at what rate per metre (0: the
     /// paper's `G` alone).
     swarm_origin: (Vector<D>, f64),
+    /// The point the swarm's objective looked at, last tick (a change
+    /// makes the scores it knows stale).
+    swarm_look: Vector<D>,
+    /// The occupied cells the scorer was last given (their keys, sorted),
+    /// and the cells that changed state then: a particle farther than a
+    /// camera range from all of them scores as before.
+    occupied_seen: Vec<([i64; D], Vector<D>)>,
+    map_changes: Vec<Vector<D>>,
     seen_map_version: u64,
     path: Vec<Vector<D>>,
     goal: Option<Vector<D>>,
@@ -140,6 +148,9 @@ pub struct Agent<const D: usize> {
     keep_out: bestshot_core::bayes::KeySet<[i64; D]>,
     keep_out_res: f64,
     replans: usize,
+    /// The swarms' candidate evaluations, and of those the ones scored
+    /// (the others were known: [`Swarm::score_calls`]).
+    swarm_work: (usize, usize),
     strategy: StrategyState<D>,
     /// Mixed into a fresh swarm's seed by the restarts of `decide`.
     restart_salt: u64,
@@ -194,6 +205,9 @@ impl<const D: usize> Agent<D> {
             hi,
             swarm: None,
             swarm_origin: (Vector::<D>::zeros(), 0.0),
+            swarm_look: Vector::<D>::zeros(),
+            occupied_seen: Vec::new(),
+            map_changes: Vec::new(),
             seen_map_version: u64::MAX,
             path: Vec::new(),
             goal: None,
@@ -204,6 +218,7 @@ impl<const D: usize> Agent<D> {
             keep_out,
             keep_out_res: res,
             replans: 0,
+            swarm_work: (0, 0),
             strategy: StrategyState::Bestshot,
             restart_salt: 0,
             frontier_view: None,
@@ -238,6 +253,13 @@ impl<const D: usize> Agent<D> {
     /// How many times the agent planned a path.
     pub fn replans(&self) -> usize {
         self.replans
+    }
+
+    /// The swarms' candidate evaluations so far, and how many of them were
+    /// scored (a particle that stands where it was scored, or that a map
+    /// change did not reach, keeps its score).
+    pub fn swarm_work(&self) -> (usize, usize) {
+        self.swarm_work
     }
 
     /// Where the sensor and camera should look: at the part of the target
@@ -464,6 +486,12 @@ impl<const D: usize> Agent<D> {
         if map_changed {
             self.seen_map_version = self.map.version();
             self.scorer.set_obstacles(&self.map);
+            let res = self.map.resolution();
+            let mut now: Vec<([i64; D], Vector<D>)> =
+                self.map.occupied_centers().into_iter().map(|c| (cell_key(&c, res), c)).collect();
+            now.sort_unstable_by_key(|e| e.0);
+            self.map_changes = sorted_difference(&self.occupied_seen, &now).map(|e| e.1).collect();
+            self.occupied_seen = now;
         }
         let (best, bestshot) = match self.next_viewpoint(position, &look, map_changed)? {
             Ok(v) => v,
@@ -708,6 +736,7 @@ impl<const D: usize> Agent<D> {
         discount: bool,
     ) -> Result<(AimVector, f64), CoreError> {
         let previous = self.swarm.take();
+        let before = previous.as_ref().map_or((0, 0), |s| (s.evaluations(), s.score_calls()));
         if previous.is_none() {
             self.swarm_origin = (*position, if discount { self.params.travel_discount } else { 0.0 });
         }
@@ -730,7 +759,20 @@ impl<const D: usize> Agent<D> {
         let mut swarm = match previous {
             Some(mut s) => {
                 if map_changed {
-                    s.rescore(&feasible, &score);
+                    // A score depends on the obstacles its rays can meet:
+                    // within the camera's range plus an obstacle's radius,
+                    // plus a cell for the shell culling, which looks at a
+                    // cell's neighbours (`raycast::surface_cells`).
+                    let camera = this.scorer.camera();
+                    let res = this.map.resolution();
+                    let reach = camera.range + camera.obstacle_radius + res * (1.0 + (D as f64).sqrt());
+                    let touched = |v: &AimVector| {
+                        let p = aim::split::<D>(v).0;
+                        this.map_changes.iter().any(|c| (c - p).norm_squared() <= reach * reach)
+                    };
+                    s.rescore_where(&touched, &feasible, &score);
+                } else if *look != this.swarm_look {
+                    s.forget_scores();
                 }
                 s
             }
@@ -759,7 +801,10 @@ impl<const D: usize> Agent<D> {
         swarm.renew(this.params.pso_renew_per_tick, &feasible, &score);
         let (best, g) = swarm.best();
         let g = if rate > 0.0 { raw(&best) } else { g };
+        self.swarm_work.0 += swarm.evaluations() - before.0;
+        self.swarm_work.1 += swarm.score_calls() - before.1;
         self.swarm = Some(swarm);
+        self.swarm_look = *look;
         Ok((best, g))
     }
 
@@ -861,5 +906,50 @@ impl<const D: usize> Agent<D> {
         // Coverage changed: a fresh swarm searches for the next view.
         self.search_afresh();
         Ok((score, samples))
+    }
+}
+
+/// The entries whose keys are in exactly one of two lists sorted by key
+/// (keys unique in each), in key order.
+fn sorted_difference<'a, K: Ord + Copy, V: Copy>(
+    a: &'a [(K, V)],
+    b: &'a [(K, V)],
+) -> impl Iterator<Item = (K, V)> + 'a {
+    let (mut i, mut j) = (0, 0);
+    std::iter::from_fn(move || loop {
+        match (a.get(i), b.get(j)) {
+            (Some(x), Some(y)) if x.0 == y.0 => {
+                i += 1;
+                j += 1;
+            }
+            (Some(x), Some(y)) if x.0 < y.0 => {
+                i += 1;
+                return Some(*x);
+            }
+            (_, Some(y)) => {
+                j += 1;
+                return Some(*y);
+            }
+            (Some(x), None) => {
+                i += 1;
+                return Some(*x);
+            }
+            (None, None) => return None,
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sorted_difference;
+
+    #[test]
+    fn the_cells_that_changed_are_those_in_one_list_only() {
+        let before = [(1, 'a'), (3, 'c'), (4, 'd'), (9, 'i')];
+        let after = [(2, 'b'), (3, 'c'), (9, 'i'), (10, 'j')];
+        let changed: Vec<(i32, char)> = sorted_difference(&before, &after).collect();
+        assert_eq!(changed, [(1, 'a'), (2, 'b'), (4, 'd'), (10, 'j')]);
+        assert_eq!(sorted_difference(&before, &before).count(), 0);
+        assert_eq!(sorted_difference(&[], &after).count(), after.len());
     }
 }

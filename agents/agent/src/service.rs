@@ -375,7 +375,8 @@ where
     let t = me.tally;
     info!(
         "agent {id}: {} frames received over iceoryx2 service {} ({} missed, {} rejected, {} superseded by newer \
-         frames in its buffer before the agent took them); {} integrated, {} decisions, {} paths planned, {} repeated ticks \
+         frames in its buffer before the agent took them); {} integrated, {} decisions, {} candidate evaluations ({} scored, \
+         the others known), {} paths planned, {} repeated ticks \
          answered again, {} photos failed, {} lockstep ticks decided on without their whole barrier; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
         stats.received,
         service,
@@ -384,6 +385,8 @@ where
         stats.superseded,
         t.integrated,
         t.decisions,
+        me.robot.agent.swarm_work().0,
+        me.robot.agent.swarm_work().1,
         me.robot.agent.replans(),
         t.repeated,
         t.photos_failed,

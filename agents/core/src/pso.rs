@@ -115,9 +115,19 @@ pub struct Swarm<const D: usize> {
     lo: Vector<D>,
     hi: Vector<D>,
     particles: Vec<Particle<D>>,
+    /// The score at each particle's position, where known: computed with
+    /// the objective in use since the last [`Swarm::rescore`] or
+    /// [`Swarm::forget_scores`]. A particle that cannot move (its next
+    /// position is infeasible) stands where it was scored, and is not
+    /// scored again.
+    known: Vec<Option<f64>>,
+    /// Whether the objective changed since the remembered bests were
+    /// scored ([`Swarm::forget_scores`]): a rescore then scores them all.
+    stale_bests: bool,
     global: (Vector<D>, f64),
     rng: Rng,
     evaluations: usize,
+    score_calls: usize,
 }
 
 impl<const D: usize> Swarm<D> {
@@ -184,9 +194,19 @@ impl<const D: usize> Swarm<D> {
             .zip(&scores)
             .map(|(p, s)| Particle { position: *p, velocity: Vector::<D>::zeros(), best: *p, best_score: *s })
             .collect();
-        let mut swarm =
-            Swarm { params, lo, hi, particles, global: (positions[0], f64::NEG_INFINITY), rng, evaluations: 0 };
-        swarm.evaluations = scores.len();
+        let known = scores.iter().map(|&s| Some(s)).collect();
+        let mut swarm = Swarm {
+            params,
+            lo,
+            hi,
+            particles,
+            known,
+            stale_bests: false,
+            global: (positions[0], f64::NEG_INFINITY),
+            rng,
+            evaluations: scores.len(),
+            score_calls: scores.len(),
+        };
         swarm.refresh_global();
         Ok(swarm)
     }
@@ -223,8 +243,10 @@ impl<const D: usize> Swarm<D> {
         }
         let scores: Vec<f64> = fresh.par_iter().map(|(_, x)| sanitize(score(x))).collect();
         self.evaluations += scores.len();
+        self.score_calls += scores.len();
         for ((i, x), s) in fresh.into_iter().zip(scores) {
             self.particles[i] = Particle { position: x, velocity: Vector::<D>::zeros(), best: x, best_score: s };
+            self.known[i] = Some(s);
         }
         self.refresh_global();
     }
@@ -252,7 +274,7 @@ impl<const D: usize> Swarm<D> {
         let PsoParams { c1, c2, max_velocity, .. } = self.params;
         let g = self.global.0;
         let span = self.hi - self.lo;
-        for p in &mut self.particles {
+        for (p, known) in self.particles.iter_mut().zip(&mut self.known) {
             let (r1, r2) = (self.rng.next_f64(), self.rng.next_f64());
             let mut v = p.velocity * w + (p.best - p.position) * (r1 * c1) + (g - p.position) * (r2 * c2);
             for a in 0..D {
@@ -266,12 +288,26 @@ impl<const D: usize> Swarm<D> {
             if feasible(&next) {
                 p.velocity = next - p.position;
                 p.position = next;
+                *known = None;
             } else {
                 p.velocity = Vector::<D>::zeros();
             }
         }
-        let scores: Vec<f64> = self.particles.par_iter().map(|p| sanitize(score(&p.position))).collect();
-        self.evaluations += scores.len();
+        // Scored where they moved (or are not known); the same objective
+        // at the same point gives the same score.
+        let computed: Vec<Option<f64>> = self
+            .particles
+            .par_iter()
+            .zip(&self.known)
+            .map(|(p, known)| if known.is_some() { None } else { Some(sanitize(score(&p.position))) })
+            .collect();
+        self.evaluations += self.particles.len();
+        self.score_calls += computed.iter().flatten().count();
+        let scores: Vec<f64> = computed
+            .iter()
+            .zip(&mut self.known)
+            .map(|(c, k)| *k.insert(c.or(*k).unwrap_or(f64::NEG_INFINITY)))
+            .collect();
         for (p, s) in self.particles.iter_mut().zip(scores) {
             if s > p.best_score {
                 p.best = p.position;
@@ -300,17 +336,56 @@ impl<const D: usize> Swarm<D> {
         feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
         score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
     ) {
-        let rescored: Vec<(f64, f64)> = self
+        self.rescore_where(&|_| true, feasible, score);
+    }
+
+    /// [`Swarm::rescore`] after a change that `touched` says which points
+    /// it may have changed the score of (for example, the map's changed
+    /// cells within a camera's range of them): the others keep the scores
+    /// known for them, with the same result as a full rescore. Feasibility
+    /// is checked everywhere.
+    pub fn rescore_where(
+        &mut self,
+        touched: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) {
+        let stale = std::mem::take(&mut self.stale_bests);
+        // Per particle: its best's score, its position's (`None` if
+        // infeasible: not scored, as before), and the calls made.
+        let rescored: Vec<(f64, Option<f64>, usize)> = self
             .particles
             .par_iter()
-            .map(|p| {
-                let best = if feasible(&p.best) { sanitize(score(&p.best)) } else { f64::NEG_INFINITY };
-                let here = if feasible(&p.position) { sanitize(score(&p.position)) } else { f64::NEG_INFINITY };
-                (best, here)
+            .zip(&self.known)
+            .map(|(p, known)| {
+                let mut calls = 0;
+                let best = if !feasible(&p.best) {
+                    None
+                } else if !stale && p.best_score.is_finite() && !touched(&p.best) {
+                    Some(p.best_score)
+                } else {
+                    calls += 1;
+                    Some(sanitize(score(&p.best)))
+                };
+                // A particle at its best is scored once.
+                let here = if p.position == p.best {
+                    best.filter(|_| feasible(&p.position))
+                } else if !feasible(&p.position) {
+                    None
+                } else if let Some(k) = known.filter(|_| !touched(&p.position)) {
+                    Some(k)
+                } else {
+                    calls += 1;
+                    Some(sanitize(score(&p.position)))
+                };
+                (best.unwrap_or(f64::NEG_INFINITY), here, calls)
             })
             .collect();
         self.evaluations += 2 * rescored.len();
-        for (p, (best, here)) in self.particles.iter_mut().zip(rescored) {
+        self.score_calls += rescored.iter().map(|r| r.2).sum::<usize>();
+        for ((p, (best, here, _)), k) in self.particles.iter_mut().zip(rescored).zip(&mut self.known) {
+            *k = here;
+            let here = here.unwrap_or(f64::NEG_INFINITY);
             if here > best {
                 p.best = p.position;
                 p.best_score = here;
@@ -332,9 +407,24 @@ impl<const D: usize> Swarm<D> {
         &self.particles
     }
 
-    /// How many candidate evaluations the swarm has made.
+    /// How many candidate evaluations the swarm has made: one per
+    /// particle per step (its budget), whether its score was computed or,
+    /// standing where it was scored, known.
     pub fn evaluations(&self) -> usize {
         self.evaluations
+    }
+
+    /// How many times the swarm called its objective.
+    pub fn score_calls(&self) -> usize {
+        self.score_calls
+    }
+
+    /// The objective changed (for example, the point the camera looks at):
+    /// no score at a particle's position is known any more. Remembered
+    /// bests keep their scores until [`Swarm::rescore`].
+    pub fn forget_scores(&mut self) {
+        self.known.iter_mut().for_each(|k| *k = None);
+        self.stale_bests = true;
     }
 }
 
@@ -394,6 +484,72 @@ mod tests {
         // The peak (3, -1) is infeasible: the best feasible points hug the box.
         let (g, _) = run(3);
         assert!(!feasible(&Vector2::new(3.0, -1.0)) && feasible(&g));
+    }
+
+    /// Positions, velocities, bests and best scores, bit for bit.
+    fn state(s: &Swarm<2>) -> Vec<[f64; 7]> {
+        s.particles()
+            .iter()
+            .map(|p| [p.position.x, p.position.y, p.velocity.x, p.velocity.y, p.best.x, p.best.y, p.best_score])
+            .collect()
+    }
+
+    #[test]
+    fn a_particle_that_cannot_move_keeps_its_score_with_the_same_result() {
+        // A wall across the bowl: particles bump into it and stand still.
+        let feasible = |p: &Vector2<f64>| !(p.x > 1.0 && p.x < 2.0);
+        let box_ = (Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0));
+        let mut kept = Swarm::new(PsoParams::default(), box_.0, box_.1, 5, &feasible, &bowl).unwrap();
+        let mut scored = kept.clone();
+        for _ in 0..30 {
+            kept.step(&feasible, &bowl);
+            // Told the objective changed (it did not): everything is scored.
+            scored.forget_scores();
+            scored.step(&feasible, &bowl);
+            assert_eq!(state(&kept), state(&scored));
+        }
+        assert_eq!(kept.evaluations(), scored.evaluations());
+        assert_eq!(scored.score_calls(), scored.evaluations());
+        assert!(kept.score_calls() < kept.evaluations(), "{} of {}", kept.score_calls(), kept.evaluations());
+    }
+
+    #[test]
+    fn a_rescore_where_the_change_reaches_gives_the_full_rescore() {
+        let feasible = |p: &Vector2<f64>| !(p.x > 1.0 && p.x < 2.0);
+        let box_ = (Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0));
+        let mut local = Swarm::new(PsoParams::default(), box_.0, box_.1, 9, &feasible, &bowl).unwrap();
+        for _ in 0..5 {
+            local.step(&feasible, &bowl);
+        }
+        let mut full = local.clone();
+        // The objective changes within 2 of (3, -1) only (a pit there).
+        let near = |p: &Vector2<f64>| (p - Vector2::new(3.0, -1.0)).norm() < 2.0;
+        let pitted = |p: &Vector2<f64>| bowl(p) - if near(p) { 10.0 } else { 0.0 };
+        let calls = local.score_calls();
+        local.rescore_where(&near, &feasible, &pitted);
+        full.rescore(&feasible, &pitted);
+        assert_eq!(state(&local), state(&full));
+        assert_eq!(local.best(), full.best());
+        assert!(local.score_calls() - calls < 20, "{} calls", local.score_calls() - calls);
+        for _ in 0..20 {
+            local.step(&feasible, &pitted);
+            full.step(&feasible, &pitted);
+        }
+        assert_eq!(state(&local), state(&full));
+        // A rescore that is told too little keeps stale scores: the test
+        // above can fail.
+        let mut blind = full.clone();
+        let shifted = |p: &Vector2<f64>| bowl(p) - 1.0;
+        blind.rescore_where(&|_| false, &feasible, &shifted);
+        full.rescore(&feasible, &shifted);
+        assert_ne!(state(&blind), state(&full));
+        // After `forget_scores` every best is scored again.
+        let mut told = blind.clone();
+        let back = |p: &Vector2<f64>| bowl(p) - 2.0;
+        told.forget_scores();
+        told.rescore_where(&|_| false, &feasible, &back);
+        full.rescore(&feasible, &back);
+        assert_eq!(state(&told), state(&full));
     }
 
     #[test]
