@@ -485,10 +485,10 @@ impl<const D: usize> Agent<D> {
         let map_changed = self.map.version() != self.seen_map_version;
         if map_changed {
             self.seen_map_version = self.map.version();
-            self.scorer.set_obstacles(&self.map);
             let res = self.map.resolution();
-            let mut now: Vec<([i64; D], Vector<D>)> =
-                self.map.occupied_centers().into_iter().map(|c| (cell_key(&c, res), c)).collect();
+            let centres = self.map.occupied_centers();
+            self.scorer.set_occupied_cells(&centres, res);
+            let mut now: Vec<([i64; D], Vector<D>)> = centres.into_iter().map(|c| (cell_key(&c, res), c)).collect();
             now.sort_unstable_by_key(|e| e.0);
             self.map_changes = sorted_difference(&self.occupied_seen, &now).map(|e| e.1).collect();
             self.occupied_seen = now;

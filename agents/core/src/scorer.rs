@@ -162,11 +162,16 @@ impl<const D: usize> Scorer<D> {
     /// half a cell diagonal plus half a cell of a target point is left out
     /// (so an obstacle closer than that to the target is not modelled).
     pub fn set_obstacles(&mut self, map: &impl OccupancyQuery<D>) {
-        let res = map.resolution();
+        self.set_occupied_cells(&map.occupied_centers(), map.resolution());
+    }
+
+    /// As [`Scorer::set_obstacles`], from the centres of a map's occupied
+    /// cells of side `res` (for a caller that also needs those centres).
+    pub fn set_occupied_cells(&mut self, centres: &[Vector<D>], res: f64) {
         let reach = res * (0.5 * (D as f64).sqrt() + 0.5);
         let target_cells = cells_near(&self.target.points, res, reach);
         let obstacles: Vec<Vector<D>> =
-            map.occupied_centers().into_iter().filter(|c| !target_cells.contains(&cell_key(c, res))).collect();
+            centres.iter().filter(|c| !target_cells.contains(&cell_key(c, res))).copied().collect();
         self.grid = Self::build_grid(self.method, &self.target, &self.camera, &obstacles, Some(res));
     }
 
