@@ -28,13 +28,17 @@ fn rrt(c: &mut Criterion) {
     map.fill_where(|c| c.x >= 11.0 && c.x <= 15.0 && c.y >= 14.0 && c.y <= 15.0 && c.z <= 6.0);
     // The target's cells are kept out of, like the robot's own rules.
     let target = |p: &Vector3<f64>| p.x >= 9.5 && p.x <= 20.5 && p.y >= 19.5 && p.y <= 21.5 && p.z <= 10.5;
-    let check = Collision::new(
-        &map,
-        CollisionParams::default(),
-        &target,
-        Vector3::new(0.0, 0.0, 0.5),
-        Vector3::new(30.0, 30.0, 30.0),
-    );
+    // A checker per plan, as the agent builds one per tick: what it
+    // remembers of the map's cells (`Collision::free`) does not carry over.
+    let check = || {
+        Collision::new(
+            &map,
+            CollisionParams::default(),
+            &target,
+            Vector3::new(0.0, 0.0, 0.5),
+            Vector3::new(30.0, 30.0, 30.0),
+        )
+    };
     let mission = RrtStarParams::default();
     let before = RrtStarParams { informed: false, rewire_gamma: 12.0, iterations: 3000, ..mission };
     let pairs = [
@@ -51,7 +55,7 @@ fn rrt(c: &mut Criterion) {
                     seed += 1;
                     // A seed that finds no path within the budget costs the whole
                     // budget, as it does a robot.
-                    black_box(rrt_star(&check, &params, from, to, seed).map(|p| p.len()).ok())
+                    black_box(rrt_star(&check(), &params, from, to, seed).map(|p| p.len()).ok())
                 })
             });
         }
@@ -89,7 +93,7 @@ fn hybrid(c: &mut Criterion) {
     // The agent's keep-out cells (bestshot_agent's planning).
     let keep_out = cells_near(&target.points, res, collision.margin + 0.5 * res * (1.0 + 2f64.sqrt()));
     let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, res));
-    let check = Collision::new(&map, collision, &blocked, Vector2::zeros(), Vector2::new(160.0, 100.0));
+    let check = || Collision::new(&map, collision, &blocked, Vector2::zeros(), Vector2::new(160.0, 100.0));
     let params = HybridAStarParams::default();
     let pairs = [
         ("across_the_site", (Vector2::new(5.0, 5.0), 0.0), Vector2::new(80.0, 75.0)),
@@ -98,7 +102,9 @@ fn hybrid(c: &mut Criterion) {
     let mut g = c.benchmark_group("hybrid_astar_campus");
     g.measurement_time(Duration::from_secs(6)).sample_size(10);
     for (pair, from, to) in pairs {
-        g.bench_function(pair, |b| b.iter(|| black_box(hybrid_astar(&check, &params, from, to).map(|p| p.len()).ok())));
+        g.bench_function(pair, |b| {
+            b.iter(|| black_box(hybrid_astar(&check(), &params, from, to).map(|p| p.len()).ok()))
+        });
     }
     g.finish();
 }

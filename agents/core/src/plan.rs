@@ -7,6 +7,7 @@
 //! predicate says so (the known target, which the map may not have seen
 //! yet). Planners are deterministic for a given seed.
 
+use std::cell::{Cell as StdCell, OnceCell};
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
@@ -16,7 +17,7 @@ use serde::Deserialize;
 use crate::bayes::KeyMap;
 use crate::error::CoreError;
 use crate::math::{floor_i64, for_each_offset, Vector};
-use crate::occupancy::{CellState, OccupancyQuery};
+use crate::occupancy::{cell_key, CellState, OccupancyQuery};
 use crate::rng::Rng;
 
 /// Why no path was found.
@@ -50,16 +51,36 @@ impl Default for CollisionParams {
 }
 
 /// A collision checker over a map and an extra predicate.
+///
+/// The map part of [`Collision::free`] depends only on the map cell holding
+/// the point (the cells checked are that cell's neighbours within the
+/// margin), so it is answered once per cell and remembered: a planner's
+/// search asks about the same cell many times (hybrid A*'s headings and arc
+/// samples, RRT*'s edges). The map is borrowed for the checker's life, so
+/// what it remembers cannot go stale.
 pub struct Collision<'a, const D: usize, M: OccupancyQuery<D>> {
     map: &'a M,
     params: CollisionParams,
     blocked: &'a dyn Fn(&Vector<D>) -> bool,
     lo: Vector<D>,
     hi: Vector<D>,
-    /// The offsets (whole cells) from a position to the points whose cells
-    /// [`Collision::free`] checks: those within the margin plus half a cell.
-    offsets: Vec<Vector<D>>,
+    /// The cells, relative to the one holding a point, that
+    /// [`Collision::free`] checks: those whose offset lies within the margin
+    /// plus half a cell.
+    offsets: Vec<[i64; D]>,
+    /// The cell of `lo`, and how many cells the box spans per axis.
+    key_lo: [i64; D],
+    dims: [usize; D],
+    /// How many cells the box spans, if few enough to remember.
+    memo_cells: Option<usize>,
+    /// Per cell of the box, once asked: 1 if its neighbourhood is clear,
+    /// 2 if not (0: not asked yet). Allocated at the first question.
+    memo: OnceCell<Vec<StdCell<u8>>>,
 }
+
+/// The most cells a [`Collision`]'s box may span for it to remember its
+/// answers (16 MiB); a larger box asks the map every time.
+const MEMO_CELLS: usize = 1 << 24;
 
 impl<const D: usize, M: OccupancyQuery<D>> std::fmt::Debug for Collision<'_, D, M> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -80,14 +101,17 @@ impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
         let n = (params.margin / res).ceil() as i64;
         let mut offsets = Vec::new();
         for_each_offset::<D>(n, |offset| {
-            let q = Vector::<D>::from_fn(|a, _| offset[a] as f64 * res);
             let d2: f64 = (0..D).map(|a| (offset[a] as f64 * res).powi(2)).sum();
             if d2 <= (params.margin + 0.5 * res).powi(2) {
-                offsets.push(q);
+                offsets.push(offset);
             }
             true
         });
-        Collision { map, params, blocked, lo, hi, offsets }
+        let key_lo = cell_key(&lo, res);
+        let key_hi = cell_key(&hi, res);
+        let dims = std::array::from_fn(|a| (key_hi[a] - key_lo[a] + 1).max(0) as usize);
+        let memo_cells = dims.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).filter(|&n| n <= MEMO_CELLS);
+        Collision { map, params, blocked, lo, hi, offsets, key_lo, dims, memo_cells, memo: OnceCell::new() }
     }
 
     /// Whether the robot may stand at `p`.
@@ -95,8 +119,42 @@ impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
         if (0..D).any(|a| p[a] < self.lo[a] || p[a] > self.hi[a]) || (self.blocked)(p) {
             return false;
         }
+        let key = cell_key(p, self.map.resolution());
+        let Some(memo) = self.memo() else {
+            return self.cell_clear(&key);
+        };
+        let mut flat = 0;
+        for a in (0..D).rev() {
+            // Inside the box, so inside its cells, but for a point that is
+            // not a number.
+            let i = key[a] - self.key_lo[a];
+            if !(0..self.dims[a] as i64).contains(&i) {
+                return self.cell_clear(&key);
+            }
+            flat = flat * self.dims[a] + i as usize;
+        }
+        match memo[flat].get() {
+            1 => true,
+            2 => false,
+            _ => {
+                let clear = self.cell_clear(&key);
+                memo[flat].set(if clear { 1 } else { 2 });
+                clear
+            }
+        }
+    }
+
+    fn memo(&self) -> Option<&[StdCell<u8>]> {
+        let cells = self.memo_cells?;
+        Some(self.memo.get_or_init(|| vec![StdCell::new(0); cells]))
+    }
+
+    /// Whether every cell within the margin of cell `key` is clear.
+    fn cell_clear(&self, key: &[i64; D]) -> bool {
+        let res = self.map.resolution();
         let unknown_is_free = self.params.unknown_is_free;
-        self.map.all_cells(self.offsets.iter().map(|o| p + o), |state| match state {
+        let centre = |o: &[i64; D]| Vector::<D>::from_fn(|a, _| ((key[a] + o[a]) as f64 + 0.5) * res);
+        self.map.all_cells(self.offsets.iter().map(centre), |state| match state {
             CellState::Occupied => false,
             CellState::Unknown => unknown_is_free,
             CellState::Free => true,
@@ -544,6 +602,60 @@ mod tests {
         // A wall across the middle with a gap at the top.
         m.fill_where(|c| (19.0..21.0).contains(&c.x) && c.y < 30.0);
         m
+    }
+
+    /// What [`Collision::free`] answered before it remembered cells: every
+    /// offset within the margin plus half a cell, added to the point itself.
+    fn free_per_point<const D: usize, M: OccupancyQuery<D>>(
+        map: &M,
+        margin: f64,
+        lo: &Vector<D>,
+        hi: &Vector<D>,
+        p: &Vector<D>,
+    ) -> bool {
+        let res = map.resolution();
+        if (0..D).any(|a| p[a] < lo[a] || p[a] > hi[a]) {
+            return false;
+        }
+        for_each_offset::<D>((margin / res).ceil() as i64, |o| {
+            let q = Vector::<D>::from_fn(|a, _| o[a] as f64 * res);
+            q.norm_squared() > (margin + 0.5 * res).powi(2) || map.state(&(p + q)) != CellState::Occupied
+        })
+    }
+
+    #[test]
+    fn a_remembered_cell_answers_what_a_check_per_point_does() {
+        let mut map = StaticOccupancy::new(Vector2::zeros(), Vector2::new(20.0, 12.0), 0.5).unwrap();
+        // Scattered occupied cells, about one in six.
+        map.fill_where(|c| ((c.x * 7.3 + c.y * 13.1).sin() * 1e4).fract().abs() < 0.17);
+        let none = |_: &Vector2<f64>| false;
+        let (lo, hi) = (Vector2::new(1.0, 0.5), Vector2::new(19.0, 11.5));
+        let mut rng = Rng::new(3);
+        let points: Vec<Vector2<f64>> =
+            (0..4000).map(|_| Vector2::new(rng.next_f64() * 20.0, rng.next_f64() * 12.0)).collect();
+        let (mut free, mut blocked) = (0, 0);
+        for margin in [0.3, 0.5, 1.2] {
+            let params = CollisionParams { margin, unknown_is_free: true };
+            let check = Collision::new(&map, params, &none, lo, hi);
+            // No box too large to remember: the same answers, asked afresh.
+            let far = Vector2::repeat(1e5);
+            let unremembered = Collision::new(&map, params, &none, -far, far);
+            assert!(unremembered.memo_cells.is_none());
+            // Twice over: the second pass answers from memory.
+            for p in points.iter().chain(&points) {
+                let want = free_per_point(&map, margin, &lo, &hi, p);
+                assert_eq!(check.free(p), want, "margin {margin} at {p:?}");
+                let inside = free_per_point(&map, margin, &-far, &far, p);
+                assert_eq!(unremembered.free(p), inside, "margin {margin} at {p:?}");
+                if want {
+                    free += 1;
+                } else {
+                    blocked += 1;
+                }
+            }
+        }
+        // Both answers were asked for many times.
+        assert!(free > 2000 && blocked > 2000, "{free} free, {blocked} blocked");
     }
 
     #[test]
