@@ -32,6 +32,10 @@ pub enum PlanError {
     /// The search ran out of budget without reaching the goal.
     #[error("no path found within {0} expansions")]
     Exhausted(usize),
+    /// No way through the map's free cells leads from the start to the
+    /// goal (hybrid A*'s grid distance found none).
+    #[error("the goal cannot be reached: the map blocks every way to it")]
+    Unreachable,
 }
 
 /// Collision checking shared by both planners.
@@ -119,14 +123,28 @@ impl<'a, const D: usize, M: OccupancyQuery<D>> Collision<'a, D, M> {
         if (0..D).any(|a| p[a] < self.lo[a] || p[a] > self.hi[a]) || (self.blocked)(p) {
             return false;
         }
-        let key = cell_key(p, self.map.resolution());
+        self.map_clear(&cell_key(p, self.map.resolution()))
+    }
+
+    /// Whether the robot may stand at the centre of cell `key`, but for the
+    /// box (a cell the box cuts counts).
+    fn cell_free(&self, key: &[i64; D]) -> bool {
+        let res = self.map.resolution();
+        let centre = Vector::<D>::from_fn(|a, _| (key[a] as f64 + 0.5) * res);
+        !(self.blocked)(&centre) && self.map_clear(key)
+    }
+
+    /// The map part of [`Collision::free`] for the points of cell `key`,
+    /// remembered.
+    fn map_clear(&self, key: &[i64; D]) -> bool {
+        let key = *key;
         let Some(memo) = self.memo() else {
             return self.cell_clear(&key);
         };
         let mut flat = 0;
         for a in (0..D).rev() {
-            // Inside the box, so inside its cells, but for a point that is
-            // not a number.
+            // A key outside the box's cells (of a point that is not a
+            // number) is answered without memory.
             let i = key[a] - self.key_lo[a];
             if !(0..self.dims[a] as i64).contains(&i) {
                 return self.cell_clear(&key);
@@ -200,7 +218,22 @@ pub struct HybridAStarParams {
     /// Cost factor of driving in reverse (as in Dolgov et al.'s hybrid A*);
     /// 0 disables reverse motion.
     pub reverse_cost: f64,
+    /// The weight of the grid distance in the heuristic: the shortest way
+    /// around what the map blocks, on the map's cells (Dolgov et al.'s
+    /// "holonomic with obstacles" heuristic), where it exceeds the straight
+    /// line. 0 (the default): the straight line alone, as before. Up to
+    /// [`GRID_LOWER_BOUND`] the heuristic stays about a lower bound of the
+    /// path's length (an octile grid distance exceeds the straight line by
+    /// at most 8.24 %), so the plans are as short, found with fewer
+    /// expansions; 1 is Dolgov et al.'s, faster still, with plans up to a
+    /// few percent longer.
+    pub grid_heuristic: f64,
 }
+
+/// The largest [`HybridAStarParams::grid_heuristic`] weight that keeps the
+/// heuristic about a lower bound: `1 / 1.0824`, the octile distance's
+/// largest excess over the straight line.
+pub const GRID_LOWER_BOUND: f64 = 0.9239;
 
 impl Default for HybridAStarParams {
     fn default() -> Self {
@@ -212,6 +245,7 @@ impl Default for HybridAStarParams {
             goal_tolerance: 1.0,
             max_expansions: 200_000,
             reverse_cost: 2.0,
+            grid_heuristic: 0.0,
         }
     }
 }
@@ -228,6 +262,12 @@ impl HybridAStarParams {
             if !(v.is_finite() && v > 0.0) {
                 return Err(CoreError::invalid(name, format!("{v} is not positive")));
             }
+        }
+        if !(self.grid_heuristic.is_finite() && (0.0..=1.0).contains(&self.grid_heuristic)) {
+            return Err(CoreError::invalid(
+                "planner.grid_heuristic",
+                format!("{} is not a weight from 0 to 1", self.grid_heuristic),
+            ));
         }
         if !(self.reverse_cost.is_finite() && self.reverse_cost >= 0.0) {
             return Err(CoreError::invalid("planner.reverse_cost", format!("{} is negative", self.reverse_cost)));
@@ -268,10 +308,111 @@ impl Ord for Open {
     }
 }
 
+/// The shortest distance, over the map's cells, from a cell to the goal's
+/// cell around the cells the checker rejects: hybrid A*'s "holonomic with obstacles" heuristic (Dolgov et
+/// al., 2008). It is computed on demand, by an A* search backwards from
+/// the goal's cell towards the start's that resumes whenever a cell not yet
+/// settled is asked for (Reverse Resumable A*, Silver 2005): a plan asks
+/// only for the cells near its way, not for the whole map. Moves go to the
+/// 8 neighbours (corners may be cut: a lower bound on what the vehicle
+/// needs), of length one cell or a diagonal, into cells
+/// [`Collision::cell_free`] clears.
+struct GridDistance<'c, 'a, M: OccupancyQuery<2>> {
+    check: &'c Collision<'a, 2, M>,
+    res: f64,
+    /// The start's cell, where the backward search heads.
+    start: [i64; 2],
+    /// Per cell of the checker's box: the distance found so far.
+    dist: Vec<f64>,
+    /// Whether that distance is final.
+    settled: Vec<bool>,
+    open: BinaryHeap<Open>,
+}
+
+impl<'c, 'a, M: OccupancyQuery<2>> GridDistance<'c, 'a, M> {
+    /// `None` if the checker's box is too large to hold a distance a cell.
+    fn new(check: &'c Collision<'a, 2, M>, start: &Vector2<f64>, goal: &Vector2<f64>) -> Option<Self> {
+        let cells = check.memo_cells?;
+        let res = check.map.resolution();
+        let mut grid = GridDistance {
+            check,
+            res,
+            start: cell_key(start, res),
+            dist: vec![f64::INFINITY; cells],
+            settled: vec![false; cells],
+            open: BinaryHeap::new(),
+        };
+        let g = cell_key(goal, res);
+        let id = grid.flat(&g)?;
+        grid.dist[id] = 0.0;
+        grid.open.push(Open { f: grid.to_start(&g), id });
+        Some(grid)
+    }
+
+    fn flat(&self, key: &[i64; 2]) -> Option<usize> {
+        let (i, j) = (key[0] - self.check.key_lo[0], key[1] - self.check.key_lo[1]);
+        let (w, h) = (self.check.dims[0] as i64, self.check.dims[1] as i64);
+        ((0..w).contains(&i) && (0..h).contains(&j)).then(|| (j * w + i) as usize)
+    }
+
+    fn key(&self, flat: usize) -> [i64; 2] {
+        let w = self.check.dims[0];
+        [(flat % w) as i64 + self.check.key_lo[0], (flat / w) as i64 + self.check.key_lo[1]]
+    }
+
+    /// The octile distance to the start's cell: the backward search's
+    /// heuristic (consistent, so a cell is settled when it is popped).
+    fn to_start(&self, key: &[i64; 2]) -> f64 {
+        let (dx, dy) = ((key[0] - self.start[0]).abs() as f64, (key[1] - self.start[1]).abs() as f64);
+        self.res * (dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy))
+    }
+
+    /// The grid distance from `p`'s cell to the goal's; infinite if the
+    /// map's free cells do not connect them.
+    fn at(&mut self, p: &Vector2<f64>) -> f64 {
+        let Some(want) = self.flat(&cell_key(p, self.res)) else { return 0.0 };
+        while !self.settled[want] {
+            let Some(Open { id, .. }) = self.open.pop() else { break };
+            if self.settled[id] {
+                continue;
+            }
+            self.settled[id] = true;
+            let key = self.key(id);
+            for (dx, dy) in [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)] {
+                let next = [key[0] + dx, key[1] + dy];
+                let Some(n) = self.flat(&next) else { continue };
+                let step = if dx != 0 && dy != 0 { std::f64::consts::SQRT_2 } else { 1.0 };
+                let d = self.dist[id] + step * self.res;
+                if self.settled[n] || d >= self.dist[n] {
+                    continue;
+                }
+                if !self.check.cell_free(&next) {
+                    continue;
+                }
+                self.dist[n] = d;
+                self.open.push(Open { f: d + self.to_start(&next), id: n });
+            }
+        }
+        if self.settled[want] {
+            self.dist[want]
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
 /// Hybrid A* from `start` to within `goal_tolerance` of `goal`: forward
-/// (and, unless `reverse_cost` is 0, reverse) arcs of curvature `-1/R, 0, +1/R`, a lattice over position and heading
-/// for duplicate detection, Euclidean distance as the heuristic. Returns
-/// the poses along the path, start first.
+/// (and, unless `reverse_cost` is 0, reverse) arcs of curvature `-1/R, 0,
+/// +1/R`, a lattice over position and heading for duplicate detection.
+/// The heuristic is the straight-line distance to the goal, or with a
+/// `grid_heuristic` weight the larger of that and the weighted
+/// [`GridDistance`] less a cell and a half (for where in its cell a pose
+/// lies). A pose whose cell
+/// the grid search cannot connect to the goal's is not searched from: the
+/// arcs' samples lie at most half a cell apart, so a vehicle's way passes
+/// through neighbouring cells the checker clears (exact for a checker
+/// whose `blocked` predicate is a function of the map's cell, as the
+/// agent's keep-out is). Returns the poses along the path, start first.
 pub fn hybrid_astar<M: OccupancyQuery<2>>(
     check: &Collision<'_, 2, M>,
     params: &HybridAStarParams,
@@ -292,8 +433,23 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
     let mut nodes: Vec<(Pose2, f64, usize)> = vec![(start, 0.0, usize::MAX)];
     let mut best_g: KeyMap<(i64, i64, i64), f64> = KeyMap::default();
     best_g.insert(key(&start), 0.0);
+    let weight = params.grid_heuristic;
+    let mut grid = if weight > 0.0 { GridDistance::new(check, &start.0, &goal) } else { None };
+    let slack = 1.5 * check.map.resolution();
+    let mut heuristic = |p: &Vector2<f64>| {
+        let line = (goal - p).norm();
+        match grid.as_mut().map(|g| g.at(p)) {
+            Some(d) if d.is_infinite() => d,
+            Some(d) => line.max(weight * d - slack),
+            None => line,
+        }
+    };
+    let h0 = heuristic(&start.0);
+    if h0.is_infinite() {
+        return Err(PlanError::Unreachable);
+    }
     let mut open = BinaryHeap::new();
-    open.push(Open { f: (goal - start.0).norm(), id: 0 });
+    open.push(Open { f: h0, id: 0 });
     let curvatures = [-1.0 / params.turning_radius, 0.0, 1.0 / params.turning_radius];
     let samples = ((params.step / (0.5 * check.map.resolution())).ceil() as usize).max(1);
     let mut expansions = 0;
@@ -339,9 +495,13 @@ pub fn hybrid_astar<M: OccupancyQuery<2>>(
             if best_g.get(&kk).is_some_and(|&b| cost >= b - 1e-9) {
                 continue;
             }
+            let h = heuristic(&p.0);
+            if h.is_infinite() {
+                continue;
+            }
             best_g.insert(kk, cost);
             nodes.push((p, cost, id));
-            open.push(Open { f: cost + (goal - p.0).norm(), id: nodes.len() - 1 });
+            open.push(Open { f: cost + h, id: nodes.len() - 1 });
         }
     }
     Err(PlanError::Exhausted(expansions.min(params.max_expansions)))
@@ -689,6 +849,72 @@ mod tests {
         assert!(matches!(r, Err(PlanError::Exhausted(_))), "{r:?}");
         let r = hybrid_astar(&check, &params, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(20.0, 5.0));
         assert!(matches!(r, Err(PlanError::GoalBlocked(_))));
+    }
+
+    fn path_length(path: &[Pose2]) -> f64 {
+        path.windows(2).map(|w| (w[1].0 - w[0].0).norm()).sum()
+    }
+
+    /// The grid heuristic plans as the straight line's does: the same goals
+    /// reached, as short at the lower-bound weight, at most a few percent
+    /// longer at Dolgov et al.'s weight, every step free.
+    #[test]
+    fn the_grid_heuristic_plans_as_short_as_the_straight_line() {
+        let mut map = wall_map_2d();
+        // A second wall, with its gap at the bottom: a way that zigzags.
+        map.fill_where(|c| (29.0..30.0).contains(&c.x) && c.y > 10.0);
+        let none = |_: &Vector2<f64>| false;
+        let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
+        // The grid's way from (5, 5) to (35, 5) climbs over both walls'
+        // ends (x 19-21 up to y 30; x 29-30 from y 10) and comes back
+        // down: about 2 x 27 m up and down plus 10 m across, where the
+        // straight line is 30 m.
+        let mut grid = GridDistance::new(&check, &Vector2::new(5.0, 5.0), &Vector2::new(35.0, 5.0)).unwrap();
+        let d = grid.at(&Vector2::new(5.0, 5.0));
+        assert!((60.0..75.0).contains(&d), "grid distance {d}");
+        let line = HybridAStarParams::default();
+        assert_eq!(line.grid_heuristic, 0.0, "the straight line is the default");
+        let pairs = [
+            ((Vector2::new(5.0, 5.0), 0.0), Vector2::new(35.0, 5.0)),
+            ((Vector2::new(5.0, 35.0), -1.0), Vector2::new(37.0, 30.0)),
+            ((Vector2::new(10.0, 20.0), 3.0), Vector2::new(25.0, 25.0)),
+            ((Vector2::new(36.0, 36.0), 3.1), Vector2::new(3.0, 3.0)),
+        ];
+        for (weight, most) in [(GRID_LOWER_BOUND, 1.01), (1.0, 1.05)] {
+            let grid = HybridAStarParams { grid_heuristic: weight, ..line };
+            for (from, to) in pairs {
+                let a = hybrid_astar(&check, &line, from, to).unwrap();
+                let b = hybrid_astar(&check, &grid, from, to).unwrap();
+                assert!((b.last().unwrap().0 - to).norm() <= grid.goal_tolerance);
+                let (la, lb) = (path_length(&a), path_length(&b));
+                assert!(lb <= most * la, "weight {weight}, {from:?} -> {to:?}: {lb:.2} m against {la:.2} m");
+                assert!(b.windows(2).all(|w| check.segment_free(&w[0].0, &w[1].0)));
+            }
+        }
+    }
+
+    #[test]
+    fn the_grid_heuristic_knows_an_unreachable_goal_at_once() {
+        let mut map = wall_map_2d();
+        map.fill_where(|c| (19.0..21.0).contains(&c.x));
+        let none = |_: &Vector2<f64>| false;
+        let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
+        // A budget of one expansion: the straight line's search cannot
+        // tell the goal is unreachable, the grid's needs no expansion.
+        let params = HybridAStarParams { max_expansions: 1, ..HybridAStarParams::default() };
+        let from = (Vector2::new(5.0, 5.0), 0.0);
+        let r = hybrid_astar(&check, &params, from, Vector2::new(35.0, 5.0));
+        assert!(matches!(r, Err(PlanError::Exhausted(_))), "{r:?}");
+        let grid = HybridAStarParams { grid_heuristic: GRID_LOWER_BOUND, ..params };
+        let r = hybrid_astar(&check, &grid, from, Vector2::new(35.0, 5.0));
+        assert_eq!(r, Err(PlanError::Unreachable));
+        // On the start's side, the same budget of one is not enough, but
+        // the search is not called unreachable.
+        let r = hybrid_astar(&check, &grid, from, Vector2::new(15.0, 5.0));
+        assert!(matches!(r, Err(PlanError::Exhausted(_))), "{r:?}");
+        // And a weight outside 0 to 1 is refused, naming its key.
+        let bad = HybridAStarParams { grid_heuristic: 1.5, ..params }.validate().unwrap_err();
+        assert!(bad.to_string().contains("planner.grid_heuristic"), "{bad}");
     }
 
     #[test]
