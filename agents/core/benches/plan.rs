@@ -17,7 +17,9 @@
 
 use bestshot_core::bayes::{BayesMap, LogOddsParams};
 use bestshot_core::occupancy::{cell_key, cells_near, StaticOccupancy};
-use bestshot_core::plan::{hybrid_astar, rrt_star, Collision, CollisionParams, HybridAStarParams, RrtStarParams};
+use bestshot_core::plan::{
+    hybrid_astar, rrt_star, Collision, CollisionParams, HybridAStarParams, RrtStarParams, GRID_LOWER_BOUND,
+};
 use bestshot_core::target::Target;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::{Vector2, Vector3};
@@ -94,7 +96,12 @@ fn hybrid(c: &mut Criterion) {
     let keep_out = cells_near(&target.points, res, collision.margin + 0.5 * res * (1.0 + 2f64.sqrt()));
     let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, res));
     let check = || Collision::new(&map, collision, &blocked, Vector2::zeros(), Vector2::new(160.0, 100.0));
-    let params = HybridAStarParams::default();
+    let line = HybridAStarParams::default();
+    let heuristics = [
+        ("line", line),
+        ("grid_lower_bound", HybridAStarParams { grid_heuristic: GRID_LOWER_BOUND, ..line }),
+        ("grid_1", HybridAStarParams { grid_heuristic: 1.0, ..line }),
+    ];
     let pairs = [
         ("across_the_site", (Vector2::new(5.0, 5.0), 0.0), Vector2::new(80.0, 75.0)),
         ("around_a_building", (Vector2::new(40.0, 38.0), 0.0), Vector2::new(40.0, 62.0)),
@@ -102,9 +109,11 @@ fn hybrid(c: &mut Criterion) {
     let mut g = c.benchmark_group("hybrid_astar_campus");
     g.measurement_time(Duration::from_secs(6)).sample_size(10);
     for (pair, from, to) in pairs {
-        g.bench_function(pair, |b| {
-            b.iter(|| black_box(hybrid_astar(&check(), &params, from, to).map(|p| p.len()).ok()))
-        });
+        for (name, params) in heuristics {
+            g.bench_function(format!("{pair}/{name}"), |b| {
+                b.iter(|| black_box(hybrid_astar(&check(), &params, from, to).map(|p| p.len()).ok()))
+            });
+        }
     }
     g.finish();
 }
