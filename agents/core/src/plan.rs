@@ -838,11 +838,16 @@ mod tests {
         }
     }
 
-    #[test]
-    fn hybrid_astar_reports_unreachable_and_blocked_goals() {
+    /// The wall without its gap: the right half cannot be reached.
+    fn enclosed_map_2d() -> StaticOccupancy<2> {
         let mut map = wall_map_2d();
         map.fill_where(|c| (19.0..21.0).contains(&c.x));
-        let none = |_: &Vector2<f64>| false;
+        map
+    }
+
+    #[test]
+    fn hybrid_astar_reports_unreachable_and_blocked_goals() {
+        let (map, none) = (enclosed_map_2d(), |_: &Vector2<f64>| false);
         let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
         let params = HybridAStarParams { max_expansions: 20_000, ..HybridAStarParams::default() };
         let r = hybrid_astar(&check, &params, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(35.0, 5.0));
@@ -895,9 +900,7 @@ mod tests {
 
     #[test]
     fn the_grid_heuristic_knows_an_unreachable_goal_at_once() {
-        let mut map = wall_map_2d();
-        map.fill_where(|c| (19.0..21.0).contains(&c.x));
-        let none = |_: &Vector2<f64>| false;
+        let (map, none) = (enclosed_map_2d(), |_: &Vector2<f64>| false);
         let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
         // A budget of one expansion: the straight line's search cannot
         // tell the goal is unreachable, the grid's needs no expansion.
