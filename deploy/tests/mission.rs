@@ -44,11 +44,13 @@ fn the_default_mission_covers_the_building_with_few_good_photos() {
     assert!(std::fs::read(out.join("map.png")).unwrap().starts_with(b"\x89PNG"));
 
     // Same seed, same mission.
-    let again = run(&out_dir("b"), "1");
+    let again_out = out_dir("b");
+    let again = run(&again_out, "1");
     for key in ["coverage", "photos", "path_length_m", "mission_time_s", "end_reason"] {
         assert_eq!(r[key], again[key], "{key} differs between two runs with one seed");
     }
     std::fs::remove_dir_all(&out).ok();
+    std::fs::remove_dir_all(&again_out).ok();
 }
 
 #[test]
