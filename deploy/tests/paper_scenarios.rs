@@ -1,4 +1,5 @@
-//! The paper's four scenarios (and every face of its 3D box), end to end through `bestshot run` in a real
+//! The paper's four scenarios (and every face of its 3D box, and a house
+//! brought as a triangle mesh), end to end through `bestshot run` in a real
 //! process: each is covered (95 % of target points, judged against ground
 //! truth), without a collision, within a stated number of photos; the
 //! frontier baseline needs clearly more photos than bestshot in 3D; the T
@@ -58,6 +59,15 @@ fn paper_3d_is_covered_with_at_most_three_photos_and_frontier_needs_far_more() {
 fn every_face_of_the_paper_3d_box_is_covered_with_at_most_six_photos() {
     // The 1 m end walls and the roof too (issue 14): 5 photos at 0.993.
     check_covered("paper-3d-all-faces", 6);
+}
+
+#[test]
+fn the_house_mesh_is_covered_with_at_most_five_photos() {
+    // A target from an OBJ file, sampled as densely as a box face (4 photos
+    // at 0.990 in 48 s of mission time). Sampled 4.5 times as densely, a
+    // candidate's local GP solve took tens of milliseconds after 3 photos,
+    // and under `bestshot sim` a tick outlasted the world's frame timeout.
+    check_covered("house-mesh", 5);
 }
 
 #[test]

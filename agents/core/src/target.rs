@@ -194,6 +194,149 @@ fn sample_edge(
     }
 }
 
+/// Points on the triangle `a b c`, about `resolution` apart, as on a box
+/// face: the triangle's largest angle, at `o`, spans a lattice of cells
+/// along its two sides `o -> p` and `o -> q`, each side cut into equal
+/// pieces at most `resolution` long. A cell inside the triangle gives its
+/// centre; a cell the far side cuts gives the centroid of its part inside.
+///
+/// An obtuse triangle is first split in two right-angled ones by its
+/// altitude. The cells' centres then form a lattice with sides at most
+/// `resolution` at an angle from 60 to 90 degrees: its covering radius is
+/// at most `resolution / sqrt(2)` (that of the square lattice), so spheres
+/// of `c_r` at least that large leave no gap to see through away from the
+/// cut cells (near them, `tests::mesh_points_cover_every_triangle`
+/// measures it).
+/// Splitting the triangle into `n^2` congruent copies instead, with `n` set
+/// by the longest side, oversampled long thin triangles (a quad's halves):
+/// 5 times the box faces' density on `house.obj`.
+fn sample_triangle(a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>, resolution: f64, out: &mut Vec<Vector3<f64>>) {
+    let (la, lb, lc) = ((c - b).norm(), (a - c).norm(), (b - a).norm());
+    let (o, p, q) = if la >= lb && la >= lc {
+        (a, b, c)
+    } else if lb >= lc {
+        (b, c, a)
+    } else {
+        (c, a, b)
+    };
+    if (p - o).dot(&(q - o)) < 0.0 {
+        // Obtuse at `o`: its lattice's cells would be long thin rhombi. The
+        // altitude from `o` splits it into two triangles right-angled at its
+        // foot `f`.
+        let pq = q - p;
+        let f = p + pq * ((o - p).dot(&pq) / pq.norm_squared());
+        sample_lattice(&f, o, p, resolution, out);
+        sample_lattice(&f, q, o, resolution, out);
+    } else {
+        sample_lattice(o, p, q, resolution, out);
+    }
+}
+
+/// [`sample_triangle`]'s lattice at the corner `o` (not obtuse) of `o p q`.
+fn sample_lattice(o: &Vector3<f64>, p: &Vector3<f64>, q: &Vector3<f64>, resolution: f64, out: &mut Vec<Vector3<f64>>) {
+    let (u, v) = (p - o, q - o);
+    let nu = (u.norm() / resolution).ceil().max(1.0) as usize;
+    let nv = (v.norm() / resolution).ceil().max(1.0) as usize;
+    // In the coordinates (s, t) of `o + s u + t v`, the triangle is
+    // `s, t >= 0, s + t <= 1`: an affine map, so centroids map to centroids.
+    const EPS: f64 = 1e-12;
+    for i in 0..nu {
+        let (s0, s1) = (i as f64 / nu as f64, (i + 1) as f64 / nu as f64);
+        for j in 0..nv {
+            let (t0, t1) = (j as f64 / nv as f64, (j + 1) as f64 / nv as f64);
+            if s0 + t0 >= 1.0 - EPS {
+                break;
+            }
+            let (s, t) = if s1 + t1 <= 1.0 + EPS {
+                (0.5 * (s0 + s1), 0.5 * (t0 + t1))
+            } else {
+                clipped_centroid([(s0, t0), (s1, t0), (s1, t1), (s0, t1)])
+            };
+            out.push(o + u * s + v * t);
+        }
+    }
+}
+
+/// The centroid of the part of a convex quadrilateral (counter-clockwise)
+/// where `s + t <= 1`, which must have some of it.
+fn clipped_centroid(quad: [(f64, f64); 4]) -> (f64, f64) {
+    let inside = |(s, t): (f64, f64)| 1.0 - s - t;
+    let mut poly: Vec<(f64, f64)> = Vec::with_capacity(5);
+    for k in 0..4 {
+        let (p, q) = (quad[k], quad[(k + 1) % 4]);
+        let (fp, fq) = (inside(p), inside(q));
+        if fp >= 0.0 {
+            poly.push(p);
+        }
+        if (fp >= 0.0) != (fq >= 0.0) {
+            let w = fp / (fp - fq);
+            poly.push((p.0 + w * (q.0 - p.0), p.1 + w * (q.1 - p.1)));
+        }
+    }
+    let (mut area, mut cs, mut ct) = (0.0, 0.0, 0.0);
+    for k in 0..poly.len() {
+        let (p, q) = (poly[k], poly[(k + 1) % poly.len()]);
+        let cross = p.0 * q.1 - q.0 * p.1;
+        area += cross;
+        cs += (p.0 + q.0) * cross;
+        ct += (p.1 + q.1) * cross;
+    }
+    if area.abs() < 1e-18 {
+        // A sliver: the mean of its corners.
+        let n = poly.len().max(1) as f64;
+        return (poly.iter().map(|p| p.0).sum::<f64>() / n, poly.iter().map(|p| p.1).sum::<f64>() / n);
+    }
+    (cs / (3.0 * area), ct / (3.0 * area))
+}
+
+/// Points for the small triangles (`(centroid, normal)`): their
+/// centroids, in order along the axes, each kept unless a kept one facing
+/// the same way (normals within 30 degrees) lies within `SMALL_SPACING *
+/// resolution`. Every surface point then lies within that distance plus
+/// its triangle's reach (at most `2 resolution / 3`) of a target point.
+/// One point per small triangle instead made the target as dense as the
+/// mesh.
+fn thin_small_triangles(
+    small: &[(Vector3<f64>, Vector3<f64>)],
+    resolution: f64,
+    points: &mut Vec<Vector3<f64>>,
+    normals: &mut Vec<Vector3<f64>>,
+) {
+    let spacing = SMALL_SPACING * resolution;
+    let cube = |p: &Vector3<f64>| p.map(|x| (x / spacing).floor() as i64);
+    let mut order: Vec<usize> = (0..small.len()).collect();
+    order.sort_by(|&i, &j| {
+        let (a, b) = (&small[i].0, &small[j].0);
+        a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)).then(a.z.total_cmp(&b.z)).then(i.cmp(&j))
+    });
+    let mut kept: std::collections::HashMap<[i64; 3], Vec<usize>> = std::collections::HashMap::new();
+    for i in order {
+        let (p, n) = &small[i];
+        let c = cube(p);
+        let mut near = false;
+        'search: for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    for &j in kept.get(&[c.x + dx, c.y + dy, c.z + dz]).map_or(&[][..], Vec::as_slice) {
+                        if (small[j].0 - p).norm() < spacing && small[j].1.dot(n) >= 0.866 {
+                            near = true;
+                            break 'search;
+                        }
+                    }
+                }
+            }
+        }
+        if !near {
+            kept.entry([c.x, c.y, c.z]).or_default().push(i);
+            points.push(*p);
+            normals.push(*n);
+        }
+    }
+}
+
+/// [`thin_small_triangles`]'s spacing, in resolutions.
+const SMALL_SPACING: f64 = 0.7;
+
 /// Signed area of a polygon (positive if counter-clockwise).
 pub fn signed_area(poly: &[Vector2<f64>]) -> f64 {
     let mut a = 0.0;
@@ -254,15 +397,18 @@ impl Target<3> {
         Target::from_points(points, normals, resolution)
     }
 
-    /// Discretizes a triangle mesh: each triangle is split into `n^2`
-    /// congruent sub-triangles (`n` chosen so that sub-edges are at most
-    /// `resolution` long) and a target point is placed at each centroid, with
-    /// the triangle's normal (from its winding). Downward-facing triangles at
-    /// or below `ground` are left out.
+    /// Discretizes a triangle mesh at the box faces' density (about one
+    /// point per `resolution^2`), each point with its triangle's normal (from
+    /// the winding): a triangle longer than the resolution by
+    /// [`sample_triangle`], smaller ones by [`thin_small_triangles`].
+    /// Downward-facing triangles at or below `ground` are left out.
     pub fn from_mesh(mesh: &TriangleMesh, resolution: f64, ground: Option<f64>) -> Result<Self, CoreError> {
         check_resolution(resolution)?;
         let mut points = Vec::new();
         let mut normals = Vec::new();
+        // Triangles no longer than the resolution (a scanned or finely
+        // tessellated model): (centroid, normal).
+        let mut small = Vec::new();
         for tri in &mesh.triangles {
             let [a, b, c] = tri.map(|i| mesh.vertices[i]);
             let normal = (b - a).cross(&(c - a));
@@ -276,27 +422,14 @@ impl Target<3> {
                     continue;
                 }
             }
-            // Sub-edges at most `resolution`: every point of a sub-triangle
-            // then lies within resolution / sqrt(3) of its centroid, so
-            // spheres of c_r >= 0.6 resolution leave no gap to see through.
-            let longest = (b - a).norm().max((c - b).norm()).max((a - c).norm());
-            let n = (longest / resolution).ceil().max(1.0) as usize;
-            let e1 = (b - a) / n as f64;
-            let e2 = (c - a) / n as f64;
-            for i in 0..n {
-                for j in 0..(n - i) {
-                    // Upward sub-triangle (i, j), (i+1, j), (i, j+1).
-                    let base = a + e1 * i as f64 + e2 * j as f64;
-                    points.push(base + (e1 + e2) / 3.0);
-                    normals.push(normal);
-                    if i + j + 1 < n {
-                        // Downward sub-triangle (i+1, j), (i, j+1), (i+1, j+1).
-                        points.push(base + (e1 + e2) * (2.0 / 3.0));
-                        normals.push(normal);
-                    }
-                }
+            if (b - a).norm().max((c - b).norm()).max((a - c).norm()) <= resolution {
+                small.push(((a + b + c) / 3.0, normal));
+                continue;
             }
+            sample_triangle(&a, &b, &c, resolution, &mut points);
+            normals.resize(points.len(), normal);
         }
+        thin_small_triangles(&small, resolution, &mut points, &mut normals);
         if points.is_empty() {
             return Err(CoreError::invalid("target.mesh", "the mesh has no non-degenerate triangle"));
         }
@@ -330,6 +463,89 @@ mod tests {
         assert!(t.normals.iter().all(|n| n.z > -0.5));
         // top 20x2, +-x 2x20 each, +-y 20x20 each.
         assert_eq!(t.len(), 40 + 2 * 40 + 2 * 400);
+    }
+
+    /// The house of `deploy/missions/house.obj` and a few awkward
+    /// triangles (a sliver, an obtuse one, one smaller than the resolution).
+    fn meshes() -> Vec<TriangleMesh> {
+        let house = crate::mesh::parse_obj(include_str!("../../../deploy/missions/house.obj")).unwrap();
+        let tri = |v: [[f64; 3]; 3]| TriangleMesh {
+            vertices: v.iter().map(|p| Vector3::new(p[0], p[1], p[2])).collect(),
+            triangles: vec![[0, 1, 2]],
+        };
+        vec![
+            house,
+            tri([[0.0, 0.0, 0.0], [7.3, 0.0, 0.0], [3.1, 0.4, 0.2]]),
+            tri([[0.0, 0.0, 0.0], [5.0, 0.0, 1.0], [0.3, 2.9, 4.0]]),
+            tri([[1.0, 1.0, 1.0], [1.2, 1.0, 1.0], [1.0, 1.3, 1.1]]),
+            fine_wall(),
+        ]
+    }
+
+    /// A 6 x 3 m wall, tilted about two axes, tessellated as a scanned
+    /// model would be: 0.1 m triangles.
+    fn fine_wall() -> TriangleMesh {
+        let (nx, ny) = (60, 30);
+        let tilt = |x: f64, y: f64| Vector3::new(x * 0.8, y, x * 0.6 + 0.3 * y);
+        let mut m = TriangleMesh { vertices: Vec::new(), triangles: Vec::new() };
+        for j in 0..=ny {
+            for i in 0..=nx {
+                m.vertices.push(tilt(0.1 * i as f64, 0.1 * j as f64));
+            }
+        }
+        let v = |i: usize, j: usize| j * (nx + 1) + i;
+        for j in 0..ny {
+            for i in 0..nx {
+                m.triangles.push([v(i, j), v(i + 1, j), v(i + 1, j + 1)]);
+                m.triangles.push([v(i, j), v(i + 1, j + 1), v(i, j + 1)]);
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn mesh_points_cover_every_triangle() {
+        let r = 0.5;
+        let mut rng = crate::rng::Rng::new(3);
+        for (m, mesh) in meshes().iter().enumerate() {
+            let t = Target::from_mesh(mesh, r, None).unwrap();
+            let mut area = 0.0;
+            let mut worst: f64 = 0.0;
+            for tri in &mesh.triangles {
+                let [a, b, c] = tri.map(|i| mesh.vertices[i]);
+                area += 0.5 * (b - a).cross(&(c - a)).norm();
+                for _ in 0..(40_000 / mesh.triangles.len()).max(100) {
+                    let (mut x, mut y) = (rng.next_f64(), rng.next_f64());
+                    if x + y > 1.0 {
+                        (x, y) = (1.0 - x, 1.0 - y);
+                    }
+                    let p = a + (b - a) * x + (c - a) * y;
+                    let near = t.points.iter().map(|q| (q - p).norm()).fold(f64::INFINITY, f64::min);
+                    worst = worst.max(near);
+                }
+            }
+            let density = t.len() as f64 * r * r / area;
+            println!(
+                "mesh {m}: {} points over {area:.1} m^2 ({density:.2} per resolution^2), farthest {worst:.3} m",
+                t.len()
+            );
+            // Every point of the surface lies within the capture radius the
+            // shipped missions use (0.4 at 0.5, 0.8 resolution): spheres
+            // leave no gap to see through.
+            assert!(worst <= 0.8 * r + 1e-9, "mesh {m}: a surface point {worst} m from the nearest target point");
+            if m == 0 {
+                // The house's walls and roof as a box's faces would be
+                // sampled (about one point per resolution^2), and as well
+                // covered (the square lattice's r / sqrt(2)).
+                assert!(density < 1.2, "house: {density} points per resolution^2");
+                assert!(worst <= r / 2f64.sqrt() + 1e-9, "house: {worst}");
+            }
+            if m == 4 {
+                // 3 600 triangles of 0.1 m: one point each was 50 per
+                // resolution^2.
+                assert!(density < 2.5, "fine wall: {density} points per resolution^2");
+            }
+        }
     }
 
     #[test]
