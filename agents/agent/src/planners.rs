@@ -23,6 +23,10 @@ impl PathPlanner<2> for HybridAStarPlanner {
         let poses = hybrid_astar(check, &self.0, (*start, heading), *goal)?;
         Ok(poses.into_iter().map(|p| p.0).collect())
     }
+
+    fn repeatable(&self) -> bool {
+        true
+    }
 }
 
 /// RRT* (3D, holonomic).

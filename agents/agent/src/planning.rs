@@ -34,6 +34,13 @@ pub trait PathPlanner<const D: usize>: Send + Sync {
         goal: &Vector<D>,
         seed: u64,
     ) -> Result<Vec<Vector<D>>, PlanError>;
+
+    /// Whether the same start, heading, goal and obstacles always give the
+    /// same answer, whatever the seed (hybrid A*, not RRT*): a failed plan
+    /// is then not searched again until one of them changes.
+    fn repeatable(&self) -> bool {
+        false
+    }
 }
 
 /// The state of the strategy that chooses where to take photos
@@ -138,6 +145,13 @@ pub struct Agent<const D: usize> {
     occupied_seen: Vec<([i64; D], Vector<D>)>,
     map_changes: Vec<Vector<D>>,
     seen_map_version: u64,
+    /// Counts the changes of the occupied cells.
+    occupied_generation: u64,
+    /// The last failed plan's inputs (start, heading, goal, occupied
+    /// generation) and its error, for a [`PathPlanner::repeatable`] planner.
+    last_failure: Option<((Vector<D>, f64, Vector<D>, u64), PlanError)>,
+    /// Plans not searched again: the same inputs as the last failure.
+    repeated_failures: usize,
     path: Vec<Vector<D>>,
     goal: Option<Vector<D>>,
     plan_failures: usize,
@@ -209,6 +223,9 @@ impl<const D: usize> Agent<D> {
             occupied_seen: Vec::new(),
             map_changes: Vec::new(),
             seen_map_version: u64::MAX,
+            occupied_generation: 0,
+            last_failure: None,
+            repeated_failures: 0,
             path: Vec::new(),
             goal: None,
             plan_failures: 0,
@@ -248,6 +265,12 @@ impl<const D: usize> Agent<D> {
     /// The current path.
     pub fn path(&self) -> &[Vector<D>] {
         &self.path
+    }
+
+    /// How many plans were answered by the last failure's error, not
+    /// searched again (the same start, heading, goal and occupied cells).
+    pub fn repeated_failures(&self) -> usize {
+        self.repeated_failures
     }
 
     /// How many times the agent planned a path.
@@ -491,6 +514,7 @@ impl<const D: usize> Agent<D> {
             let mut now: Vec<([i64; D], Vector<D>)> = centres.into_iter().map(|c| (cell_key(&c, res), c)).collect();
             now.sort_unstable_by_key(|e| e.0);
             self.map_changes = sorted_difference(&self.occupied_seen, &now).map(|e| e.1).collect();
+            self.occupied_generation += u64::from(!self.map_changes.is_empty());
             self.occupied_seen = now;
         }
         let (best, bestshot) = match self.next_viewpoint(position, &look, map_changed)? {
@@ -534,13 +558,31 @@ impl<const D: usize> Agent<D> {
         // replan the whole path: the threshold grows with the distance left.
         let drift = self.params.replan_distance.max(self.params.replan_fraction * (best - position).norm());
         let goal_moved = self.goal.is_none_or(|g| (g - best).norm() > drift);
+        // With unknown cells free, the check answers from the occupied
+        // cells alone (and the fixed keep-out and box): a repeatable
+        // planner given the last failure's inputs fails the same way.
+        let inputs = (*position, heading, best, self.occupied_generation);
+        let repeat = self.planner.repeatable() && self.params.collision.unknown_is_free;
+        let known = self.last_failure.as_ref().filter(|(last, _)| repeat && *last == inputs).map(|(_, e)| e.clone());
         let planned = {
             let keep_out = |p: &Vector<D>| self.near_target(p);
             let check = Collision::new(&self.map, self.params.collision, &keep_out, self.lo, self.hi);
             let blocked = self.path.windows(2).any(|w| !check.segment_free(&w[0], &w[1]));
-            (goal_moved || blocked || self.path.is_empty())
-                .then(|| self.planner.plan(&check, position, heading, &best, self.seed.wrapping_add(self.ticks)))
+            (goal_moved || blocked || self.path.is_empty()).then(|| match known {
+                Some(e) => (Err(e), true),
+                None => {
+                    (self.planner.plan(&check, position, heading, &best, self.seed.wrapping_add(self.ticks)), false)
+                }
+            })
         };
+        let planned = planned.map(|(result, answered)| {
+            if answered {
+                self.repeated_failures += 1;
+            } else if repeat {
+                self.last_failure = result.as_ref().err().map(|e| (inputs, e.clone()));
+            }
+            result
+        });
         match planned {
             None => {}
             Some(Ok(path)) => {

@@ -376,7 +376,7 @@ where
     info!(
         "agent {id}: {} frames received over iceoryx2 service {} ({} missed, {} rejected, {} superseded by newer \
          frames in its buffer before the agent took them); {} integrated, {} decisions, {} candidate evaluations ({} scored, \
-         the others known), {} paths planned, {} repeated ticks \
+         the others known), {} paths planned ({} answered by the same inputs' last failure), {} repeated ticks \
          answered again, {} photos failed, {} lockstep ticks decided on without their whole barrier; receiving took {:.1} ms, {share:.2} % of the agent's busy time ({:.1} ms)",
         stats.received,
         service,
@@ -388,6 +388,7 @@ where
         me.robot.agent.swarm_work().0,
         me.robot.agent.swarm_work().1,
         me.robot.agent.replans(),
+        me.robot.agent.repeated_failures(),
         t.repeated,
         t.photos_failed,
         me.lockstep.as_ref().map_or(0, |l| l.timeouts),
