@@ -5,7 +5,7 @@
 use crate::error::CoreError;
 use crate::math::Vector;
 
-use super::{clamp01, CoverageModel, GpParams, Sample};
+use super::{clamp01, envelope, CoverageModel, GpParams, Sample};
 
 /// A uniform grid with CSR buckets, for radius-`R` neighbour queries.
 #[derive(Debug, Clone)]
@@ -258,6 +258,15 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
 /// already covered (4 at 1e-4) and stopped at 0.983 coverage at worst (0.989):
 /// small gains, where the robots decide, need the tighter solve.
 const CG_TOLERANCE_CANDIDATE: f64 = 1e-4;
+/// A 2D candidate's system is factored directly when the factorization
+/// costs at most this many multiply-adds per non-zero of the matrix (a
+/// conjugate-gradient iteration costs one per non-zero and a few vector
+/// updates, and 2D systems take 30 to 40 iterations). Timed per system
+/// (BENCHMARKS.md, "A direct solve"): 2D candidates take 2 to 5 and solve
+/// 2 to 4 times faster than by CG. 3D surface patches take 15 to 65 and
+/// converge in 11 to 42 iterations: as fast or faster by CG, which they
+/// keep.
+const DIRECT_BUDGET_2D: f64 = 20.0;
 /// Relative residual of the prior solve after a capture (done once a photo).
 const CG_TOLERANCE_CAPTURE: f64 = 1e-9;
 const CG_MAX_ITER: usize = 4000;
@@ -668,41 +677,13 @@ impl<const D: usize> LocalCoverage<D> {
         nodes
     }
 
-    fn keep(&self, s: &Sample<D>) -> bool {
-        self.target_buckets.coords(&s.x).is_some()
-    }
-
-    fn prior_set(&self) -> NodeSet<'_, D> {
-        NodeSet {
-            nodes: &self.nodes,
-            head: &self.site_head,
-            next: &self.site_next,
-            free: &self.free_buckets,
-            free_ids: &self.free_nodes,
-        }
-    }
-}
-
-/// A borrowed set of nodes with its neighbour-search index.
-struct NodeSet<'a, const D: usize> {
-    nodes: &'a [Node<D>],
-    /// Target index -> first node on it (chained through `next`).
-    head: &'a [u32],
-    next: &'a [u32],
-    /// Buckets over the nodes on no target point, holding indices into `free_ids`.
-    free: &'a Buckets<D>,
-    free_ids: &'a [u32],
-}
-
-impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
-    fn prior_mean(&self) -> &[f64] {
-        &self.mu
-    }
-
-    fn gain(&self, candidate: &[Sample<D>]) -> f64 {
+    /// [`CoverageModel::gain`], with the local system factored directly
+    /// when that costs at most `budget_iterations` products with it (0:
+    /// conjugate gradients only); also says whether it was.
+    fn gain_by(&self, candidate: &[Sample<D>], budget_iterations: f64) -> (f64, bool) {
         let kept: Vec<Sample<D>> = candidate.iter().filter(|s| self.keep(s)).copied().collect();
         if kept.is_empty() {
-            return 0.0;
+            return (0.0, false);
         }
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
@@ -767,10 +748,27 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
                     head[site as usize] = NO_NODE;
                 }
             }
-            let mut delta = vec![0.0; nodes.len()];
-            // A breakdown leaves `delta` at its last iterate, which still
-            // ranks the candidate; the prior solve below guards itself.
-            let _ = conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
+            // Factored directly when that costs at most what conjugate
+            // gradients would (the usual case in 2D, where the unknowns lie
+            // along outlines); otherwise, or if the factorization finds the
+            // truncated system not positive definite, iterated. A breakdown
+            // leaves `delta` at its last iterate, which still ranks the
+            // candidate; the prior solve below guards itself.
+            let budget = budget_iterations * system.cols.len() as f64;
+            let solved = if budget_iterations > 0.0 {
+                envelope::solve(&system.starts, &system.cols, &system.vals, &residual, budget)
+            } else {
+                None
+            };
+            let direct = solved.is_some();
+            let delta = match solved {
+                Some(delta) => delta,
+                None => {
+                    let mut delta = vec![0.0; nodes.len()];
+                    let _ = conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
+                    delta
+                }
+            };
             // Change of the posterior mean at the target points near L. An
             // untouched point adds exactly 0 (`mu = clamp01(mu_raw)`), so
             // when the nodes reach about as many (point, node) pairs as
@@ -788,7 +786,7 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
                     gain += (clamp01(raw + *c) - mu).max(0.0);
                     *c = 0.0;
                 }
-                return gain;
+                return (gain, direct);
             }
             let mut touched: Vec<u32> = Vec::new();
             for (n, d) in nodes.iter().zip(&delta) {
@@ -808,8 +806,43 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
                 gain += (clamp01(self.mu_raw[t] + change[t]) - self.mu[t]).max(0.0);
                 change[t] = 0.0;
             }
-            gain
+            (gain, direct)
         })
+    }
+
+    fn keep(&self, s: &Sample<D>) -> bool {
+        self.target_buckets.coords(&s.x).is_some()
+    }
+
+    fn prior_set(&self) -> NodeSet<'_, D> {
+        NodeSet {
+            nodes: &self.nodes,
+            head: &self.site_head,
+            next: &self.site_next,
+            free: &self.free_buckets,
+            free_ids: &self.free_nodes,
+        }
+    }
+}
+
+/// A borrowed set of nodes with its neighbour-search index.
+struct NodeSet<'a, const D: usize> {
+    nodes: &'a [Node<D>],
+    /// Target index -> first node on it (chained through `next`).
+    head: &'a [u32],
+    next: &'a [u32],
+    /// Buckets over the nodes on no target point, holding indices into `free_ids`.
+    free: &'a Buckets<D>,
+    free_ids: &'a [u32],
+}
+
+impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
+    fn prior_mean(&self) -> &[f64] {
+        &self.mu
+    }
+
+    fn gain(&self, candidate: &[Sample<D>]) -> f64 {
+        self.gain_by(candidate, if D == 2 { DIRECT_BUDGET_2D } else { 0.0 }).0
     }
 
     fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError> {
@@ -955,5 +988,74 @@ mod tests {
         assert!(last > 0.95, "{last}");
         // The case this guards: without the jitter the solve broke down.
         assert!(jittered, "the system stayed positive definite: the test no longer covers the breakdown");
+    }
+
+    /// A 2D target's outline: a 12 x 6 m rectangle at 0.5 m, normals out.
+    fn outline() -> (Vec<Vector<2>>, Vec<Vector<2>>) {
+        let (mut points, mut normals) = (Vec::new(), Vec::new());
+        for i in 0..24 {
+            let t = 0.5 * i as f64 + 0.25;
+            points.extend([Vector::<2>::new(t, 0.0), Vector::<2>::new(t, 6.0)]);
+            normals.extend([Vector::<2>::new(0.0, -1.0), Vector::<2>::new(0.0, 1.0)]);
+        }
+        for i in 0..12 {
+            let t = 0.5 * i as f64 + 0.25;
+            points.extend([Vector::<2>::new(0.0, t), Vector::<2>::new(12.0, t)]);
+            normals.extend([Vector::<2>::new(-1.0, 0.0), Vector::<2>::new(1.0, 0.0)]);
+        }
+        (points, normals)
+    }
+
+    /// Candidates of a few target points each (several rays per point) and
+    /// samples on no target point, along the target's sides.
+    fn candidates<const D: usize>(points: &[Vector<D>], free: impl Fn(usize) -> Vector<D>) -> Vec<Vec<Sample<D>>> {
+        (0..points.len())
+            .step_by(7)
+            .map(|start| {
+                let mut c: Vec<Sample<D>> = (start..points.len().min(start + 40))
+                    .flat_map(|i| std::iter::repeat_n(Sample { x: points[i], y: 1.0, site: Some(i as u32) }, 1 + i % 3))
+                    .collect();
+                c.extend((0..5).map(|k| Sample { x: free(start + k), y: 0.0, site: None }));
+                c
+            })
+            .collect()
+    }
+
+    /// The direct solve gives the gain conjugate gradients give, within
+    /// their tolerance's reach, in 2D and 3D, before and after a photo; and
+    /// in 2D it is the path the shipped budget takes (3D keeps conjugate
+    /// gradients).
+    #[test]
+    fn a_directly_factored_candidate_gains_what_conjugate_gradients_give() {
+        // 3D systems are solved directly only when asked to.
+        fn check<const D: usize>(gp: &LocalCoverage<D>, cands: &[Vec<Sample<D>>], label: &str) {
+            let budget = if D == 2 { DIRECT_BUDGET_2D } else { 1e6 };
+            let mut direct = 0;
+            for c in cands {
+                let (g_direct, used) = gp.gain_by(c, budget);
+                let (g_cg, cg_used) = gp.gain_by(c, 0.0);
+                assert!(!cg_used);
+                direct += usize::from(used);
+                assert!(
+                    (g_direct - g_cg).abs() <= 1e-3 * g_cg.max(1.0),
+                    "{label}: direct gain {g_direct}, conjugate gradients {g_cg}"
+                );
+            }
+            assert!(direct * 10 >= cands.len() * 9, "{label}: {direct} of {} solved directly", cands.len());
+        }
+        let params = GpParams { sigma_l: 0.6, ..GpParams::default() };
+        let (points, normals) = outline();
+        let mut gp = LocalCoverage::new(&points, &normals, params).unwrap();
+        let cands = candidates(&points, |k| Vector::<2>::new(-1.0 - 0.3 * (k % 5) as f64, 0.7 * (k % 9) as f64));
+        check(&gp, &cands, "2d, nothing captured");
+        gp.capture(&cands[1]).unwrap();
+        gp.capture(&cands[4]).unwrap();
+        check(&gp, &cands, "2d, two photos");
+        let (points, normals) = faces();
+        let mut gp = LocalCoverage::new(&points, &normals, GpParams { sigma_l: 0.5, ..params }).unwrap();
+        let cands = candidates(&points, |k| Vector3::new(-0.6, -0.6, 0.9 * (k % 11) as f64));
+        check(&gp, &cands, "3d, nothing captured");
+        gp.capture(&cands[3]).unwrap();
+        check(&gp, &cands, "3d, one photo");
     }
 }

@@ -49,8 +49,11 @@
 //! already satisfies the prior samples). Prior samples farther than `R`
 //! from every new sample keep their weights; their correction decays like
 //! the truncated kernel, so the approximation error is of the order of
-//! `cutoff`. The local system is solved by conjugate gradients on a sparse
-//! matrix. `tests/gp_fast_vs_exact.rs` checks the two paths rank candidates
+//! `cutoff`. The local system is sparse. In 2D, where a target's points lie
+//! along outlines and the system's envelope is narrow, it is factored
+//! directly by Cholesky after a reverse Cuthill-McKee ordering
+//! (`envelope`); in 3D, or where the envelope is wide, it is solved by
+//! conjugate gradients. `tests/gp_fast_vs_exact.rs` checks the two paths rank candidates
 //! alike and agree on the gain within 2 %.
 
 //!
@@ -65,6 +68,7 @@ use crate::error::CoreError;
 use crate::math::Vector;
 
 mod dense;
+mod envelope;
 mod exact;
 mod fit;
 mod kernel;
