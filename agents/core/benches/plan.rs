@@ -13,12 +13,16 @@
 //! cells occupied, the rest observed free) and with the robot's keep-out
 //! cells around the known target: across the site, and around a building.
 //!
+//! Hybrid A* on the district (`deploy/scenarios/fleet-district.toml`), the
+//! same way: a goal behind a building that uses up the search's budget,
+//! and one across the site that it reaches.
+//!
 //! Run: `cargo bench -p bestshot-core --bench plan`.
 
 use bestshot_core::bayes::{BayesMap, LogOddsParams};
 use bestshot_core::occupancy::{cell_key, cells_near, StaticOccupancy};
 use bestshot_core::plan::{
-    hybrid_astar, rrt_star, Collision, CollisionParams, HybridAStarParams, RrtStarParams, GRID_LOWER_BOUND,
+    hybrid_astar, rrt_star, Collision, CollisionParams, HybridAStarParams, PlanError, RrtStarParams, GRID_LOWER_BOUND,
 };
 use bestshot_core::target::Target;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -118,5 +122,68 @@ fn hybrid(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, rrt, hybrid);
+/// Hybrid A* on the district (`deploy/scenarios/fleet-district.toml`: four
+/// buildings on 240 x 160 m, 1 m map cells): a goal behind a building that
+/// the straight-line heuristic leaves to the budget (a plan district
+/// robots asked for again and again: 200 000 expansions, no path), and one
+/// that it reaches.
+fn hybrid_district(c: &mut Criterion) {
+    let poly = |p: &[(f64, f64)]| p.iter().map(|&(x, y)| Vector2::new(x, y)).collect::<Vec<_>>();
+    let polygons = [
+        poly(&[(35.0, 30.0), (70.0, 30.0), (70.0, 45.0), (35.0, 45.0)]),
+        poly(&[(150.0, 25.0), (175.0, 25.0), (175.0, 50.0), (150.0, 50.0)]),
+        poly(&[(30.0, 110.0), (70.0, 110.0), (70.0, 122.0), (30.0, 122.0)]),
+        poly(&[(150.0, 100.0), (190.0, 100.0), (190.0, 112.0), (165.0, 112.0), (165.0, 130.0), (150.0, 130.0)]),
+    ];
+    let target = Target::from_polygons(&polygons, 0.5).unwrap();
+    let occupied = |p: Vector2<f64>| {
+        let inside = |x0: f64, y0: f64, x1: f64, y1: f64| p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1;
+        inside(35.0, 30.0, 70.0, 45.0)
+            || inside(150.0, 25.0, 175.0, 50.0)
+            || inside(30.0, 110.0, 70.0, 122.0)
+            || inside(150.0, 100.0, 190.0, 112.0)
+            || inside(150.0, 100.0, 165.0, 130.0)
+            || inside(40.0, 20.0, 60.0, 21.5)
+            || (p - Vector2::new(110.0, 70.0)).norm() <= 2.5
+            || (p - Vector2::new(185.0, 60.0)).norm() <= 1.5
+            || inside(48.0, 130.0, 52.0, 134.0)
+            || inside(200.0, 118.0, 207.0, 119.5)
+            || inside(200.0, 118.0, 201.5, 124.0)
+    };
+    let res = 1.0;
+    let mut map = BayesMap::<2>::new(res, LogOddsParams::default()).unwrap();
+    for i in 0..240 {
+        for j in 0..160 {
+            let centre = Vector2::new(i as f64 + 0.5, j as f64 + 0.5);
+            map.set_log_odds(&[i, j], if occupied(centre) { 3.5 } else { -2.0 }).unwrap();
+        }
+    }
+    let collision = CollisionParams::default();
+    let keep_out = cells_near(&target.points, res, collision.margin + 0.5 * res * (1.0 + 2f64.sqrt()));
+    let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, res));
+    let check = || Collision::new(&map, collision, &blocked, Vector2::zeros(), Vector2::new(240.0, 160.0));
+    let line = HybridAStarParams::default();
+    let heuristics = [("line", line), ("grid_1", HybridAStarParams { grid_heuristic: 1.0, ..line })];
+    let pairs = [
+        ("behind_a_building", (Vector2::new(75.5, 42.5), 0.0), Vector2::new(45.0, 131.4)),
+        ("across_the_site", (Vector2::new(120.0, 5.0), 0.0), Vector2::new(140.0, 90.0)),
+    ];
+    let mut g = c.benchmark_group("hybrid_astar_district");
+    g.measurement_time(Duration::from_secs(8)).sample_size(10);
+    for (pair, from, to) in pairs {
+        for (name, params) in heuristics {
+            // The pairs still are what they are here for: the straight
+            // line's heuristic uses up the budget behind the building.
+            let planned = hybrid_astar(&check(), &params, from, to);
+            let exhausted = pair == "behind_a_building" && name == "line";
+            assert_eq!(matches!(planned, Err(PlanError::Exhausted(_))), exhausted, "{pair}/{name}: {planned:?}");
+            g.bench_function(format!("{pair}/{name}"), |b| {
+                b.iter(|| black_box(hybrid_astar(&check(), &params, from, to).map(|p| p.len()).ok()))
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, rrt, hybrid, hybrid_district);
 criterion_main!(benches);
