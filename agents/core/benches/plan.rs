@@ -19,7 +19,9 @@
 //!
 //! Run: `cargo bench -p bestshot-core --bench plan`.
 
-use bestshot_core::bayes::{BayesMap, LogOddsParams};
+mod common;
+
+use bestshot_core::bayes::{BayesMap, KeySet, LogOddsParams};
 use bestshot_core::occupancy::{cell_key, cells_near, StaticOccupancy};
 use bestshot_core::plan::{
     hybrid_astar, rrt_star, Collision, CollisionParams, HybridAStarParams, PlanError, RrtStarParams, GRID_LOWER_BOUND,
@@ -69,6 +71,28 @@ fn rrt(c: &mut Criterion) {
     g.finish();
 }
 
+/// A site's map at 1 m cells (`w` x `h` of them; the cells whose centre
+/// `occupied` holds are occupied, the rest observed free), as the robots
+/// plan on, and the agent's keep-out cells around the known target
+/// (bestshot_agent's planning).
+fn site(
+    w: i32,
+    h: i32,
+    occupied: impl Fn(Vector2<f64>) -> bool,
+    target: &Target<2>,
+) -> (BayesMap<2>, KeySet<[i64; 2]>) {
+    let res = 1.0;
+    let mut map = BayesMap::<2>::new(res, LogOddsParams::default()).unwrap();
+    for i in 0..w {
+        for j in 0..h {
+            let centre = Vector2::new(i as f64 + 0.5, j as f64 + 0.5);
+            map.set_log_odds(&[i, j], if occupied(centre) { 3.5 } else { -2.0 }).unwrap();
+        }
+    }
+    let margin = CollisionParams::default().margin;
+    (map, cells_near(&target.points, res, margin + 0.5 * res * (1.0 + 2f64.sqrt())))
+}
+
 fn hybrid(c: &mut Criterion) {
     let buildings = [[25.0, 42.5, 55.0, 57.5], [105.0, 42.5, 135.0, 57.5]];
     let polygons: Vec<Vec<Vector2<f64>>> = buildings
@@ -87,19 +111,10 @@ fn hybrid(c: &mut Criterion) {
             || inside(110.0, 65.0, 111.5, 70.0)
             || (p - Vector2::new(97.0, 45.0)).norm() <= 1.5
     };
-    let res = 1.0;
-    let mut map = BayesMap::<2>::new(res, LogOddsParams::default()).unwrap();
-    for i in 0..160 {
-        for j in 0..100 {
-            let centre = Vector2::new(i as f64 + 0.5, j as f64 + 0.5);
-            map.set_log_odds(&[i, j], if occupied(centre) { 3.5 } else { -2.0 }).unwrap();
-        }
-    }
-    let collision = CollisionParams::default();
-    // The agent's keep-out cells (bestshot_agent's planning).
-    let keep_out = cells_near(&target.points, res, collision.margin + 0.5 * res * (1.0 + 2f64.sqrt()));
-    let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, res));
-    let check = || Collision::new(&map, collision, &blocked, Vector2::zeros(), Vector2::new(160.0, 100.0));
+    let (map, keep_out) = site(160, 100, occupied, &target);
+    let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, 1.0));
+    let check =
+        || Collision::new(&map, CollisionParams::default(), &blocked, Vector2::zeros(), Vector2::new(160.0, 100.0));
     let line = HybridAStarParams::default();
     let heuristics = [
         ("line", line),
@@ -128,14 +143,7 @@ fn hybrid(c: &mut Criterion) {
 /// robots asked for again and again: 200 000 expansions, no path), and one
 /// that it reaches.
 fn hybrid_district(c: &mut Criterion) {
-    let poly = |p: &[(f64, f64)]| p.iter().map(|&(x, y)| Vector2::new(x, y)).collect::<Vec<_>>();
-    let polygons = [
-        poly(&[(35.0, 30.0), (70.0, 30.0), (70.0, 45.0), (35.0, 45.0)]),
-        poly(&[(150.0, 25.0), (175.0, 25.0), (175.0, 50.0), (150.0, 50.0)]),
-        poly(&[(30.0, 110.0), (70.0, 110.0), (70.0, 122.0), (30.0, 122.0)]),
-        poly(&[(150.0, 100.0), (190.0, 100.0), (190.0, 112.0), (165.0, 112.0), (165.0, 130.0), (150.0, 130.0)]),
-    ];
-    let target = Target::from_polygons(&polygons, 0.5).unwrap();
+    let target = Target::from_polygons(&common::district_buildings(), 0.5).unwrap();
     let occupied = |p: Vector2<f64>| {
         let inside = |x0: f64, y0: f64, x1: f64, y1: f64| p.x >= x0 && p.x <= x1 && p.y >= y0 && p.y <= y1;
         inside(35.0, 30.0, 70.0, 45.0)
@@ -150,18 +158,10 @@ fn hybrid_district(c: &mut Criterion) {
             || inside(200.0, 118.0, 207.0, 119.5)
             || inside(200.0, 118.0, 201.5, 124.0)
     };
-    let res = 1.0;
-    let mut map = BayesMap::<2>::new(res, LogOddsParams::default()).unwrap();
-    for i in 0..240 {
-        for j in 0..160 {
-            let centre = Vector2::new(i as f64 + 0.5, j as f64 + 0.5);
-            map.set_log_odds(&[i, j], if occupied(centre) { 3.5 } else { -2.0 }).unwrap();
-        }
-    }
-    let collision = CollisionParams::default();
-    let keep_out = cells_near(&target.points, res, collision.margin + 0.5 * res * (1.0 + 2f64.sqrt()));
-    let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, res));
-    let check = || Collision::new(&map, collision, &blocked, Vector2::zeros(), Vector2::new(240.0, 160.0));
+    let (map, keep_out) = site(240, 160, occupied, &target);
+    let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, 1.0));
+    let check =
+        || Collision::new(&map, CollisionParams::default(), &blocked, Vector2::zeros(), Vector2::new(240.0, 160.0));
     let line = HybridAStarParams::default();
     let heuristics = [("line", line), ("grid_1", HybridAStarParams { grid_heuristic: 1.0, ..line })];
     let pairs = [

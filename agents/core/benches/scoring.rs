@@ -5,6 +5,8 @@
 //!
 //! Run: `cargo bench -p bestshot-core --bench scoring`.
 
+mod common;
+
 use bestshot_core::aim::{self, AimParams, AimVector};
 use bestshot_core::camera::{Camera, CameraParams};
 use bestshot_core::gp::{CoverageModel, ExactCoverage, GpParams, LocalCoverage};
@@ -310,13 +312,7 @@ fn pso_solve(c: &mut Criterion) {
 /// candidate sees, show here.
 fn per_candidate_district(c: &mut Criterion) {
     use nalgebra::Vector2;
-    let poly = |p: &[(f64, f64)]| p.iter().map(|&(x, y)| Vector2::new(x, y)).collect::<Vec<_>>();
-    let polygons = [
-        poly(&[(35.0, 30.0), (70.0, 30.0), (70.0, 45.0), (35.0, 45.0)]),
-        poly(&[(150.0, 25.0), (175.0, 25.0), (175.0, 50.0), (150.0, 50.0)]),
-        poly(&[(30.0, 110.0), (70.0, 110.0), (70.0, 122.0), (30.0, 122.0)]),
-        poly(&[(150.0, 100.0), (190.0, 100.0), (190.0, 112.0), (165.0, 112.0), (165.0, 130.0), (150.0, 130.0)]),
-    ];
+    let polygons = common::district_buildings();
     let camera = CameraParams {
         fov_deg: vec![90.0],
         range: 25.0,
