@@ -207,6 +207,7 @@ fn sample_edge(
 /// of `c_r` at least that large leave no gap to see through away from the
 /// cut cells (near them, `tests::mesh_points_cover_every_triangle`
 /// measures it).
+///
 /// Splitting the triangle into `n^2` congruent copies instead, with `n` set
 /// by the longest side, oversampled long thin triangles (a quad's halves):
 /// 5 times the box faces' density on `house.obj`.
