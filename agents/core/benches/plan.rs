@@ -115,7 +115,7 @@ fn hybrid(c: &mut Criterion) {
     let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, 1.0));
     let check =
         || Collision::new(&map, CollisionParams::default(), &blocked, Vector2::zeros(), Vector2::new(160.0, 100.0));
-    let line = HybridAStarParams::default();
+    let line = HybridAStarParams { grid_heuristic: 0.0, ..HybridAStarParams::default() };
     let heuristics = [
         ("line", line),
         ("grid_lower_bound", HybridAStarParams { grid_heuristic: GRID_LOWER_BOUND, ..line }),
@@ -162,7 +162,7 @@ fn hybrid_district(c: &mut Criterion) {
     let blocked = |p: &Vector2<f64>| keep_out.contains(&cell_key(p, 1.0));
     let check =
         || Collision::new(&map, CollisionParams::default(), &blocked, Vector2::zeros(), Vector2::new(240.0, 160.0));
-    let line = HybridAStarParams::default();
+    let line = HybridAStarParams { grid_heuristic: 0.0, ..HybridAStarParams::default() };
     let heuristics = [("line", line), ("grid_1", HybridAStarParams { grid_heuristic: 1.0, ..line })];
     let pairs = [
         ("behind_a_building", (Vector2::new(75.5, 42.5), 0.0), Vector2::new(45.0, 131.4)),

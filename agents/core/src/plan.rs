@@ -221,7 +221,8 @@ pub struct HybridAStarParams {
     /// The weight of the grid distance in the heuristic: the shortest way
     /// around what the map blocks, on the map's cells (Dolgov et al.'s
     /// "holonomic with obstacles" heuristic), where it exceeds the straight
-    /// line. 0 (the default): the straight line alone, as before. Up to
+    /// line. 0: the straight line alone (before session 25's default of 1:
+    /// far goals behind a building used up the budget). Up to
     /// [`GRID_LOWER_BOUND`] the heuristic stays about a lower bound of the
     /// path's length (an octile grid distance exceeds the straight line by
     /// at most 8.24 %), so the plans are as short, found with fewer
@@ -245,7 +246,7 @@ impl Default for HybridAStarParams {
             goal_tolerance: 1.0,
             max_expansions: 200_000,
             reverse_cost: 2.0,
-            grid_heuristic: 0.0,
+            grid_heuristic: 1.0,
         }
     }
 }
@@ -849,8 +850,13 @@ mod tests {
     fn hybrid_astar_reports_unreachable_and_blocked_goals() {
         let (map, none) = (enclosed_map_2d(), |_: &Vector2<f64>| false);
         let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
-        let params = HybridAStarParams { max_expansions: 20_000, ..HybridAStarParams::default() };
+        // By default the grid heuristic knows at once the goal is walled off.
+        let params = HybridAStarParams::default();
         let r = hybrid_astar(&check, &params, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(35.0, 5.0));
+        assert_eq!(r, Err(PlanError::Unreachable));
+        // The straight line alone searches until its budget is spent.
+        let line = HybridAStarParams { max_expansions: 20_000, grid_heuristic: 0.0, ..params };
+        let r = hybrid_astar(&check, &line, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(35.0, 5.0));
         assert!(matches!(r, Err(PlanError::Exhausted(_))), "{r:?}");
         let r = hybrid_astar(&check, &params, (Vector2::new(5.0, 5.0), 0.0), Vector2::new(20.0, 5.0));
         assert!(matches!(r, Err(PlanError::GoalBlocked(_))));
@@ -877,8 +883,7 @@ mod tests {
         let mut grid = GridDistance::new(&check, &Vector2::new(5.0, 5.0), &Vector2::new(35.0, 5.0)).unwrap();
         let d = grid.at(&Vector2::new(5.0, 5.0));
         assert!((60.0..75.0).contains(&d), "grid distance {d}");
-        let line = HybridAStarParams::default();
-        assert_eq!(line.grid_heuristic, 0.0, "the straight line is the default");
+        let line = HybridAStarParams { grid_heuristic: 0.0, ..HybridAStarParams::default() };
         let pairs = [
             ((Vector2::new(5.0, 5.0), 0.0), Vector2::new(35.0, 5.0)),
             ((Vector2::new(5.0, 35.0), -1.0), Vector2::new(37.0, 30.0)),
@@ -904,7 +909,7 @@ mod tests {
         let check = Collision::new(&map, CollisionParams::default(), &none, Vector2::zeros(), Vector2::new(40.0, 40.0));
         // A budget of one expansion: the straight line's search cannot
         // tell the goal is unreachable, the grid's needs no expansion.
-        let params = HybridAStarParams { max_expansions: 1, ..HybridAStarParams::default() };
+        let params = HybridAStarParams { max_expansions: 1, grid_heuristic: 0.0, ..HybridAStarParams::default() };
         let from = (Vector2::new(5.0, 5.0), 0.0);
         let r = hybrid_astar(&check, &params, from, Vector2::new(35.0, 5.0));
         assert!(matches!(r, Err(PlanError::Exhausted(_))), "{r:?}");
