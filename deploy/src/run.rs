@@ -69,6 +69,9 @@ pub struct Report {
     pub end_reason: String,
     /// Times the agent planned a path.
     pub replans: usize,
+    /// Target points no photo shows (ground truth), in the target's order:
+    /// what is left to photograph.
+    pub missed_points: Vec<Vec<f64>>,
     /// Wall-clock time of the simulation, s.
     pub wall_time_s: f64,
 }
@@ -173,11 +176,17 @@ where
         collisions: vehicle.collisions,
         end_reason,
         replans: agent.replans(),
+        missed_points: missed_points(&world.mission.target.points, &judge.covered()),
         wall_time_s: started.elapsed().as_secs_f64(),
     };
     let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(out.join("report.json"), json).with_context(|| format!("cannot write {}", out.display()))?;
     Ok(report)
+}
+
+/// The target points `covered` marks as not shown, as coordinates.
+pub fn missed_points<const D: usize>(points: &[Vector<D>], covered: &[bool]) -> Vec<Vec<f64>> {
+    points.iter().zip(covered).filter(|(_, &c)| !c).map(|(p, _)| p.iter().copied().collect()).collect()
 }
 
 fn fmt<const D: usize>(p: &Vector<D>) -> String {

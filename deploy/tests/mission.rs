@@ -71,6 +71,12 @@ fn the_baselines_run_and_take_more_photos_of_worse_quality() {
             serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
         assert_eq!(r["strategy"], planner);
         assert_eq!(r["collisions"].as_u64(), Some(0), "{planner}");
+        // What is left to photograph: as many points as coverage misses.
+        let missed = r["missed_points"].as_array().unwrap();
+        let points = r["target_points"].as_f64().unwrap();
+        let expected = ((1.0 - r["coverage"].as_f64().unwrap()) * points).round() as usize;
+        assert_eq!(missed.len(), expected, "{planner}");
+        assert!(missed.iter().all(|p| p.as_array().unwrap().len() == 2), "{planner}");
         let ph = r["photos"].as_array().unwrap();
         assert!(!ph.is_empty(), "{planner} took no photo");
         let mean: f64 = ph.iter().map(|p| p["gamma_d"].as_f64().unwrap() * p["gamma_s"].as_f64().unwrap()).sum::<f64>()

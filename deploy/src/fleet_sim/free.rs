@@ -352,6 +352,7 @@ pub(super) async fn finish<const D: usize>(
         end_reason,
         photo_records_received: heard.photo_records.len(),
         assignments: heard.assignments,
+        missed_points: crate::run::missed_points(&world.mission.target.points, &judge.covered()),
         wall_time_s: started.elapsed().as_secs_f64(),
         photos,
     })

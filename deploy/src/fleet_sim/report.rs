@@ -83,6 +83,9 @@ pub struct FleetReport {
     pub photo_records_received: usize,
     /// Every assignment the coordinator published, in order.
     pub assignments: Vec<AssignmentRecord>,
+    /// Target points no photo shows (ground truth), in the target's order:
+    /// what is left to photograph.
+    pub missed_points: Vec<Vec<f64>>,
     /// Wall-clock time, s.
     pub wall_time_s: f64,
 }
