@@ -177,6 +177,13 @@ pub struct Agent<const D: usize> {
     path_progress: usize,
     /// The assigned region: its id and target point indices.
     focus: Option<(u32, Vec<usize>)>,
+    /// Without a region, once no view is worth a photo with the camera on
+    /// the centre of everything left: a remnant (a patch of target its
+    /// belief holds uncovered) the agent works on, as on a region.
+    remnant: Option<Vec<usize>>,
+    /// Remnants searched without a view worth a photo since the coverage
+    /// belief last changed (each by its first point).
+    remnants_tried: Vec<usize>,
     /// Regions this agent finished (nothing in them is worth a photo any more).
     finished: Vec<u32>,
 }
@@ -242,6 +249,8 @@ impl<const D: usize> Agent<D> {
             frontier_progress: (0.0, 0),
             path_progress: 0,
             focus: None,
+            remnant: None,
+            remnants_tried: Vec::new(),
             finished: Vec::new(),
         })
     }
@@ -291,9 +300,9 @@ impl<const D: usize> Agent<D> {
     pub fn look_at(&self) -> Vector<D> {
         match (&self.strategy, self.goal, self.frontier_view) {
             (StrategyState::Frontier { .. }, Some(goal), Some(dir)) => goal + dir * 5.0,
-            _ => match &self.focus {
-                // The uncovered part of the assigned region.
-                Some((_, points)) => {
+            _ => match self.focus_points() {
+                // The uncovered part of the assigned region (or remnant).
+                Some(points) => {
                     let mu = self.scorer.coverage().prior_mean();
                     let target = &self.scorer.target().points;
                     let (mut sum, mut w) = (Vector::<D>::zeros(), 0.0);
@@ -349,8 +358,19 @@ impl<const D: usize> Agent<D> {
         if new != old && !narrowed {
             self.search_afresh();
         }
+        if focus.is_some() {
+            self.remnant = None;
+        }
         self.focus = focus;
         Ok(())
+    }
+
+    /// The points the agent works on: its region's, or its remnant's.
+    fn focus_points(&self) -> Option<&[usize]> {
+        match (&self.focus, &self.remnant) {
+            (Some((_, points)), _) | (None, Some(points)) => Some(points),
+            (None, None) => None,
+        }
     }
 
     /// The region being worked on.
@@ -383,7 +403,7 @@ impl<const D: usize> Agent<D> {
     /// The swarm's search box: the mission box, or while focused its part
     /// within 0.8 camera ranges of the region.
     fn search_box(&self) -> (Vector<D>, Vector<D>) {
-        let Some((_, points)) = &self.focus else { return (self.lo, self.hi) };
+        let Some(points) = self.focus_points() else { return (self.lo, self.hi) };
         let reach = 0.8 * self.scorer.camera().range;
         let target = &self.scorer.target().points;
         let mut lo = self.hi;
@@ -418,6 +438,80 @@ impl<const D: usize> Agent<D> {
     pub fn believed_coverage(&self) -> f64 {
         let mu = self.scorer.coverage().prior_mean();
         mu.iter().filter(|&&m| m >= 0.5).count() as f64 / mu.len().max(1) as f64
+    }
+
+    /// The patches of target the coverage belief holds uncovered (mean
+    /// below one half): points within 1.5 target resolutions of each other
+    /// on faces that do not face away from each other, linked. Each is its
+    /// point indices, ascending; the patches in the order of their first
+    /// point.
+    pub fn believed_remnants(&self) -> Vec<Vec<usize>> {
+        let mu = self.scorer.coverage().prior_mean();
+        let target = self.scorer.target();
+        let left: Vec<usize> = (0..mu.len()).filter(|&j| mu[j] < 0.5).collect();
+        let link = 1.5 * target.resolution;
+        let cell = |p: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (p[a] / link).floor() as i64) };
+        let mut grid: std::collections::HashMap<[i64; D], Vec<usize>> = std::collections::HashMap::new();
+        for (k, &j) in left.iter().enumerate() {
+            grid.entry(cell(&target.points[j])).or_default().push(k);
+        }
+        // Union-find over `left`.
+        let mut parent: Vec<usize> = (0..left.len()).collect();
+        fn root(parent: &mut [usize], mut k: usize) -> usize {
+            while parent[k] != k {
+                parent[k] = parent[parent[k]];
+                k = parent[k];
+            }
+            k
+        }
+        for (k, &j) in left.iter().enumerate() {
+            let (p, n) = (target.points[j], target.normals[j]);
+            let c = cell(&p);
+            for offset in 0..3_i64.pow(D as u32) {
+                let mut near = c;
+                let mut rest = offset;
+                for v in near.iter_mut() {
+                    *v += rest % 3 - 1;
+                    rest /= 3;
+                }
+                for &m in grid.get(&near).into_iter().flatten() {
+                    let i = left[m];
+                    if m < k && (target.points[i] - p).norm() <= link && target.normals[i].dot(&n) >= 0.0 {
+                        let (a, b) = (root(&mut parent, k), root(&mut parent, m));
+                        parent[a.max(b)] = a.min(b);
+                    }
+                }
+            }
+        }
+        let mut patches: Vec<Vec<usize>> = Vec::new();
+        let mut slot: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
+        for (k, &j) in left.iter().enumerate() {
+            let r = root(&mut parent, k);
+            let at = *slot.entry(r).or_insert_with(|| {
+                patches.push(Vec::new());
+                patches.len() - 1
+            });
+            patches[at].push(j);
+        }
+        patches
+    }
+
+    /// The next remnant to work on from `position`: the nearest (by its
+    /// centre) not yet tried whose uncovered mass (the sum of `1 - mu`) could
+    /// reach `min_score`.
+    fn next_remnant(&self, position: &Vector<D>, min_score: f64) -> Option<Vec<usize>> {
+        let mu = self.scorer.coverage().prior_mean();
+        let target = &self.scorer.target().points;
+        self.believed_remnants()
+            .into_iter()
+            .filter(|p| !self.remnants_tried.contains(&p[0]))
+            .filter(|p| p.iter().map(|&j| 1.0 - mu[j]).sum::<f64>() >= min_score)
+            .map(|p| {
+                let centre = p.iter().fold(Vector::<D>::zeros(), |s, &j| s + target[j]) / p.len() as f64;
+                ((centre - position).norm(), p)
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, p)| p)
     }
 
     fn near_target(&self, p: &Vector<D>) -> bool {
@@ -484,8 +578,10 @@ impl<const D: usize> Agent<D> {
             .collect();
         self.scorer.capture(&samples)?;
         self.peer_photos.insert(photo.clone());
-        // Coverage changed: search afresh.
+        // Coverage changed: search afresh, and every remnant may be worth
+        // a photo again (or no longer).
         self.swarm = None;
+        self.remnants_tried.clear();
         Ok(true)
     }
 
@@ -716,6 +812,21 @@ impl<const D: usize> Agent<D> {
                     (best, best_g) = self.advance_swarm(position, look, map_changed, false)?;
                 }
                 self.restart_salt = 0;
+                if best_g < min_score && self.focus.is_none() {
+                    // On the whole target: the camera faced the centre of
+                    // everything left, which a patch far from it may lie
+                    // beside, not before. Work on the nearest such patch
+                    // whose view may still be worth a photo, one at a time.
+                    if let Some(tried) = self.remnant.take() {
+                        self.remnants_tried.push(tried[0]);
+                    }
+                    if let Some(next) = self.next_remnant(position, min_score) {
+                        tracing::debug!("working on a remnant of {} target points", next.len());
+                        self.remnant = Some(next);
+                        self.search_afresh();
+                        return Ok(Err(Decision::Move(vec![*position])));
+                    }
+                }
                 if best_g < min_score {
                     if let Some((id, _)) = self.focus.take() {
                         // The region is done: note it and go on with the
@@ -725,6 +836,18 @@ impl<const D: usize> Agent<D> {
                         }
                         self.search_afresh();
                         return Ok(Err(Decision::Move(vec![*position])));
+                    }
+                    let remnants = self.believed_remnants();
+                    if !remnants.is_empty() {
+                        let target = &self.scorer.target().points;
+                        let listed: Vec<String> = remnants
+                            .iter()
+                            .map(|p| {
+                                let c = p.iter().fold(Vector::<D>::zeros(), |s, &j| s + target[j]) / p.len() as f64;
+                                format!("{} around {:.1?}", p.len(), c.as_slice())
+                            })
+                            .collect();
+                        tracing::info!("done; target points it believes uncovered: {}", listed.join(", "));
                     }
                     return Ok(Err(Decision::Done(format!(
                         "no reachable view scores G >= {min_score:.2} (best {best_g:.3} at {:.1?}); believes {:.1} % of the target covered",
@@ -947,6 +1070,7 @@ impl<const D: usize> Agent<D> {
         }
         // Coverage changed: a fresh swarm searches for the next view.
         self.search_afresh();
+        self.remnants_tried.clear();
         Ok((score, samples))
     }
 }

@@ -6,8 +6,6 @@ mod common;
 use bestshot_agent::planners::HybridAStarPlanner;
 use bestshot_agent::planning::{Agent, Decision};
 use bestshot_mission::MissionParams;
-use bestshot_proto::keys::Name;
-use bestshot_proto::{CoverageSample, CoverageSamples};
 use nalgebra::Vector2;
 
 /// A 10 m x 1 m wall across y = 30: its two long faces are equally good
@@ -58,17 +56,7 @@ fn with_a_travel_discount_the_nearer_of_two_equal_faces_is_chosen_and_without_on
 fn a_far_view_worth_a_photo_is_not_given_up_for_the_discount() {
     let mut a = agent(0.5, 1);
     // The near face is photographed (by a peer): only the far face is left.
-    let target = a.scorer().target().clone();
-    let samples = target
-        .points
-        .iter()
-        .zip(&target.normals)
-        .enumerate()
-        .filter(|(_, (_, n))| n.y < -0.5)
-        .map(|(i, (p, _))| CoverageSample { point: [p.x, p.y, 0.0], value: 1.0, site: Some(i as u32) })
-        .collect();
-    let photo = CoverageSamples { source: Name::new("agent", "peer").unwrap(), photo: 0, dimension: 2, samples };
-    assert!(a.merge_peer_coverage(&photo).unwrap());
+    common::peer_covers(&mut a, |n| n.y < -0.5);
     // At 0.5 per metre the far face's views are discounted to nothing
     // (e^-15 from 30 m away): only the undiscounted search finds them.
     let g = goal(&mut a, &Vector2::new(20.0, 2.0));

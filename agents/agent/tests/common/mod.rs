@@ -1,18 +1,31 @@
 //! What the agent's integration tests share.
 
+use bestshot_agent::planning::Agent;
 use bestshot_core::camera::CameraParams;
 use bestshot_core::gp::GpParams;
 use bestshot_core::metric::MetricParams;
 use bestshot_core::scorer::{Method, Scorer};
 use bestshot_core::target::Target;
+use bestshot_proto::keys::Name;
+use bestshot_proto::{CoverageSample, CoverageSamples};
 use nalgebra::Vector2;
+
+/// The outline of a 10 m x 1 m wall across y = 30, from x to x + 10.
+pub fn wall(x: f64) -> Vec<Vector2<f64>> {
+    vec![Vector2::new(x, 30.0), Vector2::new(x + 10.0, 30.0), Vector2::new(x + 10.0, 31.0), Vector2::new(x, 31.0)]
+}
 
 /// The scorer of a 10 m x 1 m wall across y = 30 (x from 15 to 25), seen
 /// by a 90-degree camera of 25 m range and 64 rays.
+#[allow(dead_code)] // not every test binary uses it
 pub fn wall_scorer() -> Scorer<2> {
-    let wall =
-        vec![Vector2::new(15.0, 30.0), Vector2::new(25.0, 30.0), Vector2::new(25.0, 31.0), Vector2::new(15.0, 31.0)];
-    let target = Target::from_polygons(&[wall], 0.5).unwrap();
+    scorer(&[wall(15.0)])
+}
+
+/// The scorer of target outlines at 0.5 m, seen by a 90-degree camera of
+/// 25 m range and 64 rays.
+pub fn scorer(outlines: &[Vec<Vector2<f64>>]) -> Scorer<2> {
+    let target = Target::from_polygons(outlines, 0.5).unwrap();
     let camera = CameraParams {
         fov_deg: vec![90.0],
         range: 25.0,
@@ -21,4 +34,21 @@ pub fn wall_scorer() -> Scorer<2> {
         obstacle_radius: Some(0.75),
     };
     Scorer::new(target, &camera, MetricParams::default(), GpParams::default(), Method::Fast).unwrap()
+}
+
+/// A peer's photo of every target point whose outward normal `covered`
+/// accepts, merged into `agent`'s coverage belief.
+#[allow(dead_code)] // not every test binary uses it
+pub fn peer_covers(agent: &mut Agent<2>, covered: impl Fn(&Vector2<f64>) -> bool) {
+    let target = agent.scorer().target().clone();
+    let samples = target
+        .points
+        .iter()
+        .zip(&target.normals)
+        .enumerate()
+        .filter(|(_, (_, n))| covered(n))
+        .map(|(i, (p, _))| CoverageSample { point: [p.x, p.y, 0.0], value: 1.0, site: Some(i as u32) })
+        .collect();
+    let photo = CoverageSamples { source: Name::new("agent", "peer").unwrap(), photo: 0, dimension: 2, samples };
+    assert!(agent.merge_peer_coverage(&photo).unwrap());
 }
