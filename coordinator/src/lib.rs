@@ -60,50 +60,6 @@ fn normal_bin<const D: usize>(n: &Vector<D>) -> usize {
 /// belong to one region.
 pub const GAP_RESOLUTIONS: f64 = 3.0;
 
-/// The connected parts of `group` (indices into `target`): single linkage
-/// at distance `gap`, through a hash grid of cell `gap`. Each part sorted,
-/// parts ordered by their smallest index.
-fn connected_parts<const D: usize>(target: &Target<D>, group: &[u32], gap: f64) -> Vec<Vec<u32>> {
-    let cell = |p: &Vector<D>| -> Vec<i64> { p.iter().map(|v| (v / gap).floor() as i64).collect() };
-    let mut grid: BTreeMap<Vec<i64>, Vec<usize>> = BTreeMap::new();
-    for (k, &i) in group.iter().enumerate() {
-        grid.entry(cell(&target.points[i as usize])).or_default().push(k);
-    }
-    let mut parent: Vec<usize> = (0..group.len()).collect();
-    fn root(parent: &mut [usize], mut x: usize) -> usize {
-        while parent[x] != x {
-            parent[x] = parent[parent[x]];
-            x = parent[x];
-        }
-        x
-    }
-    for (k, &i) in group.iter().enumerate() {
-        let p = target.points[i as usize];
-        let c = cell(&p);
-        // The 3^D neighbouring cells.
-        for code in 0..3usize.pow(D as u32) {
-            let mut n = c.clone();
-            let mut rest = code;
-            for v in n.iter_mut() {
-                *v += (rest % 3) as i64 - 1;
-                rest /= 3;
-            }
-            for &other in grid.get(&n).into_iter().flatten() {
-                if other > k && (target.points[group[other] as usize] - p).norm() <= gap {
-                    let (a, b) = (root(&mut parent, k), root(&mut parent, other));
-                    parent[a.max(b)] = a.min(b);
-                }
-            }
-        }
-    }
-    let mut parts: BTreeMap<usize, Vec<u32>> = BTreeMap::new();
-    for (k, &i) in group.iter().enumerate() {
-        let r = root(&mut parent, k);
-        parts.entry(r).or_default().push(i);
-    }
-    parts.into_values().collect()
-}
-
 /// Splits `target` into at least `min_regions` regions (fewer only if it has
 /// fewer points), with viewpoint guesses `standoff` metres out.
 pub fn split<const D: usize>(target: &Target<D>, min_regions: usize, standoff: f64) -> Vec<Region<D>> {
@@ -112,7 +68,7 @@ pub fn split<const D: usize>(target: &Target<D>, min_regions: usize, standoff: f
         groups.entry(normal_bin(n)).or_default().push(i as u32);
     }
     let gap = GAP_RESOLUTIONS * target.resolution;
-    let mut parts: Vec<Vec<u32>> = groups.values().flat_map(|g| connected_parts(target, g, gap)).collect();
+    let mut parts: Vec<Vec<u32>> = groups.values().flat_map(|g| target.connected_parts(g, gap, |_, _| true)).collect();
     while parts.len() < min_regions {
         let (k, _) = parts.iter().enumerate().max_by_key(|(_, p)| p.len()).expect("a target has points");
         if parts[k].len() < 2 {

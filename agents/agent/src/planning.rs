@@ -448,52 +448,10 @@ impl<const D: usize> Agent<D> {
     pub fn believed_remnants(&self) -> Vec<Vec<usize>> {
         let mu = self.scorer.coverage().prior_mean();
         let target = self.scorer.target();
-        let left: Vec<usize> = (0..mu.len()).filter(|&j| mu[j] < 0.5).collect();
-        let link = 1.5 * target.resolution;
-        let cell = |p: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (p[a] / link).floor() as i64) };
-        let mut grid: std::collections::HashMap<[i64; D], Vec<usize>> = std::collections::HashMap::new();
-        for (k, &j) in left.iter().enumerate() {
-            grid.entry(cell(&target.points[j])).or_default().push(k);
-        }
-        // Union-find over `left`.
-        let mut parent: Vec<usize> = (0..left.len()).collect();
-        fn root(parent: &mut [usize], mut k: usize) -> usize {
-            while parent[k] != k {
-                parent[k] = parent[parent[k]];
-                k = parent[k];
-            }
-            k
-        }
-        for (k, &j) in left.iter().enumerate() {
-            let (p, n) = (target.points[j], target.normals[j]);
-            let c = cell(&p);
-            for offset in 0..3_i64.pow(D as u32) {
-                let mut near = c;
-                let mut rest = offset;
-                for v in near.iter_mut() {
-                    *v += rest % 3 - 1;
-                    rest /= 3;
-                }
-                for &m in grid.get(&near).into_iter().flatten() {
-                    let i = left[m];
-                    if m < k && (target.points[i] - p).norm() <= link && target.normals[i].dot(&n) >= 0.0 {
-                        let (a, b) = (root(&mut parent, k), root(&mut parent, m));
-                        parent[a.max(b)] = a.min(b);
-                    }
-                }
-            }
-        }
-        let mut patches: Vec<Vec<usize>> = Vec::new();
-        let mut slot: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
-        for (k, &j) in left.iter().enumerate() {
-            let r = root(&mut parent, k);
-            let at = *slot.entry(r).or_insert_with(|| {
-                patches.push(Vec::new());
-                patches.len() - 1
-            });
-            patches[at].push(j);
-        }
-        patches
+        let left: Vec<u32> = (0..mu.len()).filter(|&j| mu[j] < 0.5).map(|j| j as u32).collect();
+        let facing = |i: usize, j: usize| target.normals[i].dot(&target.normals[j]) >= 0.0;
+        let parts = target.connected_parts(&left, 1.5 * target.resolution, facing);
+        parts.into_iter().map(|p| p.into_iter().map(|j| j as usize).collect()).collect()
     }
 
     /// The next remnant to work on from `position`: the nearest (by its

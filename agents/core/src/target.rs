@@ -24,6 +24,52 @@ pub struct Target<const D: usize> {
 }
 
 impl<const D: usize> Target<D> {
+    /// The connected parts of `group` (point indices): single linkage of
+    /// points at most `gap` apart that `linked` (given two point indices)
+    /// accepts, through a hash grid of cell `gap`. Each part sorted as
+    /// `group` is, parts ordered by their first point in `group`.
+    pub fn connected_parts(&self, group: &[u32], gap: f64, linked: impl Fn(usize, usize) -> bool) -> Vec<Vec<u32>> {
+        let cell = |p: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (p[a] / gap).floor() as i64) };
+        let mut grid: std::collections::BTreeMap<[i64; D], Vec<usize>> = std::collections::BTreeMap::new();
+        for (k, &i) in group.iter().enumerate() {
+            grid.entry(cell(&self.points[i as usize])).or_default().push(k);
+        }
+        let mut parent: Vec<usize> = (0..group.len()).collect();
+        fn root(parent: &mut [usize], mut x: usize) -> usize {
+            while parent[x] != x {
+                parent[x] = parent[parent[x]];
+                x = parent[x];
+            }
+            x
+        }
+        for (k, &i) in group.iter().enumerate() {
+            let p = self.points[i as usize];
+            let c = cell(&p);
+            // The 3^D neighbouring cells.
+            for code in 0..3usize.pow(D as u32) {
+                let mut n = c;
+                let mut rest = code;
+                for v in n.iter_mut() {
+                    *v += (rest % 3) as i64 - 1;
+                    rest /= 3;
+                }
+                for &other in grid.get(&n).into_iter().flatten() {
+                    let j = group[other] as usize;
+                    if other > k && (self.points[j] - p).norm() <= gap && linked(i as usize, j) {
+                        let (a, b) = (root(&mut parent, k), root(&mut parent, other));
+                        parent[a.max(b)] = a.min(b);
+                    }
+                }
+            }
+        }
+        let mut parts: std::collections::BTreeMap<usize, Vec<u32>> = std::collections::BTreeMap::new();
+        for (k, &i) in group.iter().enumerate() {
+            let r = root(&mut parent, k);
+            parts.entry(r).or_default().push(i);
+        }
+        parts.into_values().collect()
+    }
+
     /// Builds a target from explicit points and normals, validating them.
     pub fn from_points(points: Vec<Vector<D>>, normals: Vec<Vector<D>>, resolution: f64) -> Result<Self, CoreError> {
         check_resolution(resolution)?;
