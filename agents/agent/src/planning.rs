@@ -422,10 +422,12 @@ impl<const D: usize> Agent<D> {
     }
 
     /// The smallest `G` worth a photo: the paper's threshold, or the
-    /// smaller one while the robot, on the whole target, believes less than
-    /// `mission.finish_belief` of it captured.
+    /// smaller one while the robot believes less than
+    /// `mission.finish_belief` of the target captured, on a region as on
+    /// the whole target (a region finished at the paper's threshold leaves
+    /// its remnants for a long drive back at the end).
     fn min_score(&self) -> f64 {
-        let fraction = if self.focus.is_none() && self.believed_coverage() < self.params.finish_belief {
+        let fraction = if self.believed_coverage() < self.params.finish_belief {
             self.params.finish_min_score_fraction
         } else {
             self.params.min_score_fraction

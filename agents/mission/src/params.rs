@@ -33,9 +33,9 @@ pub struct MissionParams {
     /// A view is worth a photo only if its `G` is at least this fraction of
     /// the number of target points (the gain is counted in target points).
     pub min_score_fraction: f64,
-    /// The job's goal: while a robot working on the whole target (no region
-    /// of its own) believes less than this fraction of it captured, a view
-    /// is worth a photo from `finish_min_score_fraction` on. The paper's
+    /// The job's goal: while a robot (on a region or on the whole target)
+    /// believes less than this fraction of the target captured, a view is
+    /// worth a photo from `finish_min_score_fraction` on. The paper's
     /// threshold alone leaves scattered remnants (a corner here, a frame's
     /// edge there), each under it; a fleet's splits make more of them.
     pub finish_belief: f64,

@@ -40,14 +40,21 @@ pub fn scorer(outlines: &[Vec<Vector2<f64>>]) -> Scorer<2> {
 /// accepts, merged into `agent`'s coverage belief.
 #[allow(dead_code)] // not every test binary uses it
 pub fn peer_covers(agent: &mut Agent<2>, covered: impl Fn(&Vector2<f64>) -> bool) {
+    let normals = agent.scorer().target().normals.clone();
+    peer_covers_points(agent, |j| covered(&normals[j]));
+}
+
+/// A peer's photo of every target point (by index) `covered` accepts,
+/// merged into `agent`'s coverage belief.
+#[allow(dead_code)] // not every test binary uses it
+pub fn peer_covers_points(agent: &mut Agent<2>, covered: impl Fn(usize) -> bool) {
     let target = agent.scorer().target().clone();
     let samples = target
         .points
         .iter()
-        .zip(&target.normals)
         .enumerate()
-        .filter(|(_, (_, n))| covered(n))
-        .map(|(i, (p, _))| CoverageSample { point: [p.x, p.y, 0.0], value: 1.0, site: Some(i as u32) })
+        .filter(|(i, _)| covered(*i))
+        .map(|(i, p)| CoverageSample { point: [p.x, p.y, 0.0], value: 1.0, site: Some(i as u32) })
         .collect();
     let photo = CoverageSamples { source: Name::new("agent", "peer").unwrap(), photo: 0, dimension: 2, samples };
     assert!(agent.merge_peer_coverage(&photo).unwrap());
