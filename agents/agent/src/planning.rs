@@ -456,20 +456,22 @@ impl<const D: usize> Agent<D> {
         parts.into_iter().map(|p| p.into_iter().map(|j| j as usize).collect()).collect()
     }
 
+    /// The centre of target points `patch`.
+    fn centre(&self, patch: &[usize]) -> Vector<D> {
+        let target = &self.scorer.target().points;
+        patch.iter().fold(Vector::<D>::zeros(), |s, &j| s + target[j]) / patch.len().max(1) as f64
+    }
+
     /// The next remnant to work on from `position`: the nearest (by its
     /// centre) not yet tried whose uncovered mass (the sum of `1 - mu`) could
     /// reach `min_score`.
     fn next_remnant(&self, position: &Vector<D>, min_score: f64) -> Option<Vec<usize>> {
         let mu = self.scorer.coverage().prior_mean();
-        let target = &self.scorer.target().points;
         self.believed_remnants()
             .into_iter()
             .filter(|p| !self.remnants_tried.contains(&p[0]))
             .filter(|p| p.iter().map(|&j| 1.0 - mu[j]).sum::<f64>() >= min_score)
-            .map(|p| {
-                let centre = p.iter().fold(Vector::<D>::zeros(), |s, &j| s + target[j]) / p.len() as f64;
-                ((centre - position).norm(), p)
-            })
+            .map(|p| ((self.centre(&p) - position).norm(), p))
             .min_by(|a, b| a.0.total_cmp(&b.0))
             .map(|(_, p)| p)
     }
@@ -799,13 +801,9 @@ impl<const D: usize> Agent<D> {
                     }
                     let remnants = self.believed_remnants();
                     if !remnants.is_empty() {
-                        let target = &self.scorer.target().points;
                         let listed: Vec<String> = remnants
                             .iter()
-                            .map(|p| {
-                                let c = p.iter().fold(Vector::<D>::zeros(), |s, &j| s + target[j]) / p.len() as f64;
-                                format!("{} around {:.1?}", p.len(), c.as_slice())
-                            })
+                            .map(|p| format!("{} around {:.1?}", p.len(), self.centre(p).as_slice()))
                             .collect();
                         tracing::info!("done; target points it believes uncovered: {}", listed.join(", "));
                     }
