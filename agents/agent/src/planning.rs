@@ -186,6 +186,13 @@ pub struct Agent<const D: usize> {
     remnants_tried: Vec<usize>,
     /// Regions this agent finished (nothing in them is worth a photo any more).
     finished: Vec<u32>,
+    /// A peer's map or photo has been merged: the agent is one of a fleet.
+    fleet: bool,
+    /// The scorer weighs the gain (`fleet_outside_weight` below 1, in a
+    /// fleet, on a region).
+    weighed: bool,
+    /// The scorer's weights changed since the swarm last scored.
+    reweighed: bool,
 }
 
 impl<const D: usize> std::fmt::Debug for Agent<D> {
@@ -252,6 +259,9 @@ impl<const D: usize> Agent<D> {
             remnant: None,
             remnants_tried: Vec::new(),
             finished: Vec::new(),
+            fleet: false,
+            weighed: false,
+            reweighed: false,
         })
     }
 
@@ -362,7 +372,34 @@ impl<const D: usize> Agent<D> {
             self.remnant = None;
         }
         self.focus = focus;
+        self.reweigh();
         Ok(())
+    }
+
+    /// In a fleet, a robot on a region weighs what a view adds outside it
+    /// by `mission.fleet_outside_weight`: the coordinator split the target
+    /// so that robots photograph their own parts, and a view of another's
+    /// part at full weight can draw a robot away from its own remnant, to
+    /// arrive after the owner has photographed it. Alone, or on the whole
+    /// target, every point counts alike (the paper's gain).
+    fn reweigh(&mut self) {
+        let outside = self.params.fleet_outside_weight;
+        let weights = match &self.focus {
+            Some((_, points)) if self.fleet && outside != 1.0 => {
+                let mut w = vec![outside; self.scorer.target().len()];
+                for &j in points {
+                    w[j] = 1.0;
+                }
+                Some(w)
+            }
+            _ => None,
+        };
+        if weights.is_none() && !self.weighed {
+            return;
+        }
+        self.weighed = weights.is_some();
+        self.scorer.weigh_gain(weights).expect("one weight per target point, each in [0, 1]");
+        self.reweighed = true;
     }
 
     /// The points the agent works on: its region's, or its remnant's.
@@ -509,6 +546,10 @@ impl<const D: usize> Agent<D> {
             ));
         }
         let changed = self.peers.apply(delta);
+        if !self.fleet {
+            self.fleet = true;
+            self.reweigh();
+        }
         for k3 in &changed {
             let key: [i32; D] = std::array::from_fn(|a| k3[a]);
             let own = self.own_map.log_odds(&key).unwrap_or(0.0);
@@ -540,6 +581,10 @@ impl<const D: usize> Agent<D> {
             .collect();
         self.scorer.capture(&samples)?;
         self.peer_photos.insert(photo.clone());
+        if !self.fleet {
+            self.fleet = true;
+            self.reweigh();
+        }
         // Coverage changed: search afresh, and every remnant may be worth
         // a photo again (or no longer).
         self.swarm = None;
@@ -791,6 +836,7 @@ impl<const D: usize> Agent<D> {
                 }
                 if best_g < min_score {
                     if let Some((id, _)) = self.focus.take() {
+                        self.reweigh();
                         // The region is done: note it and go on with the
                         // whole target until the coordinator says otherwise.
                         if !self.finished.contains(&id) {
@@ -893,8 +939,12 @@ impl<const D: usize> Agent<D> {
                         let p = aim::split::<D>(v).0;
                         this.map_changes.iter().any(|c| (c - p).norm_squared() <= reach * reach)
                     };
-                    s.rescore_where(&touched, &feasible, &score);
-                } else if *look != this.swarm_look {
+                    if this.reweighed {
+                        s.forget_scores();
+                    } else {
+                        s.rescore_where(&touched, &feasible, &score);
+                    }
+                } else if *look != this.swarm_look || this.reweighed {
                     s.forget_scores();
                 }
                 s
@@ -928,6 +978,7 @@ impl<const D: usize> Agent<D> {
         self.swarm_work.1 += swarm.score_calls() - before.1;
         self.swarm = Some(swarm);
         self.swarm_look = *look;
+        self.reweighed = false;
         Ok((best, g))
     }
 

@@ -89,6 +89,9 @@ pub struct Scorer<const D: usize> {
     coverage: Box<dyn CoverageModel<D>>,
     /// Refit `sigma_l`, `sigma_f` by NLL after every capture, inside these bounds.
     fit: Option<FitBounds>,
+    /// The weight of each target point's part of a score's gain; `None`:
+    /// all 1.
+    weights: Option<Vec<f64>>,
 }
 
 impl<const D: usize> std::fmt::Debug for Scorer<D> {
@@ -120,7 +123,26 @@ impl<const D: usize> Scorer<D> {
         }
         let coverage = Self::empty_coverage(method, &target, gp)?;
         let grid = Self::build_grid(method, &target, &camera, &[], None);
-        Ok(Scorer { method, target, camera, camera_params, metric, grid, coverage, fit: None })
+        Ok(Scorer { method, target, camera, camera_params, metric, grid, coverage, fit: None, weights: None })
+    }
+
+    /// Weighs each target point's part of the gain of every score from
+    /// now on (`None`: every weight 1, the paper's gain). A robot given a
+    /// region in a fleet counts what a view adds elsewhere for less.
+    pub fn weigh_gain(&mut self, weights: Option<Vec<f64>>) -> Result<(), CoreError> {
+        if let Some(w) = &weights {
+            if w.len() != self.target.len() {
+                return Err(CoreError::invalid(
+                    "gain.weights",
+                    format!("{} weights for {} target points", w.len(), self.target.len()),
+                ));
+            }
+            if let Some(bad) = w.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
+                return Err(CoreError::invalid("gain.weights", format!("{bad} is not a finite weight >= 0")));
+            }
+        }
+        self.weights = weights;
+        Ok(())
     }
 
     /// The ray-casting scene. The fast path casts against the shell of
@@ -276,7 +298,7 @@ impl<const D: usize> Scorer<D> {
             return Ok(View { score: Score { target_hits, ..Score::default() }, samples, hits });
         }
         let d = discounts(&self.metric, &camera.fov, &camera.angles, &hits);
-        let gain = self.coverage.gain(&samples);
+        let gain = self.coverage.gain_over(&samples, self.weights.as_deref());
         let score =
             Score { g: d.gamma_d * d.gamma_s * gain, gamma_d: d.gamma_d, gamma_s: d.gamma_s, gain, target_hits };
         Ok(View { score, samples, hits })

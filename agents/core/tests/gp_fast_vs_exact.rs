@@ -76,6 +76,23 @@ fn fast_gp_agrees_with_exact_gp_in_2d() {
     fast.capture(&shot.samples).unwrap();
     exact.capture(&shot.samples).unwrap();
     agree(&fast, &exact, &views, &look, "2d, one photo captured");
+    // Weighted gains (a fleet robot's region at full weight, the rest at
+    // half) agree too; weights of 1 are the paper's gain to the bit.
+    let plain: Vec<f64> = views.iter().map(|p| fast.score(p, &look).unwrap().g).collect();
+    let n = fast.target().len();
+    fast.weigh_gain(Some(vec![1.0; n])).unwrap();
+    for (p, g) in views.iter().zip(&plain) {
+        assert_eq!(fast.score(p, &look).unwrap().g, *g, "at {p:?}");
+    }
+    let w: Vec<f64> = fast.target().points.iter().map(|x| if x.y < 0.5 { 1.0 } else { 0.5 }).collect();
+    fast.weigh_gain(Some(w.clone())).unwrap();
+    exact.weigh_gain(Some(w)).unwrap();
+    agree(&fast, &exact, &views, &look, "2d, one photo captured, weighted");
+    let lower = views.iter().zip(&plain).filter(|(p, g)| fast.score(p, &look).unwrap().g < **g - 1e-9).count();
+    assert!(lower > 0, "no view lost weight");
+    let err = fast.weigh_gain(Some(vec![1.0; n - 1])).unwrap_err().to_string();
+    assert!(err.contains("gain.weights") && err.contains("target points"), "{err}");
+    assert!(fast.weigh_gain(Some(vec![-1.0; n])).is_err());
 }
 
 #[test]

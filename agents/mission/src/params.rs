@@ -64,6 +64,11 @@ pub struct MissionParams {
     /// paper's `G` alone. Whether a view is worth a photo, and whether
     /// anything is left, is still judged on `G` alone.
     pub travel_discount: f64,
+    /// In a fleet, a robot on a region weighs what a view adds outside its
+    /// region by this (1, the default: every point alike, the paper's
+    /// gain; docs/results.md, "Weighing the others' parts", measures 0,
+    /// 0.25 and 0.5).
+    pub fleet_outside_weight: f64,
     /// How far the camera may turn from the look-at direction: the swarm
     /// searches these offsets with the position (`[mission.aim]`).
     pub aim: AimParams,
@@ -90,6 +95,7 @@ impl Default for MissionParams {
             capture_ray_factor: 4,
             aim: AimParams::default(),
             travel_discount: 0.0,
+            fleet_outside_weight: 1.0,
         }
     }
 }
@@ -145,6 +151,12 @@ impl MissionParams {
                     "{} is not in [0, mission.min_score_fraction = {}]",
                     self.finish_min_score_fraction, self.min_score_fraction
                 ),
+            ));
+        }
+        if !(self.fleet_outside_weight.is_finite() && (0.0..=1.0).contains(&self.fleet_outside_weight)) {
+            return Err(CoreError::invalid(
+                "mission.fleet_outside_weight",
+                format!("{} is not in [0, 1]", self.fleet_outside_weight),
             ));
         }
         if !(self.baseline_stop_coverage > 0.0 && self.baseline_stop_coverage <= 1.0) {

@@ -49,14 +49,19 @@ impl<const D: usize> CoverageModel<D> for ExactCoverage<D> {
         &self.mu
     }
 
-    fn gain(&self, candidate: &[Sample<D>]) -> f64 {
+    fn gain_over(&self, candidate: &[Sample<D>], weights: Option<&[f64]>) -> f64 {
         if candidate.is_empty() {
             return 0.0;
         }
         let mut union = self.samples.clone();
         union.extend_from_slice(candidate);
         match self.means(&union) {
-            Ok(post) => post.iter().zip(&self.mu).map(|(a, b)| (a - b).max(0.0)).sum(),
+            Ok(post) => post
+                .iter()
+                .zip(&self.mu)
+                .enumerate()
+                .map(|(j, (a, b))| weights.map_or(1.0, |w| w[j]) * (a - b).max(0.0))
+                .sum(),
             Err(_) => 0.0,
         }
     }

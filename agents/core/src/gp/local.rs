@@ -680,7 +680,7 @@ impl<const D: usize> LocalCoverage<D> {
     /// [`CoverageModel::gain`], with the local system factored directly
     /// when that costs at most `budget_iterations` products with it (0:
     /// conjugate gradients only); also says whether it was.
-    fn gain_by(&self, candidate: &[Sample<D>], budget_iterations: f64) -> (f64, bool) {
+    fn gain_by(&self, candidate: &[Sample<D>], budget_iterations: f64, weights: Option<&[f64]>) -> (f64, bool) {
         let kept: Vec<Sample<D>> = candidate.iter().filter(|s| self.keep(s)).copied().collect();
         if kept.is_empty() {
             return (0.0, false);
@@ -782,8 +782,8 @@ impl<const D: usize> LocalCoverage<D> {
                     self.for_each_target(n, |t, k| change[t] += k * d);
                 }
                 let mut gain = 0.0;
-                for ((c, raw), mu) in change.iter_mut().zip(&self.mu_raw).zip(&self.mu) {
-                    gain += (clamp01(raw + *c) - mu).max(0.0);
+                for (t, ((c, raw), mu)) in change.iter_mut().zip(&self.mu_raw).zip(&self.mu).enumerate() {
+                    gain += weights.map_or(1.0, |w| w[t]) * (clamp01(raw + *c) - mu).max(0.0);
                     *c = 0.0;
                 }
                 return (gain, direct);
@@ -803,7 +803,7 @@ impl<const D: usize> LocalCoverage<D> {
             let mut gain = 0.0;
             for &t in &touched {
                 let t = t as usize;
-                gain += (clamp01(self.mu_raw[t] + change[t]) - self.mu[t]).max(0.0);
+                gain += weights.map_or(1.0, |w| w[t]) * (clamp01(self.mu_raw[t] + change[t]) - self.mu[t]).max(0.0);
                 change[t] = 0.0;
             }
             (gain, direct)
@@ -841,8 +841,8 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         &self.mu
     }
 
-    fn gain(&self, candidate: &[Sample<D>]) -> f64 {
-        self.gain_by(candidate, if D == 2 { DIRECT_BUDGET_2D } else { 0.0 }).0
+    fn gain_over(&self, candidate: &[Sample<D>], weights: Option<&[f64]>) -> f64 {
+        self.gain_by(candidate, if D == 2 { DIRECT_BUDGET_2D } else { 0.0 }, weights).0
     }
 
     fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError> {
@@ -1032,8 +1032,8 @@ mod tests {
             let budget = if D == 2 { DIRECT_BUDGET_2D } else { 1e6 };
             let mut direct = 0;
             for c in cands {
-                let (g_direct, used) = gp.gain_by(c, budget);
-                let (g_cg, cg_used) = gp.gain_by(c, 0.0);
+                let (g_direct, used) = gp.gain_by(c, budget, None);
+                let (g_cg, cg_used) = gp.gain_by(c, 0.0, None);
                 assert!(!cg_used);
                 direct += usize::from(used);
                 assert!(

@@ -99,7 +99,12 @@ pub trait CoverageModel<const D: usize>: Send + Sync {
     /// Prior coverage belief `mu_j` of every target point, in `[0, 1]`.
     fn prior_mean(&self) -> &[f64];
     /// The coverage gain a candidate's samples would add (see module docs).
-    fn gain(&self, candidate: &[Sample<D>]) -> f64;
+    fn gain(&self, candidate: &[Sample<D>]) -> f64 {
+        self.gain_over(candidate, None)
+    }
+    /// The gain with each target point's part weighted (one weight per
+    /// point; `None`: every weight 1, which is [`Self::gain`]).
+    fn gain_over(&self, candidate: &[Sample<D>], weights: Option<&[f64]>) -> f64;
     /// Adds a captured photo's samples to the belief.
     fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError>;
     /// All samples captured so far.
