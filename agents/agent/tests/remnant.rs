@@ -6,24 +6,13 @@
 
 mod common;
 
-use bestshot_agent::planners::HybridAStarPlanner;
 use bestshot_agent::planning::{Agent, Decision};
 use bestshot_mission::MissionParams;
 use nalgebra::Vector2;
 
 /// Two 10 m x 1 m walls across y = 30, 60 m apart (x 15-25 and 75-85).
 fn walls(params: MissionParams) -> Agent<2> {
-    let scorer = common::scorer(&[common::wall(15.0), common::wall(75.0)]);
-    let agent = Agent::new(
-        params,
-        scorer,
-        Box::new(HybridAStarPlanner::default()),
-        1.0,
-        Vector2::zeros(),
-        Vector2::new(100.0, 60.0),
-        7,
-    )
-    .unwrap();
+    let agent = common::two_walls(params);
     assert_eq!(agent.scorer().target().len(), 88);
     agent
 }

@@ -4,7 +4,6 @@
 
 mod common;
 
-use bestshot_agent::planners::HybridAStarPlanner;
 use bestshot_agent::planning::Agent;
 use bestshot_mission::MissionParams;
 use nalgebra::Vector2;
@@ -12,18 +11,7 @@ use nalgebra::Vector2;
 /// Two 10 m x 1 m walls across y = 30, 60 m apart (x 15-25 and 75-85),
 /// the left one the agent's region.
 fn walls(fleet_outside_weight: f64) -> Agent<2> {
-    let scorer = common::scorer(&[common::wall(15.0), common::wall(75.0)]);
-    let params = MissionParams { fleet_outside_weight, ..MissionParams::default() };
-    let mut a = Agent::new(
-        params,
-        scorer,
-        Box::new(HybridAStarPlanner::default()),
-        1.0,
-        Vector2::zeros(),
-        Vector2::new(100.0, 60.0),
-        7,
-    )
-    .unwrap();
+    let mut a = common::two_walls(MissionParams { fleet_outside_weight, ..MissionParams::default() });
     let target = a.scorer().target().clone();
     let left: Vec<u32> = (0..target.len()).filter(|&j| target.points[j].x < 50.0).map(|j| j as u32).collect();
     a.set_focus(Some((1, left))).unwrap();

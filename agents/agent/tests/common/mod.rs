@@ -1,11 +1,13 @@
 //! What the agent's integration tests share.
 
+use bestshot_agent::planners::HybridAStarPlanner;
 use bestshot_agent::planning::Agent;
 use bestshot_core::camera::CameraParams;
 use bestshot_core::gp::GpParams;
 use bestshot_core::metric::MetricParams;
 use bestshot_core::scorer::{Method, Scorer};
 use bestshot_core::target::Target;
+use bestshot_mission::MissionParams;
 use bestshot_proto::keys::Name;
 use bestshot_proto::{CoverageSample, CoverageSamples};
 use nalgebra::Vector2;
@@ -13,6 +15,24 @@ use nalgebra::Vector2;
 /// The outline of a 10 m x 1 m wall across y = 30, from x to x + 10.
 pub fn wall(x: f64) -> Vec<Vector2<f64>> {
     vec![Vector2::new(x, 30.0), Vector2::new(x + 10.0, 30.0), Vector2::new(x + 10.0, 31.0), Vector2::new(x, 31.0)]
+}
+
+/// An agent (hybrid A*, a 1 m map over 100 m x 60 m, seed 7) before two
+/// 10 m x 1 m walls across y = 30, 60 m apart (x 15-25 and 75-85), with
+/// nothing photographed.
+#[allow(dead_code)] // not every test binary uses it
+pub fn two_walls(params: MissionParams) -> Agent<2> {
+    let scorer = scorer(&[wall(15.0), wall(75.0)]);
+    Agent::new(
+        params,
+        scorer,
+        Box::new(HybridAStarPlanner::default()),
+        1.0,
+        Vector2::zeros(),
+        Vector2::new(100.0, 60.0),
+        7,
+    )
+    .unwrap()
 }
 
 /// The scorer of a 10 m x 1 m wall across y = 30 (x from 15 to 25), seen
