@@ -3,7 +3,6 @@
 
 mod common;
 
-use bestshot_agent::planners::HybridAStarPlanner;
 use bestshot_agent::planning::{Agent, Decision};
 use bestshot_mission::MissionParams;
 use nalgebra::Vector2;
@@ -11,18 +10,8 @@ use nalgebra::Vector2;
 /// A 10 m x 1 m wall across y = 30: its two long faces are equally good
 /// to photograph, one from below (y < 30), one from above (y > 31).
 fn agent(travel_discount: f64, seed: u64) -> Agent<2> {
-    let scorer = common::wall_scorer();
     let params = MissionParams { travel_discount, ..MissionParams::default() };
-    Agent::new(
-        params,
-        scorer,
-        Box::new(HybridAStarPlanner::default()),
-        1.0,
-        Vector2::zeros(),
-        Vector2::new(40.0, 60.0),
-        seed,
-    )
-    .unwrap()
+    common::agent(common::wall_scorer(), params, Vector2::new(40.0, 60.0), seed)
 }
 
 /// Where the agent's first decision from `start` sends it.

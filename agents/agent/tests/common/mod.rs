@@ -17,22 +17,18 @@ pub fn wall(x: f64) -> Vec<Vector2<f64>> {
     vec![Vector2::new(x, 30.0), Vector2::new(x + 10.0, 30.0), Vector2::new(x + 10.0, 31.0), Vector2::new(x, 31.0)]
 }
 
-/// An agent (hybrid A*, a 1 m map over 100 m x 60 m, seed 7) before two
-/// 10 m x 1 m walls across y = 30, 60 m apart (x 15-25 and 75-85), with
-/// nothing photographed.
+/// An agent with hybrid A* and a 1 m map over the box from the origin to
+/// `hi`.
+#[allow(dead_code)] // not every test binary uses it
+pub fn agent(scorer: Scorer<2>, params: MissionParams, hi: Vector2<f64>, seed: u64) -> Agent<2> {
+    Agent::new(params, scorer, Box::new(HybridAStarPlanner::default()), 1.0, Vector2::zeros(), hi, seed).unwrap()
+}
+
+/// An agent (over 100 m x 60 m, seed 7) before two 10 m x 1 m walls
+/// across y = 30, 60 m apart (x 15-25 and 75-85), nothing photographed.
 #[allow(dead_code)] // not every test binary uses it
 pub fn two_walls(params: MissionParams) -> Agent<2> {
-    let scorer = scorer(&[wall(15.0), wall(75.0)]);
-    Agent::new(
-        params,
-        scorer,
-        Box::new(HybridAStarPlanner::default()),
-        1.0,
-        Vector2::zeros(),
-        Vector2::new(100.0, 60.0),
-        7,
-    )
-    .unwrap()
+    agent(scorer(&[wall(15.0), wall(75.0)]), params, Vector2::new(100.0, 60.0), 7)
 }
 
 /// The scorer of a 10 m x 1 m wall across y = 30 (x from 15 to 25), seen
