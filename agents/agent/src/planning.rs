@@ -402,6 +402,15 @@ impl<const D: usize> Agent<D> {
         self.reweighed = true;
     }
 
+    /// A peer's map or photo was merged: from now on the agent is one of a
+    /// fleet (for `fleet_outside_weight`).
+    fn joined_fleet(&mut self) {
+        if !self.fleet {
+            self.fleet = true;
+            self.reweigh();
+        }
+    }
+
     /// The points the agent works on: its region's, or its remnant's.
     fn focus_points(&self) -> Option<&[usize]> {
         match (&self.focus, &self.remnant) {
@@ -546,10 +555,7 @@ impl<const D: usize> Agent<D> {
             ));
         }
         let changed = self.peers.apply(delta);
-        if !self.fleet {
-            self.fleet = true;
-            self.reweigh();
-        }
+        self.joined_fleet();
         for k3 in &changed {
             let key: [i32; D] = std::array::from_fn(|a| k3[a]);
             let own = self.own_map.log_odds(&key).unwrap_or(0.0);
@@ -581,10 +587,7 @@ impl<const D: usize> Agent<D> {
             .collect();
         self.scorer.capture(&samples)?;
         self.peer_photos.insert(photo.clone());
-        if !self.fleet {
-            self.fleet = true;
-            self.reweigh();
-        }
+        self.joined_fleet();
         // Coverage changed: search afresh, and every remnant may be worth
         // a photo again (or no longer).
         self.swarm = None;
