@@ -303,11 +303,15 @@ fn a_free_running_fleet_of_robot_processes_covers_the_building() {
 fn a_restarted_agent_resumes_from_its_state_file_and_numbers_its_photos_on() {
     // r0's agent process is killed mid-mission and started again; its
     // vehicle lives on. It must take its map and photos back from its
-    // state file: no photo number twice (its peers' grow-only sets and
-    // the base station's records are keyed by them), none lost. It is
-    // restarted once the judge has its first photo, not at a fixed time:
-    // when that photo comes depends on how fast the agents compute.
-    let (r, _, out) = sim("resume", 2, &["--free-running", "--time-scale", "4", "--fault", "restart:r0@photos=1"]);
+    // state file: no photo number twice (the judge's and the base
+    // station's records, like a peer's grow-only set, are keyed by them),
+    // none lost. It is restarted once the judge has its first photo, not
+    // at a fixed time: when that photo comes depends on how fast it
+    // computes. It works alone, so that the photos after its restart are
+    // its to take: with a second robot free-running beside it, that one
+    // sometimes took all that was left (CI, 2026-12-21: r0 took none of
+    // its own after the restart, r1 four).
+    let (r, _, out) = sim("resume", 1, &["--free-running", "--time-scale", "4", "--fault", "restart:r0@photos=1"]);
     let log = std::fs::read_to_string(out.join("logs").join("r0.log")).unwrap();
     let resumed = log.lines().find(|l| l.contains("resumed its mission from its state file")).unwrap_or_else(|| {
         panic!("r0 did not resume: {log}");
@@ -320,28 +324,16 @@ fn a_restarted_agent_resumes_from_its_state_file_and_numbers_its_photos_on() {
     let after = photos.iter().filter(|p| p["robot"] == "r0" && p["photo"].as_u64() >= Some(u64::from(next))).count();
     // The restart is what is tested: photos after it, numbered on.
     assert!(after >= 1, "r0 took no photo after its restart (resumed at photo {next}): {r}");
-    let mut numbers: std::collections::BTreeMap<&str, Vec<u64>> = std::collections::BTreeMap::new();
-    for p in photos {
-        numbers.entry(p["robot"].as_str().unwrap()).or_default().push(p["photo"].as_u64().unwrap());
-    }
-    for (robot, mut n) in numbers {
-        n.sort_unstable();
-        // Every photo reached the judge once, numbered 0, 1, 2, ...
-        assert_eq!(n, (0..n.len() as u64).collect::<Vec<_>>(), "{robot}'s photos: {r}");
-    }
+    let mut numbers: Vec<u64> = photos.iter().map(|p| p["photo"].as_u64().unwrap()).collect();
+    numbers.sort_unstable();
+    // Every photo reached the judge once, numbered 0, 1, 2, ...
+    assert_eq!(numbers, (0..numbers.len() as u64).collect::<Vec<_>>(), "r0's photos: {r}");
     assert_eq!(r["photo_records_received"].as_u64(), Some(photos.len() as u64), "{r}");
-    // ... and every photo each camera took is among them: a number used
+    // ... and every photo its camera took is among them: a number used
     // twice would hide one (the judge, like every peer, keeps one record
     // per (robot, photo)).
-    for robot in ["r0", "r1"] {
-        let shots = std::fs::read_dir(out.join("photos"))
-            .unwrap()
-            .flatten()
-            .filter(|f| f.file_name().to_string_lossy().starts_with(&format!("{robot}_")))
-            .count();
-        let judged = photos.iter().filter(|p| p["robot"] == robot).count();
-        assert_eq!(judged, shots, "{robot}: {shots} photos taken by its camera, {judged} judged");
-    }
+    let shots = std::fs::read_dir(out.join("photos")).unwrap().flatten().count();
+    assert_eq!(photos.len(), shots, "{shots} photos taken by r0's camera, {} judged", photos.len());
     let coverage = r["coverage"].as_f64().unwrap();
     assert!(coverage >= 0.95, "coverage {coverage}: {}", r["end_reason"]);
     assert_eq!(r["collisions"].as_u64(), Some(0), "{r}");
