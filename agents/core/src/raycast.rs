@@ -282,6 +282,33 @@ fn clearance<const D: usize>(starts: &[u32], dims: &[usize; D], strides: &[usize
     d
 }
 
+/// A ray's traversal state in [`SphereGrid`]: its cell (per axis and flat),
+/// its step per axis, where it crosses the next wall of each axis, the
+/// parameter between walls, and walls crossed per unit of parameter.
+#[derive(Debug, Clone, Copy)]
+struct Traversal<const D: usize> {
+    idx: [usize; D],
+    step: [isize; D],
+    t_max: [f64; D],
+    t_delta: [f64; D],
+    per_t: [f64; D],
+    flat: usize,
+}
+
+impl<const D: usize> Default for Traversal<D> {
+    /// At cell 0, parallel to every axis.
+    fn default() -> Self {
+        Traversal {
+            idx: [0; D],
+            step: [0; D],
+            t_max: [f64::INFINITY; D],
+            t_delta: [f64::INFINITY; D],
+            per_t: [0.0; D],
+            flat: 0,
+        }
+    }
+}
+
 /// One sphere as a cell lists it.
 #[derive(Debug, Clone, Copy)]
 struct Slot<const D: usize> {
@@ -404,11 +431,44 @@ impl<const D: usize> SphereGrid<D> {
     }
 
     /// Casts every ray; same result as [`cast_reference`] on the same scene.
+    /// Rays from a point inside the grid's box share their start: its cell
+    /// and the distances to that cell's walls are found once, not per ray,
+    /// and no ray needs clipping to the box (it stops where it leaves the
+    /// grid's cells, which are the box).
     pub fn cast(&self, p: &Vector<D>, dirs: &[Vector<D>], d_max: f64, out: &mut Vec<RayHit<D>>) {
         out.clear();
         out.reserve(dirs.len());
+        if !(0..D).all(|a| self.lo[a] < p[a] && p[a] < self.hi[a]) {
+            out.extend(dirs.iter().map(|u| self.cast_one(p, u, d_max)));
+            return;
+        }
+        let mut idx = [0usize; D];
+        let mut flat = 0;
+        let mut below = [0.0f64; D];
+        let mut above = [0.0f64; D];
+        for a in 0..D {
+            idx[a] = self.axis_cell_fast(a, p[a]);
+            flat += idx[a] * self.strides[a];
+            below[a] = self.lo[a] + self.cell * idx[a] as f64 - p[a];
+            above[a] = self.lo[a] + self.cell * (idx[a] + 1) as f64 - p[a];
+        }
         for u in dirs {
-            out.push(self.cast_one(p, u, d_max));
+            let mut ray = Traversal { idx, flat, ..Traversal::default() };
+            for a in 0..D {
+                ray.per_t[a] = u[a].abs() * self.inv_cell;
+                if u[a] > 1e-15 {
+                    let inv = 1.0 / u[a];
+                    ray.step[a] = 1;
+                    ray.t_max[a] = above[a] * inv;
+                    ray.t_delta[a] = self.cell * inv;
+                } else if u[a] < -1e-15 {
+                    let inv = 1.0 / u[a];
+                    ray.step[a] = -1;
+                    ray.t_max[a] = below[a] * inv;
+                    ray.t_delta[a] = -self.cell * inv;
+                }
+            }
+            out.push(self.traverse(p, u, d_max, d_max, ray));
         }
     }
 
@@ -434,29 +494,32 @@ impl<const D: usize> SphereGrid<D> {
         if t0 > t1 {
             return self.miss(p, u, d_max);
         }
-        let mut idx = [0usize; D];
-        let mut step = [0isize; D];
-        let mut t_max = [f64::INFINITY; D];
-        let mut t_delta = [f64::INFINITY; D];
-        let mut per_t = [0.0f64; D];
-        let mut flat = 0;
+        let mut ray = Traversal::default();
         for a in 0..D {
-            per_t[a] = u[a].abs() * self.inv_cell;
+            ray.per_t[a] = u[a].abs() * self.inv_cell;
             let x = p[a] + u[a] * t0;
-            idx[a] = self.axis_cell_fast(a, x);
-            flat += idx[a] * self.strides[a];
+            ray.idx[a] = self.axis_cell_fast(a, x);
+            ray.flat += ray.idx[a] * self.strides[a];
             if u[a] > 1e-15 {
-                step[a] = 1;
-                let boundary = self.lo[a] + self.cell * (idx[a] + 1) as f64;
-                t_max[a] = (boundary - p[a]) * inv[a];
-                t_delta[a] = self.cell * inv[a];
+                ray.step[a] = 1;
+                let boundary = self.lo[a] + self.cell * (ray.idx[a] + 1) as f64;
+                ray.t_max[a] = (boundary - p[a]) * inv[a];
+                ray.t_delta[a] = self.cell * inv[a];
             } else if u[a] < -1e-15 {
-                step[a] = -1;
-                let boundary = self.lo[a] + self.cell * idx[a] as f64;
-                t_max[a] = (boundary - p[a]) * inv[a];
-                t_delta[a] = -self.cell * inv[a];
+                ray.step[a] = -1;
+                let boundary = self.lo[a] + self.cell * ray.idx[a] as f64;
+                ray.t_max[a] = (boundary - p[a]) * inv[a];
+                ray.t_delta[a] = -self.cell * inv[a];
             }
         }
+        self.traverse(p, u, d_max, t1, ray)
+    }
+
+    /// Walks one ray from its start cell (`ray`) until its nearest hit is
+    /// certain, it passes `t1` (at most `d_max`), or it leaves the grid.
+    #[inline(always)]
+    fn traverse(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64, t1: f64, ray: Traversal<D>) -> RayHit<D> {
+        let Traversal { mut idx, step, mut t_max, t_delta, per_t, mut flat } = ray;
         let mut best_d = d_max;
         let mut best_t = 0.0;
         let mut best_slot = usize::MAX;
