@@ -215,7 +215,9 @@ pub enum PhotoStatus {
     Failed,
 }
 
-/// The camera's answer to a [`PhotoRequest`].
+/// The camera's answer to a [`PhotoRequest`]. An answer sent again (a
+/// driver that cannot tell whether the first arrived) is taken in once:
+/// the agent answers the repeat with its state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PhotoTaken {

@@ -145,6 +145,10 @@ struct Robot<const D: usize> {
     /// The last camera trigger's number.
     requests: u64,
     awaited: Option<Awaited>,
+    /// The last camera request whose answer was taken in: the same answer
+    /// again (a camera or a simulator that repeats it, not knowing whether
+    /// the first arrived) is answered with the state, not taken twice.
+    answered_request: Option<u64>,
     /// The newest pose the vehicle reported: stamp, position, heading, moving.
     pose: Option<(u64, Vector<D>, f64, bool)>,
     /// The newest frame decided on: sequence, stamp, time.
@@ -185,6 +189,7 @@ impl<const D: usize> Robot<D> {
             goal_base: base,
             requests: base,
             awaited: None,
+            answered_request: None,
             pose: None,
             frame: (0, 0, 0.0),
             mode: Mode::Starting,
@@ -704,25 +709,60 @@ impl<const D: usize> Service<D> {
                     r.goal = None;
                 }
             }
-            RobotMessage::Photo(p) => {
-                let Some(awaited) = r.awaited.clone().filter(|a| a.request == p.request) else {
-                    warn!("{}: the camera answered request {}, which is not awaited", r.id, p.request);
-                    return Ok(());
-                };
-                r.awaited = None;
-                if p.status == PhotoStatus::Failed {
+            RobotMessage::Photo(p) => match photo_answer(r, &p)? {
+                PhotoAnswer::Taken(out) => {
+                    self.persist(&out);
+                    self.send(&out).await?;
+                }
+                PhotoAnswer::Again(out) => {
+                    info!("{}: the camera's answer to request {} came again: its state sent again", r.id, p.request);
+                    self.send(&out).await?;
+                }
+                PhotoAnswer::Failed => {
                     self.tally.photos_failed += 1;
                     warn!("{}: photo request {} failed: {}", r.id, p.request, p.reason);
-                    return Ok(());
                 }
-                let out = photo_taken(r, &awaited, &p)?;
-                self.persist(&out);
-                self.send(&out).await?;
-            }
+                PhotoAnswer::NotAwaited => {
+                    warn!("{}: the camera answered request {}, which is not awaited", r.id, p.request);
+                }
+            },
             RobotMessage::Goal(_) | RobotMessage::Trigger(_) => {}
         }
         Ok(())
     }
+}
+
+/// What a camera's answer calls for.
+#[derive(Debug)]
+enum PhotoAnswer {
+    /// The photo awaited: its samples, record and state, to keep and send.
+    Taken(Vec<Out>),
+    /// An answer taken in already, repeated by whoever sent it (a camera,
+    /// the simulator) that may have missed the state counting it: a state
+    /// is dropped, not queued, on a congested link. The state again;
+    /// nothing is taken twice.
+    Again(Vec<Out>),
+    /// The photo awaited was not taken.
+    Failed,
+    /// Not a request it waits for, nor the last one answered.
+    NotAwaited,
+}
+
+/// Takes in the camera's answer `p`.
+fn photo_answer<const D: usize>(r: &mut Robot<D>, p: &PhotoTaken) -> anyhow::Result<PhotoAnswer> {
+    let Some(awaited) = r.awaited.clone().filter(|a| a.request == p.request) else {
+        return Ok(if r.answered_request == Some(p.request) {
+            PhotoAnswer::Again(vec![Out::Fleet(state(r))])
+        } else {
+            PhotoAnswer::NotAwaited
+        });
+    };
+    r.awaited = None;
+    r.answered_request = Some(p.request);
+    if p.status == PhotoStatus::Failed {
+        return Ok(PhotoAnswer::Failed);
+    }
+    Ok(PhotoAnswer::Taken(photo_taken(r, &awaited, p)?))
 }
 
 /// Keeps the first of the frames that share a sequence number. The
@@ -1014,5 +1054,87 @@ mod tests {
         let mut distinct = vec![frame(1, 1), frame(2, 2)];
         once_each(&mut distinct);
         assert_eq!(distinct.len(), 2);
+    }
+
+    /// A robot before a 10 m wall across y = 30 (x 15-25), waiting for the
+    /// camera's answer to request 5.
+    fn robot_awaiting_a_photo() -> Robot<2> {
+        use bestshot_core::camera::CameraParams;
+        use bestshot_core::scorer::{Method, Scorer};
+        use bestshot_core::target::Target;
+        let wall = [
+            Vector::<2>::new(15.0, 30.0),
+            Vector::<2>::new(25.0, 30.0),
+            Vector::<2>::new(25.0, 31.0),
+            Vector::<2>::new(15.0, 31.0),
+        ];
+        let target = Target::from_polygons(&[wall.to_vec()], 0.5).unwrap();
+        let camera = CameraParams {
+            fov_deg: vec![90.0],
+            range: 25.0,
+            rays: vec![64],
+            capture_radius: 0.4,
+            obstacle_radius: Some(0.75),
+        };
+        let scorer = Scorer::new(target, &camera, Default::default(), Default::default(), Method::Fast).unwrap();
+        let planner = Box::new(crate::planners::HybridAStarPlanner::default());
+        let hi = Vector::<2>::new(40.0, 50.0);
+        let agent = Agent::new(Default::default(), scorer, planner, 1.0, Vector::<2>::zeros(), hi, 7).unwrap();
+        let mut r = Robot::new(agent, Name::new("agent", "r0").unwrap());
+        r.awaited = Some(Awaited { request: 5, predicted_gain: 10.0, asked_at_s: 1.0 });
+        r
+    }
+
+    fn answer(request: u64, status: PhotoStatus) -> PhotoTaken {
+        PhotoTaken {
+            contract: CONTRACT_VERSION,
+            robot: Name::new("agent", "r0").unwrap(),
+            request,
+            stamp_ns: 1_000_000_000,
+            status,
+            id: "r0_000".into(),
+            frame: MISSION_FRAME.into(),
+            position: [20.0, 20.0, 0.0],
+            look_at: [20.0, 30.0, 0.0],
+            image: String::new(),
+            reason: String::new(),
+        }
+    }
+
+    fn states(out: &[Out]) -> Vec<u32> {
+        out.iter().filter_map(|o| if let Out::Fleet(Message::State(s)) = o { Some(s.photos) } else { None }).collect()
+    }
+
+    #[test]
+    fn a_cameras_answer_that_comes_again_is_answered_with_the_state_and_taken_once() {
+        let mut r = robot_awaiting_a_photo();
+        let PhotoAnswer::Taken(out) = photo_answer(&mut r, &answer(5, PhotoStatus::Taken)).unwrap() else {
+            panic!("the awaited photo was not taken in");
+        };
+        assert!(out.iter().any(|o| matches!(o, Out::Fleet(Message::Photo(p)) if p.photo == 0)));
+        assert_eq!(states(&out), [1]);
+        // The same answer again (the simulator missed the state): the state
+        // again, counting the one photo; no second record.
+        for _ in 0..2 {
+            let PhotoAnswer::Again(out) = photo_answer(&mut r, &answer(5, PhotoStatus::Taken)).unwrap() else {
+                panic!("a repeated answer was not answered with the state");
+            };
+            assert_eq!(states(&out), [1]);
+            assert_eq!(out.len(), 1, "only the state");
+            assert_eq!(r.photos, 1);
+        }
+        // An answer to a request never made is no photo.
+        assert!(matches!(photo_answer(&mut r, &answer(6, PhotoStatus::Taken)).unwrap(), PhotoAnswer::NotAwaited));
+        assert_eq!(r.photos, 1);
+    }
+
+    #[test]
+    fn a_failed_photo_is_counted_once_and_its_repeat_answered_with_the_state() {
+        let mut r = robot_awaiting_a_photo();
+        assert!(matches!(photo_answer(&mut r, &answer(5, PhotoStatus::Failed)).unwrap(), PhotoAnswer::Failed));
+        let PhotoAnswer::Again(out) = photo_answer(&mut r, &answer(5, PhotoStatus::Failed)).unwrap() else {
+            panic!("a repeated answer was not answered with the state");
+        };
+        assert_eq!(states(&out), [0]);
     }
 }

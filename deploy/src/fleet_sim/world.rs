@@ -382,13 +382,17 @@ pub(super) struct Answers {
 
 /// Waits until every active robot's agent has published a state for which
 /// `answered(robot, state)` holds, taking its goals and triggers as they
-/// come and re-sending `frames` that got no answer; a robot lost or silent
-/// past [`TICK_TIMEOUT`] is dropped from the simulation.
+/// come and re-sending `frames` that got no answer, and `again` (a
+/// camera's answer: the agent answers a repeat with its state, as it
+/// answers a repeated frame) while any robot has not answered; a robot
+/// lost or silent past [`TICK_TIMEOUT`] is dropped from the simulation.
 #[allow(clippy::too_many_arguments)]
 pub(super) async fn collect_answers<const D: usize>(
+    link: &FleetLink,
     events: &mut FleetEvents,
     robots: &mut [SimRobot<D>],
     frames: &[(Name, WorldFrame)],
+    again: &[RobotMessage],
     heard: &mut Heard,
     answers: &mut Answers,
     t: f64,
@@ -413,6 +417,9 @@ pub(super) async fn collect_answers<const D: usize>(
                         }
                     }
                 }
+            }
+            for m in again {
+                link.publish_robot(m).await?;
             }
             resend_at = tokio::time::Instant::now() + resend_after;
         }
@@ -606,7 +613,7 @@ pub(super) async fn run_tick<const D: usize>(
 ) -> anyhow::Result<BTreeMap<Name, AgentState>> {
     let mut answers = Answers::default();
     let seq_of: BTreeMap<Name, u64> = robots.iter().map(|r| (r.id.clone(), r.frame_seq)).collect();
-    collect_answers(events, robots, frames, heard, &mut answers, t, resend_after, "its frame", |r, s| {
+    collect_answers(link, events, robots, frames, &[], heard, &mut answers, t, resend_after, "its frame", |r, s| {
         s.frame >= seq_of.get(&r.id).copied().unwrap_or(0)
     })
     .await?;
@@ -633,13 +640,29 @@ pub(super) async fn run_tick<const D: usize>(
             robots[k].last_request = q.request;
             let (taken, row) = take_photo(world, judge, &mut robots[k], &q, t, out)?;
             photos.push(row);
-            link.publish_robot(&RobotMessage::Photo(taken)).await?;
+            let taken = [RobotMessage::Photo(taken)];
+            link.publish_robot(&taken[0]).await?;
             // The agent's state counts the photo once it has taken it in.
+            // Its state may be dropped on a congested link (behind the
+            // photo's samples): the camera's answer goes again until it
+            // comes (on a loaded host a 3D agent was dropped, its state
+            // not heard for the whole timeout).
             let want = robots[k].photos as u32;
             let mut more = Answers::default();
-            collect_answers(events, &mut robots[k..=k], &[], heard, &mut more, t, resend_after, "its photo", |_, s| {
-                s.photos >= want
-            })
+            let robot = &mut robots[k..=k];
+            collect_answers(
+                link,
+                events,
+                robot,
+                &[],
+                &taken,
+                heard,
+                &mut more,
+                t,
+                resend_after,
+                "its photo",
+                |_, s| s.photos >= want,
+            )
             .await?;
             if let Some(g) = more.goals.remove(&id) {
                 apply_goal(&mut robots[k], &g);
