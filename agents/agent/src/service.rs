@@ -145,10 +145,12 @@ struct Robot<const D: usize> {
     /// The last camera trigger's number.
     requests: u64,
     awaited: Option<Awaited>,
-    /// The last camera request whose answer was taken in: the same answer
-    /// again (a camera or a simulator that repeats it, not knowing whether
-    /// the first arrived) is answered with the state, not taken twice.
-    answered_request: Option<u64>,
+    /// The last camera request whose answer was taken in, and the state
+    /// that counted it: the same answer again (a camera or a simulator
+    /// that repeats it, not knowing whether the first arrived) is
+    /// answered with that state again (its sequence unchanged: a receiver
+    /// that has it drops the copy), not taken twice.
+    answered_request: Option<(u64, Message)>,
     /// The newest pose the vehicle reported: stamp, position, heading, moving.
     pose: Option<(u64, Vector<D>, f64, bool)>,
     /// The newest frame decided on: sequence, stamp, time.
@@ -751,18 +753,23 @@ enum PhotoAnswer {
 /// Takes in the camera's answer `p`.
 fn photo_answer<const D: usize>(r: &mut Robot<D>, p: &PhotoTaken) -> anyhow::Result<PhotoAnswer> {
     let Some(awaited) = r.awaited.clone().filter(|a| a.request == p.request) else {
-        return Ok(if r.answered_request == Some(p.request) {
-            PhotoAnswer::Again(vec![Out::Fleet(state(r))])
-        } else {
-            PhotoAnswer::NotAwaited
+        return Ok(match &r.answered_request {
+            Some((request, counted)) if *request == p.request => PhotoAnswer::Again(vec![Out::Fleet(counted.clone())]),
+            _ => PhotoAnswer::NotAwaited,
         });
     };
     r.awaited = None;
-    r.answered_request = Some(p.request);
     if p.status == PhotoStatus::Failed {
+        r.answered_request = Some((p.request, state(r)));
         return Ok(PhotoAnswer::Failed);
     }
-    Ok(PhotoAnswer::Taken(photo_taken(r, &awaited, p)?))
+    let out = photo_taken(r, &awaited, p)?;
+    let counted = out.iter().rev().find_map(|o| match o {
+        Out::Fleet(m @ Message::State(_)) => Some(m.clone()),
+        _ => None,
+    });
+    r.answered_request = counted.map(|m| (p.request, m));
+    Ok(PhotoAnswer::Taken(out))
 }
 
 /// Keeps the first of the frames that share a sequence number. The
@@ -1108,11 +1115,11 @@ mod tests {
     #[test]
     fn a_cameras_answer_that_comes_again_is_answered_with_the_state_and_taken_once() {
         let mut r = robot_awaiting_a_photo();
-        let PhotoAnswer::Taken(out) = photo_answer(&mut r, &answer(5, PhotoStatus::Taken)).unwrap() else {
+        let PhotoAnswer::Taken(first) = photo_answer(&mut r, &answer(5, PhotoStatus::Taken)).unwrap() else {
             panic!("the awaited photo was not taken in");
         };
-        assert!(out.iter().any(|o| matches!(o, Out::Fleet(Message::Photo(p)) if p.photo == 0)));
-        assert_eq!(states(&out), [1]);
+        assert!(first.iter().any(|o| matches!(o, Out::Fleet(Message::Photo(p)) if p.photo == 0)));
+        assert_eq!(states(&first), [1]);
         // The same answer again (the simulator missed the state): the state
         // again, counting the one photo; no second record.
         for _ in 0..2 {
@@ -1122,6 +1129,9 @@ mod tests {
             assert_eq!(states(&out), [1]);
             assert_eq!(out.len(), 1, "only the state");
             assert_eq!(r.photos, 1);
+            // The very state that counted it (its sequence too): a
+            // receiver that has it drops the copy.
+            assert_eq!(format!("{:?}", out.last()), format!("{:?}", first.last()));
         }
         // An answer to a request never made is no photo.
         assert!(matches!(photo_answer(&mut r, &answer(6, PhotoStatus::Taken)).unwrap(), PhotoAnswer::NotAwaited));
