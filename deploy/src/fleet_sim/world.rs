@@ -383,8 +383,9 @@ pub(super) struct Answers {
 /// Waits until every active robot's agent has published a state for which
 /// `answered(robot, state)` holds, taking its goals and triggers as they
 /// come and re-sending `frames` that got no answer, and `again` (a
-/// camera's answer: the agent answers a repeat with its state, as it
-/// answers a repeated frame) while any robot has not answered; a robot
+/// camera's answer: the agent answers a repeat with the state that
+/// counted it, as it answers a repeated frame with its answer) while any
+/// robot has not answered; a robot
 /// lost or silent past [`TICK_TIMEOUT`] is dropped from the simulation.
 #[allow(clippy::too_many_arguments)]
 pub(super) async fn collect_answers<const D: usize>(
