@@ -176,7 +176,9 @@ pub struct LinkStats {
     pub gaps: u64,
     /// Snapshots fetched and merged.
     pub snapshots: u64,
-    /// Messages dropped: invalid, stale, or for a full queue.
+    /// Messages dropped: invalid, stale, or for a full queue. A copy of
+    /// the state or assignment delivered last (sent again, or delivered
+    /// twice) loses nothing and is not counted.
     pub dropped: u64,
 }
 

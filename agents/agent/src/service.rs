@@ -365,7 +365,7 @@ where
         info!(
             "agent {id} catch-up: published {} B of map deltas, coverage and records (a late joiner's replay of \
              the history); its snapshot is {} B now, served {} times; {} gaps, {} snapshots fetched ({} failed), \
-             {} stale copies dropped, {} records sent again, {} reconnections",
+             {} stale copies dropped, {} copies of the newest ignored, {} records sent again, {} reconnections",
             c.published_bytes.load(Relaxed),
             me.link.snapshot_bytes(),
             c.served.load(Relaxed),
@@ -373,6 +373,7 @@ where
             l.snapshots,
             c.snapshot_failures.load(Relaxed),
             c.stale.load(Relaxed),
+            c.copies.load(Relaxed),
             c.resent.load(Relaxed),
             l.reconnects
         );

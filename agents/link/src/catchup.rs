@@ -5,8 +5,10 @@
 //!   that names more than was heard, a peer that appears or comes back)
 //!   asks the source for its snapshot, one query at a time per source;
 //! - the newest state sequence and assignment epoch per agent: a message
-//!   at or below them is stale (a replay, a copy re-delivered after a
-//!   reconnection) and dropped, counted, with the reason;
+//!   below them is stale (a replay, an old copy re-delivered after a
+//!   reconnection) and dropped, counted, with the reason; one equal to
+//!   them is a copy of what was delivered (a state sent again to answer a
+//!   repeated tick or camera answer) and ignored, counted apart;
 //! - an agent's own publications ([`Published`]): served as its snapshot,
 //!   and its photo records sent again until the coordinator acknowledges
 //!   them.
@@ -36,9 +38,16 @@ pub struct Counters {
     /// Valid events dropped because the consumer was
     /// [`crate::fleet::ZenohParams::event_buffer`] events behind.
     pub overflowed: AtomicU64,
-    /// Valid messages dropped as stale: a state or assignment no newer than
+    /// Valid messages dropped as stale: a state or assignment older than
     /// one already delivered.
     pub stale: AtomicU64,
+    /// Copies of the state or assignment delivered last (the same sequence
+    /// or epoch), ignored: nothing is lost with them, so they are not
+    /// counted as dropped. A lockstep agent answers a repeated tick with
+    /// its state again, as often as the world repeats itself, which follows
+    /// the wall clock: were they counted in [`LinkStats::dropped`], the
+    /// states carrying it would differ in size between two runs of one seed.
+    pub copies: AtomicU64,
     /// Gaps that asked for a snapshot.
     pub gaps: AtomicU64,
     /// Snapshots received and delivered.
@@ -77,6 +86,15 @@ impl Counters {
             dropped: n(&self.rejected) + n(&self.overflowed) + n(&self.stale),
         }
     }
+}
+
+/// Why a state or assignment is not delivered.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) enum Stale {
+    /// Older than the one delivered last: dropped.
+    Older(String),
+    /// The one delivered last, again: ignored.
+    Copy(String),
 }
 
 #[derive(Debug, Default)]
@@ -128,10 +146,10 @@ impl Shared {
         }
     }
 
-    /// Why `m` is stale, if it is: a state or an assignment no newer than
-    /// the one delivered last for its agent. Records it as the newest
-    /// otherwise.
-    pub(crate) fn stale(&self, m: &Message) -> Option<String> {
+    /// Why `m` is not delivered, if it is not: a state or an assignment
+    /// older than the one delivered last for its agent, or a copy of it.
+    /// Records it as the newest otherwise.
+    pub(crate) fn stale(&self, m: &Message) -> Option<Stale> {
         let mut latest = self.latest.lock().expect("latest lock");
         let (map, who, n, what) = match m {
             Message::State(s) => (&mut latest.states, &s.agent, s.seq, "state sequence"),
@@ -139,7 +157,10 @@ impl Shared {
             _ => return None,
         };
         match map.get(who) {
-            Some(&last) if n <= last => Some(format!("stale: {what} {n} of {who}, {last} already delivered")),
+            Some(&last) if n == last => Some(Stale::Copy(format!("a copy of {what} {n} of {who}, delivered already"))),
+            Some(&last) if n < last => {
+                Some(Stale::Older(format!("stale: {what} {n} of {who}, {last} already delivered")))
+            }
             _ => {
                 map.insert(who.clone(), n);
                 None

@@ -227,7 +227,7 @@ impl ZenohParams {
 }
 
 pub use crate::catchup::Counters;
-use crate::catchup::{Shared, FETCH_TIMEOUT, RESEND_AFTER};
+use crate::catchup::{Shared, Stale, FETCH_TIMEOUT, RESEND_AFTER};
 
 /// The fleet events of one link, in arrival order (bounded: see the module
 /// documentation).
@@ -390,10 +390,18 @@ async fn subscribe(
                     shared.unacked.lock().expect("unacked lock").retain(|&p, _| p >= a.received);
                 }
                 Ok(Some(Accepted::Fleet(m))) => {
-                    if let Some(why) = shared.stale(&m) {
-                        counters.stale.fetch_add(1, Ordering::Relaxed);
-                        tracing::debug!("dropped a message on {key}: {why}");
-                        return;
+                    match shared.stale(&m) {
+                        Some(Stale::Older(why)) => {
+                            counters.stale.fetch_add(1, Ordering::Relaxed);
+                            tracing::debug!("dropped a message on {key}: {why}");
+                            return;
+                        }
+                        Some(Stale::Copy(what)) => {
+                            counters.copies.fetch_add(1, Ordering::Relaxed);
+                            tracing::trace!("ignored a message on {key}: {what}");
+                            return;
+                        }
+                        None => {}
                     }
                     counters.accepted.fetch_add(1, Ordering::Relaxed);
                     forward_then(&tx, counters, FleetEvent::Message(m), |e| {

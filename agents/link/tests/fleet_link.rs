@@ -237,7 +237,8 @@ fn photo(source: &str, n: u32) -> [Message; 2] {
 
 /// A peer that joins after A published holds, from A's snapshot, all of
 /// A's map and photos; stale copies of a state and an assignment (a
-/// replay, a re-delivery after a reconnection) are dropped and counted.
+/// replay, a re-delivery after a reconnection) are dropped and counted,
+/// and a copy of the newest (sent again) is ignored, not counted dropped.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_late_joiner_catches_up_and_stale_copies_are_dropped() {
     let fleet = name(&format!("late{}", std::process::id()));
@@ -284,7 +285,7 @@ async fn a_late_joiner_catches_up_and_stale_copies_are_dropped() {
         })
     };
     let assignment = |epoch| Message::Assignment(bestshot_proto::Assignment { agent: name("b"), epoch, region: None });
-    for m in [state(7), state(5), assignment(4), assignment(3), state(8)] {
+    for m in [state(7), state(7), state(5), assignment(4), assignment(4), assignment(3), state(8)] {
         a.publish(&m).await.unwrap();
     }
     let mut heard = Vec::new();
@@ -299,7 +300,12 @@ async fn a_late_joiner_catches_up_and_stale_copies_are_dropped() {
         );
     }
     assert_eq!(heard, [("state", 7), ("assignment", 4), ("state", 8)]);
-    assert_eq!(b.counters().stale.load(std::sync::atomic::Ordering::Relaxed), 2);
+    // The older ones are dropped and counted as such; the copies of the
+    // newest (a state sent again) lose nothing and are counted apart.
+    let counters = b.counters();
+    assert_eq!(counters.stale.load(std::sync::atomic::Ordering::Relaxed), 2);
+    assert_eq!(counters.copies.load(std::sync::atomic::Ordering::Relaxed), 2);
+    assert_eq!(counters.stats().dropped, 2);
     a.close().await.unwrap();
     b.close().await.unwrap();
 }
