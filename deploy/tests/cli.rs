@@ -223,6 +223,12 @@ fn bad_mission_planner_and_face_keys_name_the_file_and_key() {
             "travel_discount = 0.01\nfleet_outside_weight = 1.5",
             "mission.fleet_outside_weight",
         ),
+        (
+            "paper-2d.toml",
+            "travel_discount = 0.01",
+            "travel_discount = 0.01\nfleet_outside_reach = -25.0",
+            "mission.fleet_outside_reach",
+        ),
         ("paper-3d.toml", "[heatmap]", "[mission]\nno_such_key = 1\n\n[heatmap]", "no_such_key"),
         ("paper-2d.toml", "[heatmap]", "[planner]\nturning_radius = -1.0\n\n[heatmap]", "planner.turning_radius"),
         ("paper-3d.toml", "[heatmap]", "[planner]\ngoal_bias = 3.0\n\n[heatmap]", "planner.goal_bias"),

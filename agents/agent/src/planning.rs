@@ -193,6 +193,9 @@ pub struct Agent<const D: usize> {
     weighed: bool,
     /// The scorer's weights changed since the swarm last scored.
     reweighed: bool,
+    /// Where the robot stood when its swarm was drawn: the points outside
+    /// its region within `mission.fleet_outside_reach` of it count fully.
+    weigh_from: Option<Vector<D>>,
 }
 
 impl<const D: usize> std::fmt::Debug for Agent<D> {
@@ -262,6 +265,7 @@ impl<const D: usize> Agent<D> {
             fleet: false,
             weighed: false,
             reweighed: false,
+            weigh_from: None,
         })
     }
 
@@ -380,13 +384,23 @@ impl<const D: usize> Agent<D> {
     /// by `mission.fleet_outside_weight`: the coordinator split the target
     /// so that robots photograph their own parts, and a view of another's
     /// part at full weight can draw a robot away from its own remnant, to
-    /// arrive after the owner has photographed it. Alone, or on the whole
-    /// target, every point counts alike (the paper's gain).
+    /// arrive after the owner has photographed it. Points outside within
+    /// `mission.fleet_outside_reach` of where the search started count
+    /// fully: a view across the corner there serves two regions at no
+    /// detour. Alone, or on the whole target, every point counts alike
+    /// (the paper's gain).
     fn reweigh(&mut self) {
         let outside = self.params.fleet_outside_weight;
+        let reach = self.params.fleet_outside_reach;
         let weights = match &self.focus {
             Some((_, points)) if self.fleet && outside != 1.0 => {
-                let mut w = vec![outside; self.scorer.target().len()];
+                let target = &self.scorer.target().points;
+                let mut w: Vec<f64> = match self.weigh_from {
+                    Some(from) if reach > 0.0 => {
+                        target.iter().map(|p| if (p - from).norm() <= reach { 1.0 } else { outside }).collect()
+                    }
+                    _ => vec![outside; target.len()],
+                };
                 for &j in points {
                     w[j] = 1.0;
                 }
@@ -911,6 +925,10 @@ impl<const D: usize> Agent<D> {
         let before = previous.as_ref().map_or((0, 0), |s| (s.evaluations(), s.score_calls()));
         if previous.is_none() {
             self.swarm_origin = (*position, if discount { self.params.travel_discount } else { 0.0 });
+            if self.params.fleet_outside_reach > 0.0 {
+                self.weigh_from = Some(*position);
+                self.reweigh();
+            }
         }
         let this = &*self;
         let aim = this.params.aim;

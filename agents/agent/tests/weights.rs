@@ -43,3 +43,31 @@ fn in_a_fleet_a_view_outside_the_region_counts_for_the_weight() {
     half.set_focus(None).unwrap();
     assert_eq!(g_before(&half, 80.0), other);
 }
+
+/// With `mission.fleet_outside_reach`, the points outside the region near
+/// where the robot starts its search count fully (a view across a corner
+/// serves two regions); only the farther ones count for the weight.
+#[test]
+fn points_outside_the_region_within_reach_count_fully() {
+    let make = |fleet_outside_weight, fleet_outside_reach| {
+        let params = MissionParams { fleet_outside_weight, fleet_outside_reach, ..MissionParams::default() };
+        let mut a = common::two_walls(params);
+        let target = a.scorer().target().clone();
+        // The region: the left wall's left half. Its right half is outside
+        // the region, within 12 m of the robot; the right wall 55 m away.
+        let region: Vec<u32> = (0..target.len()).filter(|&j| target.points[j].x < 20.0).map(|j| j as u32).collect();
+        a.set_focus(Some((1, region))).unwrap();
+        common::peer_covers(&mut a, |n| n.y > 0.5);
+        // The search starts from where the robot stands.
+        a.decide(&Vector2::new(20.0, 20.0), 0.0).unwrap();
+        a
+    };
+    let (paper, near, everywhere) = (make(1.0, 0.0), make(0.0, 25.0), make(0.0, 0.0));
+    let whole = g_before(&paper, 20.0);
+    assert!(whole > 5.0, "G {whole}");
+    assert_eq!(g_before(&near, 20.0), whole, "the wall's other half lies within reach");
+    let own = g_before(&everywhere, 20.0);
+    assert!(own < 0.7 * whole, "without a reach only the region counts: G {own} against {whole}");
+    assert!(g_before(&paper, 80.0) > 5.0);
+    assert_eq!(g_before(&near, 80.0), 0.0, "the far wall lies beyond reach");
+}

@@ -69,6 +69,13 @@ pub struct MissionParams {
     /// gain; docs/results.md, "Weighing the others' parts", measures 0,
     /// 0.25 and 0.5).
     pub fleet_outside_weight: f64,
+    /// Metres: with `fleet_outside_weight` below 1, the target points
+    /// outside the region within this distance of where the robot starts
+    /// a search still count fully (a view across a corner serves two
+    /// regions); only farther ones, which an owner nearer to them would
+    /// photograph first, count for the weight. 0, the default: every point
+    /// outside the region counts for the weight.
+    pub fleet_outside_reach: f64,
     /// How far the camera may turn from the look-at direction: the swarm
     /// searches these offsets with the position (`[mission.aim]`).
     pub aim: AimParams,
@@ -96,6 +103,7 @@ impl Default for MissionParams {
             aim: AimParams::default(),
             travel_discount: 0.0,
             fleet_outside_weight: 1.0,
+            fleet_outside_reach: 0.0,
         }
     }
 }
@@ -157,6 +165,12 @@ impl MissionParams {
             return Err(CoreError::invalid(
                 "mission.fleet_outside_weight",
                 format!("{} is not in [0, 1]", self.fleet_outside_weight),
+            ));
+        }
+        if !(self.fleet_outside_reach.is_finite() && self.fleet_outside_reach >= 0.0) {
+            return Err(CoreError::invalid(
+                "mission.fleet_outside_reach",
+                format!("{} is not a distance >= 0 (m)", self.fleet_outside_reach),
             ));
         }
         if !(self.baseline_stop_coverage > 0.0 && self.baseline_stop_coverage <= 1.0) {
