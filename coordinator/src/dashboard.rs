@@ -24,6 +24,8 @@ pub struct Dashboard {
     maps: PeerMaps,
     /// What the coordinator's link counted.
     pub link: LinkStats,
+    /// Copies of the newest states and assignments its link ignored.
+    pub copies: u64,
     /// The `status/target` reply (encoded once: the mission does not change).
     target: Vec<u8>,
 }
@@ -52,6 +54,7 @@ impl Dashboard {
             photos: BTreeMap::new(),
             maps: PeerMaps::default(),
             link: LinkStats::default(),
+            copies: 0,
             target: Vec::new(),
         }
     }
@@ -141,6 +144,7 @@ impl Dashboard {
                     agents: self.agents.values().cloned().collect(),
                     converged: converged(&self.agents),
                     link: self.link,
+                    copies: self.copies,
                 })
             }
             StatusTopic::Coverage => dashboard::to_json(&CoverageReply {

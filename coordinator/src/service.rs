@@ -140,6 +140,7 @@ async fn serve<const D: usize>(
                 let received = {
                     let mut board = board.lock().expect("dashboard lock");
                     board.link = link.counters().stats();
+                    board.copies = link.counters().copies.load(std::sync::atomic::Ordering::Relaxed);
                     board.absorb(e);
                     match e {
                         FleetEvent::Message(m @ (Message::Photo(_) | Message::Snapshot(_))) => {

@@ -29,6 +29,12 @@ pub struct FleetStatus {
     pub converged: bool,
     /// What the coordinator's own link counted.
     pub link: LinkStats,
+    /// Copies of the newest state or assignment of an agent that the
+    /// coordinator's link ignored: not drops, as nothing was lost with
+    /// them (an agent answering a repeated tick or camera answer, or a
+    /// flood of replays under an agent's name).
+    #[serde(default)]
+    pub copies: u64,
 }
 
 /// One agent in a [`FleetStatus`].

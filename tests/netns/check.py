@@ -144,11 +144,15 @@ elif scenario == "flood":
     lost = [e for e in timeline if "lost" in e]
     check(not lost, f"liveliness lost during the flood: {lost}")
     check(events.get("sent", 0) > 0, "the flood sent nothing")
-    check(fleet["link"]["dropped"] > 0, f"the coordinator counted no drop: {fleet['link']}")
+    # The flood repeats r1's messages as they come: the copies of its
+    # newest state are ignored and counted apart (`copies`), not as drops.
+    check(fleet.get("copies", 0) > 0,
+          f"the coordinator counted no copy of r1's state: {fleet['link']}, copies {fleet.get('copies')}")
     peak = events.get("peak_kb", {})
     check(all(0 < v < 1 << 20 for v in peak.values()), f"memory beyond 1 GiB (or unread): {peak} kB")
     print(f"flood: {events.get('sent')} extra messages; peak memory {peak} kB; coordinator's link dropped "
-          f"{fleet['link']['dropped']}, r0's {links.get('r0', {}).get('dropped')}")
+          f"{fleet['link']['dropped']} and ignored {fleet.get('copies')} copies, r0's dropped "
+          f"{links.get('r0', {}).get('dropped')}")
 print("row: " + json.dumps(row))
 if problems:
     print("netns " + scenario + " FAILED:\n  " + "\n  ".join(problems))
