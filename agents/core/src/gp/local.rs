@@ -3,7 +3,7 @@
 //! [`crate::gp`]).
 
 use crate::error::CoreError;
-use crate::math::Vector;
+use crate::math::{floor_i64, Vector};
 
 use super::{clamp01, envelope, CoverageModel, GpParams, Sample};
 
@@ -54,10 +54,11 @@ impl<const D: usize> Buckets<D> {
     fn coords(&self, x: &Vector<D>) -> Option<[usize; D]> {
         let mut c = [0usize; D];
         for a in 0..D {
-            let f = ((x[a] - self.lo[a]) / self.cell).floor();
+            let f = (x[a] - self.lo[a]) / self.cell;
             if !(f >= 0.0 && f < self.dims[a] as f64) {
                 return None;
             }
+            // `f >= 0`: truncation is `floor`, without its library call.
             c[a] = f as usize;
         }
         Some(c)
@@ -119,8 +120,11 @@ impl<const D: usize> Buckets<D> {
         let mut lo = [0usize; D];
         let mut hi = [0usize; D];
         for a in 0..D {
-            let c = ((x[a] - self.lo[a]) / self.cell).floor();
-            let c = if c.is_finite() { c as isize } else { return };
+            let f = (x[a] - self.lo[a]) / self.cell;
+            if !f.is_finite() {
+                return;
+            }
+            let c = floor_i64(f) as isize;
             let l = (c - self.reach).max(0);
             let h = (c + self.reach).min(self.dims[a] as isize - 1);
             if l > h {
@@ -546,7 +550,18 @@ impl<const D: usize> LocalCoverage<D> {
 
     /// Builds the sparse `K + diag(noise)` over a node set.
     fn system(&self, set: &NodeSet<'_, D>) -> SparseSym {
-        let n_nodes = set.nodes.len();
+        let mut m = self.empty_system(set.nodes.len());
+        let single = set.next.iter().all(|&j| j == NO_NODE);
+        for i in 0..set.nodes.len() {
+            self.push_row(set, i, single, &mut m);
+            m.starts.push(m.cols.len());
+        }
+        m
+    }
+
+    /// A system with room for `n_nodes` rows of the usual length, and no
+    /// row yet.
+    fn empty_system(&self, n_nodes: usize) -> SparseSym {
         let per_row = self.sites.as_ref().map_or(16, |s| s.idx.len() / self.targets.len().max(1) + 1);
         let mut m = SparseSym {
             starts: Vec::with_capacity(n_nodes + 1),
@@ -554,39 +569,100 @@ impl<const D: usize> LocalCoverage<D> {
             vals: Vec::with_capacity(n_nodes * per_row),
         };
         m.starts.push(0);
+        m
+    }
+
+    /// Appends row `i` of `K + diag(noise)` over `set` to `m`'s last row
+    /// (columns: the set's indices). `single`: at most one node per target
+    /// point.
+    #[inline]
+    fn push_row(&self, set: &NodeSet<'_, D>, i: usize, single: bool, m: &mut SparseSym) {
+        let n = &set.nodes[i];
         // With at most one node per target point (the usual case), a row
         // of a node on a target point is its precomputed neighbour list
         // with the absent points dropped; the drop is done without a
         // branch (whether a neighbour is present is not predictable).
-        let single = set.next.iter().all(|&j| j == NO_NODE);
-        for (i, n) in set.nodes.iter().enumerate() {
-            if let (Some(site), Some(sites), true) = (n.site, &self.sites, single) {
-                let (s, e) = (sites.starts[site as usize] as usize, sites.starts[site as usize + 1] as usize);
-                let mut len = m.cols.len();
-                m.cols.resize(len + (e - s), 0);
-                m.vals.resize(len + (e - s), 0.0);
-                for (&t, &k) in sites.idx[s..e].iter().zip(&sites.k[s..e]) {
-                    let j = set.head[t as usize];
-                    m.cols[len] = j;
-                    m.vals[len] = if j as usize == i { k + n.noise } else { k };
-                    len += usize::from(j != NO_NODE);
-                }
-                m.cols.truncate(len);
-                m.vals.truncate(len);
-                self.for_each_free_neighbour(n, set, |j, k| {
-                    m.cols.push(j as u32);
-                    m.vals.push(k);
-                });
-                m.starts.push(m.cols.len());
-                continue;
+        if let (Some(site), Some(sites), true) = (n.site, &self.sites, single) {
+            let (s, e) = (sites.starts[site as usize] as usize, sites.starts[site as usize + 1] as usize);
+            let mut len = m.cols.len();
+            m.cols.resize(len + (e - s), 0);
+            m.vals.resize(len + (e - s), 0.0);
+            for (&t, &k) in sites.idx[s..e].iter().zip(&sites.k[s..e]) {
+                let j = set.head[t as usize];
+                m.cols[len] = j;
+                m.vals[len] = if j as usize == i { k + n.noise } else { k };
+                len += usize::from(j != NO_NODE);
             }
-            self.for_each_neighbour(n, set, |j, k| {
+            m.cols.truncate(len);
+            m.vals.truncate(len);
+            self.for_each_free_neighbour(n, set, |j, k| {
                 m.cols.push(j as u32);
-                m.vals.push(if i == j { k + n.noise } else { k });
+                m.vals.push(k);
             });
+            return;
+        }
+        self.for_each_neighbour(n, set, |j, k| {
+            m.cols.push(j as u32);
+            m.vals.push(if i == j { k + n.noise } else { k });
+        });
+    }
+
+    /// Whether some target point lies within the cutoff of `n` (its
+    /// [`Self::for_each_target`] calls back at least once).
+    fn near_target(&self, n: &Node<D>) -> bool {
+        if let (Some(_), Some(_)) = (n.site, &self.sites) {
+            // Its own point's neighbour list holds the point itself.
+            return true;
+        }
+        let mut near = false;
+        self.target_buckets.for_each_near(&n.x, |t| {
+            near = near
+                || (self.params.gate_open(n.normal.as_ref(), Some(&self.normals[t]))
+                    && self.k_trunc(&n.x, &self.targets[t]).is_some());
+        });
+        near
+    }
+
+    /// The system over the nodes of `set` that matter to a gain: those
+    /// near a target point and every node connected to them through the
+    /// system's non-zeros. The others form parts of the system of their
+    /// own, whose solution changes no target point's mean: leaving them
+    /// out changes no gain. Rows are built only for the nodes kept.
+    /// Returns the system and `order[new] = old`, or `None` when every
+    /// node lies on a target point (all are kept: [`Self::system`] builds
+    /// it, as in 3D, where a candidate's free nodes are rare).
+    fn connected_system(&self, set: &NodeSet<'_, D>) -> Option<(SparseSym, Vec<u32>)> {
+        let n_nodes = set.nodes.len();
+        if set.nodes.iter().all(|n| n.site.is_some()) && self.sites.is_some() {
+            return None;
+        }
+        let single = set.next.iter().all(|&j| j == NO_NODE);
+        let mut place = vec![NO_NODE; n_nodes];
+        let mut order: Vec<u32> = Vec::with_capacity(n_nodes);
+        for (i, n) in set.nodes.iter().enumerate() {
+            if self.near_target(n) {
+                place[i] = order.len() as u32;
+                order.push(i as u32);
+            }
+        }
+        let mut m = self.empty_system(n_nodes);
+        let mut head = 0;
+        while head < order.len() {
+            let i = order[head] as usize;
+            head += 1;
+            let from = m.cols.len();
+            self.push_row(set, i, single, &mut m);
+            for c in &mut m.cols[from..] {
+                let j = *c as usize;
+                if place[j] == NO_NODE {
+                    place[j] = order.len() as u32;
+                    order.push(j as u32);
+                }
+                *c = place[j];
+            }
             m.starts.push(m.cols.len());
         }
-        m
+        Some((m, order))
     }
 
     /// Calls `f(t, k)` for every target point `t` within the cutoff of `n`.
@@ -621,12 +697,26 @@ impl<const D: usize> LocalCoverage<D> {
         }
         // Queries skip the free buckets when there are no free nodes, so an
         // unfilled (empty) index is enough then.
-        // Few nodes over many cells (a candidate's, over a large target's
-        // box) take the sparse form: the same queries, in the same order.
-        // The dense form costs a few passes over the cells; the sparse one
-        // two binary searches per row of cells a query scans (5 in 2D, 25
-        // in 3D), and every node queries.
+        // The buckets span the free nodes' own box, in cells of the
+        // target's buckets: a candidate's free nodes lie within the camera's
+        // range, often a small part of a large target's box.
+        // Few nodes over many cells still take the sparse form: the same
+        // queries, in the same order. The dense form costs a few passes over
+        // the cells; the sparse one two binary searches per row of cells a
+        // query scans (5 in 2D, 25 in 3D), and every node queries.
         let mut free = Buckets { starts: Vec::new(), entries: Vec::new(), cells: Vec::new(), ..self.target_buckets };
+        if let Some(&first) = free_ids.first() {
+            let (mut lo, mut hi) = (nodes[first as usize].x, nodes[first as usize].x);
+            for &i in &free_ids {
+                lo = lo.inf(&nodes[i as usize].x);
+                hi = hi.sup(&nodes[i as usize].x);
+            }
+            free.lo = lo;
+            for a in 0..D {
+                // A node on the box's upper face lies in its last cell.
+                free.dims[a] = ((hi[a] - lo[a]) / free.cell).floor() as usize + 1;
+            }
+        }
         let n_cells = free.n_cells();
         let rows = (2 * free.reach as usize + 1).pow(D as u32 - 1);
         let points = free_ids.iter().map(|&i| nodes[i as usize].x);
@@ -679,8 +769,16 @@ impl<const D: usize> LocalCoverage<D> {
 
     /// [`CoverageModel::gain`], with the local system factored directly
     /// when that costs at most `budget_iterations` products with it (0:
-    /// conjugate gradients only); also says whether it was.
-    fn gain_by(&self, candidate: &[Sample<D>], budget_iterations: f64, weights: Option<&[f64]>) -> (f64, bool) {
+    /// conjugate gradients only); also says whether it was. `connected`:
+    /// solve only the part of the system connected to the target
+    /// ([`Self::connected_system`]; the same gain, `false` for tests).
+    fn gain_by(
+        &self,
+        candidate: &[Sample<D>],
+        budget_iterations: f64,
+        weights: Option<&[f64]>,
+        connected: bool,
+    ) -> (f64, bool) {
         let kept: Vec<Sample<D>> = candidate.iter().filter(|s| self.keep(s)).copied().collect();
         if kept.is_empty() {
             return (0.0, false);
@@ -742,11 +840,19 @@ impl<const D: usize> LocalCoverage<D> {
             change.resize(self.targets.len(), 0.0);
             let (next, free, free_ids) = self.index(&nodes, head);
             let local = NodeSet { nodes: &nodes, head, next: &next, free: &free, free_ids: &free_ids };
-            let system = self.system(&local);
+            let (system, kept_order) = match connected.then(|| self.connected_system(&local)).flatten() {
+                Some((system, order)) => (system, Some(order)),
+                None => (self.system(&local), None),
+            };
             for n in &nodes {
                 if let Some(site) = n.site {
                     head[site as usize] = NO_NODE;
                 }
+            }
+            // The connected system's rows are in its own order.
+            if let Some(order) = kept_order {
+                nodes = order.iter().map(|&i| nodes[i as usize]).collect();
+                residual = order.iter().map(|&i| residual[i as usize]).collect();
             }
             // Factored directly when that costs at most what conjugate
             // gradients would (the usual case in 2D, where the unknowns lie
@@ -842,7 +948,7 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
     }
 
     fn gain_over(&self, candidate: &[Sample<D>], weights: Option<&[f64]>) -> f64 {
-        self.gain_by(candidate, if D == 2 { DIRECT_BUDGET_2D } else { 0.0 }, weights).0
+        self.gain_by(candidate, if D == 2 { DIRECT_BUDGET_2D } else { 0.0 }, weights, true).0
     }
 
     fn capture(&mut self, samples: &[Sample<D>]) -> Result<(), CoreError> {
@@ -1021,6 +1127,45 @@ mod tests {
             .collect()
     }
 
+    /// Solving only the nodes connected to the target gives the gain of
+    /// the whole system: to rounding when factored, within the iteration's
+    /// tolerance by conjugate gradients; before and after a photo. A node
+    /// far from every target point but linked to one near it still counts.
+    #[test]
+    fn the_connected_system_gains_what_the_whole_system_gains() {
+        let params = GpParams { sigma_l: 0.6, ..GpParams::default() };
+        let (points, normals) = outline();
+        let mut gp = LocalCoverage::new(&points, &normals, params).unwrap();
+        let free = |x: f64, y: f64| Sample { x: Vector::<2>::new(x, y), y: 0.0, site: None };
+        // Hits on the bottom side's left half; a chain of free samples
+        // from just inside the side where the hits end (its partly covered
+        // points) towards the rectangle's middle, only its first link within
+        // the cutoff (2.2 m) of a target point; a cluster apart from the
+        // chain and the target.
+        let hits: Vec<Sample<2>> =
+            (0..10).map(|i| Sample { x: points[2 * i], y: 1.0, site: Some(2 * i as u32) }).collect();
+        let chain = [free(5.5, 1.2), free(5.5, 2.7), free(7.0, 3.0)];
+        let cluster = [free(9.6, 3.0), free(9.9, 3.1), free(10.2, 2.9)];
+        let with = |parts: &[&[Sample<2>]]| -> Vec<Sample<2>> { parts.concat() };
+        for photo in [false, true] {
+            if photo {
+                gp.capture(&with(&[&hits[..4], &[free(1.0, 2.5), free(2.0, 3.0)]])).unwrap();
+            }
+            let c = with(&[&hits, &chain, &cluster]);
+            for budget in [DIRECT_BUDGET_2D, 0.0] {
+                let (g, _) = gp.gain_by(&c, budget, None, true);
+                let (g_whole, _) = gp.gain_by(&c, budget, None, false);
+                let tol = if budget > 0.0 { 1e-9 } else { 1e-3 } * g_whole.max(1.0);
+                assert!((g - g_whole).abs() <= tol, "photo {photo}, budget {budget}: {g} against {g_whole}");
+            }
+            // The chain's far links change the gain: a solve that left out
+            // every node far from the target would be caught above.
+            let (g, _) = gp.gain_by(&c, DIRECT_BUDGET_2D, None, true);
+            let (g_short, _) = gp.gain_by(&with(&[&hits, &chain[..1], &cluster]), DIRECT_BUDGET_2D, None, true);
+            assert!((g - g_short).abs() > 1e-6, "photo {photo}: the far links changed nothing ({g}, {g_short})");
+        }
+    }
+
     /// The direct solve gives the gain conjugate gradients give, within
     /// their tolerance's reach, in 2D and 3D, before and after a photo; and
     /// in 2D it is the path the shipped budget takes (3D keeps conjugate
@@ -1032,8 +1177,8 @@ mod tests {
             let budget = if D == 2 { DIRECT_BUDGET_2D } else { 1e6 };
             let mut direct = 0;
             for c in cands {
-                let (g_direct, used) = gp.gain_by(c, budget, None);
-                let (g_cg, cg_used) = gp.gain_by(c, 0.0, None);
+                let (g_direct, used) = gp.gain_by(c, budget, None, true);
+                let (g_cg, cg_used) = gp.gain_by(c, 0.0, None, true);
                 assert!(!cg_used);
                 direct += usize::from(used);
                 assert!(

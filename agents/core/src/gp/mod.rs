@@ -49,7 +49,11 @@
 //! already satisfies the prior samples). Prior samples farther than `R`
 //! from every new sample keep their weights; their correction decays like
 //! the truncated kernel, so the approximation error is of the order of
-//! `cutoff`. The local system is sparse. In 2D, where a target's points lie
+//! `cutoff`. Of `L`, only the nodes within `R` of a target point and those
+//! linked to them through the system's non-zeros are solved for: the rest
+//! (a range arc's ray ends far from the target, say) form parts of the
+//! system of their own, which change no target point's mean, so leaving
+//! them out changes no gain. The local system is sparse. In 2D, where a target's points lie
 //! along outlines and the system's envelope is narrow, it is factored
 //! directly by Cholesky after a reverse Cuthill-McKee ordering
 //! (`envelope`); in 3D, or where the envelope is wide, it is solved by
