@@ -109,7 +109,9 @@ async fn serve<const D: usize>(
     }
     // Listen first (a restarted coordinator must learn who holds what),
     // then declare the token: the simulated world starts a fleet once it
-    // sees it, so a fresh fleet loses no mission time to the listening.
+    // sees it, so a fresh fleet loses no mission time to the listening (in
+    // lockstep the listening is on the mission clock, and the token goes
+    // out at once).
     if config.lockstep {
         link.subscribe(keys::world_tick(&fleet)).await?;
     }
@@ -211,7 +213,11 @@ async fn serve<const D: usize>(
                 barrier = None;
             }
         }
-        if wall >= LISTEN_S {
+        // In lockstep the listening runs on the mission clock (it ends with
+        // the first barrier, `lockstep_now` above), so the token can go out
+        // at once: the world waited a wall-clock second for it before its
+        // first tick.
+        if wall >= LISTEN_S || config.lockstep {
             link.announce().await?;
         }
         if dispatcher.partition_version() != partition {

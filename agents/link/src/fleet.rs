@@ -201,6 +201,13 @@ impl ZenohParams {
         set("connect/endpoints", list(&self.connect))?;
         set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
         set("scouting/gossip/enabled", "false".into())?;
+        if self.mode == "router" && !self.multicast_scouting && self.connect.is_empty() {
+            // A router opens only after `scouting/delay` (500 ms by
+            // default), the time it gives scouting to find others. With
+            // nothing to scout for and nothing to connect to, that wait is
+            // for nothing: every simulation's world lost half a second to it.
+            set("scouting/delay", "0".into())?;
+        }
         set("transport/link/tx/lease", self.lease_ms.to_string())?;
         set("transport/link/tx/keep_alive", "4".into())?;
         if let Some(t) = self.connect_timeout_ms {
