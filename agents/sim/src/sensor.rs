@@ -68,43 +68,66 @@ impl<const D: usize> DepthSensor<D> {
     /// along each ray of the pattern (row-major), `+inf` where nothing is
     /// within range. [`Self::frame`] is the same frame as beams.
     pub fn depths(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>, rng: &mut Rng) -> Vec<f32> {
-        self.ranges(world, origin, forward, rng).map(|(_, t)| t.map_or(f32::INFINITY, |t| t as f32)).collect()
-    }
-
-    /// Each ray's direction and the range of its first true surface (plus
-    /// noise, within range), `None` when nothing is within range.
-    fn ranges<'a>(
-        &self,
-        world: &'a World<D>,
-        origin: &'a Vector<D>,
-        forward: &Vector<D>,
-        rng: &'a mut Rng,
-    ) -> impl Iterator<Item = (Vector<D>, Option<f64>)> + 'a {
-        let mut dirs = Vec::new();
-        if let Some(frame) = Frame::looking_along(forward) {
-            self.pattern.ray_directions(&frame, &mut dirs);
-        }
-        let (range, noise_std) = (self.pattern.range, self.noise_std);
-        dirs.into_iter().map(move |d| {
-            let t = world.raycast(origin, &d, range).map(|hit| {
-                let noise = if noise_std > 0.0 { noise_std * gaussian(rng) } else { 0.0 };
-                (hit.t + noise).clamp(0.0, range)
-            });
-            (d, t)
-        })
+        self.depths_of(self.scan(world, origin, forward), rng)
     }
 
     /// One frame from `origin` looking along `forward`: a beam per ray,
     /// ending at the first true surface (plus noise) or at maximum range.
     pub fn frame(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>, rng: &mut Rng) -> Vec<Beam<D>> {
+        self.frame_of(origin, self.scan(world, origin, forward), rng)
+    }
+
+    /// The rays of one frame cast against ground truth, before noise: the
+    /// part of a frame that needs no random draw, so the frames of several
+    /// robots can be cast side by side and noised one after the other, in
+    /// the order a single stream of draws requires.
+    pub fn scan(&self, world: &World<D>, origin: &Vector<D>, forward: &Vector<D>) -> Scan<D> {
+        let mut dirs = Vec::new();
+        if let Some(frame) = Frame::looking_along(forward) {
+            self.pattern.ray_directions(&frame, &mut dirs);
+        }
         let range = self.pattern.range;
-        self.ranges(world, origin, forward, rng)
+        let rays = dirs.into_iter().map(|d| (d, world.raycast(origin, &d, range).map(|hit| hit.t))).collect();
+        Scan { rays }
+    }
+
+    /// [`Self::depths`] of a scan: its noise drawn from `rng`.
+    pub fn depths_of(&self, scan: Scan<D>, rng: &mut Rng) -> Vec<f32> {
+        self.noised(scan, rng).map(|(_, t)| t.map_or(f32::INFINITY, |t| t as f32)).collect()
+    }
+
+    /// [`Self::frame`] of a scan taken from `origin`: its noise drawn from `rng`.
+    pub fn frame_of(&self, origin: &Vector<D>, scan: Scan<D>, rng: &mut Rng) -> Vec<Beam<D>> {
+        let range = self.pattern.range;
+        self.noised(scan, rng)
             .map(|(d, t)| match t {
                 Some(t) => Beam { end: origin + d * t, hit: true },
                 None => Beam { end: origin + d * range, hit: false },
             })
             .collect()
     }
+
+    /// Each ray's direction and the range of its first true surface plus
+    /// noise (one draw per return, in ray order), within range; `None`
+    /// when nothing is within range.
+    fn noised<'a>(&self, scan: Scan<D>, rng: &'a mut Rng) -> impl Iterator<Item = (Vector<D>, Option<f64>)> + 'a {
+        let (range, noise_std) = (self.pattern.range, self.noise_std);
+        scan.rays.into_iter().map(move |(d, t)| {
+            let t = t.map(|t| {
+                let noise = if noise_std > 0.0 { noise_std * gaussian(rng) } else { 0.0 };
+                (t + noise).clamp(0.0, range)
+            });
+            (d, t)
+        })
+    }
+}
+
+/// One frame's rays cast against ground truth, before the sensor's noise
+/// ([`DepthSensor::scan`]): each ray's direction and the range of its first
+/// true surface, `None` when nothing is within range.
+#[derive(Debug, Clone)]
+pub struct Scan<const D: usize> {
+    rays: Vec<(Vector<D>, Option<f64>)>,
 }
 
 /// A standard normal draw (Box-Muller).

@@ -6,6 +6,8 @@
 //! agent's state names the tick's frame.
 
 use super::*;
+use bestshot_sim::sensor::Scan;
+use rayon::prelude::*;
 
 /// How long the world waits for one robot's answer before dropping it.
 pub(super) const TICK_TIMEOUT: Duration = Duration::from_secs(120);
@@ -272,9 +274,18 @@ pub(super) fn publish_frames<const D: usize>(
     tick: u64,
 ) -> anyhow::Result<Vec<(Name, WorldFrame)>> {
     tokio::task::block_in_place(|| {
+        // Every robot's rays side by side (the frames were a serial part of
+        // each tick, the agents waiting), then the noise robot by robot,
+        // from the one stream of draws in the order it always had.
+        let views: Vec<(Vector<D>, Vector<D>)> = robots
+            .iter()
+            .filter(|r| r.active)
+            .map(|r| (r.vehicle.pose, r.vehicle.sensor_forward(&r.look_at)))
+            .collect();
+        let scans: Vec<Scan<D>> = views.par_iter().map(|(p, forward)| sensor.scan(world, p, forward)).collect();
         let mut frames = Vec::new();
-        for r in robots.iter_mut().filter(|r| r.active) {
-            let frame = sensor_frame(world, sensor, rng, r, t, tick)?;
+        for (r, scan) in robots.iter_mut().filter(|r| r.active).zip(scans) {
+            let frame = sensor_frame(sensor, rng, r, t, tick, scan)?;
             r.sensor.as_mut().expect("a lockstep robot's sensor").publish(&frame)?;
             frames.push((r.id.clone(), frame));
         }
@@ -282,19 +293,19 @@ pub(super) fn publish_frames<const D: usize>(
     })
 }
 
-/// One robot's frame for this tick: a depth image or a point cloud
-/// (recorded with `--record-frames`).
+/// One robot's frame for this tick, of the rays `scan` cast from it: a
+/// depth image or a point cloud (recorded with `--record-frames`).
 pub(super) fn sensor_frame<const D: usize>(
-    world: &World<D>,
     sensor: &DepthSensor<D>,
     rng: &mut Rng,
     r: &mut SimRobot<D>,
     t: f64,
     tick: u64,
+    scan: Scan<D>,
 ) -> anyhow::Result<WorldFrame> {
     r.frame_seq += 1;
     let kind = r.sensor.as_ref().map_or(SensorKind::Depth, SensorOut::kind);
-    let frame = make_frame(world, sensor, rng, &r.vehicle, &r.look_at, kind, r.frame_seq, t, tick);
+    let frame = frame_of_scan(sensor, rng, &r.vehicle, &r.look_at, scan, kind, r.frame_seq, t, tick);
     if let (Some(rec), WorldFrame::Depth(header, depths)) = (r.recorder.as_mut(), &frame) {
         record::write_record(rec, header, depths).context("cannot record a frame")?;
     }
@@ -316,12 +327,29 @@ pub(super) fn make_frame<const D: usize>(
     t: f64,
     tick: u64,
 ) -> WorldFrame {
+    let scan = sensor.scan(world, &v.pose, &v.sensor_forward(look_at));
+    frame_of_scan(sensor, rng, v, look_at, scan, kind, sequence, t, tick)
+}
+
+/// [`make_frame`] of the rays `scan` cast from the vehicle.
+#[allow(clippy::too_many_arguments)]
+fn frame_of_scan<const D: usize>(
+    sensor: &DepthSensor<D>,
+    rng: &mut Rng,
+    v: &SimVehicle<D>,
+    look_at: &Vector<D>,
+    scan: Scan<D>,
+    kind: SensorKind,
+    sequence: u64,
+    t: f64,
+    tick: u64,
+) -> WorldFrame {
     let forward = v.sensor_forward(look_at);
     let flags = if v.travel.is_some() { sensor::FLAG_MOVING } else { 0 };
     match kind {
         SensorKind::Depth => {
             let [width, height] = sensor.rays();
-            let depths = sensor.depths(world, &v.pose, &forward, rng);
+            let depths = sensor.depths_of(scan, rng);
             let header = DepthFrameHeader {
                 magic: sensor::MAGIC,
                 layout_version: sensor::LAYOUT_VERSION,
@@ -344,7 +372,7 @@ pub(super) fn make_frame<const D: usize>(
             // A point per ray: its end, relative to the sensor; a ray with
             // no return within range ends at maximum range.
             let points: Vec<CloudPoint> = sensor
-                .frame(world, &v.pose, &forward, rng)
+                .frame_of(&v.pose, scan, rng)
                 .iter()
                 .map(|b| {
                     let [x, y, z] = to3(&(b.end - v.pose));
