@@ -22,10 +22,42 @@ use bestshot_proto::keys::Name;
 use bestshot_proto::{Cell, CoverageSamples, MapDelta, Message, PhotoRecord, Snapshot};
 
 /// Per-source occupancy evidence and its fusion.
-#[derive(Debug, Clone, Default, PartialEq)]
+///
+/// Kept by cell: a cell's fused value is then one lookup, not one per
+/// source (an agent of a fleet of eight fuses a cell on every change of its
+/// own or a peer's evidence of it, tens of thousands of times a tick).
+#[derive(Debug, Clone, Default)]
 pub struct PeerMaps {
-    sources: BTreeMap<Name, HashMap<[i32; 3], (u64, f32)>>,
+    /// The sources, in the order first met; [`Evidence::source`] indexes it.
+    names: Vec<Name>,
+    /// Per cell, each source's evidence of it, sorted by source name (the
+    /// order its sum is taken in, so the sum does not depend on the order
+    /// the sources were met in).
+    cells: HashMap<[i32; 3], Vec<Evidence>>,
     last_seq: BTreeMap<Name, u64>,
+}
+
+/// One source's evidence of a cell: the log-odds of the highest sequence.
+#[derive(Debug, Clone, Copy)]
+struct Evidence {
+    source: u32,
+    seq: u64,
+    log_odds: f32,
+}
+
+impl PartialEq for PeerMaps {
+    /// The same evidence, by source name (whatever order the sources were
+    /// met in).
+    fn eq(&self, other: &Self) -> bool {
+        let named = |m: &PeerMaps, e: &Evidence| (m.names[e.source as usize].clone(), e.seq, e.log_odds);
+        self.last_seq == other.last_seq
+            && self.cells.len() == other.cells.len()
+            && self.cells.iter().all(|(k, list)| {
+                other.cells.get(k).is_some_and(|o| {
+                    o.len() == list.len() && list.iter().zip(o).all(|(a, b)| named(self, a) == named(other, b))
+                })
+            })
+    }
 }
 
 impl PeerMaps {
@@ -35,15 +67,30 @@ impl PeerMaps {
             // Nothing to merge (a snapshot of a source that mapped nothing yet).
             return Vec::new();
         }
-        let cells = self.sources.entry(delta.source.clone()).or_default();
+        let source = match self.names.iter().position(|n| *n == delta.source) {
+            Some(i) => i as u32,
+            None => {
+                self.names.push(delta.source.clone());
+                (self.names.len() - 1) as u32
+            }
+        };
+        let names = &self.names;
         let mut changed = Vec::new();
         for c in &delta.cells {
-            let newer = match cells.get(&c.key) {
-                None => true,
-                Some(&(seq, value)) => delta.seq > seq || (delta.seq == seq && c.log_odds > value),
+            let list = self.cells.entry(c.key).or_default();
+            let newer = match list.iter_mut().find(|e| e.source == source) {
+                None => {
+                    let at = list.partition_point(|e| names[e.source as usize] < delta.source);
+                    list.insert(at, Evidence { source, seq: delta.seq, log_odds: c.log_odds });
+                    true
+                }
+                Some(e) if delta.seq > e.seq || (delta.seq == e.seq && c.log_odds > e.log_odds) => {
+                    (e.seq, e.log_odds) = (delta.seq, c.log_odds);
+                    true
+                }
+                Some(_) => false,
             };
             if newer {
-                cells.insert(c.key, (delta.seq, c.log_odds));
                 changed.push(c.key);
             }
         }
@@ -52,9 +99,10 @@ impl PeerMaps {
         changed
     }
 
-    /// The sum of the sources' log-odds of a cell (0 if no source saw it).
+    /// The sum of the sources' log-odds of a cell (0 if no source saw it),
+    /// taken in the order of the sources' names.
     pub fn sum(&self, key: &[i32; 3]) -> f32 {
-        self.sources.values().filter_map(|cells| cells.get(key)).map(|&(_, v)| v).sum()
+        self.cells.get(key).map_or(0.0, |list| list.iter().map(|e| e.log_odds).sum())
     }
 
     /// The fused log-odds of a cell (0, unknown, if no source saw it),
@@ -65,9 +113,8 @@ impl PeerMaps {
 
     /// Every cell some source reported, sorted.
     pub fn cells(&self) -> Vec<[i32; 3]> {
-        let mut keys: Vec<[i32; 3]> = self.sources.values().flat_map(|c| c.keys().copied()).collect();
+        let mut keys: Vec<[i32; 3]> = self.cells.keys().copied().collect();
         keys.sort_unstable();
-        keys.dedup();
         keys
     }
 
