@@ -92,6 +92,11 @@ pub struct Scorer<const D: usize> {
     /// The weight of each target point's part of a score's gain; `None`:
     /// all 1.
     weights: Option<Vec<f64>>,
+    /// The map cells the target's own surface occupies, at the resolution
+    /// given (see [`Scorer::set_obstacles`]): fixed for a target, and
+    /// tens of thousands of cell visits to find again on every change of
+    /// a robot's map.
+    target_cells: Option<(f64, crate::bayes::KeySet<[i64; D]>)>,
 }
 
 impl<const D: usize> std::fmt::Debug for Scorer<D> {
@@ -123,7 +128,18 @@ impl<const D: usize> Scorer<D> {
         }
         let coverage = Self::empty_coverage(method, &target, gp)?;
         let grid = Self::build_grid(method, &target, &camera, &[], None);
-        Ok(Scorer { method, target, camera, camera_params, metric, grid, coverage, fit: None, weights: None })
+        Ok(Scorer {
+            method,
+            target,
+            camera,
+            camera_params,
+            metric,
+            grid,
+            coverage,
+            fit: None,
+            weights: None,
+            target_cells: None,
+        })
     }
 
     /// Weighs each target point's part of the gain of every score from
@@ -190,8 +206,13 @@ impl<const D: usize> Scorer<D> {
     /// As [`Scorer::set_obstacles`], from the centres of a map's occupied
     /// cells of side `res` (for a caller that also needs those centres).
     pub fn set_occupied_cells(&mut self, centres: &[Vector<D>], res: f64) {
-        let reach = res * (0.5 * (D as f64).sqrt() + 0.5);
-        let target_cells = cells_near(&self.target.points, res, reach);
+        let target_cells = match &self.target_cells {
+            Some((r, cells)) if *r == res => cells,
+            _ => {
+                let reach = res * (0.5 * (D as f64).sqrt() + 0.5);
+                &self.target_cells.insert((res, cells_near(&self.target.points, res, reach))).1
+            }
+        };
         let obstacles: Vec<Vector<D>> =
             centres.iter().filter(|c| !target_cells.contains(&cell_key(c, res))).copied().collect();
         self.grid = Self::build_grid(self.method, &self.target, &self.camera, &obstacles, Some(res));
@@ -267,33 +288,30 @@ impl<const D: usize> Scorer<D> {
         }
         let mut target_hits = 0;
         let mut back_facing = 0;
-        let samples: Vec<Sample<D>> = hits
-            .iter()
-            .zip(&dirs)
-            .filter_map(|(h, u)| {
-                if let HitKind::Target(i) = h.kind {
-                    target_hits += 1;
-                    if self.target.normals[i as usize].dot(u) >= 0.0 {
-                        // The ray meets the point's sphere from behind or
-                        // edge-on (a thin wall's far side, or the wall
-                        // around a corner within `c_r`): no photo shows a
-                        // surface from behind, so it is no capture.
-                        back_facing += 1;
-                        return None;
-                    }
-                    if !camera.shows(&frame, &(self.target.points[i as usize] - position)) {
-                        // Within `c_r` of a point just beyond the range or
-                        // the frame's edge: the photo does not show it.
-                        return None;
-                    }
-                    // The GP input of a target hit is the target coordinate
-                    // the ray captured (see the module docs).
-                    Some(Sample { x: self.target.points[i as usize], y: 1.0, site: Some(i) })
-                } else {
-                    Some(Sample { x: h.point, y: 0.0, site: None })
+        let mut samples: Vec<Sample<D>> = Vec::with_capacity(hits.len());
+        samples.extend(hits.iter().zip(&dirs).filter_map(|(h, u)| {
+            if let HitKind::Target(i) = h.kind {
+                target_hits += 1;
+                if self.target.normals[i as usize].dot(u) >= 0.0 {
+                    // The ray meets the point's sphere from behind or
+                    // edge-on (a thin wall's far side, or the wall
+                    // around a corner within `c_r`): no photo shows a
+                    // surface from behind, so it is no capture.
+                    back_facing += 1;
+                    return None;
                 }
-            })
-            .collect();
+                if !camera.shows(&frame, &(self.target.points[i as usize] - position)) {
+                    // Within `c_r` of a point just beyond the range or
+                    // the frame's edge: the photo does not show it.
+                    return None;
+                }
+                // The GP input of a target hit is the target coordinate
+                // the ray captured (see the module docs).
+                Some(Sample { x: self.target.points[i as usize], y: 1.0, site: Some(i) })
+            } else {
+                Some(Sample { x: h.point, y: 0.0, site: None })
+            }
+        }));
         if target_hits == 0 || 2 * back_facing > target_hits {
             return Ok(View { score: Score { target_hits, ..Score::default() }, samples, hits });
         }
