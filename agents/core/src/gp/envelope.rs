@@ -15,15 +15,18 @@
 /// The order that numbers the unknowns along the matrix's graph (reverse
 /// Cuthill-McKee, from a pseudo-peripheral node of each connected part):
 /// `order[new] = old`.
-fn reverse_cuthill_mckee(starts: &[usize], cols: &[u32]) -> Vec<u32> {
+fn reverse_cuthill_mckee(starts: &[usize], cols: &[u32], ws: &mut Workspace) {
     let n = starts.len() - 1;
     let degree = |i: usize| starts[i + 1] - starts[i];
-    let mut order: Vec<u32> = Vec::with_capacity(n);
-    let mut placed = vec![false; n];
+    let Workspace { order, placed, level, queue, next, .. } = ws;
+    order.clear();
+    placed.clear();
+    placed.resize(n, false);
     // Breadth-first levels from a root, for the pseudo-peripheral search:
     // `level[i]` is valid for the nodes of the current part only.
-    let mut level = vec![u32::MAX; n];
-    let mut queue: Vec<u32> = Vec::with_capacity(n);
+    level.clear();
+    level.resize(n, u32::MAX);
+    let (placed, level) = (&mut placed[..], &mut level[..]);
     let bfs = |root: usize, level: &mut [u32], queue: &mut Vec<u32>| -> usize {
         queue.clear();
         queue.push(root as u32);
@@ -55,10 +58,10 @@ fn reverse_cuthill_mckee(starts: &[usize], cols: &[u32]) -> Vec<u32> {
             continue;
         }
         // Two sweeps find a node at the far end of the part.
-        let far = bfs(seed, &mut level, &mut queue);
+        let far = bfs(seed, level, queue);
         let depth = level[far];
         queue.iter().for_each(|&q| level[q as usize] = u32::MAX);
-        let mut root = bfs(far, &mut level, &mut queue);
+        let mut root = bfs(far, level, queue);
         if level[root] <= depth {
             root = far;
         }
@@ -69,14 +72,13 @@ fn reverse_cuthill_mckee(starts: &[usize], cols: &[u32]) -> Vec<u32> {
         order.push(root as u32);
         placed[root] = true;
         let mut head = first;
-        let mut next: Vec<u32> = Vec::new();
         while head < order.len() {
             let i = order[head] as usize;
             head += 1;
             next.clear();
             next.extend(cols[starts[i]..starts[i + 1]].iter().copied().filter(|&c| !placed[c as usize]));
             next.sort_unstable_by_key(|&c| (degree(c as usize), c));
-            for &c in &next {
+            for &c in next.iter() {
                 if !placed[c as usize] {
                     placed[c as usize] = true;
                     order.push(c);
@@ -85,27 +87,68 @@ fn reverse_cuthill_mckee(starts: &[usize], cols: &[u32]) -> Vec<u32> {
         }
     }
     order.reverse();
-    order
+}
+
+/// The working memory of [`solve_in`], kept between solves so that a
+/// candidate's solve allocates nothing once the buffers have grown.
+#[derive(Debug, Default)]
+pub(super) struct Workspace {
+    /// `order[new] = old`.
+    order: Vec<u32>,
+    placed: Vec<bool>,
+    level: Vec<u32>,
+    queue: Vec<u32>,
+    next: Vec<u32>,
+    /// `place[old] = new`.
+    place: Vec<u32>,
+    first: Vec<usize>,
+    offset: Vec<usize>,
+    l: Vec<f64>,
+    y: Vec<f64>,
 }
 
 /// Solves `A x = b` for the symmetric matrix `A` in CSR form (both
 /// triangles stored; the lower one is read) by an envelope Cholesky
-/// factorization. Returns `None`, leaving `x` untouched, when the
-/// factorization would cost more than `budget` multiply-adds or `A` is not
-/// positive definite (a pivot at or below `1e-12` of its diagonal entry).
-pub(super) fn solve(starts: &[usize], cols: &[u32], vals: &[f64], b: &[f64], budget: f64) -> Option<Vec<f64>> {
+/// factorization. Returns `None` when the factorization would cost more
+/// than `budget` multiply-adds or `A` is not positive definite (a pivot at
+/// or below `1e-12` of its diagonal entry).
+#[cfg(test)]
+fn solve(starts: &[usize], cols: &[u32], vals: &[f64], b: &[f64], budget: f64) -> Option<Vec<f64>> {
+    let mut x = Vec::new();
+    solve_in(&mut Workspace::default(), starts, cols, vals, b, budget, &mut x).then_some(x)
+}
+
+/// [`solve`], in `ws`'s memory, into `x`; `false` (`x` unspecified) where
+/// [`solve`] returns `None`.
+pub(super) fn solve_in(
+    ws: &mut Workspace,
+    starts: &[usize],
+    cols: &[u32],
+    vals: &[f64],
+    b: &[f64],
+    budget: f64,
+    x: &mut Vec<f64>,
+) -> bool {
     let n = b.len();
+    x.clear();
     if n == 0 {
-        return Some(Vec::new());
+        return true;
     }
-    let order = reverse_cuthill_mckee(starts, cols);
-    let mut place = vec![0u32; n];
+    reverse_cuthill_mckee(starts, cols, ws);
+    let Workspace { order, place, first, offset, l, y, .. } = ws;
+    let order = &order[..];
+    place.clear();
+    place.resize(n, 0);
+    let place = &mut place[..];
     for (new, &old) in order.iter().enumerate() {
         place[old as usize] = new as u32;
     }
     // Row `i`'s envelope starts at its first non-zero column.
-    let mut first = vec![0usize; n];
-    let mut offset = vec![0usize; n + 1];
+    first.clear();
+    first.resize(n, 0);
+    offset.clear();
+    offset.resize(n + 1, 0);
+    let (first, offset) = (&mut first[..], &mut offset[..]);
     let mut cost = 0.0;
     for (i, &old) in order.iter().enumerate() {
         let row = &cols[starts[old as usize]..starts[old as usize + 1]];
@@ -115,10 +158,12 @@ pub(super) fn solve(starts: &[usize], cols: &[u32], vals: &[f64], b: &[f64], bud
         offset[i + 1] = offset[i] + w + 1;
     }
     if cost > budget {
-        return None;
+        return false;
     }
     // `l[offset[i] + (j - first[i])]` holds row `i`, column `j <= i`.
-    let mut l = vec![0.0; offset[n]];
+    l.clear();
+    l.resize(offset[n], 0.0);
+    let l = &mut l[..];
     for (i, &old) in order.iter().enumerate() {
         let (s, e) = (starts[old as usize], starts[old as usize + 1]);
         for (&c, &v) in cols[s..e].iter().zip(&vals[s..e]) {
@@ -156,12 +201,14 @@ pub(super) fn solve(starts: &[usize], cols: &[u32], vals: &[f64], b: &[f64], bud
         let diag = l[row_i + i];
         let d = diag - dot(&l[row_i + fi..row_i + i], &l[row_i + fi..row_i + i]);
         if d.is_nan() || d <= 1e-12 * diag.abs() || d.is_infinite() {
-            return None;
+            return false;
         }
         l[row_i + i] = d.sqrt();
     }
     // L y = b (in the new order), then L^T z = y.
-    let mut y: Vec<f64> = order.iter().map(|&old| b[old as usize]).collect();
+    y.clear();
+    y.extend(order.iter().map(|&old| b[old as usize]));
+    let y = &mut y[..];
     for i in 0..n {
         let row_i = offset[i] - first[i];
         let s = y[i] - dot(&l[row_i + first[i]..row_i + i], &y[first[i]..i]);
@@ -175,11 +222,11 @@ pub(super) fn solve(starts: &[usize], cols: &[u32], vals: &[f64], b: &[f64], bud
             y[j] -= l[row_i + j] * zi;
         }
     }
-    let mut x = vec![0.0; n];
+    x.resize(n, 0.0);
     for (new, &old) in order.iter().enumerate() {
         x[old as usize] = y[new];
     }
-    Some(x)
+    true
 }
 
 #[cfg(test)]
@@ -259,7 +306,9 @@ mod tests {
         }
         // The band: with a 1.5 m cutoff at 0.5 m spacing a point has 3
         // neighbours each way; RCM's envelope is about twice that per row.
-        let order = reverse_cuthill_mckee(&starts, &cols);
+        let mut ws = Workspace::default();
+        reverse_cuthill_mckee(&starts, &cols, &mut ws);
+        let order = ws.order;
         let mut place = vec![0usize; order.len()];
         for (new, &old) in order.iter().enumerate() {
             place[old as usize] = new;

@@ -371,6 +371,15 @@ struct Scratch {
     /// Prior node -> its place among the local unknowns (`NO_NODE`
     /// outside a call).
     prior_pos: Vec<u32>,
+    /// The direct solver's working memory.
+    envelope: envelope::Workspace,
+    /// The direct solver's solution.
+    solution: Vec<f64>,
+    /// The local system, its order and the nodes' places in it
+    /// ([`LocalCoverage::connected_system`]).
+    system: SparseSym,
+    order: Vec<u32>,
+    place: Vec<u32>,
 }
 
 thread_local! {
@@ -490,7 +499,9 @@ impl<const D: usize> LocalCoverage<D> {
         let d2 = (a - b).norm_squared();
         if d2 < self.radius2 {
             let t = d2 * self.table_scale;
-            let i = t as usize;
+            // `0 <= t < KERNEL_TABLE_SIZE`: a conversion to `u32` is a few
+            // instructions where one to `usize` (from `f64`) takes a dozen.
+            let i = t as u32 as usize;
             let f = t - i as f64;
             Some(self.table[i] + f * (self.table[i + 1] - self.table[i]))
         } else {
@@ -539,7 +550,10 @@ impl<const D: usize> LocalCoverage<D> {
         }
         set.free.for_each_near(&probe.x, |q| {
             let j = set.free_ids[q] as usize;
-            if !self.params.gate_open(probe.normal.as_ref(), set.nodes[j].normal.as_ref()) {
+            // (Without a gate, as usual, the normals are not read.)
+            if self.params.normal_gate.is_some()
+                && !self.params.gate_open(probe.normal.as_ref(), set.nodes[j].normal.as_ref())
+            {
                 return;
             }
             if let Some(k) = self.k_trunc(&probe.x, &set.nodes[j].x) {
@@ -550,26 +564,32 @@ impl<const D: usize> LocalCoverage<D> {
 
     /// Builds the sparse `K + diag(noise)` over a node set.
     fn system(&self, set: &NodeSet<'_, D>) -> SparseSym {
-        let mut m = self.empty_system(set.nodes.len());
-        let single = set.next.iter().all(|&j| j == NO_NODE);
-        for i in 0..set.nodes.len() {
-            self.push_row(set, i, single, &mut m);
-            m.starts.push(m.cols.len());
-        }
+        let mut m = SparseSym::default();
+        self.system_into(set, &mut m);
         m
     }
 
-    /// A system with room for `n_nodes` rows of the usual length, and no
-    /// row yet.
-    fn empty_system(&self, n_nodes: usize) -> SparseSym {
+    /// [`Self::system`], in `m`'s memory.
+    fn system_into(&self, set: &NodeSet<'_, D>, m: &mut SparseSym) {
+        self.empty_system(set.nodes.len(), m);
+        let single = set.next.iter().all(|&j| j == NO_NODE);
+        for i in 0..set.nodes.len() {
+            self.push_row(set, i, single, m);
+            m.starts.push(m.cols.len());
+        }
+    }
+
+    /// Empties `m` to no row yet, with room for `n_nodes` rows of the
+    /// usual length.
+    fn empty_system(&self, n_nodes: usize, m: &mut SparseSym) {
         let per_row = self.sites.as_ref().map_or(16, |s| s.idx.len() / self.targets.len().max(1) + 1);
-        let mut m = SparseSym {
-            starts: Vec::with_capacity(n_nodes + 1),
-            cols: Vec::with_capacity(n_nodes * per_row),
-            vals: Vec::with_capacity(n_nodes * per_row),
-        };
+        m.starts.clear();
+        m.cols.clear();
+        m.vals.clear();
+        m.starts.reserve(n_nodes + 1);
+        m.cols.reserve(n_nodes * per_row);
+        m.vals.reserve(n_nodes * per_row);
         m.starts.push(0);
-        m
     }
 
     /// Appends row `i` of `K + diag(noise)` over `set` to `m`'s last row
@@ -628,30 +648,38 @@ impl<const D: usize> LocalCoverage<D> {
     /// system's non-zeros. The others form parts of the system of their
     /// own, whose solution changes no target point's mean: leaving them
     /// out changes no gain. Rows are built only for the nodes kept.
-    /// Returns the system and `order[new] = old`, or `None` when every
-    /// node lies on a target point (all are kept: [`Self::system`] builds
-    /// it, as in 3D, where a candidate's free nodes are rare).
-    fn connected_system(&self, set: &NodeSet<'_, D>) -> Option<(SparseSym, Vec<u32>)> {
+    /// Builds the system in `m` and `order[new] = old` (`place` is working
+    /// memory), or returns `false` when every node lies on a target point
+    /// (all are kept: [`Self::system`] builds it, as in 3D, where a
+    /// candidate's free nodes are rare).
+    fn connected_system(
+        &self,
+        set: &NodeSet<'_, D>,
+        m: &mut SparseSym,
+        order: &mut Vec<u32>,
+        place: &mut Vec<u32>,
+    ) -> bool {
         let n_nodes = set.nodes.len();
         if set.nodes.iter().all(|n| n.site.is_some()) && self.sites.is_some() {
-            return None;
+            return false;
         }
         let single = set.next.iter().all(|&j| j == NO_NODE);
-        let mut place = vec![NO_NODE; n_nodes];
-        let mut order: Vec<u32> = Vec::with_capacity(n_nodes);
+        place.clear();
+        place.resize(n_nodes, NO_NODE);
+        order.clear();
         for (i, n) in set.nodes.iter().enumerate() {
             if self.near_target(n) {
                 place[i] = order.len() as u32;
                 order.push(i as u32);
             }
         }
-        let mut m = self.empty_system(n_nodes);
+        self.empty_system(n_nodes, m);
         let mut head = 0;
         while head < order.len() {
             let i = order[head] as usize;
             head += 1;
             let from = m.cols.len();
-            self.push_row(set, i, single, &mut m);
+            self.push_row(set, i, single, m);
             for c in &mut m.cols[from..] {
                 let j = *c as usize;
                 if place[j] == NO_NODE {
@@ -662,7 +690,7 @@ impl<const D: usize> LocalCoverage<D> {
             }
             m.starts.push(m.cols.len());
         }
-        Some((m, order))
+        true
     }
 
     /// Calls `f(t, k)` for every target point `t` within the cutoff of `n`.
@@ -779,13 +807,15 @@ impl<const D: usize> LocalCoverage<D> {
         weights: Option<&[f64]>,
         connected: bool,
     ) -> (f64, bool) {
-        let kept: Vec<Sample<D>> = candidate.iter().filter(|s| self.keep(s)).copied().collect();
+        let mut kept: Vec<Sample<D>> = Vec::with_capacity(candidate.len());
+        kept.extend(candidate.iter().filter(|s| self.keep(s)));
         if kept.is_empty() {
             return (0.0, false);
         }
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
-            let Scratch { site_pos: head, change, merge_pos, prior_pos } = &mut *scratch;
+            let Scratch { site_pos: head, change, merge_pos, prior_pos, envelope, solution, system, order, place } =
+                &mut *scratch;
             let new_nodes = self.merge_candidate(&kept, merge_pos);
             let prior = self.prior_set();
             // A new node on a target point that already holds a prior node
@@ -840,17 +870,17 @@ impl<const D: usize> LocalCoverage<D> {
             change.resize(self.targets.len(), 0.0);
             let (next, free, free_ids) = self.index(&nodes, head);
             let local = NodeSet { nodes: &nodes, head, next: &next, free: &free, free_ids: &free_ids };
-            let (system, kept_order) = match connected.then(|| self.connected_system(&local)).flatten() {
-                Some((system, order)) => (system, Some(order)),
-                None => (self.system(&local), None),
-            };
+            let reordered = connected && self.connected_system(&local, system, order, place);
+            if !reordered {
+                self.system_into(&local, system);
+            }
             for n in &nodes {
                 if let Some(site) = n.site {
                     head[site as usize] = NO_NODE;
                 }
             }
             // The connected system's rows are in its own order.
-            if let Some(order) = kept_order {
+            if reordered {
                 nodes = order.iter().map(|&i| nodes[i as usize]).collect();
                 residual = order.iter().map(|&i| residual[i as usize]).collect();
             }
@@ -861,20 +891,22 @@ impl<const D: usize> LocalCoverage<D> {
             // leaves `delta` at its last iterate, which still ranks the
             // candidate; the prior solve below guards itself.
             let budget = budget_iterations * system.cols.len() as f64;
-            let solved = if budget_iterations > 0.0 {
-                envelope::solve(&system.starts, &system.cols, &system.vals, &residual, budget)
-            } else {
-                None
-            };
-            let direct = solved.is_some();
-            let delta = match solved {
-                Some(delta) => delta,
-                None => {
-                    let mut delta = vec![0.0; nodes.len()];
-                    let _ = conjugate_gradient(&system, &residual, &mut delta, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
-                    delta
-                }
-            };
+            let direct = budget_iterations > 0.0
+                && envelope::solve_in(
+                    envelope,
+                    &system.starts,
+                    &system.cols,
+                    &system.vals,
+                    &residual,
+                    budget,
+                    solution,
+                );
+            if !direct {
+                solution.clear();
+                solution.resize(nodes.len(), 0.0);
+                let _ = conjugate_gradient(system, &residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
+            }
+            let delta = &solution[..];
             // Change of the posterior mean at the target points near L. An
             // untouched point adds exactly 0 (`mu = clamp01(mu_raw)`), so
             // when the nodes reach about as many (point, node) pairs as
@@ -884,7 +916,7 @@ impl<const D: usize> LocalCoverage<D> {
             // counted: take the tracked path, which costs what it touches.
             let per_node = self.sites.as_ref().map_or(0, |s| s.idx.len() / self.targets.len().max(1));
             if nodes.len().saturating_mul(per_node) >= self.targets.len() {
-                for (n, d) in nodes.iter().zip(&delta) {
+                for (n, d) in nodes.iter().zip(delta) {
                     self.for_each_target(n, |t, k| change[t] += k * d);
                 }
                 let mut gain = 0.0;
@@ -895,7 +927,7 @@ impl<const D: usize> LocalCoverage<D> {
                 return (gain, direct);
             }
             let mut touched: Vec<u32> = Vec::new();
-            for (n, d) in nodes.iter().zip(&delta) {
+            for (n, d) in nodes.iter().zip(delta) {
                 if *d == 0.0 {
                     continue;
                 }
