@@ -18,6 +18,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 
+use bestshot_core::bayes::KeyMap;
 use bestshot_proto::keys::Name;
 use bestshot_proto::{Cell, CoverageSamples, MapDelta, Message, PhotoRecord, Snapshot};
 
@@ -32,8 +33,10 @@ pub struct PeerMaps {
     names: Vec<Name>,
     /// Per cell, each source's evidence of it, sorted by source name (the
     /// order its sum is taken in, so the sum does not depend on the order
-    /// the sources were met in).
-    cells: HashMap<[i32; 3], Vec<Evidence>>,
+    /// the sources were met in). Hashed as the agent's own map hashes its
+    /// chunks ([`KeyMap`]): every key merged here goes into that map too,
+    /// so SipHash here would guard nothing the map leaves open.
+    cells: KeyMap<[i32; 3], Vec<Evidence>>,
     last_seq: BTreeMap<Name, u64>,
 }
 
