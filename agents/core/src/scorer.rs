@@ -97,6 +97,11 @@ pub struct Scorer<const D: usize> {
     /// tens of thousands of cell visits to find again on every change of
     /// a robot's map.
     target_cells: Option<(f64, crate::bayes::KeySet<[i64; D]>)>,
+    /// The obstacle cells (and their side) the grid was last built from
+    /// by [`Scorer::set_occupied_cells`]: a change of a map's occupied
+    /// cells on the target's own surface leaves them as they were, and
+    /// the grid need not be built again.
+    grid_cells: Option<(f64, Vec<Vector<D>>)>,
 }
 
 impl<const D: usize> std::fmt::Debug for Scorer<D> {
@@ -139,6 +144,7 @@ impl<const D: usize> Scorer<D> {
             fit: None,
             weights: None,
             target_cells: None,
+            grid_cells: None,
         })
     }
 
@@ -215,12 +221,17 @@ impl<const D: usize> Scorer<D> {
         };
         let obstacles: Vec<Vector<D>> =
             centres.iter().filter(|c| !target_cells.contains(&cell_key(c, res))).copied().collect();
+        if self.grid_cells.as_ref().is_some_and(|(r, cells)| *r == res && *cells == obstacles) {
+            return;
+        }
         self.grid = Self::build_grid(self.method, &self.target, &self.camera, &obstacles, Some(res));
+        self.grid_cells = Some((res, obstacles));
     }
 
     /// Replaces the known obstacles with explicit cell centres.
     pub fn set_obstacle_points(&mut self, obstacles: &[Vector<D>]) {
         self.grid = Self::build_grid(self.method, &self.target, &self.camera, obstacles, None);
+        self.grid_cells = None;
     }
 
     /// The implementation in use.

@@ -92,6 +92,35 @@ fn an_obstacle_lowers_the_gain_by_the_part_it_hides() {
     }
 }
 
+/// A robot's map marks the target's own surface occupied: those cells are
+/// the target, not obstacles. Maps that differ only there score alike, and
+/// an obstacle seen later, or gone again, changes the score as it should
+/// (the scorer keeps its ray grid while the obstacles stay the same).
+#[test]
+fn the_target_s_own_cells_hide_nothing_and_an_obstacle_seen_later_does() {
+    let p = Vector2::new(0.0, -beta_distance());
+    for method in [Method::Fast, Method::Reference] {
+        let mut s = scorer_2d(method);
+        let clear = s.score(&p, &LOOK).unwrap();
+        let wall = |c: &Vector2<f64>| c.x.abs() <= 5.0 && (0.0..=1.0).contains(&c.y);
+        let front = |c: &Vector2<f64>| c.x.abs() <= 2.0 && (-1.25..=-0.75).contains(&c.y);
+        let map = |f: &dyn Fn(&Vector2<f64>) -> bool| {
+            let mut map = StaticOccupancy::new(Vector2::new(-20.0, -20.0), Vector2::new(20.0, 20.0), 0.25).unwrap();
+            map.fill_where(f);
+            map
+        };
+        s.set_obstacles(&map(&|c| wall(c) && c.x < 0.0));
+        assert_eq!(s.score(&p, &LOOK).unwrap(), clear, "{method:?}: half the wall seen");
+        s.set_obstacles(&map(&wall));
+        assert_eq!(s.score(&p, &LOOK).unwrap(), clear, "{method:?}: the whole wall seen");
+        s.set_obstacles(&map(&|c| wall(c) || front(c)));
+        let blocked = s.score(&p, &LOOK).unwrap();
+        assert!(blocked.gain < 0.8 * clear.gain, "{method:?}: {blocked:?} against {clear:?}");
+        s.set_obstacles(&map(&wall));
+        assert_eq!(s.score(&p, &LOOK).unwrap(), clear, "{method:?}: the obstacle gone again");
+    }
+}
+
 #[test]
 fn captured_points_have_gain_near_zero() {
     let d = beta_distance();
