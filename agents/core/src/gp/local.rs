@@ -19,6 +19,8 @@ struct Buckets<const D: usize> {
     /// sparse form).
     starts: Vec<u32>,
     entries: Vec<u32>,
+    /// Each entry's point (queries read them in the order they scan).
+    at: Vec<Vector<D>>,
     /// Sparse form: each entry's flat cell, ascending (entries within a cell
     /// in the order given, as in the dense form). For a few points over a
     /// large grid: a candidate's free nodes over the target's whole box
@@ -37,12 +39,21 @@ impl<const D: usize> Buckets<D> {
             dims[a] = (((hi[a] - lo[a]) / cell).ceil() as usize).max(1);
         }
         let n: usize = dims.iter().product();
-        Buckets { lo, cell, reach: 2, dims, starts: vec![0; n + 1], entries: Vec::new(), cells: Vec::new() }
+        Buckets {
+            lo,
+            cell,
+            reach: 2,
+            dims,
+            starts: vec![0; n + 1],
+            entries: Vec::new(),
+            at: Vec::new(),
+            cells: Vec::new(),
+        }
     }
 
     /// Empty buckets over the same grid.
     fn same_geometry(&self) -> Self {
-        Buckets { starts: vec![0; self.n_cells() + 1], entries: Vec::new(), cells: Vec::new(), ..*self }
+        Buckets { starts: vec![0; self.n_cells() + 1], entries: Vec::new(), at: Vec::new(), cells: Vec::new(), ..*self }
     }
 
     fn n_cells(&self) -> usize {
@@ -90,10 +101,13 @@ impl<const D: usize> Buckets<D> {
         let mut next = self.starts.clone();
         self.entries.clear();
         self.entries.resize(self.starts[n] as usize, 0);
+        self.at.clear();
+        self.at.resize(self.starts[n] as usize, Vector::<D>::zeros());
         for (i, p) in points.enumerate() {
             if let Some(c) = self.coords(&p) {
                 let f = self.flat(&c);
                 self.entries[next[f] as usize] = i as u32;
+                self.at[next[f] as usize] = p;
                 next[f] += 1;
             }
         }
@@ -104,19 +118,22 @@ impl<const D: usize> Buckets<D> {
     /// [`Self::fill`], at a cost that grows with the points, not the cells.
     fn fill_sparse(&mut self, points: impl Iterator<Item = Vector<D>>) {
         debug_assert!(u32::try_from(self.n_cells()).is_ok(), "a sparse grid's cells are numbered in u32");
-        let mut pairs: Vec<(u32, u32)> =
-            points.enumerate().filter_map(|(i, p)| self.coords(&p).map(|c| (self.flat(&c) as u32, i as u32))).collect();
+        let mut pairs: Vec<(u32, u32, Vector<D>)> = points
+            .enumerate()
+            .filter_map(|(i, p)| self.coords(&p).map(|c| (self.flat(&c) as u32, i as u32, p)))
+            .collect();
         // By cell, then by index: within a cell, the order given.
-        pairs.sort_unstable();
+        pairs.sort_unstable_by_key(|&(c, i, _)| (c, i));
         self.starts.clear();
-        self.cells = pairs.iter().map(|&(c, _)| c).collect();
-        self.entries = pairs.iter().map(|&(_, i)| i).collect();
+        self.cells = pairs.iter().map(|&(c, _, _)| c).collect();
+        self.entries = pairs.iter().map(|&(_, i, _)| i).collect();
+        self.at = pairs.iter().map(|&(_, _, p)| p).collect();
     }
 
-    /// Calls `f(i)` for every bucketed index in the cells within `reach` of
-    /// `x`'s cell: a superset of the points within `radius` of `x`.
+    /// Calls `f(i, point)` for every bucketed index in the cells within
+    /// `reach` of `x`'s cell: a superset of the points within `radius` of `x`.
     #[inline]
-    fn for_each_near(&self, x: &Vector<D>, mut f: impl FnMut(usize)) {
+    fn for_each_near(&self, x: &Vector<D>, mut f: impl FnMut(usize, &Vector<D>)) {
         let mut lo = [0usize; D];
         let mut hi = [0usize; D];
         for a in 0..D {
@@ -144,8 +161,8 @@ impl<const D: usize> Buckets<D> {
             } else {
                 (self.starts[row_start] as usize, self.starts[row_end + 1] as usize)
             };
-            for &i in &self.entries[s..e] {
-                f(i as usize);
+            for (&i, p) in self.entries[s..e].iter().zip(&self.at[s..e]) {
+                f(i as usize, p);
             }
             let mut a = 1;
             loop {
@@ -476,11 +493,11 @@ impl<const D: usize> LocalCoverage<D> {
     fn site_neighbours(&self) -> Option<SiteNeighbours> {
         let mut n = SiteNeighbours { starts: vec![0], idx: Vec::new(), k: Vec::new() };
         for (i, x) in self.targets.iter().enumerate() {
-            self.target_buckets.for_each_near(x, |j| {
+            self.target_buckets.for_each_near(x, |j, at| {
                 if !self.params.gate_open(Some(&self.normals[i]), Some(&self.normals[j])) {
                     return;
                 }
-                if let Some(k) = self.k_trunc(x, &self.targets[j]) {
+                if let Some(k) = self.k_trunc(x, at) {
                     n.idx.push(j as u32);
                     n.k.push(k);
                 }
@@ -525,10 +542,10 @@ impl<const D: usize> LocalCoverage<D> {
                         }
                     }
                 }
-                None => self.target_buckets.for_each_near(&probe.x, |t| {
+                None => self.target_buckets.for_each_near(&probe.x, |t, at| {
                     let mut j = set.head[t];
                     if j != NO_NODE && self.params.gate_open(probe.normal.as_ref(), Some(&self.normals[t])) {
-                        if let Some(k) = self.k_trunc(&probe.x, &self.targets[t]) {
+                        if let Some(k) = self.k_trunc(&probe.x, at) {
                             while j != NO_NODE {
                                 f(j as usize, k);
                                 j = set.next[j as usize];
@@ -548,7 +565,7 @@ impl<const D: usize> LocalCoverage<D> {
         if set.free_ids.is_empty() {
             return;
         }
-        set.free.for_each_near(&probe.x, |q| {
+        set.free.for_each_near(&probe.x, |q, at| {
             let j = set.free_ids[q] as usize;
             // (Without a gate, as usual, the normals are not read.)
             if self.params.normal_gate.is_some()
@@ -556,7 +573,7 @@ impl<const D: usize> LocalCoverage<D> {
             {
                 return;
             }
-            if let Some(k) = self.k_trunc(&probe.x, &set.nodes[j].x) {
+            if let Some(k) = self.k_trunc(&probe.x, at) {
                 f(j, k);
             }
         });
@@ -635,10 +652,10 @@ impl<const D: usize> LocalCoverage<D> {
             return true;
         }
         let mut near = false;
-        self.target_buckets.for_each_near(&n.x, |t| {
+        self.target_buckets.for_each_near(&n.x, |t, at| {
             near = near
                 || (self.params.gate_open(n.normal.as_ref(), Some(&self.normals[t]))
-                    && self.k_trunc(&n.x, &self.targets[t]).is_some());
+                    && self.k_trunc(&n.x, at).is_some());
         });
         near
     }
@@ -698,11 +715,11 @@ impl<const D: usize> LocalCoverage<D> {
     fn for_each_target(&self, n: &Node<D>, mut f: impl FnMut(usize, f64)) {
         match (n.site, &self.sites) {
             (Some(site), Some(sites)) => sites.of(site).for_each(|(t, k)| f(t, k)),
-            _ => self.target_buckets.for_each_near(&n.x, |t| {
+            _ => self.target_buckets.for_each_near(&n.x, |t, at| {
                 if !self.params.gate_open(n.normal.as_ref(), Some(&self.normals[t])) {
                     return;
                 }
-                if let Some(k) = self.k_trunc(&n.x, &self.targets[t]) {
+                if let Some(k) = self.k_trunc(&n.x, at) {
                     f(t, k);
                 }
             }),
@@ -732,7 +749,13 @@ impl<const D: usize> LocalCoverage<D> {
         // queries, in the same order. The dense form costs a few passes over
         // the cells; the sparse one two binary searches per row of cells a
         // query scans (5 in 2D, 25 in 3D), and every node queries.
-        let mut free = Buckets { starts: Vec::new(), entries: Vec::new(), cells: Vec::new(), ..self.target_buckets };
+        let mut free = Buckets {
+            starts: Vec::new(),
+            entries: Vec::new(),
+            at: Vec::new(),
+            cells: Vec::new(),
+            ..self.target_buckets
+        };
         if let Some(&first) = free_ids.first() {
             let (mut lo, mut hi) = (nodes[first as usize].x, nodes[first as usize].x);
             for &i in &free_ids {
@@ -1084,8 +1107,9 @@ mod tests {
                 Vector3::from_fn(|a, _| lo[a] - 3.0 + rng.next_f64() * (hi[a] - lo[a] + 6.0))
             };
             let (mut a, mut b) = (Vec::new(), Vec::new());
-            dense.for_each_near(&x, |i| a.push(i));
-            sparse.for_each_near(&x, |i| b.push(i));
+            dense.for_each_near(&x, |i, p| a.push((i, *p)));
+            sparse.for_each_near(&x, |i, p| b.push((i, *p)));
+            assert!(a.iter().all(|(i, p)| *p == points[*i]), "query {x:?}: a point not its index's");
             assert_eq!(a, b, "query {x:?}");
         }
     }
