@@ -144,6 +144,9 @@ pub struct Agent<const D: usize> {
     /// camera range from all of them scores as before.
     occupied_seen: Vec<([i64; D], Vector<D>)>,
     map_changes: Vec<Vector<D>>,
+    /// Whether the last change of the occupied cells changed the
+    /// scorer's obstacles (a change on the target's own surface does not).
+    obstacles_changed: bool,
     seen_map_version: u64,
     /// Counts the changes of the occupied cells.
     occupied_generation: u64,
@@ -239,6 +242,7 @@ impl<const D: usize> Agent<D> {
             swarm_look: Vector::<D>::zeros(),
             occupied_seen: Vec::new(),
             map_changes: Vec::new(),
+            obstacles_changed: false,
             seen_map_version: u64::MAX,
             occupied_generation: 0,
             last_failure: None,
@@ -630,7 +634,7 @@ impl<const D: usize> Agent<D> {
             self.seen_map_version = self.map.version();
             let res = self.map.resolution();
             let centres = self.map.occupied_centers();
-            self.scorer.set_occupied_cells(&centres, res);
+            self.obstacles_changed = self.scorer.set_occupied_cells(&centres, res);
             let mut now: Vec<([i64; D], Vector<D>)> = centres.into_iter().map(|c| (cell_key(&c, res), c)).collect();
             now.sort_unstable_by_key(|e| e.0);
             self.map_changes = sorted_difference(&self.occupied_seen, &now).map(|e| e.1).collect();
@@ -962,6 +966,10 @@ impl<const D: usize> Agent<D> {
                     };
                     if this.reweighed {
                         s.forget_scores();
+                    } else if !this.obstacles_changed && *look == this.swarm_look {
+                        // The rays meet what they met, from the same look:
+                        // every score stands (feasibility is checked again).
+                        s.rescore_where(&|_| false, &feasible, &score);
                     } else {
                         s.rescore_where(&touched, &feasible, &score);
                     }

@@ -206,12 +206,14 @@ impl<const D: usize> Scorer<D> {
     /// half a cell diagonal plus half a cell of a target point is left out
     /// (so an obstacle closer than that to the target is not modelled).
     pub fn set_obstacles(&mut self, map: &impl OccupancyQuery<D>) {
-        self.set_occupied_cells(&map.occupied_centers(), map.resolution());
+        let _ = self.set_occupied_cells(&map.occupied_centers(), map.resolution());
     }
 
     /// As [`Scorer::set_obstacles`], from the centres of a map's occupied
     /// cells of side `res` (for a caller that also needs those centres).
-    pub fn set_occupied_cells(&mut self, centres: &[Vector<D>], res: f64) {
+    /// Returns whether the obstacles changed (`false`: every score is as
+    /// it was).
+    pub fn set_occupied_cells(&mut self, centres: &[Vector<D>], res: f64) -> bool {
         let target_cells = match &self.target_cells {
             Some((r, cells)) if *r == res => cells,
             _ => {
@@ -222,10 +224,11 @@ impl<const D: usize> Scorer<D> {
         let obstacles: Vec<Vector<D>> =
             centres.iter().filter(|c| !target_cells.contains(&cell_key(c, res))).copied().collect();
         if self.grid_cells.as_ref().is_some_and(|(r, cells)| *r == res && *cells == obstacles) {
-            return;
+            return false;
         }
         self.grid = Self::build_grid(self.method, &self.target, &self.camera, &obstacles, Some(res));
         self.grid_cells = Some((res, obstacles));
+        true
     }
 
     /// Replaces the known obstacles with explicit cell centres.

@@ -6,7 +6,7 @@ use bestshot_core::camera::CameraParams;
 use bestshot_core::gp::{FitBounds, GpParams};
 use bestshot_core::math::Vector;
 use bestshot_core::metric::MetricParams;
-use bestshot_core::occupancy::StaticOccupancy;
+use bestshot_core::occupancy::{OccupancyQuery, StaticOccupancy};
 use bestshot_core::scorer::{Method, Scorer};
 use bestshot_core::target::Target;
 use bestshot_core::CoreError;
@@ -102,13 +102,24 @@ fn the_target_s_own_cells_hide_nothing_and_an_obstacle_seen_later_does() {
     for method in [Method::Fast, Method::Reference] {
         let mut s = scorer_2d(method);
         let clear = s.score(&p, &LOOK).unwrap();
-        let wall = |c: &Vector2<f64>| c.x.abs() <= 5.0 && (0.0..=1.0).contains(&c.y);
+        // The cells of the wall's front face (its inside is no target point's).
+        let wall = |c: &Vector2<f64>| c.x.abs() <= 5.0 && (0.0..=0.25).contains(&c.y);
         let front = |c: &Vector2<f64>| c.x.abs() <= 2.0 && (-1.25..=-0.75).contains(&c.y);
         let map = |f: &dyn Fn(&Vector2<f64>) -> bool| {
             let mut map = StaticOccupancy::new(Vector2::new(-20.0, -20.0), Vector2::new(20.0, 20.0), 0.25).unwrap();
             map.fill_where(f);
             map
         };
+        // Whether the obstacles changed, as an agent asks before it scores
+        // its swarm again.
+        let mut set = |f: &dyn Fn(&Vector2<f64>) -> bool| {
+            let m = map(f);
+            s.set_occupied_cells(&m.occupied_centers(), m.resolution())
+        };
+        assert!(set(&|c| wall(c) && c.x < 0.0), "{method:?}: the first map is news");
+        assert!(!set(&wall), "{method:?}: more of the wall changed no obstacle");
+        assert!(set(&|c| wall(c) || front(c)), "{method:?}: an obstacle seen is a change");
+        assert!(set(&wall), "{method:?}: an obstacle gone is a change");
         s.set_obstacles(&map(&|c| wall(c) && c.x < 0.0));
         assert_eq!(s.score(&p, &LOOK).unwrap(), clear, "{method:?}: half the wall seen");
         s.set_obstacles(&map(&wall));
