@@ -133,7 +133,11 @@ fn ray_sphere_r2<const D: usize>(p: &Vector<D>, u: &Vector<D>, z: &Vector<D>, r2
     if d_z > 0.0 {
         let center2 = w.norm_squared() - d_z * d_z;
         if center2 < r2 {
-            let t = d_z - (r2 - center2.max(0.0)).sqrt();
+            // `center2` below zero by rounding counts as zero: written as a
+            // comparison, not `f64::max`, whose NaN rule costs five
+            // instructions more (neither operand can be NaN here).
+            let h = r2 - center2;
+            let t = d_z - (if h > r2 { r2 } else { h }).sqrt();
             return Some((t.abs(), t));
         }
     }
@@ -202,7 +206,13 @@ pub struct SphereGrid<const D: usize> {
     hi: Vector<D>,
     cell: f64,
     inv_cell: f64,
-    dims: [usize; D],
+    /// Walls crossed per unit of a ray's parameter along an axis of unit
+    /// direction, a hair short: a jump's count of walls crossed may fall
+    /// short by rounding (which is safe), never over.
+    walls_per_t: f64,
+    /// The cells per axis, as the traversal compares them (a cell index below zero
+    /// wraps to above every one).
+    dims_u32: [u32; D],
     /// Flat-index step per axis.
     strides: [usize; D],
     /// Per cell: where its spheres start in `slots` (ascending by index),
@@ -287,12 +297,14 @@ fn clearance<const D: usize>(starts: &[u32], dims: &[usize; D], strides: &[usize
 /// parameter between walls, and walls crossed per unit of parameter.
 #[derive(Debug, Clone, Copy)]
 struct Traversal<const D: usize> {
-    idx: [usize; D],
-    step: [isize; D],
+    idx: [i32; D],
+    step: [i32; D],
+    /// `step` times the axis's flat-index stride.
+    flat_step: [isize; D],
     t_max: [f64; D],
     t_delta: [f64; D],
     per_t: [f64; D],
-    flat: usize,
+    flat: isize,
 }
 
 impl<const D: usize> Default for Traversal<D> {
@@ -301,6 +313,7 @@ impl<const D: usize> Default for Traversal<D> {
         Traversal {
             idx: [0; D],
             step: [0; D],
+            flat_step: [0; D],
             t_max: [f64::INFINITY; D],
             t_delta: [f64::INFINITY; D],
             per_t: [0.0; D],
@@ -407,6 +420,14 @@ impl<const D: usize> SphereGrid<D> {
         for a in 0..D {
             hi[a] = lo[a] + cell * dims[a] as f64;
         }
+        // The traversal counts cells in `i32` (a float converts to it in
+        // fewer instructions than to `usize`): no axis of a grid that fits
+        // in memory has 2^31 cells, but say so.
+        assert!(
+            dims.iter().all(|&d| d < i32::MAX as usize) && n_cells < isize::MAX as usize / 8,
+            "a ray-casting grid of {dims:?} cells"
+        );
+        let dims_u32 = dims.map(|d| d as u32);
         let clearance = clearance(&starts, &dims, &strides);
         let cells = (0..n_cells)
             .map(|c| {
@@ -417,7 +438,19 @@ impl<const D: usize> SphereGrid<D> {
                 CellRecord { start: starts[c], len_clearance: len << 8 | clearance[c] as u32 }
             })
             .collect();
-        SphereGrid { scene, lo, hi, cell, inv_cell: 1.0 / cell, dims, strides, cells, slots, slot_index }
+        SphereGrid {
+            scene,
+            lo,
+            hi,
+            cell,
+            inv_cell: 1.0 / cell,
+            walls_per_t: (1.0 - 1e-12) / cell,
+            dims_u32,
+            strides,
+            cells,
+            slots,
+            slot_index,
+        }
     }
 
     /// The scene the grid was built from.
@@ -442,28 +475,31 @@ impl<const D: usize> SphereGrid<D> {
             out.extend(dirs.iter().map(|u| self.cast_one(p, u, d_max)));
             return;
         }
-        let mut idx = [0usize; D];
+        let mut idx = [0i32; D];
         let mut flat = 0;
         let mut below = [0.0f64; D];
         let mut above = [0.0f64; D];
         for a in 0..D {
-            idx[a] = self.axis_cell_fast(a, p[a]);
-            flat += idx[a] * self.strides[a];
-            below[a] = self.lo[a] + self.cell * idx[a] as f64 - p[a];
-            above[a] = self.lo[a] + self.cell * (idx[a] + 1) as f64 - p[a];
+            let i = self.axis_cell_fast(a, p[a]);
+            idx[a] = i as i32;
+            flat += i as isize * self.strides[a] as isize;
+            below[a] = self.lo[a] + self.cell * f64::from(i) - p[a];
+            above[a] = self.lo[a] + self.cell * f64::from(i + 1) - p[a];
         }
         for u in dirs {
             let mut ray = Traversal { idx, flat, ..Traversal::default() };
             for a in 0..D {
-                ray.per_t[a] = u[a].abs() * self.inv_cell;
+                ray.per_t[a] = u[a].abs() * self.walls_per_t;
                 if u[a] > 1e-15 {
                     let inv = 1.0 / u[a];
                     ray.step[a] = 1;
+                    ray.flat_step[a] = self.strides[a] as isize;
                     ray.t_max[a] = above[a] * inv;
                     ray.t_delta[a] = self.cell * inv;
                 } else if u[a] < -1e-15 {
                     let inv = 1.0 / u[a];
                     ray.step[a] = -1;
+                    ray.flat_step[a] = -(self.strides[a] as isize);
                     ray.t_max[a] = below[a] * inv;
                     ray.t_delta[a] = -self.cell * inv;
                 }
@@ -487,8 +523,16 @@ impl<const D: usize> SphereGrid<D> {
             } else {
                 inv[a] = 1.0 / u[a];
                 let (ta, tb) = ((self.lo[a] - p[a]) * inv[a], (self.hi[a] - p[a]) * inv[a]);
-                t0 = t0.max(ta.min(tb));
-                t1 = t1.min(ta.max(tb));
+                // Comparisons, not `f64::min` and `max`: both are finite (a
+                // finite start, a finite reciprocal), and NaN rules cost
+                // instructions.
+                let (near, far) = if ta < tb { (ta, tb) } else { (tb, ta) };
+                if near > t0 {
+                    t0 = near;
+                }
+                if far < t1 {
+                    t1 = far;
+                }
             }
         }
         if t0 > t1 {
@@ -496,18 +540,21 @@ impl<const D: usize> SphereGrid<D> {
         }
         let mut ray = Traversal::default();
         for a in 0..D {
-            ray.per_t[a] = u[a].abs() * self.inv_cell;
+            ray.per_t[a] = u[a].abs() * self.walls_per_t;
             let x = p[a] + u[a] * t0;
-            ray.idx[a] = self.axis_cell_fast(a, x);
-            ray.flat += ray.idx[a] * self.strides[a];
+            let i = self.axis_cell_fast(a, x);
+            ray.idx[a] = i as i32;
+            ray.flat += i as isize * self.strides[a] as isize;
             if u[a] > 1e-15 {
                 ray.step[a] = 1;
-                let boundary = self.lo[a] + self.cell * (ray.idx[a] + 1) as f64;
+                ray.flat_step[a] = self.strides[a] as isize;
+                let boundary = self.lo[a] + self.cell * f64::from(i + 1);
                 ray.t_max[a] = (boundary - p[a]) * inv[a];
                 ray.t_delta[a] = self.cell * inv[a];
             } else if u[a] < -1e-15 {
                 ray.step[a] = -1;
-                let boundary = self.lo[a] + self.cell * ray.idx[a] as f64;
+                ray.flat_step[a] = -(self.strides[a] as isize);
+                let boundary = self.lo[a] + self.cell * f64::from(i);
                 ray.t_max[a] = (boundary - p[a]) * inv[a];
                 ray.t_delta[a] = -self.cell * inv[a];
             }
@@ -519,21 +566,22 @@ impl<const D: usize> SphereGrid<D> {
     /// certain, it passes `t1` (at most `d_max`), or it leaves the grid.
     #[inline(always)]
     fn traverse(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64, t1: f64, ray: Traversal<D>) -> RayHit<D> {
-        let Traversal { mut idx, step, mut t_max, t_delta, per_t, mut flat } = ray;
+        let Traversal { mut idx, step, flat_step, mut t_max, t_delta, per_t, mut flat } = ray;
         let mut best_d = d_max;
         let mut best_t = 0.0;
         let mut best_slot = usize::MAX;
         loop {
-            let record = self.cells[flat];
+            let record = self.cells[flat as usize];
             let clear = record.clearance();
             if clear >= 2 {
                 // No cell within `k` of this one lists a sphere: cross that
                 // cube at once, to where the ray leaves it.
-                let k = (clear - 1) as usize;
+                let k = i32::from(clear - 1);
+                let k_f = f64::from(k);
                 let mut axis = 0;
-                let mut t_cube = t_max[0] + k as f64 * t_delta[0];
+                let mut t_cube = t_max[0] + k_f * t_delta[0];
                 for a in 1..D {
-                    let t = t_max[a] + k as f64 * t_delta[a];
+                    let t = t_max[a] + k_f * t_delta[a];
                     if t < t_cube {
                         t_cube = t;
                         axis = a;
@@ -550,16 +598,16 @@ impl<const D: usize> SphereGrid<D> {
                     let crossed = if a == axis {
                         k + 1
                     } else if t_max[a] <= t_cube {
-                        (((t_cube - t_max[a]) * per_t[a] * (1.0 - 1e-12)) as usize + 1).min(k + 1)
+                        (((t_cube - t_max[a]) * per_t[a]) as i32 + 1).min(k + 1)
                     } else {
                         0
                     };
                     if crossed > 0 {
-                        let moved = step[a] * crossed as isize;
-                        idx[a] = idx[a].wrapping_add_signed(moved);
-                        inside &= idx[a] < self.dims[a];
-                        flat = flat.wrapping_add_signed(moved * self.strides[a] as isize);
-                        t_max[a] += crossed as f64 * t_delta[a];
+                        idx[a] += step[a] * crossed;
+                        // Below zero wraps to above every dimension.
+                        inside &= (idx[a] as u32) < self.dims_u32[a];
+                        flat += flat_step[a] * crossed as isize;
+                        t_max[a] += f64::from(crossed) * t_delta[a];
                     }
                 }
                 if !inside {
@@ -600,10 +648,9 @@ impl<const D: usize> SphereGrid<D> {
             let mut inside = true;
             for a in 0..D {
                 if a == axis {
-                    let next = idx[a] as isize + step[a];
-                    inside = next >= 0 && next < self.dims[a] as isize;
-                    idx[a] = next as usize;
-                    flat = flat.wrapping_add_signed(step[a] * self.strides[a] as isize);
+                    idx[a] += step[a];
+                    inside = (idx[a] as u32) < self.dims_u32[a];
+                    flat += flat_step[a];
                     t_max[a] += t_delta[a];
                 }
             }
@@ -628,13 +675,16 @@ impl<const D: usize> SphereGrid<D> {
     /// without a division or a call to `floor`: a multiplication by the
     /// reciprocal, then corrected by one cell where rounding put `x` on the
     /// wrong side of the boundary the traversal will use.
+    /// In `u32`, which converts to and from a float in one or two
+    /// instructions (`usize` takes about a dozen on x86-64).
     #[inline(always)]
-    fn axis_cell_fast(&self, a: usize, x: f64) -> usize {
-        let last = self.dims[a] - 1;
-        let mut i = (((x - self.lo[a]) * self.inv_cell).max(0.0) as usize).min(last);
-        if i > 0 && self.lo[a] + self.cell * i as f64 > x {
+    fn axis_cell_fast(&self, a: usize, x: f64) -> u32 {
+        let last = self.dims_u32[a] - 1;
+        let f = (x - self.lo[a]) * self.inv_cell;
+        let mut i = if f > 0.0 { (f as u32).min(last) } else { 0 };
+        if i > 0 && self.lo[a] + self.cell * f64::from(i) > x {
             i -= 1;
-        } else if i < last && self.lo[a] + self.cell * (i + 1) as f64 <= x {
+        } else if i < last && self.lo[a] + self.cell * f64::from(i + 1) <= x {
             i += 1;
         }
         i
