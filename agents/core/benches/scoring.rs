@@ -7,10 +7,12 @@
 
 mod common;
 
+use common::{camera, candidates, obstacles, ray_views, target};
+
 use bestshot_core::aim::{self, AimParams, AimVector};
-use bestshot_core::camera::{Camera, CameraParams};
+use bestshot_core::camera::CameraParams;
 use bestshot_core::gp::{CoverageModel, ExactCoverage, GpParams, LocalCoverage};
-use bestshot_core::math::{Frame, Vector};
+use bestshot_core::math::Vector;
 use bestshot_core::metric::MetricParams;
 use bestshot_core::occupancy::{OccupancyQuery, StaticOccupancy};
 use bestshot_core::pso::{PsoParams, Swarm};
@@ -21,39 +23,8 @@ use criterion::{black_box, criterion_group, criterion_main, BatchSize, Benchmark
 use nalgebra::Vector3;
 use std::time::Duration;
 
-fn target(resolution: f64) -> Target<3> {
-    Target::from_boxes(&[(Vector3::new(10.0, 20.0, 0.0), Vector3::new(20.0, 21.0, 10.0))], resolution, Some(0.0))
-        .unwrap()
-}
-
-fn obstacles() -> StaticOccupancy<3> {
-    let mut map = StaticOccupancy::new(Vector3::zeros(), Vector3::new(30.0, 30.0, 40.0), 0.5).unwrap();
-    map.fill_where(|c| c.x >= 11.0 && c.x <= 15.0 && c.y >= 14.0 && c.y <= 15.0 && c.z <= 6.0);
-    map
-}
-
-fn camera(rays: usize) -> CameraParams {
-    CameraParams {
-        fov_deg: vec![90.0, 90.0],
-        range: 25.0,
-        rays: vec![rays, rays],
-        capture_radius: 0.4,
-        obstacle_radius: Some(0.45),
-    }
-}
-
 fn gp() -> GpParams {
     GpParams { sigma_l: 0.5, ..GpParams::default() }
-}
-
-/// Candidate viewpoints in front of the target, some behind the obstacle.
-fn candidates() -> Vec<Vector3<f64>> {
-    (0..16)
-        .map(|k| {
-            let a = -0.9 + 1.8 * (k as f64) / 15.0;
-            Vector3::new(15.0 + 9.0 * a.sin(), 20.0 - 9.0 * a.cos(), 3.0 + (k % 4) as f64 * 1.5)
-        })
-        .collect()
 }
 
 fn scorer(method: Method, rays: usize, resolution: f64, prior: bool) -> Scorer<3> {
@@ -103,20 +74,10 @@ fn bench_scores<const D: usize>(
 
 fn ray_casting(c: &mut Criterion) {
     let t = target(0.5);
-    let cam = Camera::<3>::new(&camera(16)).unwrap();
     let scene = SphereScene::new(&t.points, &obstacles().occupied_centers(), 0.4, 0.45);
     // The scorer's cell: the target's resolution (0.5 m here).
     let grid = SphereGrid::new(scene.clone(), 0.5);
-    let cands = candidates();
-    let look = t.centroid();
-    let dirs: Vec<Vec<Vector<3>>> = cands
-        .iter()
-        .map(|p| {
-            let mut d = Vec::new();
-            cam.ray_directions(&Frame::looking_along(&(look - p)).unwrap(), &mut d);
-            d
-        })
-        .collect();
+    let (cands, dirs) = ray_views(16);
     let mut g = c.benchmark_group("raycast_256_rays");
     g.measurement_time(Duration::from_secs(3)).sample_size(20);
     let mut out = Vec::new();
