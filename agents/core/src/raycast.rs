@@ -515,6 +515,8 @@ impl<const D: usize> SphereGrid<D> {
         let mut t0: f64 = 0.0;
         let mut t1: f64 = d_max;
         let mut inv = [0.0f64; D];
+        // Per axis, where the ray meets the box's near side.
+        let mut t_near = [0.0f64; D];
         for a in 0..D {
             if u[a].abs() < 1e-15 {
                 if p[a] < self.lo[a] || p[a] > self.hi[a] {
@@ -527,6 +529,7 @@ impl<const D: usize> SphereGrid<D> {
                 // finite start, a finite reciprocal), and NaN rules cost
                 // instructions.
                 let (near, far) = if ta < tb { (ta, tb) } else { (tb, ta) };
+                t_near[a] = near;
                 if near > t0 {
                     t0 = near;
                 }
@@ -541,23 +544,33 @@ impl<const D: usize> SphereGrid<D> {
         let mut ray = Traversal::default();
         for a in 0..D {
             ray.per_t[a] = u[a].abs() * self.walls_per_t;
-            let x = p[a] + u[a] * t0;
-            let i = self.axis_cell_fast(a, x);
-            ray.idx[a] = i as i32;
-            ray.flat += i as isize * self.strides[a] as isize;
-            if u[a] > 1e-15 {
+            let last = self.dims_u32[a] - 1;
+            if u[a].abs() < 1e-15 {
+                // Parallel to the axis: the start's cell along it, for good.
+                let i = self.axis_cell_fast(a, p[a]);
+                ray.idx[a] = i as i32;
+                ray.flat += i as isize * self.strides[a] as isize;
+                continue;
+            }
+            // The start cell counted as a jump counts (see `traverse`): the
+            // walls of axis `a` crossed between the box's near side and
+            // `t0`, a hair short, so that rounding can only leave the state
+            // behind the ray (which the walk corrects), never ahead of it.
+            // No position, no division by the cell, no rounding correction.
+            let crossed = (((t0 - t_near[a]) * ray.per_t[a]) as u32).min(last);
+            ray.t_delta[a] = self.cell * inv[a].abs();
+            ray.t_max[a] = t_near[a] + f64::from(crossed + 1) * ray.t_delta[a];
+            let i = if u[a] > 0.0 {
                 ray.step[a] = 1;
                 ray.flat_step[a] = self.strides[a] as isize;
-                let boundary = self.lo[a] + self.cell * f64::from(i + 1);
-                ray.t_max[a] = (boundary - p[a]) * inv[a];
-                ray.t_delta[a] = self.cell * inv[a];
-            } else if u[a] < -1e-15 {
+                crossed
+            } else {
                 ray.step[a] = -1;
                 ray.flat_step[a] = -(self.strides[a] as isize);
-                let boundary = self.lo[a] + self.cell * f64::from(i);
-                ray.t_max[a] = (boundary - p[a]) * inv[a];
-                ray.t_delta[a] = -self.cell * inv[a];
-            }
+                last - crossed
+            };
+            ray.idx[a] = i as i32;
+            ray.flat += i as isize * self.strides[a] as isize;
         }
         self.traverse(p, u, d_max, t1, ray)
     }

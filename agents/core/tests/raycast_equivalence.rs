@@ -89,6 +89,44 @@ proptest! {
         check(scene, p, dirs, spacing, 20.0);
     }
 
+    /// Rays along the axes and in the coordinate planes (components exactly
+    /// zero), from origins on the lattice's planes, inside and outside the
+    /// grid's box: where a ray runs along cell walls or starts on one, and
+    /// rounding decides which cell it is in.
+    #[test]
+    fn rays_along_axes_and_cell_walls_hit_what_the_reference_hits(
+        n in 2usize..8,
+        spacing in prop::sample::select(vec![0.25f64, 0.5, 1.0, 0.3]),
+        radius in 0.1f64..0.6,
+        origin in prop::collection::vec(-4i32..12, 3),
+        half_steps in prop::collection::vec(any::<bool>(), 3),
+        dirs in prop::collection::vec((prop::collection::vec(-1.0f64..1.0, 3), 0u8..7), 1..40),
+    ) {
+        let mut pts = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                pts.push(vec![i as f64 * spacing, 3.0 * spacing, j as f64 * spacing]);
+                pts.push(vec![i as f64 * spacing, j as f64 * spacing, 1.0]);
+            }
+        }
+        let (target, obstacles) = pts.split_at(pts.len() / 2);
+        let origin: Vec<f64> = origin
+            .iter()
+            .zip(&half_steps)
+            .map(|(&o, &half)| o as f64 * spacing * 0.5 + if half { 0.0 } else { spacing * 0.25 })
+            .collect();
+        // Zero the components the mask's bits name (never all three).
+        let dirs: Vec<Vec<f64>> = dirs
+            .into_iter()
+            .map(|(d, mask)| d.iter().enumerate().map(|(a, &v)| if mask >> a & 1 == 1 { 0.0 } else { v }).collect())
+            .collect();
+        let radii = (radius, radius);
+        let (scene, p, rays) = scene_and_rays::<3>(target.to_vec(), obstacles.to_vec(), radii, origin.clone(), dirs.clone());
+        check(scene, p, rays, spacing, 20.0);
+        let (scene, p, rays) = scene_and_rays::<2>(target.to_vec(), obstacles.to_vec(), radii, origin, dirs);
+        check(scene, p, rays, spacing, 20.0);
+    }
+
     /// A solid obstacle cast as its shell ([`surface_cells`]) gives every
     /// ray the same first hit as Algorithm 1 against every cell, from any
     /// viewpoint outside the spheres.
