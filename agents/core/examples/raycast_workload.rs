@@ -35,7 +35,14 @@ fn main() -> ExitCode {
         }
     };
     let t = common::target(0.5);
-    let grid = SphereGrid::new(SphereScene::new(&t.points, &common::obstacles().occupied_centers(), 0.4, 0.45), 0.5);
+    let scene = SphereScene::new(&t.points, &common::obstacles().occupied_centers(), 0.4, 0.45);
+    let built = std::time::Instant::now();
+    let builds = 200;
+    for _ in 1..builds {
+        std::hint::black_box(SphereGrid::new(scene.clone(), 0.5));
+    }
+    let grid = SphereGrid::new(scene, 0.5);
+    let build_us = built.elapsed().as_secs_f64() / builds as f64 * 1e6;
     let (cands, dirs) = common::ray_views(16);
     let mut out = Vec::new();
     let mut sum = 0.0;
@@ -56,7 +63,7 @@ fn main() -> ExitCode {
     let dt = start.elapsed().as_secs_f64();
     let rays = views * dirs[0].len();
     println!(
-        "{:.3} us per view of {} rays, {:.2} M rays/s; checksum {sum:.9e}; target {}, obstacle {}, miss {}",
+        "{:.3} us per view of {} rays, {:.2} M rays/s; checksum {sum:.9e}; target {}, obstacle {}, miss {}; grid built in {build_us:.0} us",
         dt / views as f64 * 1e6,
         dirs[0].len(),
         rays as f64 / dt / 1e6,

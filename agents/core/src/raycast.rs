@@ -223,6 +223,110 @@ pub struct SphereGrid<const D: usize> {
     slots: Vec<Slot<D>>,
     /// The scene index of each slot's sphere, read only on a hit.
     slot_index: Vec<u32>,
+    /// Boxes of whole cells that hold every cell listing a sphere, apart
+    /// where a whole layer of cells between them lists none (see
+    /// [`cell_boxes`]). A ray from outside walks only its stretches
+    /// inside them, nearest first, and skips the empty space between.
+    boxes: Vec<CellBox<D>>,
+}
+
+/// A box of whole cells of a [`SphereGrid`], as coordinates.
+#[derive(Debug, Clone, Copy)]
+struct CellBox<const D: usize> {
+    lo: Vector<D>,
+    hi: Vector<D>,
+}
+
+/// At most this many [`CellBox`]es a grid (each costs a ray from outside
+/// one slab test).
+const MAX_BOXES: usize = 8;
+
+/// A range of cells is split only where at least this many layers of cells
+/// list nothing (a thinner gap costs a ray a jump or two, less than the
+/// slab test of one more box).
+const MIN_GAP: usize = 4;
+
+/// A range of cells, `[lo, hi)` per axis.
+type CellRange<const D: usize> = ([usize; D], [usize; D]);
+
+/// Per axis, which layers of cells of a range hold a listed cell.
+type Layers<const D: usize> = [Vec<bool>; D];
+
+/// Ranges of cells (`[lo, hi)` per axis) that hold every cell listing a
+/// sphere, each trimmed to its listed cells, split where a whole layer of
+/// cells across a range lists none, until no range has such a layer or
+/// there are [`MAX_BOXES`]. A sphere's cells are contiguous (every cell
+/// its ball reaches), so no sphere is split between two ranges.
+fn cell_boxes<const D: usize>(listed: &[bool], dims: &[usize; D], strides: &[usize; D]) -> Vec<CellRange<D>> {
+    // The layers of each axis within `range` holding a listed cell.
+    let profile = |lo: &[usize; D], hi: &[usize; D]| -> Layers<D> {
+        let mut layers: Layers<D> = std::array::from_fn(|a| vec![false; hi[a] - lo[a]]);
+        let mut idx = *lo;
+        loop {
+            let flat: usize = (0..D).map(|a| idx[a] * strides[a]).sum();
+            if listed[flat] {
+                for a in 0..D {
+                    layers[a][idx[a] - lo[a]] = true;
+                }
+            }
+            let mut a = 0;
+            loop {
+                if a == D {
+                    return layers;
+                }
+                idx[a] += 1;
+                if idx[a] < hi[a] {
+                    break;
+                }
+                idx[a] = lo[a];
+                a += 1;
+            }
+        }
+    };
+    // `range` shrunk to its listed cells, with its profile; none if empty.
+    let trim = |lo: [usize; D], hi: [usize; D]| -> Option<(CellRange<D>, Layers<D>)> {
+        if (0..D).any(|a| lo[a] >= hi[a]) {
+            return None;
+        }
+        let layers = profile(&lo, &hi);
+        let (mut tlo, mut thi) = (lo, hi);
+        for a in 0..D {
+            let first = layers[a].iter().position(|&l| l)?;
+            let last = layers[a].iter().rposition(|&l| l)?;
+            tlo[a] = lo[a] + first;
+            thi[a] = lo[a] + last + 1;
+        }
+        let layers = std::array::from_fn(|a| layers[a][tlo[a] - lo[a]..thi[a] - lo[a]].to_vec());
+        Some(((tlo, thi), layers))
+    };
+    let mut done = Vec::new();
+    let mut work: Vec<_> = trim([0; D], *dims).into_iter().collect();
+    while let Some(((lo, hi), layers)) = work.pop() {
+        // The first run of at least `MIN_GAP` empty layers inside the
+        // range, along any axis.
+        let gap = (0..D).find_map(|a| {
+            let mut j = 0;
+            while let Some(start) = layers[a][j..].iter().position(|&l| !l).map(|k| j + k) {
+                let end = start + layers[a][start..].iter().position(|&l| l).unwrap_or(layers[a].len() - start);
+                if end - start >= MIN_GAP {
+                    return Some((a, start, end));
+                }
+                j = end;
+            }
+            None
+        });
+        match gap {
+            Some((a, j, end)) if done.len() + work.len() + 2 <= MAX_BOXES => {
+                let (mut left_hi, mut right_lo) = (hi, lo);
+                left_hi[a] = lo[a] + j;
+                right_lo[a] = lo[a] + end;
+                work.extend(trim(lo, left_hi));
+                work.extend(trim(right_lo, hi));
+            }
+            _ => done.push((lo, hi)),
+        }
+    }
+    done
 }
 
 /// One grid cell: its spheres are `slots[start..start + len]`. Its
@@ -319,6 +423,21 @@ impl<const D: usize> Default for Traversal<D> {
             per_t: [0.0; D],
             flat: 0,
         }
+    }
+}
+
+/// A ray's nearest hit so far: its distance, its parameter, and the slot
+/// of its sphere (`usize::MAX`: none, at distance `d_max`).
+#[derive(Debug, Clone, Copy)]
+struct Best {
+    d: f64,
+    t: f64,
+    slot: usize,
+}
+
+impl Best {
+    fn none(d_max: f64) -> Self {
+        Best { d: d_max, t: 0.0, slot: usize::MAX }
     }
 }
 
@@ -429,6 +548,23 @@ impl<const D: usize> SphereGrid<D> {
         );
         let dims_u32 = dims.map(|d| d as u32);
         let clearance = clearance(&starts, &dims, &strides);
+        // In 3D only. A 2D grid's cells are twice the larger radius, so a ray
+        // crosses few of them, and on the district (`score_workload`, 3000
+        // candidates) the boxes' slab tests cost more than the walks they
+        // save: 884.7M -> 924.3M instructions, 1 to 4 % slower.
+        let ranges = if D == 3 {
+            let listed: Vec<bool> = (0..n_cells).map(|c| starts[c] != starts[c + 1]).collect();
+            cell_boxes(&listed, &dims, &strides)
+        } else {
+            Vec::new()
+        };
+        let boxes = ranges
+            .into_iter()
+            .map(|(c_lo, c_hi)| CellBox {
+                lo: Vector::<D>::from_fn(|a, _| lo[a] + cell * c_lo[a] as f64),
+                hi: Vector::<D>::from_fn(|a, _| lo[a] + cell * c_hi[a] as f64),
+            })
+            .collect();
         let cells = (0..n_cells)
             .map(|c| {
                 let len = starts[c + 1] - starts[c];
@@ -450,6 +586,7 @@ impl<const D: usize> SphereGrid<D> {
             cells,
             slots,
             slot_index,
+            boxes,
         }
     }
 
@@ -504,7 +641,9 @@ impl<const D: usize> SphereGrid<D> {
                     ray.t_delta[a] = -self.cell * inv;
                 }
             }
-            out.push(self.traverse(p, u, d_max, d_max, ray));
+            let mut best = Best::none(d_max);
+            self.walk(p, u, d_max, ray, &mut best);
+            out.push(self.finish(p, u, d_max, &best));
         }
     }
 
@@ -541,6 +680,62 @@ impl<const D: usize> SphereGrid<D> {
         if t0 > t1 {
             return self.miss(p, u, d_max);
         }
+        let mut best = Best::none(d_max);
+        if self.boxes.len() <= 1 {
+            self.walk(p, u, t1, self.start(p, u, &inv, &t_near, t0), &mut best);
+            return self.finish(p, u, d_max, &best);
+        }
+        // The ray's stretches inside the boxes, nearest first: the empty
+        // space between them is not walked.
+        let mut stretches = [(0.0f64, 0.0f64); MAX_BOXES];
+        let mut n = 0;
+        'boxes: for b in &self.boxes {
+            let (mut enter, mut leave) = (t0, t1);
+            for a in 0..D {
+                if u[a].abs() < 1e-15 {
+                    if p[a] < b.lo[a] || p[a] > b.hi[a] {
+                        continue 'boxes;
+                    }
+                } else {
+                    let (ta, tb) = ((b.lo[a] - p[a]) * inv[a], (b.hi[a] - p[a]) * inv[a]);
+                    let (near, far) = if ta < tb { (ta, tb) } else { (tb, ta) };
+                    if near > enter {
+                        enter = near;
+                    }
+                    if far < leave {
+                        leave = far;
+                    }
+                }
+            }
+            if enter <= leave {
+                let mut k = n;
+                while k > 0 && stretches[k - 1].0 > enter {
+                    stretches[k] = stretches[k - 1];
+                    k -= 1;
+                }
+                stretches[k] = (enter, leave);
+                n += 1;
+            }
+        }
+        for &(enter, leave) in &stretches[..n] {
+            // A hit nearer than the next box's side is the nearest.
+            if best.d < enter {
+                break;
+            }
+            self.walk(p, u, leave, self.start(p, u, &inv, &t_near, enter), &mut best);
+        }
+        self.finish(p, u, d_max, &best)
+    }
+
+    /// A ray's state at parameter `t` inside the grid's box (`inv`: its
+    /// reciprocal direction, `t_near`: where it meets the box's near side
+    /// per axis), counted as a jump counts (see [`Self::walk`]): the walls
+    /// of each axis crossed between the box's near side and `t`, a hair
+    /// short, so that rounding can only leave the state behind the ray
+    /// (which the walk corrects), never ahead of it. No position, no
+    /// division by the cell, no rounding correction.
+    #[inline(always)]
+    fn start(&self, p: &Vector<D>, u: &Vector<D>, inv: &[f64; D], t_near: &[f64; D], t: f64) -> Traversal<D> {
         let mut ray = Traversal::default();
         for a in 0..D {
             ray.per_t[a] = u[a].abs() * self.walls_per_t;
@@ -552,12 +747,7 @@ impl<const D: usize> SphereGrid<D> {
                 ray.flat += i as isize * self.strides[a] as isize;
                 continue;
             }
-            // The start cell counted as a jump counts (see `traverse`): the
-            // walls of axis `a` crossed between the box's near side and
-            // `t0`, a hair short, so that rounding can only leave the state
-            // behind the ray (which the walk corrects), never ahead of it.
-            // No position, no division by the cell, no rounding correction.
-            let crossed = (((t0 - t_near[a]) * ray.per_t[a]) as u32).min(last);
+            let crossed = (((t - t_near[a]) * ray.per_t[a]) as u32).min(last);
             ray.t_delta[a] = self.cell * inv[a].abs();
             ray.t_max[a] = t_near[a] + f64::from(crossed + 1) * ray.t_delta[a];
             let i = if u[a] > 0.0 {
@@ -572,17 +762,16 @@ impl<const D: usize> SphereGrid<D> {
             ray.idx[a] = i as i32;
             ray.flat += i as isize * self.strides[a] as isize;
         }
-        self.traverse(p, u, d_max, t1, ray)
+        ray
     }
 
     /// Walks one ray from its start cell (`ray`) until its nearest hit is
-    /// certain, it passes `t1` (at most `d_max`), or it leaves the grid.
+    /// certain, it passes `t1`, or it leaves the grid; `best` holds the
+    /// nearest hit so far, from this walk or an earlier one.
     #[inline(always)]
-    fn traverse(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64, t1: f64, ray: Traversal<D>) -> RayHit<D> {
+    fn walk(&self, p: &Vector<D>, u: &Vector<D>, t1: f64, ray: Traversal<D>, best: &mut Best) {
         let Traversal { mut idx, step, flat_step, mut t_max, t_delta, per_t, mut flat } = ray;
-        let mut best_d = d_max;
-        let mut best_t = 0.0;
-        let mut best_slot = usize::MAX;
+        let Best { d: mut best_d, t: mut best_t, slot: mut best_slot } = *best;
         loop {
             let record = self.cells[flat as usize];
             let clear = record.clearance();
@@ -671,11 +860,17 @@ impl<const D: usize> SphereGrid<D> {
                 break;
             }
         }
-        if best_slot == usize::MAX {
+        *best = Best { d: best_d, t: best_t, slot: best_slot };
+    }
+
+    /// The hit `best` names, or a miss.
+    #[inline(always)]
+    fn finish(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64, best: &Best) -> RayHit<D> {
+        if best.slot == usize::MAX {
             self.miss(p, u, d_max)
         } else {
-            let i = self.slot_index[best_slot] as usize;
-            RayHit { point: p + u * best_t, distance: best_d, kind: self.scene.kind(i) }
+            let i = self.slot_index[best.slot] as usize;
+            RayHit { point: p + u * best.t, distance: best.d, kind: self.scene.kind(i) }
         }
     }
 
@@ -758,6 +953,38 @@ mod tests {
             }
         }
         assert!(hits > 1000);
+    }
+
+    #[test]
+    fn boxes_hold_every_listed_cell_and_split_only_at_wide_gaps() {
+        // A 20 x 6 x 6 grid, two pairs of listed cells, `gap` empty layers
+        // of x between them.
+        let dims = [20usize, 6, 6];
+        let strides = [1usize, 20, 120];
+        let boxes_for = |gap: usize| {
+            let mut listed = vec![false; 720];
+            let second = 3 + gap;
+            for (x, y, z) in [(0, 1, 1), (2, 3, 2), (second, 2, 4), (second + 1, 5, 0)] {
+                listed[x + 20 * y + 120 * z] = true;
+            }
+            (listed.clone(), cell_boxes(&listed, &dims, &strides))
+        };
+        let (listed, wide) = boxes_for(MIN_GAP);
+        assert_eq!(
+            wide,
+            vec![([3 + MIN_GAP, 2, 0], [5 + MIN_GAP, 6, 5]), ([0, 1, 1], [3, 4, 3])],
+            "split at a gap of MIN_GAP layers, each trimmed"
+        );
+        let (_, narrow) = boxes_for(MIN_GAP - 1);
+        assert_eq!(narrow, vec![([0, 1, 0], [4 + MIN_GAP, 6, 5])], "no split at a narrower gap");
+        // Every listed cell lies in exactly one box.
+        for (flat, _) in listed.iter().enumerate().filter(|(_, &l)| l) {
+            let c = [flat % 20, flat / 20 % 6, flat / 120];
+            let holders = wide.iter().filter(|(lo, hi)| (0..3).all(|a| lo[a] <= c[a] && c[a] < hi[a])).count();
+            assert_eq!(holders, 1, "cell {c:?}");
+        }
+        // Nothing listed: no box.
+        assert!(cell_boxes(&[false; 720], &dims, &strides).is_empty());
     }
 
     #[test]

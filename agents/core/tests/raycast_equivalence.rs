@@ -127,6 +127,38 @@ proptest! {
         check(scene, p, rays, spacing, 20.0);
     }
 
+    /// Two clusters apart (like the paper's obstacle in front of its
+    /// target), seen from outside the grid's box: a ray walks one box's
+    /// stretch, crosses the empty space between, and walks the other's.
+    #[test]
+    fn rays_from_outside_across_the_gap_between_two_clusters_hit_what_the_reference_hits(
+        n in 2usize..9,
+        spacing in 0.25f64..0.8,
+        radius_factor in 0.5f64..1.0,
+        gap in 1.0f64..8.0,
+        origin in prop::collection::vec(-6.0f64..8.0, 3),
+        dirs in coords(1..60),
+    ) {
+        let radius = spacing * radius_factor;
+        let mut near = Vec::new();
+        let mut far = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                // A half-width slab in front, a full one behind it.
+                if i < n / 2 + 1 {
+                    near.push(vec![i as f64 * spacing, 0.0, j as f64 * spacing]);
+                }
+                far.push(vec![i as f64 * spacing, gap + spacing, j as f64 * spacing]);
+            }
+        }
+        // In front of the near slab, outside the box along y.
+        let origin = vec![origin[0], -1.5 - origin[1].abs(), origin[2]];
+        // Mostly towards +y, so that rays pass both slabs.
+        let dirs: Vec<Vec<f64>> = dirs.into_iter().map(|d| vec![d[0], d[1].abs() + 0.5, d[2]]).collect();
+        let (scene, p, rays) = scene_and_rays::<3>(far, near, (radius, radius), origin, dirs);
+        check(scene, p, rays, spacing, 30.0);
+    }
+
     /// A solid obstacle cast as its shell ([`surface_cells`]) gives every
     /// ray the same first hit as Algorithm 1 against every cell, from any
     /// viewpoint outside the spheres.
