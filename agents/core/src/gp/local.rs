@@ -205,9 +205,15 @@ fn system_with(a: &SparseSym, jitter: f64) -> std::borrow::Cow<'_, SparseSym> {
 }
 
 impl SparseSym {
-    /// `y = A x`. Four running sums per row: one sum's chain of dependent
-    /// additions was the product's limit (rows hold 10 to 30 entries).
+    /// `y = A x`, `x` of a power-of-two length at least `A`'s order (the
+    /// entries beyond it unread). Four running sums per row: one sum's
+    /// chain of dependent additions was the product's limit (rows hold 10
+    /// to 30 entries). A column is masked to `x`'s length, which proves it
+    /// in bounds without a comparison per entry.
     fn mul(&self, x: &[f64], y: &mut [f64]) {
+        debug_assert!(x.len().is_power_of_two() && x.len() >= y.len());
+        let mask = x.len() - 1;
+        let x = &x[..=mask];
         for (i, yi) in y.iter_mut().enumerate() {
             let (s, e) = (self.starts[i], self.starts[i + 1]);
             let (cols, vals) = (&self.cols[s..e], &self.vals[s..e]);
@@ -216,11 +222,11 @@ impl SparseSym {
             let (c_rest, v_rest) = (c4.remainder(), v4.remainder());
             for (c, v) in c4.zip(v4) {
                 for l in 0..4 {
-                    acc[l] += v[l] * x[c[l] as usize];
+                    acc[l] += v[l] * x[c[l] as usize & mask];
                 }
             }
             for (l, (&c, &v)) in c_rest.iter().zip(v_rest).enumerate() {
-                acc[l] += v * x[c as usize];
+                acc[l] += v * x[c as usize & mask];
             }
             *yi = (acc[0] + acc[1]) + (acc[2] + acc[3]);
         }
@@ -233,8 +239,12 @@ impl SparseSym {
 /// definite).
 fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize) -> bool {
     let n = b.len();
+    // The vectors `mul` reads have a power-of-two length.
+    let padded = n.next_power_of_two();
+    let mut p = vec![0.0; padded];
+    p[..n].copy_from_slice(x);
     let mut ax = vec![0.0; n];
-    a.mul(x, &mut ax);
+    a.mul(&p, &mut ax);
     let mut r: Vec<f64> = b.iter().zip(&ax).map(|(b, ax)| b - ax).collect();
     let b_norm2: f64 = b.iter().map(|v| v * v).sum();
     if b_norm2 == 0.0 {
@@ -242,7 +252,7 @@ fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_ite
         return true;
     }
     let stop = tol * tol * b_norm2;
-    let mut p = r.clone();
+    p[..n].copy_from_slice(&r);
     let mut rr: f64 = r.iter().map(|v| v * v).sum();
     let mut ap = ax;
     for _ in 0..max_iter {
