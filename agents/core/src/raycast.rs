@@ -649,37 +649,19 @@ impl<const D: usize> SphereGrid<D> {
 
     /// Casts one ray.
     pub fn cast_one(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64) -> RayHit<D> {
-        // Clip the ray to the grid's box (slab test). One division per axis:
-        // its reciprocal also gives the traversal's steps.
-        let mut t0: f64 = 0.0;
-        let mut t1: f64 = d_max;
+        // Clip the ray to the grid's box. One division per axis: its
+        // reciprocal also gives the traversal's steps.
         let mut inv = [0.0f64; D];
-        // Per axis, where the ray meets the box's near side.
-        let mut t_near = [0.0f64; D];
         for a in 0..D {
-            if u[a].abs() < 1e-15 {
-                if p[a] < self.lo[a] || p[a] > self.hi[a] {
-                    return self.miss(p, u, d_max);
-                }
-            } else {
+            if u[a].abs() >= 1e-15 {
                 inv[a] = 1.0 / u[a];
-                let (ta, tb) = ((self.lo[a] - p[a]) * inv[a], (self.hi[a] - p[a]) * inv[a]);
-                // Comparisons, not `f64::min` and `max`: both are finite (a
-                // finite start, a finite reciprocal), and NaN rules cost
-                // instructions.
-                let (near, far) = if ta < tb { (ta, tb) } else { (tb, ta) };
-                t_near[a] = near;
-                if near > t0 {
-                    t0 = near;
-                }
-                if far < t1 {
-                    t1 = far;
-                }
             }
         }
-        if t0 > t1 {
+        // Per axis, where the ray meets the box's near side.
+        let mut t_near = [0.0f64; D];
+        let Some((t0, t1)) = clip(p, u, &inv, &self.lo, &self.hi, (0.0, d_max), &mut t_near) else {
             return self.miss(p, u, d_max);
-        }
+        };
         let mut best = Best::none(d_max);
         if self.boxes.len() <= 1 {
             self.walk(p, u, t1, self.start(p, u, &inv, &t_near, t0), &mut best);
@@ -689,25 +671,9 @@ impl<const D: usize> SphereGrid<D> {
         // space between them is not walked.
         let mut stretches = [(0.0f64, 0.0f64); MAX_BOXES];
         let mut n = 0;
-        'boxes: for b in &self.boxes {
-            let (mut enter, mut leave) = (t0, t1);
-            for a in 0..D {
-                if u[a].abs() < 1e-15 {
-                    if p[a] < b.lo[a] || p[a] > b.hi[a] {
-                        continue 'boxes;
-                    }
-                } else {
-                    let (ta, tb) = ((b.lo[a] - p[a]) * inv[a], (b.hi[a] - p[a]) * inv[a]);
-                    let (near, far) = if ta < tb { (ta, tb) } else { (tb, ta) };
-                    if near > enter {
-                        enter = near;
-                    }
-                    if far < leave {
-                        leave = far;
-                    }
-                }
-            }
-            if enter <= leave {
+        let mut unused = [0.0f64; D];
+        for b in &self.boxes {
+            if let Some((enter, leave)) = clip(p, u, &inv, &b.lo, &b.hi, (t0, t1), &mut unused) {
                 let mut k = n;
                 while k > 0 && stretches[k - 1].0 > enter {
                     stretches[k] = stretches[k - 1];
@@ -897,6 +863,44 @@ impl<const D: usize> SphereGrid<D> {
         }
         i
     }
+}
+
+/// Clips the ray `p + t u`, `t` in `span`, to the box `[lo, hi]` (the
+/// slab test; `inv[a] = 1 / u[a]` on every axis the ray is not parallel
+/// to, within `1e-15`). Writes, per such axis, where the ray meets the
+/// box's near side into `near_side`; `None` when the ray misses the box.
+#[inline(always)]
+fn clip<const D: usize>(
+    p: &Vector<D>,
+    u: &Vector<D>,
+    inv: &[f64; D],
+    lo: &Vector<D>,
+    hi: &Vector<D>,
+    span: (f64, f64),
+    near_side: &mut [f64; D],
+) -> Option<(f64, f64)> {
+    let (mut enter, mut leave) = span;
+    for a in 0..D {
+        if u[a].abs() < 1e-15 {
+            if p[a] < lo[a] || p[a] > hi[a] {
+                return None;
+            }
+        } else {
+            let (ta, tb) = ((lo[a] - p[a]) * inv[a], (hi[a] - p[a]) * inv[a]);
+            // Comparisons, not `f64::min` and `max`: both are finite (a
+            // finite start, a finite reciprocal), and NaN rules cost
+            // instructions.
+            let (near, far) = if ta < tb { (ta, tb) } else { (tb, ta) };
+            near_side[a] = near;
+            if near > enter {
+                enter = near;
+            }
+            if far < leave {
+                leave = far;
+            }
+        }
+    }
+    (enter <= leave).then_some((enter, leave))
 }
 
 #[cfg(test)]
