@@ -541,6 +541,11 @@ impl<const D: usize> LocalCoverage<D> {
     /// is in the set).
     #[inline]
     fn for_each_neighbour(&self, probe: &Node<D>, set: &NodeSet<'_, D>, mut f: impl FnMut(usize, f64)) {
+        // (An empty set: the prior before the first photo. Its lists would
+        // be walked for nothing.)
+        if set.nodes.is_empty() {
+            return;
+        }
         if let Some(sites) = &self.sites {
             match probe.site {
                 Some(site) => {
