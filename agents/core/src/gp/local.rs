@@ -639,10 +639,13 @@ impl<const D: usize> LocalCoverage<D> {
             let mut len = m.cols.len();
             m.cols.resize(len + (e - s), 0);
             m.vals.resize(len + (e - s), 0.0);
+            // Through slices and locals: writes through the vectors made
+            // the loop reload their pointers and lengths at every entry.
+            let (cols, vals, head, noise) = (&mut m.cols[..], &mut m.vals[..], set.head, n.noise);
             for (&t, &k) in sites.idx[s..e].iter().zip(&sites.k[s..e]) {
-                let j = set.head[t as usize];
-                m.cols[len] = j;
-                m.vals[len] = if j as usize == i { k + n.noise } else { k };
+                let j = head[t as usize];
+                cols[len] = j;
+                vals[len] = if j as usize == i { k + noise } else { k };
                 len += usize::from(j != NO_NODE);
             }
             m.cols.truncate(len);
