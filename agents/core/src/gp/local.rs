@@ -204,31 +204,119 @@ fn system_with(a: &SparseSym, jitter: f64) -> std::borrow::Cow<'_, SparseSym> {
     std::borrow::Cow::Owned(b)
 }
 
-impl SparseSym {
-    /// `y = A x`, `x` of a power-of-two length at least `A`'s order (the
-    /// entries beyond it unread). Four running sums per row: one sum's
-    /// chain of dependent additions was the product's limit (rows hold 10
-    /// to 30 entries). A column is masked to `x`'s length, which proves it
-    /// in bounds without a comparison per entry.
-    fn mul(&self, x: &[f64], y: &mut [f64]) {
-        debug_assert!(x.len().is_power_of_two() && x.len() >= y.len());
-        let mask = x.len() - 1;
-        let x = &x[..=mask];
-        for (i, yi) in y.iter_mut().enumerate() {
-            let (s, e) = (self.starts[i], self.starts[i + 1]);
-            let (cols, vals) = (&self.cols[s..e], &self.vals[s..e]);
-            let mut acc = [0.0f64; 4];
-            let (c4, v4) = (cols.chunks_exact(4), vals.chunks_exact(4));
-            let (c_rest, v_rest) = (c4.remainder(), v4.remainder());
-            for (c, v) in c4.zip(v4) {
-                for l in 0..4 {
-                    acc[l] += v[l] * x[c[l] as usize & mask];
+/// A [`SparseSym`] laid out for its product (sliced ELLPACK, "SELL-4"):
+/// the rows sorted by length, longest first, in slices of four, each
+/// slice's rows padded with zeros to one width (a multiple of four) and
+/// their entries interleaved, entry `k` of the slice's four rows side by
+/// side. A slice's four rows are summed together: no per-row loop setup or
+/// remainder, and four independent rows in flight. The rows of a local
+/// system differ in length (10 to 40 entries); sorted, the padding is
+/// about 10 % of the non-zeros.
+#[derive(Debug, Default, Clone)]
+struct Sliced {
+    /// Slice `s`'s rows (four per slice; `u32::MAX` pads the last).
+    rows: Vec<u32>,
+    /// Slice `s`'s entries are `starts[s]..starts[s + 1]`, four per column.
+    starts: Vec<usize>,
+    cols: Vec<u32>,
+    vals: Vec<f64>,
+    /// The order: `y`'s length.
+    n: usize,
+}
+
+/// Rows a slice holds.
+const SLICE: usize = 4;
+
+impl Sliced {
+    /// Lays `a` out in `self`'s memory.
+    fn fill(&mut self, a: &SparseSym) {
+        let n = a.starts.len() - 1;
+        self.n = n;
+        // Rows by length, longest first (counting sort: lengths are short).
+        let len = |i: usize| a.starts[i + 1] - a.starts[i];
+        let longest = (0..n).map(len).max().unwrap_or(0);
+        let mut count = vec![0usize; longest + 2];
+        for i in 0..n {
+            count[longest - len(i) + 1] += 1;
+        }
+        for l in 0..=longest {
+            count[l + 1] += count[l];
+        }
+        self.rows.clear();
+        self.rows.resize(n.div_ceil(SLICE) * SLICE, u32::MAX);
+        for i in 0..n {
+            let at = &mut count[longest - len(i)];
+            self.rows[*at] = i as u32;
+            *at += 1;
+        }
+        // Each slice's width is its first (longest) row's length, rounded
+        // up to whole chunks of four. Every slot is written below: the
+        // memory is only grown (zeroing it at every call cost more than
+        // the copy).
+        self.starts.clear();
+        self.starts.push(0);
+        let mut total = 0;
+        for slice in self.rows.chunks_exact(SLICE) {
+            total += len(slice[0] as usize).div_ceil(4) * 4 * SLICE;
+            self.starts.push(total);
+        }
+        self.cols.resize(total.max(self.cols.len()), 0);
+        self.vals.resize(total.max(self.vals.len()), 0.0);
+        self.cols.truncate(total);
+        self.vals.truncate(total);
+        for (s, slice) in self.rows.chunks_exact(SLICE).enumerate() {
+            let base = self.starts[s];
+            for (r, &row) in slice.iter().enumerate() {
+                // (The last slice's missing rows: padding only.)
+                let (cols, vals) = match a.starts.get(row as usize..row as usize + 2) {
+                    Some(w) => (&a.cols[w[0]..w[1]], &a.vals[w[0]..w[1]]),
+                    None => (&[][..], &[][..]),
+                };
+                let end = self.starts[s + 1];
+                let r = r & (SLICE - 1);
+                let mut slots =
+                    self.cols[base..end].chunks_exact_mut(SLICE).zip(self.vals[base..end].chunks_exact_mut(SLICE));
+                // (The row's entries first: `zip` then takes no slot past them.)
+                for ((&c, &v), (dc, dv)) in cols.iter().zip(vals).zip(slots.by_ref()) {
+                    dc[r] = c;
+                    dv[r] = v;
+                }
+                for (dc, dv) in slots {
+                    dc[r] = 0;
+                    dv[r] = 0.0;
                 }
             }
-            for (l, (&c, &v)) in c_rest.iter().zip(v_rest).enumerate() {
-                acc[l] += v * x[c as usize & mask];
+        }
+    }
+
+    /// `y = A x`, `x` of a power-of-two length at least `A`'s order (the
+    /// entries beyond it unread). Each row keeps four running sums, entry
+    /// `k` into sum `k % 4` (one sum's chain of dependent additions was
+    /// the product's limit), added as `(s0 + s1) + (s2 + s3)`: the sums of
+    /// the CSR rows, bit for bit (a padding entry adds `0 * x`). A column
+    /// is masked to `x`'s length, which proves it in bounds without a
+    /// comparison per entry.
+    fn mul(&self, x: &[f64], y: &mut [f64]) {
+        debug_assert!(x.len().is_power_of_two() && x.len() >= self.n && y.len() == self.n);
+        let mask = x.len() - 1;
+        let x = &x[..=mask];
+        for (s, rows) in self.rows.chunks_exact(SLICE).enumerate() {
+            let (b, e) = (self.starts[s], self.starts[s + 1]);
+            let mut acc = [[0.0f64; 4]; SLICE];
+            // Four columns of the slice at a time: entry `4 j + l` of every
+            // row goes to its sum `l`.
+            for (c, v) in self.cols[b..e].chunks_exact(4 * SLICE).zip(self.vals[b..e].chunks_exact(4 * SLICE)) {
+                for l in 0..4 {
+                    for r in 0..SLICE {
+                        acc[r][l] += v[l * SLICE + r] * x[c[l * SLICE + r] as usize & mask];
+                    }
+                }
             }
-            *yi = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+            for (&row, a) in rows.iter().zip(&acc) {
+                if let Some(yi) = y.get_mut(row as usize) {
+                    *yi = (a[0] + a[1]) + (a[2] + a[3]);
+                }
+            }
         }
     }
 }
@@ -237,7 +325,7 @@ impl SparseSym {
 /// `|r| <= tol |b|`. Returns whether it got there (not on running out of
 /// iterations, or on a direction with `p^T A p <= 0`: `A` not positive
 /// definite).
-fn conjugate_gradient(a: &SparseSym, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize) -> bool {
+fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize) -> bool {
     let n = b.len();
     // The vectors `mul` reads have a power-of-two length.
     let padded = n.next_power_of_two();
@@ -405,6 +493,8 @@ struct Scratch {
     /// The local system, its order and the nodes' places in it
     /// ([`LocalCoverage::connected_system`]).
     system: SparseSym,
+    /// The local system laid out for conjugate gradients.
+    sliced: Sliced,
     order: Vec<u32>,
     place: Vec<u32>,
 }
@@ -855,8 +945,18 @@ impl<const D: usize> LocalCoverage<D> {
         }
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
-            let Scratch { site_pos: head, change, merge_pos, prior_pos, envelope, solution, system, order, place } =
-                &mut *scratch;
+            let Scratch {
+                site_pos: head,
+                change,
+                merge_pos,
+                prior_pos,
+                envelope,
+                solution,
+                system,
+                sliced,
+                order,
+                place,
+            } = &mut *scratch;
             let new_nodes = self.merge_candidate(&kept, merge_pos);
             let prior = self.prior_set();
             // A new node on a target point that already holds a prior node
@@ -945,7 +1045,8 @@ impl<const D: usize> LocalCoverage<D> {
             if !direct {
                 solution.clear();
                 solution.resize(nodes.len(), 0.0);
-                let _ = conjugate_gradient(system, &residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
+                sliced.fill(system);
+                let _ = conjugate_gradient(sliced, &residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
             }
             let delta = &solution[..];
             // Change of the posterior mean at the target points near L. An
@@ -1052,8 +1153,9 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         let y: Vec<f64> = self.nodes.iter().map(|n| n.y).collect();
         let start = self.alpha.clone();
         let mut jitter = 0.0;
-        while !conjugate_gradient(&system_with(&system, jitter), &y, &mut self.alpha, CG_TOLERANCE_CAPTURE, CG_MAX_ITER)
-        {
+        let mut sliced = Sliced::default();
+        sliced.fill(&system);
+        while !conjugate_gradient(&sliced, &y, &mut self.alpha, CG_TOLERANCE_CAPTURE, CG_MAX_ITER) {
             // The truncated kernel is not exactly positive definite (it
             // drops values below `cutoff`), and once a point has been seen
             // by many rays its merged noise `sigma_n^2 / n` is too small to
@@ -1065,6 +1167,7 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
             jitter = if jitter == 0.0 { 0.25 * self.params.sigma_n * self.params.sigma_n } else { 2.0 * jitter };
             self.alpha.clone_from(&start);
             self.jitter = jitter;
+            sliced.fill(&system_with(&system, jitter));
         }
         let mut mu_raw = vec![0.0; self.targets.len()];
         for (n, a) in self.nodes.iter().zip(&self.alpha) {
@@ -1101,6 +1204,45 @@ mod tests {
             }
         }
         (points, normals)
+    }
+
+    #[test]
+    fn the_sliced_product_sums_each_row_as_its_csr_row_bit_for_bit() {
+        // Rows of 0 to 41 entries (columns in any order), orders that are
+        // and are not a multiple of a slice.
+        let mut rng = crate::rng::Rng::new(7);
+        for n in [1usize, 3, 4, 5, 17, 64, 150] {
+            let mut a = SparseSym { starts: vec![0], ..SparseSym::default() };
+            for i in 0..n {
+                let len = (rng.next_u64() % 42) as usize;
+                for _ in 0..len {
+                    a.cols.push((rng.next_u64() % n as u64) as u32);
+                    a.vals.push(2.0 * rng.next_f64() - 1.0);
+                }
+                if i % 7 == 3 {
+                    a.cols.truncate(a.starts[i]);
+                    a.vals.truncate(a.starts[i]);
+                }
+                a.starts.push(a.cols.len());
+            }
+            let mut x: Vec<f64> = (0..n.next_power_of_two()).map(|_| 4.0 * rng.next_f64() - 2.0).collect();
+            x[n..].iter_mut().for_each(|v| *v = f64::NAN);
+            let mut sliced = Sliced::default();
+            // Twice: the second fill reuses (and must rewrite) the first's memory.
+            for _ in 0..2 {
+                sliced.fill(&a);
+                let mut y = vec![f64::NAN; n];
+                sliced.mul(&x, &mut y);
+                for i in 0..n {
+                    let mut acc = [0.0f64; 4];
+                    for (k, kk) in (a.starts[i]..a.starts[i + 1]).enumerate() {
+                        acc[k % 4] += a.vals[kk] * x[a.cols[kk] as usize];
+                    }
+                    let want = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+                    assert_eq!(y[i].to_bits(), want.to_bits(), "order {n}, row {i}: {} against {want}", y[i]);
+                }
+            }
+        }
     }
 
     #[test]
