@@ -186,6 +186,10 @@ struct SparseSym {
     starts: Vec<usize>,
     cols: Vec<u32>,
     vals: Vec<f64>,
+    /// Working memory of [`LocalCoverage::push_row`]: one row, of a
+    /// power-of-two length.
+    row_cols: Vec<u32>,
+    row_vals: Vec<f64>,
 }
 
 /// `a` with `jitter` added to its diagonal.
@@ -368,6 +372,27 @@ fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: 
     rr <= stop
 }
 
+/// Appends to `cols[len..]` and `vals[len..]` the node `head[t]` and the
+/// kernel value of each point `t` of `idx` (with `k`) that holds a node
+/// (`head[t] != NO_NODE`), without a branch (whether a point holds one is
+/// not predictable); returns the new length. `head` is of a power-of-two
+/// length; `cols` and `vals` have room for every point.
+#[inline]
+fn gather_present(head: &[u32], idx: &[u32], k: &[f64], cols: &mut [u32], vals: &mut [f64], mut len: usize) -> usize {
+    assert!(head.len().is_power_of_two(), "a node set's site heads are of a power-of-two length");
+    let mask = head.len() - 1;
+    let head = &head[..=mask];
+    let room = cols.len().min(vals.len());
+    let (cols, vals) = (&mut cols[..room], &mut vals[..room]);
+    for (&t, &kt) in idx.iter().zip(k) {
+        let j = head[t as usize & mask];
+        cols[len] = j;
+        vals[len] = kt;
+        len += usize::from(j != NO_NODE);
+    }
+    len
+}
+
 /// Relative residual at which a candidate's local solve stops. The gain is
 /// a sum of clamped beliefs; against the exact GP (`tests/gp_fast_vs_exact.rs`)
 /// the worst gain error was 1.0 % at 1e-4, 0.93 % at 3e-3 and 3.6 % at 1e-2
@@ -462,6 +487,9 @@ struct SiteNeighbours {
     starts: Vec<u32>,
     idx: Vec<u32>,
     k: Vec<f64>,
+    /// Where each point's list holds the point itself (every list does: its
+    /// kernel value is `sigma_f^2`, the gate open to its own normal).
+    me: Vec<u32>,
 }
 
 impl SiteNeighbours {
@@ -476,7 +504,8 @@ impl SiteNeighbours {
 /// thread-local so candidates do not allocate target-sized arrays.
 #[derive(Debug, Default)]
 struct Scratch {
-    /// Target index -> first local node on it (`NO_NODE` outside a call).
+    /// Target index -> first local node on it (`NO_NODE` outside a call;
+    /// of a power-of-two length, the padding `NO_NODE`).
     site_pos: Vec<u32>,
     /// Change of the posterior mean per target point (0 outside a call).
     change: Vec<f64>,
@@ -520,7 +549,8 @@ pub struct LocalCoverage<const D: usize> {
     /// The samples within the grid (farther ones cannot change any belief),
     /// merged into nodes.
     nodes: Vec<Node<D>>,
-    /// Target index -> first prior node on it; chained through `site_next`.
+    /// Target index -> first prior node on it; chained through `site_next`
+    /// (a power-of-two length, the padding `NO_NODE`).
     site_head: Vec<u32>,
     site_next: Vec<u32>,
     /// Buckets over the prior nodes that lie on no target point.
@@ -570,7 +600,7 @@ impl<const D: usize> LocalCoverage<D> {
             sites: None,
             samples: Vec::new(),
             nodes: Vec::new(),
-            site_head: vec![NO_NODE; targets.len()],
+            site_head: vec![NO_NODE; targets.len().next_power_of_two()],
             site_next: Vec::new(),
             free_buckets,
             free_nodes: Vec::new(),
@@ -591,17 +621,24 @@ impl<const D: usize> LocalCoverage<D> {
 
     /// Precomputes the target-to-target neighbourhoods, unless too large.
     fn site_neighbours(&self) -> Option<SiteNeighbours> {
-        let mut n = SiteNeighbours { starts: vec![0], idx: Vec::new(), k: Vec::new() };
+        let mut n = SiteNeighbours { starts: vec![0], idx: Vec::new(), k: Vec::new(), me: Vec::new() };
         for (i, x) in self.targets.iter().enumerate() {
+            let start = n.idx.len();
+            let mut me = None;
             self.target_buckets.for_each_near(x, |j, at| {
                 if !self.params.gate_open(Some(&self.normals[i]), Some(&self.normals[j])) {
                     return;
                 }
                 if let Some(k) = self.k_trunc(x, at) {
+                    if j == i {
+                        me = Some((n.idx.len() - start) as u32);
+                    }
                     n.idx.push(j as u32);
                     n.k.push(k);
                 }
             });
+            // (A point always lies within the cutoff of itself.)
+            n.me.push(me.expect("a target point's neighbour list holds the point"));
             if n.idx.len() > NEIGHBOUR_LIST_BUDGET {
                 return None;
             }
@@ -726,20 +763,25 @@ impl<const D: usize> LocalCoverage<D> {
         // branch (whether a neighbour is present is not predictable).
         if let (Some(site), Some(sites), true) = (n.site, &self.sites, single) {
             let (s, e) = (sites.starts[site as usize] as usize, sites.starts[site as usize + 1] as usize);
-            let mut len = m.cols.len();
-            m.cols.resize(len + (e - s), 0);
-            m.vals.resize(len + (e - s), 0.0);
-            // Through slices and locals: writes through the vectors made
-            // the loop reload their pointers and lengths at every entry.
-            let (cols, vals, head, noise) = (&mut m.cols[..], &mut m.vals[..], set.head, n.noise);
-            for (&t, &k) in sites.idx[s..e].iter().zip(&sites.k[s..e]) {
-                let j = head[t as usize];
-                cols[len] = j;
-                vals[len] = if j as usize == i { k + noise } else { k };
-                len += usize::from(j != NO_NODE);
+            // The row is gathered in a buffer (unlike the matrix's own
+            // memory, it needs no zeroing per row), through a
+            // power-of-two-long `head`, each index masked to its length:
+            // that proves it in bounds without a comparison per entry. The
+            // node's own point is written between the entries before and
+            // after it (with the noise on the diagonal), so the loops do
+            // not test for it.
+            if m.row_cols.len() < e - s {
+                m.row_cols.resize(e - s, 0);
+                m.row_vals.resize(e - s, 0.0);
             }
-            m.cols.truncate(len);
-            m.vals.truncate(len);
+            let (cols, vals) = (&mut m.row_cols[..e - s], &mut m.row_vals[..e - s]);
+            let mid = s + sites.me[site as usize] as usize;
+            let mut len = gather_present(set.head, &sites.idx[s..mid], &sites.k[s..mid], cols, vals, 0);
+            cols[len] = i as u32;
+            vals[len] = sites.k[mid] + n.noise;
+            len = gather_present(set.head, &sites.idx[mid + 1..e], &sites.k[mid + 1..e], cols, vals, len + 1);
+            m.cols.extend_from_slice(&cols[..len]);
+            m.vals.extend_from_slice(&vals[..len]);
             self.for_each_free_neighbour(n, set, |j, k| {
                 m.cols.push(j as u32);
                 m.vals.push(k);
@@ -1006,8 +1048,8 @@ impl<const D: usize> LocalCoverage<D> {
                 node.noise = new_noise;
                 nodes.push(node);
             }
-            head.clear();
-            head.resize(self.targets.len(), NO_NODE);
+            // (All `NO_NODE` between calls: only its first call fills it.)
+            head.resize(self.targets.len().next_power_of_two(), NO_NODE);
             change.resize(self.targets.len(), 0.0);
             let (next, free, free_ids) = self.index(&nodes, head);
             let local = NodeSet { nodes: &nodes, head, next: &next, free: &free, free_ids: &free_ids };
@@ -1108,7 +1150,8 @@ impl<const D: usize> LocalCoverage<D> {
 /// A borrowed set of nodes with its neighbour-search index.
 struct NodeSet<'a, const D: usize> {
     nodes: &'a [Node<D>],
-    /// Target index -> first node on it (chained through `next`).
+    /// Target index -> first node on it (chained through `next`), of a
+    /// power-of-two length (the padding `NO_NODE`).
     head: &'a [u32],
     next: &'a [u32],
     /// Buckets over the nodes on no target point, holding indices into `free_ids`.
@@ -1143,7 +1186,7 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
                 self.alpha[i] = old[j].1;
             }
         }
-        let mut head = vec![NO_NODE; self.targets.len()];
+        let mut head = vec![NO_NODE; self.targets.len().next_power_of_two()];
         let (next, free, free_ids) = self.index(&self.nodes, &mut head);
         self.site_head = head;
         self.site_next = next;
