@@ -357,16 +357,20 @@ fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: 
             break;
         }
         let step = rr / pap;
+        // (Through iterators: no bounds checks, and the updates of `x`
+        // vectorise; `rr_new` sums in the same order as ever.)
+        for (x, p) in x.iter_mut().zip(&p[..n]) {
+            *x += step * p;
+        }
         let mut rr_new = 0.0;
-        for i in 0..n {
-            x[i] += step * p[i];
-            r[i] -= step * ap[i];
-            rr_new += r[i] * r[i];
+        for (r, ap) in r.iter_mut().zip(&ap) {
+            *r -= step * ap;
+            rr_new += *r * *r;
         }
         let beta = rr_new / rr;
         rr = rr_new;
-        for i in 0..n {
-            p[i] = r[i] + beta * p[i];
+        for (p, r) in p[..n].iter_mut().zip(&r) {
+            *p = r + beta * *p;
         }
     }
     rr <= stop
