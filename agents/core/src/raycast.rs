@@ -892,12 +892,11 @@ fn clip<const D: usize>(
             // instructions.
             let (near, far) = if ta < tb { (ta, tb) } else { (tb, ta) };
             near_side[a] = near;
-            if near > enter {
-                enter = near;
-            }
-            if far < leave {
-                leave = far;
-            }
+            // As selects of values, which compile without a branch: as
+            // conditional assignments, the second became a branch,
+            // mispredicted about once a ray.
+            enter = if near > enter { near } else { enter };
+            leave = if far < leave { far } else { leave };
         }
     }
     (enter <= leave).then_some((enter, leave))
