@@ -787,16 +787,16 @@ impl<const D: usize> SphereGrid<D> {
             for (k, slot) in self.slots[s..e].iter().enumerate() {
                 if let Some((d, t)) = ray_sphere_r2(p, u, &slot.center, slot.r2) {
                     // Ties go to the lower sphere index, as in the reference;
-                    // the index is read only on a hit.
-                    if d < best_d
-                        || (d == best_d
+                    // the index is read only on a tie (rare: a predictable
+                    // branch). Whether the hit is nearer is not predictable:
+                    // the best is updated by selects, without a branch.
+                    let better = (d < best_d)
+                        | (d == best_d
                             && best_slot != usize::MAX
-                            && self.slot_index[s + k] < self.slot_index[best_slot])
-                    {
-                        best_d = d;
-                        best_t = t;
-                        best_slot = s + k;
-                    }
+                            && self.slot_index[s + k] < self.slot_index[best_slot]);
+                    best_d = if better { d } else { best_d };
+                    best_t = if better { t } else { best_t };
+                    best_slot = if better { s + k } else { best_slot };
                 }
             }
             // Leave the cell through the nearest boundary. Every array is
