@@ -186,8 +186,8 @@ struct SparseSym {
     starts: Vec<usize>,
     cols: Vec<u32>,
     vals: Vec<f64>,
-    /// Working memory of [`LocalCoverage::push_row`]: one row, of a
-    /// power-of-two length.
+    /// Working memory of [`LocalCoverage::push_row`]: one row (as long as
+    /// the longest neighbour list met).
     row_cols: Vec<u32>,
     row_vals: Vec<f64>,
 }
@@ -491,8 +491,9 @@ struct SiteNeighbours {
     starts: Vec<u32>,
     idx: Vec<u32>,
     k: Vec<f64>,
-    /// Where each point's list holds the point itself (every list does: its
-    /// kernel value is `sigma_f^2`, the gate open to its own normal).
+    /// Where each point's list holds the point itself (`u32::MAX` if it
+    /// does not: only a normal gate closed to the point's own normal, a
+    /// degenerate normal, leaves it out).
     me: Vec<u32>,
 }
 
@@ -641,8 +642,7 @@ impl<const D: usize> LocalCoverage<D> {
                     n.k.push(k);
                 }
             });
-            // (A point always lies within the cutoff of itself.)
-            n.me.push(me.expect("a target point's neighbour list holds the point"));
+            n.me.push(me.unwrap_or(u32::MAX));
             if n.idx.len() > NEIGHBOUR_LIST_BUDGET {
                 return None;
             }
@@ -767,6 +767,7 @@ impl<const D: usize> LocalCoverage<D> {
         // branch (whether a neighbour is present is not predictable).
         if let (Some(site), Some(sites), true) = (n.site, &self.sites, single) {
             let (s, e) = (sites.starts[site as usize] as usize, sites.starts[site as usize + 1] as usize);
+            let me = sites.me[site as usize];
             // The row is gathered in a buffer (unlike the matrix's own
             // memory, it needs no zeroing per row), through a
             // power-of-two-long `head`, each index masked to its length:
@@ -779,11 +780,16 @@ impl<const D: usize> LocalCoverage<D> {
                 m.row_vals.resize(e - s, 0.0);
             }
             let (cols, vals) = (&mut m.row_cols[..e - s], &mut m.row_vals[..e - s]);
-            let mid = s + sites.me[site as usize] as usize;
-            let mut len = gather_present(set.head, &sites.idx[s..mid], &sites.k[s..mid], cols, vals, 0);
-            cols[len] = i as u32;
-            vals[len] = sites.k[mid] + n.noise;
-            len = gather_present(set.head, &sites.idx[mid + 1..e], &sites.k[mid + 1..e], cols, vals, len + 1);
+            let len = if me == u32::MAX {
+                // (No diagonal from the list: the row as listed.)
+                gather_present(set.head, &sites.idx[s..e], &sites.k[s..e], cols, vals, 0)
+            } else {
+                let mid = s + me as usize;
+                let len = gather_present(set.head, &sites.idx[s..mid], &sites.k[s..mid], cols, vals, 0);
+                cols[len] = i as u32;
+                vals[len] = sites.k[mid] + n.noise;
+                gather_present(set.head, &sites.idx[mid + 1..e], &sites.k[mid + 1..e], cols, vals, len + 1)
+            };
             m.cols.extend_from_slice(&cols[..len]);
             m.vals.extend_from_slice(&vals[..len]);
             self.for_each_free_neighbour(n, set, |j, k| {
@@ -1251,6 +1257,28 @@ mod tests {
             }
         }
         (points, normals)
+    }
+
+    #[test]
+    fn a_point_whose_gate_is_closed_to_itself_is_scored_without_a_panic() {
+        // A degenerate (zero) normal: the normal gate closes the point to
+        // itself, so its neighbour list does not hold it, and the rows'
+        // gather must not count on finding it there. (Its system then has
+        // no diagonal for that point and the gain breaks down to 0, as it
+        // did before the gather: a degenerate normal is for the target's
+        // validation to refuse.)
+        let (points, mut normals) = faces();
+        normals[100] = Vector3::zeros();
+        let params = GpParams { sigma_l: 0.5, normal_gate: Some(0.5), ..GpParams::default() };
+        let mut gp = LocalCoverage::new(&points, &normals, params).unwrap();
+        let seen = |lo: usize| -> Vec<Sample<3>> {
+            (lo..lo + 60).map(|i| Sample { x: points[i], y: 1.0, site: Some(i as u32) }).collect()
+        };
+        assert!(gp.gain(&seen(80)).is_finite());
+        gp.capture(&seen(200)).unwrap();
+        assert!(gp.gain(&seen(80)).is_finite());
+        // Away from the degenerate point, a photo still gains.
+        assert!(gp.gain(&seen(300)) > 10.0, "{}", gp.gain(&seen(300)));
     }
 
     #[test]
