@@ -230,11 +230,21 @@ pub struct SphereGrid<const D: usize> {
     boxes: Vec<CellBox<D>>,
 }
 
-/// A box of whole cells of a [`SphereGrid`], as coordinates.
+/// A box of whole cells of a [`SphereGrid`], as coordinates (or as
+/// offsets from a ray's start, in [`Relative`]).
 #[derive(Debug, Clone, Copy)]
 struct CellBox<const D: usize> {
     lo: Vector<D>,
     hi: Vector<D>,
+}
+
+/// A [`SphereGrid`]'s box and its first `n` [`CellBox`]es as offsets
+/// from a point outside it, where rays start.
+#[derive(Debug, Clone, Copy)]
+struct Relative<const D: usize> {
+    grid: CellBox<D>,
+    boxes: [CellBox<D>; MAX_BOXES],
+    n: usize,
 }
 
 /// At most this many [`CellBox`]es a grid (each costs a ray from outside
@@ -609,7 +619,8 @@ impl<const D: usize> SphereGrid<D> {
         out.clear();
         out.reserve(dirs.len());
         if !(0..D).all(|a| self.lo[a] < p[a] && p[a] < self.hi[a]) {
-            out.extend(dirs.iter().map(|u| self.cast_one(p, u, d_max)));
+            let rel = self.relative_to(p);
+            out.extend(dirs.iter().map(|u| self.cast_from(p, u, d_max, &rel)));
             return;
         }
         let mut idx = [0i32; D];
@@ -649,31 +660,53 @@ impl<const D: usize> SphereGrid<D> {
 
     /// Casts one ray.
     pub fn cast_one(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64) -> RayHit<D> {
-        // Clip the ray to the grid's box. One division per axis: its
-        // reciprocal also gives the traversal's steps.
+        self.cast_from(p, u, d_max, &self.relative_to(p))
+    }
+
+    /// The grid's box and its [`CellBox`]es as offsets from `p`: what
+    /// every ray from `p` clips against, computed once for all of them.
+    fn relative_to(&self, p: &Vector<D>) -> Relative<D> {
+        let mut boxes = [CellBox { lo: Vector::<D>::zeros(), hi: Vector::<D>::zeros() }; MAX_BOXES];
+        for (r, b) in boxes.iter_mut().zip(&self.boxes) {
+            *r = CellBox { lo: b.lo - p, hi: b.hi - p };
+        }
+        Relative { grid: CellBox { lo: self.lo - p, hi: self.hi - p }, boxes, n: self.boxes.len() }
+    }
+
+    /// Casts one ray from `p`, with the boxes `rel` relative to it.
+    #[inline(always)]
+    fn cast_from(&self, p: &Vector<D>, u: &Vector<D>, d_max: f64, rel: &Relative<D>) -> RayHit<D> {
+        // One division per axis: its reciprocal also gives the
+        // traversal's steps.
         let mut inv = [0.0f64; D];
         for a in 0..D {
             if u[a].abs() >= 1e-15 {
                 inv[a] = 1.0 / u[a];
             }
         }
-        // Per axis, where the ray meets the box's near side.
+        // Per axis, where the ray meets the grid's near side.
         let mut t_near = [0.0f64; D];
-        let Some((t0, t1)) = clip(p, u, &inv, &self.lo, &self.hi, (0.0, d_max), &mut t_near) else {
-            return self.miss(p, u, d_max);
-        };
         let mut best = Best::none(d_max);
-        if self.boxes.len() <= 1 {
+        if rel.n <= 1 {
+            // Clip the ray to the grid's box.
+            let Some((t0, t1)) = clip(u, &inv, &rel.grid, (0.0, d_max), &mut t_near) else {
+                return self.miss(p, u, d_max);
+            };
             self.walk(p, u, t1, self.start(p, u, &inv, &t_near, t0), &mut best);
             return self.finish(p, u, d_max, &best);
         }
         // The ray's stretches inside the boxes, nearest first: the empty
-        // space between them is not walked.
+        // space between them is not walked. Each box lies inside the
+        // grid's box, so a ray's stretch in it, clipped to `[0, d_max]`,
+        // is what it would be clipped to the ray's stretch in the grid's
+        // box (rounding is monotone: a box's side is never found before
+        // the grid's), and a ray that meets no box misses the grid
+        // without a clip of its own.
         let mut stretches = [(0.0f64, 0.0f64); MAX_BOXES];
         let mut n = 0;
         let mut unused = [0.0f64; D];
-        for b in &self.boxes {
-            if let Some((enter, leave)) = clip(p, u, &inv, &b.lo, &b.hi, (t0, t1), &mut unused) {
+        for b in &rel.boxes[..rel.n] {
+            if let Some((enter, leave)) = clip(u, &inv, b, (0.0, d_max), &mut unused) {
                 let mut k = n;
                 while k > 0 && stretches[k - 1].0 > enter {
                     stretches[k] = stretches[k - 1];
@@ -682,6 +715,15 @@ impl<const D: usize> SphereGrid<D> {
                 stretches[k] = (enter, leave);
                 n += 1;
             }
+        }
+        if n == 0 {
+            return self.miss(p, u, d_max);
+        }
+        // Where the ray meets the grid's near side, as the grid's clip
+        // finds it.
+        for a in 0..D {
+            let (ta, tb) = (rel.grid.lo[a] * inv[a], rel.grid.hi[a] * inv[a]);
+            t_near[a] = if ta < tb { ta } else { tb };
         }
         for &(enter, leave) in &stretches[..n] {
             // A hit nearer than the next box's side is the nearest.
@@ -865,28 +907,29 @@ impl<const D: usize> SphereGrid<D> {
     }
 }
 
-/// Clips the ray `p + t u`, `t` in `span`, to the box `[lo, hi]` (the
-/// slab test; `inv[a] = 1 / u[a]` on every axis the ray is not parallel
-/// to, within `1e-15`). Writes, per such axis, where the ray meets the
-/// box's near side into `near_side`; `None` when the ray misses the box.
+/// Clips the ray `p + t u`, `t` in `span`, to the box `rel` (as offsets
+/// from `p`; the slab test; `inv[a] = 1 / u[a]` on every axis the ray is
+/// not parallel to, within `1e-15`). Writes, per such axis, where the ray
+/// meets the box's near side into `near_side`; `None` when the ray misses
+/// the box.
 #[inline(always)]
 fn clip<const D: usize>(
-    p: &Vector<D>,
     u: &Vector<D>,
     inv: &[f64; D],
-    lo: &Vector<D>,
-    hi: &Vector<D>,
+    rel: &CellBox<D>,
     span: (f64, f64),
     near_side: &mut [f64; D],
 ) -> Option<(f64, f64)> {
     let (mut enter, mut leave) = span;
     for a in 0..D {
         if u[a].abs() < 1e-15 {
-            if p[a] < lo[a] || p[a] > hi[a] {
+            // `lo - p > 0` exactly when `p < lo` (a difference of finite
+            // floats is zero only when they are equal).
+            if rel.lo[a] > 0.0 || rel.hi[a] < 0.0 {
                 return None;
             }
         } else {
-            let (ta, tb) = ((lo[a] - p[a]) * inv[a], (hi[a] - p[a]) * inv[a]);
+            let (ta, tb) = (rel.lo[a] * inv[a], rel.hi[a] * inv[a]);
             // Comparisons, not `f64::min` and `max`: both are finite (a
             // finite start, a finite reciprocal), and NaN rules cost
             // instructions.
