@@ -531,6 +531,12 @@ struct Scratch {
     sliced: Sliced,
     order: Vec<u32>,
     place: Vec<u32>,
+    /// The prior nodes near a candidate's new nodes, in the order first
+    /// met, and their noise once the candidate's twins are merged in: as
+    /// long as the prior (only a prefix is used), so that they are filled
+    /// by index, with no call that could grow them in the walk.
+    near_prior: Vec<u32>,
+    near_noise: Vec<f64>,
 }
 
 thread_local! {
@@ -1008,6 +1014,8 @@ impl<const D: usize> LocalCoverage<D> {
                 sliced,
                 order,
                 place,
+                near_prior,
+                near_noise,
             } = &mut *scratch;
             let new_nodes = self.merge_candidate(&kept, merge_pos);
             let prior = self.prior_set();
@@ -1021,18 +1029,20 @@ impl<const D: usize> LocalCoverage<D> {
             // prior weights, a merged node's residual is `(old noise - new
             // noise) * alpha`; other prior nodes start at 0.
             prior_pos.resize(self.nodes.len(), NO_NODE);
+            near_prior.resize(self.nodes.len(), 0);
+            near_noise.resize(self.nodes.len(), 0.0);
             let mut nodes: Vec<Node<D>> = Vec::with_capacity(2 * new_nodes.len());
             let mut residual = Vec::with_capacity(2 * new_nodes.len());
-            let mut near_prior: Vec<u32> = Vec::new();
-            let mut near_noise: Vec<f64> = Vec::new();
+            let mut n_near = 0;
             for n in &new_nodes {
                 let mut m_p = 0.0;
                 self.for_each_neighbour(n, &prior, |j, k| {
                     m_p += k * self.alpha[j];
                     if prior_pos[j] == NO_NODE {
-                        prior_pos[j] = near_prior.len() as u32;
-                        near_prior.push(j as u32);
-                        near_noise.push(self.nodes[j].noise);
+                        prior_pos[j] = n_near as u32;
+                        near_prior[n_near] = j as u32;
+                        near_noise[n_near] = self.nodes[j].noise;
+                        n_near += 1;
                     }
                 });
                 let twin = n
@@ -1051,7 +1061,7 @@ impl<const D: usize> LocalCoverage<D> {
                     }
                 }
             }
-            for (&p, &new_noise) in near_prior.iter().zip(&near_noise) {
+            for (&p, &new_noise) in near_prior[..n_near].iter().zip(&near_noise[..n_near]) {
                 prior_pos[p as usize] = NO_NODE;
                 let mut node = self.nodes[p as usize];
                 residual.push((node.noise - new_noise) * self.alpha[p as usize]);
