@@ -85,18 +85,16 @@ impl<const D: usize> Target<D> {
         for (i, (p, n)) in points.iter().zip(&normals).enumerate() {
             check_finite(&format!("target.points[{i}]"), p)?;
             check_finite(&format!("target.normals[{i}]"), n)?;
+            // A zero normal faces no way: no ray meets its point from the
+            // front, so no photo could ever capture it.
+            if n.norm() <= 1e-12 {
+                return Err(CoreError::invalid(
+                    format!("target.normals[{i}]"),
+                    "is zero: a target point needs the direction its surface faces",
+                ));
+            }
         }
-        let normals = normals
-            .into_iter()
-            .map(|n| {
-                let len = n.norm();
-                if len > 0.0 {
-                    n / len
-                } else {
-                    n
-                }
-            })
-            .collect();
+        let normals = normals.into_iter().map(|n| n / n.norm()).collect();
         Ok(Target { points, normals, resolution })
     }
 
@@ -603,6 +601,8 @@ mod tests {
         let nan = vec![Vector2::new(f64::NAN, 0.0), Vector2::new(1.0, 0.0), Vector2::new(0.0, 1.0)];
         assert!(Target::from_polygons(&[nan], 1.0).is_err());
         assert!(Target::<2>::from_points(vec![], vec![], 1.0).is_err());
+        let zero = Target::from_points(vec![Vector2::new(0.0, 0.0)], vec![Vector2::zeros()], 1.0);
+        assert!(matches!(&zero, Err(CoreError::Invalid { field, .. }) if field == "target.normals[0]"), "{zero:?}");
         let sq = vec![Vector2::new(0.0, 0.0), Vector2::new(1.0, 0.0), Vector2::new(0.0, 1.0)];
         assert!(Target::from_polygons(&[sq], 0.0).is_err());
     }

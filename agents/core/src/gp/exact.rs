@@ -23,6 +23,7 @@ impl<const D: usize> ExactCoverage<D> {
         if normals.len() != targets.len() {
             return Err(CoreError::invalid("target.normals", "one normal per target point is needed"));
         }
+        params.check_normals(normals)?;
         Ok(ExactCoverage {
             params,
             targets: targets.to_vec(),

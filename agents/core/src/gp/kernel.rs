@@ -65,6 +65,29 @@ impl GpParams {
         self.kernel_d2((a - b).norm_squared())
     }
 
+    /// Under a normal gate, every target point must correlate with itself:
+    /// `n . n >= gate`, which every unit normal meets. A zero (degenerate)
+    /// or short normal would be closed to itself, its point would have no
+    /// variance of its own, and every photo holding it would gain nothing.
+    pub fn check_normals<const D: usize>(&self, normals: &[Vector<D>]) -> Result<(), CoreError> {
+        let Some(g) = self.normal_gate else {
+            return Ok(());
+        };
+        match normals.iter().position(|n| {
+            let l2 = n.dot(n);
+            l2.is_nan() || l2 < g
+        }) {
+            None => Ok(()),
+            Some(i) => Err(CoreError::invalid(
+                format!("target.normals[{i}]"),
+                format!(
+                    "has length {:.3e}: the normal gate (gp.normal_gate = {g}) closes its point to itself; give unit normals",
+                    normals[i].norm()
+                ),
+            )),
+        }
+    }
+
     /// Whether samples with these normals may correlate (see `normal_gate`).
     #[inline]
     pub fn gate_open<const D: usize>(&self, a: Option<&Vector<D>>, b: Option<&Vector<D>>) -> bool {

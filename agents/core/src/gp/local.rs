@@ -585,6 +585,7 @@ impl<const D: usize> LocalCoverage<D> {
         if normals.len() != targets.len() {
             return Err(CoreError::invalid("target.normals", "one normal per target point is needed"));
         }
+        params.check_normals(normals)?;
         let r = params.cutoff_radius();
         let mut lo = targets[0];
         let mut hi = targets[0];
@@ -1270,25 +1271,31 @@ mod tests {
     }
 
     #[test]
-    fn a_point_whose_gate_is_closed_to_itself_is_scored_without_a_panic() {
-        // A degenerate (zero) normal: the normal gate closes the point to
-        // itself, so its neighbour list does not hold it, and the rows'
-        // gather must not count on finding it there. (Its system then has
-        // no diagonal for that point and the gain breaks down to 0, as it
-        // did before the gather: a degenerate normal is for the target's
-        // validation to refuse.)
+    fn a_normal_the_gate_closes_to_itself_is_refused_by_name() {
+        // A degenerate (zero) normal: the normal gate would close its point
+        // to itself, leaving the point no variance of its own, and every
+        // photo holding it would gain 0 (conjugate gradients break down on
+        // the missing diagonal). Both beliefs refuse it, naming the point;
+        // without a gate it is harmless to them.
         let (points, mut normals) = faces();
         normals[100] = Vector3::zeros();
-        let params = GpParams { sigma_l: 0.5, normal_gate: Some(0.5), ..GpParams::default() };
-        let mut gp = LocalCoverage::new(&points, &normals, params).unwrap();
-        let seen = |lo: usize| -> Vec<Sample<3>> {
-            (lo..lo + 60).map(|i| Sample { x: points[i], y: 1.0, site: Some(i as u32) }).collect()
-        };
-        assert!(gp.gain(&seen(80)).is_finite());
-        gp.capture(&seen(200)).unwrap();
-        assert!(gp.gain(&seen(80)).is_finite());
-        // Away from the degenerate point, a photo still gains.
-        assert!(gp.gain(&seen(300)) > 10.0, "{}", gp.gain(&seen(300)));
+        let gated = GpParams { sigma_l: 0.5, normal_gate: Some(0.5), ..GpParams::default() };
+        for err in [
+            LocalCoverage::new(&points, &normals, gated).map(|_| ()),
+            crate::gp::ExactCoverage::new(&points, &normals, gated).map(|_| ()),
+        ] {
+            match err {
+                Err(CoreError::Invalid { field, reason }) => {
+                    assert_eq!(field, "target.normals[100]");
+                    assert!(reason.contains("gp.normal_gate"), "{reason}");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        let free = GpParams { normal_gate: None, ..gated };
+        let gp = LocalCoverage::new(&points, &normals, free).unwrap();
+        let seen: Vec<Sample<3>> = (300..360).map(|i| Sample { x: points[i], y: 1.0, site: Some(i as u32) }).collect();
+        assert!(gp.gain(&seen) > 10.0, "{}", gp.gain(&seen));
     }
 
     #[test]
