@@ -226,6 +226,8 @@ struct Sliced {
     vals: Vec<f64>,
     /// The order: `y`'s length.
     n: usize,
+    /// The counting sort's counts, kept between fills.
+    count: Vec<usize>,
 }
 
 /// Rows a slice holds.
@@ -239,7 +241,9 @@ impl Sliced {
         // Rows by length, longest first (counting sort: lengths are short).
         let len = |i: usize| a.starts[i + 1] - a.starts[i];
         let longest = (0..n).map(len).max().unwrap_or(0);
-        let mut count = vec![0usize; longest + 2];
+        let count = &mut self.count;
+        count.clear();
+        count.resize(longest + 2, 0);
         for i in 0..n {
             count[longest - len(i) + 1] += 1;
         }
