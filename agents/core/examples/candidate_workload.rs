@@ -28,11 +28,12 @@ use bestshot_core::scorer::{Method, Scorer, View};
 use nalgebra::Vector3;
 use std::process::ExitCode;
 
-const USAGE: &str = "usage: candidate_workload fresh|after|solve [N] (N: a positive count of rounds of the 16 \
-                     candidates, or of solves; default 1000, or 10 solves)";
+const USAGE: &str = "usage: candidate_workload fresh|after|solve [N] [SIGMA_L] (N: a positive count of rounds of \
+                     the 16 candidates, or of solves; default 1000, or 10 solves; SIGMA_L: the GP's length scale \
+                     in m, default 0.5, as the benches)";
 
-fn scorer(prior: bool) -> Scorer<3> {
-    let gp = GpParams { sigma_l: 0.5, ..GpParams::default() };
+fn scorer(prior: bool, sigma_l: f64) -> Scorer<3> {
+    let gp = GpParams { sigma_l, ..GpParams::default() };
     let mut s =
         Scorer::new(common::target(0.5), &common::camera(16), MetricParams::default(), gp, Method::Fast).unwrap();
     s.set_obstacles(&common::obstacles());
@@ -51,7 +52,7 @@ fn main() -> ExitCode {
         return ExitCode::SUCCESS;
     }
     let mode = args.first().map(String::as_str).unwrap_or("");
-    if !matches!(mode, "fresh" | "after" | "solve") || args.len() > 2 {
+    if !matches!(mode, "fresh" | "after" | "solve") || args.len() > 3 {
         eprintln!("{USAGE}: got {args:?}");
         return ExitCode::FAILURE;
     }
@@ -69,7 +70,15 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let s = scorer(mode != "fresh");
+    let sigma_l = match args.get(2).map(|a| a.parse::<f64>()) {
+        None => 0.5,
+        Some(Ok(l)) if l.is_finite() && l > 0.0 => l,
+        Some(_) => {
+            eprintln!("{USAGE}: SIGMA_L must be a positive length, got {:?}", args[2]);
+            return ExitCode::FAILURE;
+        }
+    };
+    let s = scorer(mode != "fresh", sigma_l);
     let look = s.default_look_at();
     let start = std::time::Instant::now();
     let mut sum = 0.0;

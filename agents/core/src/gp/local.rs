@@ -340,8 +340,14 @@ fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: 
     let mut p = vec![0.0; padded];
     p[..n].copy_from_slice(x);
     let mut ax = vec![0.0; n];
-    a.mul(&p, &mut ax);
-    let mut r: Vec<f64> = b.iter().zip(&ax).map(|(b, ax)| b - ax).collect();
+    // From zero (every candidate's start) the residual is `b` itself:
+    // `A 0` sums only zeros, and `b - 0` is `b`, bit for bit.
+    let mut r: Vec<f64> = if x.iter().all(|&v| v == 0.0) {
+        b.to_vec()
+    } else {
+        a.mul(&p, &mut ax);
+        b.iter().zip(&ax).map(|(b, ax)| b - ax).collect()
+    };
     let b_norm2: f64 = b.iter().map(|v| v * v).sum();
     if b_norm2 == 0.0 {
         x.iter_mut().for_each(|v| *v = 0.0);
