@@ -28,7 +28,11 @@ fn gp() -> GpParams {
 }
 
 fn scorer(method: Method, rays: usize, resolution: f64, prior: bool) -> Scorer<3> {
-    let mut s = Scorer::new(target(resolution), &camera(rays), MetricParams::default(), gp(), method).unwrap();
+    scorer_with(method, rays, resolution, prior, gp())
+}
+
+fn scorer_with(method: Method, rays: usize, resolution: f64, prior: bool, gp: GpParams) -> Scorer<3> {
+    let mut s = Scorer::new(target(resolution), &camera(rays), MetricParams::default(), gp, method).unwrap();
     s.set_obstacles(&obstacles());
     if prior {
         let look = s.default_look_at();
@@ -52,6 +56,11 @@ fn per_candidate(c: &mut Criterion) {
         let look = s.default_look_at();
         bench_scores(&mut g, name, &s, &cands, &look);
     }
+    // A longer length scale (issue 14's second floor): every sample then
+    // correlates with about 2.5 times as many points.
+    let s = scorer_with(Method::Fast, 16, 0.5, true, GpParams { sigma_l: 0.8, ..gp() });
+    let look = s.default_look_at();
+    bench_scores(&mut g, "fast_after_1_photo_sigma_l_0.8", &s, &cands, &look);
     g.finish();
 }
 
