@@ -222,7 +222,10 @@ struct Sliced {
     rows: Vec<u32>,
     /// Slice `s`'s entries are `starts[s]..starts[s + 1]`, four per column.
     starts: Vec<usize>,
+    /// The columns, in `u32` (`cols`) or, for an order of at most
+    /// [`SMALL_ORDER`], in bytes (`cols8`, the other then empty).
     cols: Vec<u32>,
+    cols8: Vec<u8>,
     vals: Vec<f64>,
     /// The order: `y`'s length.
     n: usize,
@@ -232,6 +235,11 @@ struct Sliced {
 
 /// Rows a slice holds.
 const SLICE: usize = 4;
+
+/// Systems of at most this order (most candidates') index `x` by a byte:
+/// an array of this length indexed by a `u8` needs neither a bounds check
+/// nor a mask, one instruction less per stored entry.
+const SMALL_ORDER: usize = 256;
 
 impl Sliced {
     /// Lays `a` out in `self`'s memory.
@@ -268,55 +276,112 @@ impl Sliced {
             total += len(slice[0] as usize).div_ceil(4) * 4 * SLICE;
             self.starts.push(total);
         }
-        self.cols.resize(total.max(self.cols.len()), 0);
+        let small = n <= SMALL_ORDER;
+        if small {
+            self.cols8.resize(total.max(self.cols8.len()), 0);
+            self.cols8.truncate(total);
+            self.cols.clear();
+        } else {
+            self.cols.resize(total.max(self.cols.len()), 0);
+            self.cols.truncate(total);
+            self.cols8.clear();
+        }
         self.vals.resize(total.max(self.vals.len()), 0.0);
-        self.cols.truncate(total);
         self.vals.truncate(total);
         for (s, slice) in self.rows.chunks_exact(SLICE).enumerate() {
-            let base = self.starts[s];
+            let (base, end) = (self.starts[s], self.starts[s + 1]);
             for (r, &row) in slice.iter().enumerate() {
                 // (The last slice's missing rows: padding only.)
                 let (cols, vals) = match a.starts.get(row as usize..row as usize + 2) {
                     Some(w) => (&a.cols[w[0]..w[1]], &a.vals[w[0]..w[1]]),
                     None => (&[][..], &[][..]),
                 };
-                let end = self.starts[s + 1];
                 let r = r & (SLICE - 1);
-                let mut slots =
-                    self.cols[base..end].chunks_exact_mut(SLICE).zip(self.vals[base..end].chunks_exact_mut(SLICE));
-                // (The row's entries first: `zip` then takes no slot past them.)
-                for ((&c, &v), (dc, dv)) in cols.iter().zip(vals).zip(slots.by_ref()) {
-                    dc[r] = c;
-                    dv[r] = v;
-                }
-                for (dc, dv) in slots {
-                    dc[r] = 0;
-                    dv[r] = 0.0;
+                if small {
+                    // (A column below the order fits a byte.)
+                    Self::interleave(
+                        cols.iter().map(|&c| c as u8),
+                        vals,
+                        &mut self.cols8[base..end],
+                        &mut self.vals[base..end],
+                        r,
+                    );
+                } else {
+                    Self::interleave(
+                        cols.iter().copied(),
+                        vals,
+                        &mut self.cols[base..end],
+                        &mut self.vals[base..end],
+                        r,
+                    );
                 }
             }
         }
     }
 
-    /// `y = A x`, `x` of a power-of-two length at least `A`'s order (the
-    /// entries beyond it unread). Each row keeps four running sums, entry
-    /// `k` into sum `k % 4` (one sum's chain of dependent additions was
-    /// the product's limit), added as `(s0 + s1) + (s2 + s3)`: the sums of
-    /// the CSR rows, bit for bit (a padding entry adds `0 * x`). A column
-    /// is masked to `x`'s length, which proves it in bounds without a
+    /// Writes one row's entries into place `r` of each group of a slice's
+    /// four, padding with zeros after them.
+    #[inline]
+    fn interleave<C: Copy + Default>(
+        cols: impl Iterator<Item = C>,
+        vals: &[f64],
+        dst_cols: &mut [C],
+        dst_vals: &mut [f64],
+        r: usize,
+    ) {
+        let mut slots = dst_cols.chunks_exact_mut(SLICE).zip(dst_vals.chunks_exact_mut(SLICE));
+        // (The row's entries first: `zip` then takes no slot past them.)
+        for ((c, &v), (dc, dv)) in cols.zip(vals).zip(slots.by_ref()) {
+            dc[r] = c;
+            dv[r] = v;
+        }
+        for (dc, dv) in slots {
+            dc[r] = C::default();
+            dv[r] = 0.0;
+        }
+    }
+
+    /// The length of the `x` that [`Self::mul`] reads: a power of two at
+    /// least the order, and at least [`SMALL_ORDER`] for a small system.
+    fn x_len(&self) -> usize {
+        if self.n <= SMALL_ORDER {
+            SMALL_ORDER
+        } else {
+            self.n.next_power_of_two()
+        }
+    }
+
+    /// `y = A x`, `x` of length [`Self::x_len`] (the entries beyond the
+    /// order unread). Each row keeps four running sums, entry `k` into sum
+    /// `k % 4` (one sum's chain of dependent additions was the product's
+    /// limit), added as `(s0 + s1) + (s2 + s3)`: the sums of the CSR rows,
+    /// bit for bit (a padding entry adds `0 * x`). A column is a byte into
+    /// an array of [`SMALL_ORDER`] (a small system) or is masked to `x`'s
+    /// power-of-two length: either proves it in bounds without a
     /// comparison per entry.
     fn mul(&self, x: &[f64], y: &mut [f64]) {
-        debug_assert!(x.len().is_power_of_two() && x.len() >= self.n && y.len() == self.n);
-        let mask = x.len() - 1;
-        let x = &x[..=mask];
+        debug_assert!(x.len() == self.x_len() && y.len() == self.n);
+        if let Some(x) = x.first_chunk::<SMALL_ORDER>().filter(|_| self.n <= SMALL_ORDER) {
+            self.mul_with(&self.cols8, |c| x[usize::from(c)], y);
+        } else {
+            let mask = x.len().next_power_of_two() - 1;
+            let x = &x[..=mask];
+            self.mul_with(&self.cols, |c| x[c as usize & mask], y);
+        }
+    }
+
+    /// [`Self::mul`] with the columns `cols` and `x` read through `at`.
+    #[inline(always)]
+    fn mul_with<C: Copy>(&self, cols: &[C], at: impl Fn(C) -> f64, y: &mut [f64]) {
         for (s, rows) in self.rows.chunks_exact(SLICE).enumerate() {
             let (b, e) = (self.starts[s], self.starts[s + 1]);
             let mut acc = [[0.0f64; 4]; SLICE];
             // Four columns of the slice at a time: entry `4 j + l` of every
             // row goes to its sum `l`.
-            for (c, v) in self.cols[b..e].chunks_exact(4 * SLICE).zip(self.vals[b..e].chunks_exact(4 * SLICE)) {
+            for (c, v) in cols[b..e].chunks_exact(4 * SLICE).zip(self.vals[b..e].chunks_exact(4 * SLICE)) {
                 for l in 0..4 {
                     for r in 0..SLICE {
-                        acc[r][l] += v[l * SLICE + r] * x[c[l * SLICE + r] as usize & mask];
+                        acc[r][l] += v[l * SLICE + r] * at(c[l * SLICE + r]);
                     }
                 }
             }
@@ -335,8 +400,8 @@ impl Sliced {
 /// definite).
 fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize) -> bool {
     let n = b.len();
-    // The vectors `mul` reads have a power-of-two length.
-    let padded = n.next_power_of_two();
+    // The vectors `mul` reads have its length.
+    let padded = a.x_len();
     let mut p = vec![0.0; padded];
     p[..n].copy_from_slice(x);
     let mut ax = vec![0.0; n];
@@ -1313,7 +1378,10 @@ mod tests {
         // Rows of 0 to 41 entries (columns in any order), orders that are
         // and are not a multiple of a slice.
         let mut rng = crate::rng::Rng::new(7);
-        for n in [1usize, 3, 4, 5, 17, 64, 150] {
+        // One layout for every order: the small and the large columns
+        // replace each other.
+        let mut sliced = Sliced::default();
+        for n in [1usize, 3, 300, 4, 5, 17, 64, 150, 256, 257, 300, 64] {
             let mut a = SparseSym { starts: vec![0], ..SparseSym::default() };
             for i in 0..n {
                 let len = (rng.next_u64() % 42) as usize;
@@ -1327,9 +1395,9 @@ mod tests {
                 }
                 a.starts.push(a.cols.len());
             }
-            let mut x: Vec<f64> = (0..n.next_power_of_two()).map(|_| 4.0 * rng.next_f64() - 2.0).collect();
+            sliced.fill(&a);
+            let mut x: Vec<f64> = (0..sliced.x_len()).map(|_| 4.0 * rng.next_f64() - 2.0).collect();
             x[n..].iter_mut().for_each(|v| *v = f64::NAN);
-            let mut sliced = Sliced::default();
             // Twice: the second fill reuses (and must rewrite) the first's memory.
             for _ in 0..2 {
                 sliced.fill(&a);
