@@ -1146,7 +1146,8 @@ impl<const D: usize> LocalCoverage<D> {
             }
             // (All `NO_NODE` between calls: only its first call fills it.)
             head.resize(self.targets.len().next_power_of_two(), NO_NODE);
-            change.resize(self.targets.len(), 0.0);
+            // (Of a power-of-two length: the scatter masks its indices.)
+            change.resize(self.targets.len().next_power_of_two(), 0.0);
             let (next, free, free_ids) = self.index(&nodes, head);
             let local = NodeSet { nodes: &nodes, head, next: &next, free: &free, free_ids: &free_ids };
             let reordered = connected && self.connected_system(&local, system, order, place);
@@ -1196,8 +1197,10 @@ impl<const D: usize> LocalCoverage<D> {
             // counted: take the tracked path, which costs what it touches.
             let per_node = self.sites.as_ref().map_or(0, |s| s.idx.len() / self.targets.len().max(1));
             if nodes.len().saturating_mul(per_node) >= self.targets.len() {
+                let mask = change.len() - 1;
+                let change_all = &mut change[..=mask];
                 for (n, d) in nodes.iter().zip(delta) {
-                    self.for_each_target(n, |t, k| change[t] += k * d);
+                    self.for_each_target(n, |t, k| change_all[t & mask] += k * d);
                 }
                 let mut gain = 0.0;
                 for (t, ((c, raw), mu)) in change.iter_mut().zip(&self.mu_raw).zip(&self.mu).enumerate() {
