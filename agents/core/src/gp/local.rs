@@ -762,8 +762,12 @@ impl<const D: usize> LocalCoverage<D> {
         if let Some(sites) = &self.sites {
             match probe.site {
                 Some(site) => {
+                    // (Heads of a power-of-two length: masked, not checked.)
+                    assert!(set.head.len().is_power_of_two(), "a node set's site heads are of a power-of-two length");
+                    let mask = set.head.len() - 1;
+                    let head = &set.head[..=mask];
                     for (t, k) in sites.of(site) {
-                        let mut j = set.head[t];
+                        let mut j = head[t & mask];
                         while j != NO_NODE {
                             f(j as usize, k);
                             j = set.next[j as usize];
