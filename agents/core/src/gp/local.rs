@@ -455,18 +455,22 @@ fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: 
 /// kernel value of each point `t` of `idx` (with `k`) that holds a node
 /// (`head[t] != NO_NODE`), without a branch (whether a point holds one is
 /// not predictable); returns the new length. `head` is of a power-of-two
-/// length; `cols` and `vals` have room for every point.
+/// length; `cols` and `vals` are of one power-of-two length, with room
+/// for every point.
 #[inline]
 fn gather_present(head: &[u32], idx: &[u32], k: &[f64], cols: &mut [u32], vals: &mut [f64], mut len: usize) -> usize {
     assert!(head.len().is_power_of_two(), "a node set's site heads are of a power-of-two length");
     let mask = head.len() - 1;
     let head = &head[..=mask];
-    let room = cols.len().min(vals.len());
-    let (cols, vals) = (&mut cols[..room], &mut vals[..room]);
+    assert!(cols.len().is_power_of_two() && cols.len() == vals.len(), "a row's buffers are of one power-of-two length");
+    // (Each entry is written at `len`, at most the entries read so far, so
+    // within the buffers' room for every point: masked, not checked.)
+    let room = cols.len() - 1;
+    let (cols, vals) = (&mut cols[..=room], &mut vals[..=room]);
     for (&t, &kt) in idx.iter().zip(k) {
         let j = head[t as usize & mask];
-        cols[len] = j;
-        vals[len] = kt;
+        cols[len & room] = j;
+        vals[len & room] = kt;
         len += usize::from(j != NO_NODE);
     }
     len
@@ -861,11 +865,13 @@ impl<const D: usize> LocalCoverage<D> {
             // node's own point is written between the entries before and
             // after it (with the noise on the diagonal), so the loops do
             // not test for it.
-            if m.row_cols.len() < e - s {
-                m.row_cols.resize(e - s, 0);
-                m.row_vals.resize(e - s, 0.0);
+            // (Of a power-of-two length: `gather_present` masks its writes.)
+            let room = (e - s).next_power_of_two();
+            if m.row_cols.len() < room {
+                m.row_cols.resize(room, 0);
+                m.row_vals.resize(room, 0.0);
             }
-            let (cols, vals) = (&mut m.row_cols[..e - s], &mut m.row_vals[..e - s]);
+            let (cols, vals) = (&mut m.row_cols[..room], &mut m.row_vals[..room]);
             let len = if me == u32::MAX {
                 // (No diagonal from the list: the row as listed.)
                 gather_present(set.head, &sites.idx[s..e], &sites.k[s..e], cols, vals, 0)
