@@ -1212,10 +1212,29 @@ impl<const D: usize> LocalCoverage<D> {
                 for (n, d) in nodes.iter().zip(delta) {
                     self.for_each_target(n, |t, k| change_all[t & mask] += k * d);
                 }
+                // An untouched point (`c == 0`) adds exactly 0 (its `mu` is
+                // `clamp01(mu_raw)`, and `gain + 0` is `gain`): only the
+                // touched ones are summed, in the same order, and only they
+                // need resetting. (A weight of 1 multiplies exactly.)
                 let mut gain = 0.0;
-                for (t, ((c, raw), mu)) in change.iter_mut().zip(&self.mu_raw).zip(&self.mu).enumerate() {
-                    gain += weights.map_or(1.0, |w| w[t]) * (clamp01(raw + *c) - mu).max(0.0);
-                    *c = 0.0;
+                let points = change.iter_mut().zip(self.mu_raw.iter().zip(&self.mu));
+                match weights {
+                    None => {
+                        for (c, (raw, mu)) in points {
+                            if *c != 0.0 {
+                                gain += (clamp01(raw + *c) - mu).max(0.0);
+                                *c = 0.0;
+                            }
+                        }
+                    }
+                    Some(w) => {
+                        for ((c, (raw, mu)), w) in points.zip(w) {
+                            if *c != 0.0 {
+                                gain += w * (clamp01(raw + *c) - mu).max(0.0);
+                                *c = 0.0;
+                            }
+                        }
+                    }
                 }
                 return (gain, direct);
             }
