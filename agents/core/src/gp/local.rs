@@ -394,6 +394,28 @@ impl Sliced {
     }
 }
 
+/// `a . b` over their common length, in four running sums (entry `k`
+/// into sum `k % 4`) added as `(s0 + s1) + (s2 + s3)`: four chains of
+/// dependent additions instead of one, which bound a single sum's speed
+/// (an addition's latency per entry).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let (ac, bc) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ar, br) = (ac.remainder(), bc.remainder());
+    let mut s = [0.0f64; 4];
+    for (x, y) in ac.zip(bc) {
+        for l in 0..4 {
+            s[l] += x[l] * y[l];
+        }
+    }
+    for (l, (x, y)) in ar.iter().zip(br).enumerate() {
+        s[l] += x * y;
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
 /// Conjugate gradients for `A x = b` from `x`'s initial value; stops at
 /// `|r| <= tol |b|`. Returns whether it got there (not on running out of
 /// iterations, or on a direction with `p^T A p <= 0`: `A` not positive
@@ -413,35 +435,34 @@ fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: 
         a.mul(&p, &mut ax);
         b.iter().zip(&ax).map(|(b, ax)| b - ax).collect()
     };
-    let b_norm2: f64 = b.iter().map(|v| v * v).sum();
+    let b_norm2 = dot(b, b);
     if b_norm2 == 0.0 {
         x.iter_mut().for_each(|v| *v = 0.0);
         return true;
     }
     let stop = tol * tol * b_norm2;
     p[..n].copy_from_slice(&r);
-    let mut rr: f64 = r.iter().map(|v| v * v).sum();
+    let mut rr = dot(&r, &r);
     let mut ap = ax;
     for _ in 0..max_iter {
         if rr <= stop {
             break;
         }
         a.mul(&p, &mut ap);
-        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
+        let pap = dot(&p[..n], &ap);
         if pap <= 0.0 {
             break;
         }
         let step = rr / pap;
-        // (Through iterators: no bounds checks, and the updates of `x`
-        // vectorise; `rr_new` sums in the same order as ever.)
+        // (Through iterators: no bounds checks, and the updates
+        // vectorise.)
         for (x, p) in x.iter_mut().zip(&p[..n]) {
             *x += step * p;
         }
-        let mut rr_new = 0.0;
         for (r, ap) in r.iter_mut().zip(&ap) {
             *r -= step * ap;
-            rr_new += *r * *r;
         }
+        let rr_new = dot(&r, &r);
         let beta = rr_new / rr;
         rr = rr_new;
         for (p, r) in p[..n].iter_mut().zip(&r) {
