@@ -12,6 +12,8 @@
 //! factorization can cost more than the iterations; the caller gives a
 //! budget and this solver declines beyond it.
 
+use super::dot;
+
 /// The order that numbers the unknowns along the matrix's graph (reverse
 /// Cuthill-McKee, from a pseudo-peripheral node of each connected part):
 /// `order[new] = old`.
@@ -173,20 +175,6 @@ pub(super) fn solve_in(
             }
         }
     }
-    let dot = |a: &[f64], b: &[f64]| -> f64 {
-        let mut acc = [0.0f64; 4];
-        let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
-        let (ar, br) = (a4.remainder(), b4.remainder());
-        for (x, y) in a4.zip(b4) {
-            for k in 0..4 {
-                acc[k] += x[k] * y[k];
-            }
-        }
-        for (k, (x, y)) in ar.iter().zip(br).enumerate() {
-            acc[k] += x * y;
-        }
-        (acc[0] + acc[1]) + (acc[2] + acc[3])
-    };
     for i in 0..n {
         let fi = first[i];
         for j in fi..i {

@@ -5,7 +5,7 @@
 use crate::error::CoreError;
 use crate::math::{floor_i64, Vector};
 
-use super::{clamp01, envelope, CoverageModel, GpParams, Sample};
+use super::{clamp01, dot, envelope, CoverageModel, GpParams, Sample};
 
 /// A uniform grid with CSR buckets, for radius-`R` neighbour queries.
 #[derive(Debug, Clone)]
@@ -392,28 +392,6 @@ impl Sliced {
             }
         }
     }
-}
-
-/// `a . b` over their common length, in four running sums (entry `k`
-/// into sum `k % 4`) added as `(s0 + s1) + (s2 + s3)`: four chains of
-/// dependent additions instead of one, which bound a single sum's speed
-/// (an addition's latency per entry).
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let (ac, bc) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ar, br) = (ac.remainder(), bc.remainder());
-    let mut s = [0.0f64; 4];
-    for (x, y) in ac.zip(bc) {
-        for l in 0..4 {
-            s[l] += x[l] * y[l];
-        }
-    }
-    for (l, (x, y)) in ar.iter().zip(br).enumerate() {
-        s[l] += x * y;
-    }
-    (s[0] + s[1]) + (s[2] + s[3])
 }
 
 /// Conjugate gradients for `A x = b` from `x`'s initial value; stops at

@@ -117,6 +117,29 @@ pub trait CoverageModel<const D: usize>: Send + Sync {
     fn params(&self) -> GpParams;
 }
 
+/// `a . b` over their common length, in four running sums (entry `k`
+/// into sum `k % 4`) added as `(s0 + s1) + (s2 + s3)`: four chains of
+/// dependent additions instead of one, which bound a single sum's speed
+/// (an addition's latency per entry). The direct solver's factorization
+/// and conjugate gradients both sum this way.
+#[inline]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let (ac, bc) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ar, br) = (ac.remainder(), bc.remainder());
+    let mut s = [0.0f64; 4];
+    for (x, y) in ac.zip(bc) {
+        for l in 0..4 {
+            s[l] += x[l] * y[l];
+        }
+    }
+    for (l, (x, y)) in ar.iter().zip(br).enumerate() {
+        s[l] += x * y;
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
 #[inline]
 pub(crate) fn clamp01(v: f64) -> f64 {
     v.clamp(0.0, 1.0)
