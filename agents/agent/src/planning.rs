@@ -710,6 +710,13 @@ impl<const D: usize> Agent<D> {
         match planned {
             None => {}
             Some(Ok(path)) => {
+                tracing::debug!(
+                    "planned to {:?}: {:.1} m ({} G {:.2})",
+                    best.as_slice(),
+                    bestshot_core::shortest::path_length(&path),
+                    if goal_moved { "a new goal" } else { "a blocked path" },
+                    self.swarm.as_ref().map_or(0.0, |s| s.best().1)
+                );
                 self.replans += 1;
                 self.path = path;
                 self.path_progress = 0;
