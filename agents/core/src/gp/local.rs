@@ -399,35 +399,53 @@ impl Sliced {
 /// iterations, or on a direction with `p^T A p <= 0`: `A` not positive
 /// definite).
 fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize) -> bool {
+    conjugate_gradient_in(a, b, x, tol, max_iter, &mut CgWork::default())
+}
+
+/// The vectors of [`conjugate_gradient`], kept between calls.
+#[derive(Debug, Default)]
+struct CgWork {
+    p: Vec<f64>,
+    ap: Vec<f64>,
+    r: Vec<f64>,
+}
+
+/// [`conjugate_gradient`] in the vectors of `work` (their contents on
+/// entry do not matter).
+fn conjugate_gradient_in(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: usize, work: &mut CgWork) -> bool {
     let n = b.len();
-    // The vectors `mul` reads have its length.
+    let CgWork { p, ap, r } = work;
+    // The vectors `mul` reads have its length (zero beyond `n`).
     let padded = a.x_len();
-    let mut p = vec![0.0; padded];
+    p.clear();
+    p.resize(padded, 0.0);
     p[..n].copy_from_slice(x);
-    let mut ax = vec![0.0; n];
+    ap.clear();
+    ap.resize(n, 0.0);
     // From zero (every candidate's start) the residual is `b` itself:
     // `A 0` sums only zeros, and `b - 0` is `b`, bit for bit.
-    let mut r: Vec<f64> = if x.iter().all(|&v| v == 0.0) {
-        b.to_vec()
+    r.clear();
+    if x.iter().all(|&v| v == 0.0) {
+        r.extend_from_slice(b);
     } else {
-        a.mul(&p, &mut ax);
-        b.iter().zip(&ax).map(|(b, ax)| b - ax).collect()
-    };
+        a.mul(p, ap);
+        r.extend(b.iter().zip(ap.iter()).map(|(b, ax)| b - ax));
+    }
     let b_norm2 = dot(b, b);
     if b_norm2 == 0.0 {
         x.iter_mut().for_each(|v| *v = 0.0);
         return true;
     }
     let stop = tol * tol * b_norm2;
-    p[..n].copy_from_slice(&r);
-    let mut rr = dot(&r, &r);
-    let mut ap = ax;
+    p[..n].copy_from_slice(r);
+    let mut rr = dot(r, r);
+    let (p, ap, r) = (&mut p[..], &mut ap[..], &mut r[..]);
     for _ in 0..max_iter {
         if rr <= stop {
             break;
         }
-        a.mul(&p, &mut ap);
-        let pap = dot(&p[..n], &ap);
+        a.mul(p, ap);
+        let pap = dot(&p[..n], ap);
         if pap <= 0.0 {
             break;
         }
@@ -437,13 +455,13 @@ fn conjugate_gradient(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_iter: 
         for (x, p) in x.iter_mut().zip(&p[..n]) {
             *x += step * p;
         }
-        for (r, ap) in r.iter_mut().zip(&ap) {
+        for (r, ap) in r.iter_mut().zip(ap.iter()) {
             *r -= step * ap;
         }
-        let rr_new = dot(&r, &r);
+        let rr_new = dot(r, r);
         let beta = rr_new / rr;
         rr = rr_new;
-        for (p, r) in p[..n].iter_mut().zip(&r) {
+        for (p, r) in p[..n].iter_mut().zip(r.iter()) {
             *p = r + beta * *p;
         }
     }
@@ -615,6 +633,13 @@ struct Scratch {
     /// by index, with no call that could grow them in the walk.
     near_prior: Vec<u32>,
     near_noise: Vec<f64>,
+    /// Conjugate gradients' vectors.
+    cg: CgWork,
+    /// The local node set's site chains.
+    next: Vec<u32>,
+    /// The local right-hand side, and its reordering.
+    residual: Vec<f64>,
+    reordered_residual: Vec<f64>,
 }
 
 thread_local! {
@@ -977,10 +1002,12 @@ impl<const D: usize> LocalCoverage<D> {
         }
     }
 
-    /// Site chains (`head` must be all `NO_NODE`, of target size), and
-    /// buckets over the nodes on no target point.
-    fn index(&self, nodes: &[Node<D>], head: &mut [u32]) -> (Vec<u32>, Buckets<D>, Vec<u32>) {
-        let mut next = vec![NO_NODE; nodes.len()];
+    /// Site chains (`head` must be all `NO_NODE`, of target size; the
+    /// chains' links into `next`, whose contents on entry do not matter),
+    /// and buckets over the nodes on no target point.
+    fn index(&self, nodes: &[Node<D>], head: &mut [u32], next: &mut Vec<u32>) -> (Buckets<D>, Vec<u32>) {
+        next.clear();
+        next.resize(nodes.len(), NO_NODE);
         let mut free_ids = Vec::new();
         for (i, n) in nodes.iter().enumerate() {
             match n.site {
@@ -1028,7 +1055,7 @@ impl<const D: usize> LocalCoverage<D> {
             free.starts = vec![0; n_cells + 1];
             free.fill(points);
         }
-        (next, free, free_ids)
+        (free, free_ids)
     }
 
     /// A candidate's samples merged into nodes, like [`merge_samples`], but
@@ -1039,13 +1066,14 @@ impl<const D: usize> LocalCoverage<D> {
     fn merge_candidate(&self, samples: &[Sample<D>], pos: &mut Vec<u32>) -> Vec<Node<D>> {
         let noise = self.params.sigma_n * self.params.sigma_n;
         if self.sites.is_none() {
-            return merge_samples(samples, noise, false, &self.normals);
+            let kept: Vec<Sample<D>> = samples.iter().filter(|s| self.keep(s)).copied().collect();
+            return merge_samples(&kept, noise, false, &self.normals);
         }
         pos.resize(self.targets.len(), NO_NODE);
         let mut nodes: Vec<Node<D>> = Vec::with_capacity(samples.len());
-        let mut counts: Vec<f64> = Vec::with_capacity(samples.len());
         let mut rest: Vec<Sample<D>> = Vec::new();
-        for s in samples {
+        // (A site node's `noise` counts its observations until the end.)
+        for s in samples.iter().filter(|s| self.keep(s)) {
             let Some(site) = s.site.filter(|&i| self.targets.get(i as usize) == Some(&s.x)) else {
                 rest.push(*s);
                 continue;
@@ -1053,17 +1081,22 @@ impl<const D: usize> LocalCoverage<D> {
             let at = pos[site as usize];
             if at == NO_NODE {
                 pos[site as usize] = nodes.len() as u32;
-                nodes.push(Node { x: s.x, y: s.y, noise, site: Some(site), normal: Some(self.normals[site as usize]) });
-                counts.push(1.0);
+                nodes.push(Node {
+                    x: s.x,
+                    y: s.y,
+                    noise: 1.0,
+                    site: Some(site),
+                    normal: Some(self.normals[site as usize]),
+                });
             } else if nodes[at as usize].y == s.y {
-                counts[at as usize] += 1.0;
+                nodes[at as usize].noise += 1.0;
             } else {
                 rest.push(*s);
             }
         }
-        for (n, c) in nodes.iter_mut().zip(counts) {
+        for n in &mut nodes {
             pos[n.site.unwrap_or_default() as usize] = NO_NODE;
-            n.noise = noise / c;
+            n.noise = noise / n.noise;
         }
         nodes.extend(merge_samples(&rest, noise, true, &self.normals));
         nodes
@@ -1081,11 +1114,6 @@ impl<const D: usize> LocalCoverage<D> {
         weights: Option<&[f64]>,
         connected: bool,
     ) -> (f64, bool) {
-        let mut kept: Vec<Sample<D>> = Vec::with_capacity(candidate.len());
-        kept.extend(candidate.iter().filter(|s| self.keep(s)));
-        if kept.is_empty() {
-            return (0.0, false);
-        }
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
             let Scratch {
@@ -1101,8 +1129,16 @@ impl<const D: usize> LocalCoverage<D> {
                 place,
                 near_prior,
                 near_noise,
+                cg,
+                next,
+                residual,
+                reordered_residual,
             } = &mut *scratch;
-            let new_nodes = self.merge_candidate(&kept, merge_pos);
+            // (Only the samples within the target's box count.)
+            let new_nodes = self.merge_candidate(candidate, merge_pos);
+            if new_nodes.is_empty() {
+                return (0.0, false);
+            }
             let prior = self.prior_set();
             // A new node on a target point that already holds a prior node
             // with the same label is one more observation of it: merging
@@ -1117,7 +1153,7 @@ impl<const D: usize> LocalCoverage<D> {
             near_prior.resize(self.nodes.len(), 0);
             near_noise.resize(self.nodes.len(), 0.0);
             let mut nodes: Vec<Node<D>> = Vec::with_capacity(2 * new_nodes.len());
-            let mut residual = Vec::with_capacity(2 * new_nodes.len());
+            residual.clear();
             let mut n_near = 0;
             for n in &new_nodes {
                 let mut m_p = 0.0;
@@ -1157,8 +1193,8 @@ impl<const D: usize> LocalCoverage<D> {
             head.resize(self.targets.len().next_power_of_two(), NO_NODE);
             // (Of a power-of-two length: the scatter masks its indices.)
             change.resize(self.targets.len().next_power_of_two(), 0.0);
-            let (next, free, free_ids) = self.index(&nodes, head);
-            let local = NodeSet { nodes: &nodes, head, next: &next, free: &free, free_ids: &free_ids };
+            let (free, free_ids) = self.index(&nodes, head, next);
+            let local = NodeSet { nodes: &nodes, head, next, free: &free, free_ids: &free_ids };
             let reordered = connected && self.connected_system(&local, system, order, place);
             if !reordered {
                 self.system_into(&local, system);
@@ -1171,7 +1207,9 @@ impl<const D: usize> LocalCoverage<D> {
             // The connected system's rows are in its own order.
             if reordered {
                 nodes = order.iter().map(|&i| nodes[i as usize]).collect();
-                residual = order.iter().map(|&i| residual[i as usize]).collect();
+                reordered_residual.clear();
+                reordered_residual.extend(order.iter().map(|&i| residual[i as usize]));
+                std::mem::swap(residual, reordered_residual);
             }
             // Factored directly when that costs at most what conjugate
             // gradients would (the usual case in 2D, where the unknowns lie
@@ -1181,20 +1219,12 @@ impl<const D: usize> LocalCoverage<D> {
             // candidate; the prior solve below guards itself.
             let budget = budget_iterations * system.cols.len() as f64;
             let direct = budget_iterations > 0.0
-                && envelope::solve_in(
-                    envelope,
-                    &system.starts,
-                    &system.cols,
-                    &system.vals,
-                    &residual,
-                    budget,
-                    solution,
-                );
+                && envelope::solve_in(envelope, &system.starts, &system.cols, &system.vals, residual, budget, solution);
             if !direct {
                 solution.clear();
                 solution.resize(nodes.len(), 0.0);
                 sliced.fill(system);
-                let _ = conjugate_gradient(sliced, &residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER);
+                let _ = conjugate_gradient_in(sliced, residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER, cg);
             }
             let delta = &solution[..];
             // Change of the posterior mean at the target points near L. An
@@ -1314,7 +1344,8 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
             }
         }
         let mut head = vec![NO_NODE; self.targets.len().next_power_of_two()];
-        let (next, free, free_ids) = self.index(&self.nodes, &mut head);
+        let mut next = Vec::new();
+        let (free, free_ids) = self.index(&self.nodes, &mut head, &mut next);
         self.site_head = head;
         self.site_next = next;
         self.free_buckets = free;
