@@ -24,7 +24,7 @@ use nalgebra::Vector3;
 use std::time::Duration;
 
 fn gp() -> GpParams {
-    GpParams { sigma_l: 0.5, ..GpParams::default() }
+    common::gp(0.5)
 }
 
 fn scorer(method: Method, rays: usize, resolution: f64, prior: bool) -> Scorer<3> {

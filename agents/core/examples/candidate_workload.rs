@@ -28,12 +28,13 @@ use bestshot_core::scorer::{Method, Scorer, View};
 use nalgebra::Vector3;
 use std::process::ExitCode;
 
-const USAGE: &str = "usage: candidate_workload fresh|after|solve [N] [SIGMA_L] (N: a positive count of rounds of \
-                     the 16 candidates, or of solves; default 1000, or 10 solves; SIGMA_L: the GP's length scale \
-                     in m, default 0.5, as the benches)";
+const USAGE: &str = "usage: candidate_workload fresh|after|solve [N] [SIGMA_L] [CUTOFF] (N: a positive count of \
+                     rounds of the 16 candidates, or of solves; default 1000, or 10 solves; SIGMA_L: the GP's \
+                     length scale in m, default 0.5, as the benches; CUTOFF: the kernel's cutoff, in (0, 1), \
+                     default 1e-3, as the benches)";
 
-fn scorer(prior: bool, sigma_l: f64) -> Scorer<3> {
-    let gp = GpParams { sigma_l, ..GpParams::default() };
+fn scorer(prior: bool, sigma_l: f64, cutoff: f64) -> Scorer<3> {
+    let gp = GpParams { cutoff, ..common::gp(sigma_l) };
     let mut s =
         Scorer::new(common::target(0.5), &common::camera(16), MetricParams::default(), gp, Method::Fast).unwrap();
     s.set_obstacles(&common::obstacles());
@@ -52,7 +53,7 @@ fn main() -> ExitCode {
         return ExitCode::SUCCESS;
     }
     let mode = args.first().map(String::as_str).unwrap_or("");
-    if !matches!(mode, "fresh" | "after" | "solve") || args.len() > 3 {
+    if !matches!(mode, "fresh" | "after" | "solve") || args.len() > 4 {
         eprintln!("{USAGE}: got {args:?}");
         return ExitCode::FAILURE;
     }
@@ -78,7 +79,15 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let s = scorer(mode != "fresh", sigma_l);
+    let cutoff = match args.get(3).map(|a| a.parse::<f64>()) {
+        None => GpParams::default().cutoff,
+        Some(Ok(c)) if c > 0.0 && c < 1.0 => c,
+        Some(_) => {
+            eprintln!("{USAGE}: CUTOFF must be in (0, 1), got {:?}", args[3]);
+            return ExitCode::FAILURE;
+        }
+    };
+    let s = scorer(mode != "fresh", sigma_l, cutoff);
     let look = s.default_look_at();
     let start = std::time::Instant::now();
     let mut sum = 0.0;

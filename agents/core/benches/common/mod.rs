@@ -1,6 +1,7 @@
 //! Scenes shared by the benches (and `examples/raycast_workload.rs`).
 
 use bestshot_core::camera::{Camera, CameraParams};
+use bestshot_core::gp::GpParams;
 use bestshot_core::math::{Frame, Vector};
 use bestshot_core::occupancy::StaticOccupancy;
 use bestshot_core::target::Target;
@@ -12,6 +13,13 @@ use nalgebra::{Vector2, Vector3};
 pub fn target(resolution: f64) -> Target<3> {
     Target::from_boxes(&[(Vector3::new(10.0, 20.0, 0.0), Vector3::new(20.0, 21.0, 10.0))], resolution, Some(0.0))
         .unwrap()
+}
+
+/// The paper-3d missions' GP (`[gp]` of `deploy/missions/paper-3d.toml`)
+/// at the length scale `sigma_l` (theirs is 0.5 m).
+#[allow(dead_code)]
+pub fn gp(sigma_l: f64) -> GpParams {
+    GpParams { sigma_n: 0.2, sigma_l, sigma_f: 1.0, ..GpParams::default() }
 }
 
 /// The paper's 3D obstacle, in front of the target, on a 0.5 m map.
