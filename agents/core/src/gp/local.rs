@@ -1058,8 +1058,9 @@ impl<const D: usize> LocalCoverage<D> {
         (free, free_ids)
     }
 
-    /// A candidate's samples merged into nodes, like [`merge_samples`], but
-    /// without sorting the samples on target points: those merge through
+    /// A candidate's samples within the target's box ([`Self::keep`])
+    /// merged into nodes, like [`merge_samples`], but without sorting the
+    /// samples on target points: those merge through
     /// `pos` (target index -> node, all `NO_NODE` on entry and on return),
     /// in the order first met. The rest (free samples, and any sample whose
     /// point is not its target point's) go through [`merge_samples`].
