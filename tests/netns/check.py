@@ -98,15 +98,38 @@ if scenario == "late-joiner":
         check(t is not None, f"{late} never held the others' map and coverage")
         row["converge_s"] = t
     mine = [p for p in r["photos"] if p["robot"] == late]
+
+    def heard_all_before(p):
+        """Whether the late joiner, in its last state before photo p (the
+        photo's time is on its own clock), had heard every photo that each
+        other robot had taken 1 s before (by wall time: the robots' clocks
+        start apart)."""
+        before = [e for e in states if e["agent"] == late and e["t"] <= p["time_s"]]
+        if not before:
+            return False
+        last = before[-1]
+        for o in others:
+            theirs = [e for e in states if e["agent"] == o and e["unix_s"] <= last["unix_s"] - 1.0]
+            taken = theirs[-1]["photos"] if theirs else 0
+            heard = next((h["photos"] for h in last["heard"] if h["source"] == o), 0)
+            if heard < taken:
+                return False
+        return True
+
     # A photo mostly of ground the others had covered is a failure to
     # catch up only if the late joiner did not know it: its own predicted
-    # gain (its record at the base station) counted that ground as new. A
-    # photo it knew would add little new (the best view left) is not.
+    # gain (its record at the base station) counted that ground as new,
+    # and it had not heard every photo the others had taken by then. A
+    # photo it knew would add little new (the best view left) is not; nor
+    # is one taken with every earlier photo merged, whose points its
+    # belief still held uncovered (where a photo's edge leaves the belief
+    # below what the judge counts, a lone robot photographs again too).
     predicted = {p["photo"]: p["predicted_gain"] for p in base if p["source"] == late}
     dup = [dict(p, predicted_gain=predicted.get(p["photo"])) for p in mine
            if 2 * p["already_by_others"] > p["captured_points"]
            and (predicted.get(p["photo"]) is None
-                or predicted[p["photo"]] > p["new_points"] + 0.5 * p["already_by_others"])]
+                or predicted[p["photo"]] > p["new_points"] + 0.5 * p["already_by_others"])
+           and not heard_all_before(p)]
     check(not dup, f"{late} photographed what the others covered, as if it were new: {dup}")
     print(f"late-joiner: {late} up {joined - events['started_late'] if joined else None} s after its start, "
           f"held the fleet's map and coverage {t} s later; {len(mine)} photos, {len(dup)} of covered ground")
