@@ -101,10 +101,10 @@ if scenario == "late-joiner":
 
     def heard_all_before(p):
         """Whether the late joiner, in its last state before photo p (the
-        photo's time is on its own clock), had heard every photo that each
-        other robot had taken 1 s before (by wall time: the robots' clocks
-        start apart)."""
-        before = [e for e in states if e["agent"] == late and e["t"] <= p["time_s"]]
+        last one that counts fewer of its own photos than p's number plus
+        one: the robots' clocks differ, states' wall times do not), had
+        heard every photo that each other robot had taken 1 s before."""
+        before = [e for e in states if e["agent"] == late and e["photos"] <= p["photo"]]
         if not before:
             return False
         last = before[-1]
