@@ -5,6 +5,7 @@
 #   late-joiner     a third robot starts 20 s of mission time in, after
 #                   the fleet's first photo; it must hold the others' map
 #                   and coverage, and photograph none of what they covered
+#                   as if it were new before it had heard their photos
 #   partition       robot-1's link is cut for longer than the lease, then
 #                   healed; robots have routers of their own
 #   router-restart  the base station's router is killed (SIGKILL) mid-
