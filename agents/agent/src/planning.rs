@@ -711,7 +711,7 @@ impl<const D: usize> Agent<D> {
             None => {}
             Some(Ok(path)) => {
                 tracing::debug!(
-                    "planned to {:?}: {:.1} m ({} G {:.2})",
+                    "planned to {:?}: {:.1} m ({}, the swarm's G {:.2})",
                     best.as_slice(),
                     bestshot_core::shortest::path_length(&path),
                     if goal_moved { "a new goal" } else { "a blocked path" },
