@@ -5,6 +5,7 @@
 use crate::error::CoreError;
 use crate::math::{floor_i64, Vector};
 
+use super::posterior::{SiteCovariance, POSTERIOR_REACH};
 use super::{clamp01, dot, envelope, CoverageModel, GpParams, Sample};
 
 /// A uniform grid with CSR buckets, for radius-`R` neighbour queries.
@@ -642,6 +643,18 @@ struct Scratch {
     reordered_residual: Vec<f64>,
 }
 
+/// The parts of [`Scratch`] that [`LocalCoverage::gain_posterior`] works in.
+struct PosteriorWork<'a> {
+    head: &'a mut Vec<u32>,
+    next: &'a mut Vec<u32>,
+    system: &'a mut SparseSym,
+    sliced: &'a mut Sliced,
+    cg: &'a mut CgWork,
+    solution: &'a mut Vec<f64>,
+    residual: &'a mut Vec<f64>,
+    change: &'a mut Vec<f64>,
+}
+
 thread_local! {
     static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
 }
@@ -675,6 +688,11 @@ pub struct LocalCoverage<const D: usize> {
     mu: Vec<f64>,
     /// Diagonal noise the last prior solve had to add (0 if none).
     jitter: f64,
+    /// The posterior covariance between target points (3D, while every
+    /// captured node near the target lies on a target point and the prior
+    /// solve needed no jitter; `crate::gp::posterior`): a candidate whose
+    /// nodes lie on target points is scored through it.
+    posterior: Option<SiteCovariance>,
 }
 
 impl<const D: usize> LocalCoverage<D> {
@@ -723,8 +741,12 @@ impl<const D: usize> LocalCoverage<D> {
             mu_raw: vec![0.0; targets.len()],
             mu: vec![0.0; targets.len()],
             jitter: 0.0,
+            posterior: None,
         };
         me.sites = me.site_neighbours();
+        if D == 3 && me.sites.is_some() {
+            me.posterior = SiteCovariance::prior(targets, normals, &params, POSTERIOR_REACH * r);
+        }
         Ok(me)
     }
 
@@ -1140,6 +1162,16 @@ impl<const D: usize> LocalCoverage<D> {
             if new_nodes.is_empty() {
                 return (0.0, false);
             }
+            // (Nothing captured: the posterior is the kernel, which the local
+            // system holds as it is.)
+            if let Some(cov) = self.posterior.as_ref().filter(|_| !self.nodes.is_empty()) {
+                let own = new_nodes.iter().all(|n| self.on_site(n) || !self.near_target(n));
+                if own {
+                    let nodes: Vec<Node<D>> = new_nodes.into_iter().filter(|n| self.on_site(n)).collect();
+                    let work = PosteriorWork { head, next, system, sliced, cg, solution, residual, change };
+                    return (self.gain_posterior(cov, &nodes, weights, work), false);
+                }
+            }
             let prior = self.prior_set();
             // A new node on a target point that already holds a prior node
             // with the same label is one more observation of it: merging
@@ -1242,31 +1274,7 @@ impl<const D: usize> LocalCoverage<D> {
                 for (n, d) in nodes.iter().zip(delta) {
                     self.for_each_target(n, |t, k| change_all[t & mask] += k * d);
                 }
-                // An untouched point (`c == 0`) adds exactly 0 (its `mu` is
-                // `clamp01(mu_raw)`, and `gain + 0` is `gain`): only the
-                // touched ones are summed, in the same order, and only they
-                // need resetting. (A weight of 1 multiplies exactly.)
-                let mut gain = 0.0;
-                let points = change.iter_mut().zip(self.mu_raw.iter().zip(&self.mu));
-                match weights {
-                    None => {
-                        for (c, (raw, mu)) in points {
-                            if *c != 0.0 {
-                                gain += (clamp01(raw + *c) - mu).max(0.0);
-                                *c = 0.0;
-                            }
-                        }
-                    }
-                    Some(w) => {
-                        for ((c, (raw, mu)), w) in points.zip(w) {
-                            if *c != 0.0 {
-                                gain += w * (clamp01(raw + *c) - mu).max(0.0);
-                                *c = 0.0;
-                            }
-                        }
-                    }
-                }
-                return (gain, direct);
+                return (self.gain_of_change(change, weights), direct);
             }
             let mut touched: Vec<u32> = Vec::new();
             for (n, d) in nodes.iter().zip(delta) {
@@ -1288,6 +1296,158 @@ impl<const D: usize> LocalCoverage<D> {
             }
             (gain, direct)
         })
+    }
+
+    /// The gain of a change of the posterior mean at every target point
+    /// (`change`, zeroed on return).
+    fn gain_of_change(&self, change: &mut [f64], weights: Option<&[f64]>) -> f64 {
+        // An untouched point (`c == 0`) adds exactly 0 (its `mu` is
+        // `clamp01(mu_raw)`, and `gain + 0` is `gain`): only the touched
+        // ones are summed, in the same order, and only they need resetting.
+        // (A weight of 1 multiplies exactly.)
+        let mut gain = 0.0;
+        let points = change.iter_mut().zip(self.mu_raw.iter().zip(&self.mu));
+        match weights {
+            None => {
+                for (c, (raw, mu)) in points {
+                    if *c != 0.0 {
+                        gain += (clamp01(raw + *c) - mu).max(0.0);
+                        *c = 0.0;
+                    }
+                }
+            }
+            Some(w) => {
+                for ((c, (raw, mu)), w) in points.zip(w) {
+                    if *c != 0.0 {
+                        gain += w * (clamp01(raw + *c) - mu).max(0.0);
+                        *c = 0.0;
+                    }
+                }
+            }
+        }
+        gain
+    }
+
+    /// Whether `n` lies on its target point (a site of the neighbour lists).
+    fn on_site(&self, n: &Node<D>) -> bool {
+        n.site.is_some_and(|s| self.targets.get(s as usize) == Some(&n.x))
+    }
+
+    /// The gain of a candidate whose nodes all lie on target points, through
+    /// the posterior covariance `cov`: `[C_NN + Sigma_N] delta = y_N -
+    /// m_P(N)`, solved by conjugate gradients, changes the mean at point `t`
+    /// by `C(t, N) delta`.
+    fn gain_posterior(
+        &self,
+        cov: &SiteCovariance,
+        nodes: &[Node<D>],
+        weights: Option<&[f64]>,
+        w: PosteriorWork<'_>,
+    ) -> f64 {
+        let PosteriorWork { head, next, system: m, sliced, cg, solution, residual, change } = w;
+        if nodes.is_empty() {
+            return 0.0;
+        }
+        head.resize(self.targets.len().next_power_of_two(), NO_NODE);
+        change.resize(self.targets.len().next_power_of_two(), 0.0);
+        next.clear();
+        next.resize(nodes.len(), NO_NODE);
+        let site = |n: &Node<D>| n.site.unwrap_or_default() as usize;
+        for (i, n) in nodes.iter().enumerate() {
+            next[i] = head[site(n)];
+            head[site(n)] = i as u32;
+        }
+        let single = next.iter().all(|&j| j == NO_NODE);
+        self.empty_system(nodes.len(), m);
+        for (i, n) in nodes.iter().enumerate() {
+            let s = site(n) as u32;
+            let (idx, c) = cov.of(s);
+            let me = cov.me(s);
+            if single && me != u32::MAX {
+                // As `push_row`: the row's list with the absent points
+                // dropped, the diagonal written between its two halves.
+                let room = idx.len().next_power_of_two();
+                if m.row_cols.len() < room {
+                    m.row_cols.resize(room, 0);
+                    m.row_vals.resize(room, 0.0);
+                }
+                let (cols, vals) = (&mut m.row_cols[..room], &mut m.row_vals[..room]);
+                let mid = me as usize;
+                let len = gather_present(head, &idx[..mid], &c[..mid], cols, vals, 0);
+                cols[len] = i as u32;
+                vals[len] = c[mid] + n.noise;
+                let len = gather_present(head, &idx[mid + 1..], &c[mid + 1..], cols, vals, len + 1);
+                m.cols.extend_from_slice(&cols[..len]);
+                m.vals.extend_from_slice(&vals[..len]);
+            } else {
+                for (&t, &ct) in idx.iter().zip(c) {
+                    let mut j = head[t as usize];
+                    while j != NO_NODE {
+                        m.cols.push(j);
+                        m.vals.push(if j as usize == i { ct + n.noise } else { ct });
+                        j = next[j as usize];
+                    }
+                }
+                if me == u32::MAX {
+                    m.cols.push(i as u32);
+                    m.vals.push(n.noise);
+                }
+            }
+            m.starts.push(m.cols.len());
+        }
+        for n in nodes {
+            head[site(n)] = NO_NODE;
+        }
+        residual.clear();
+        residual.extend(nodes.iter().map(|n| n.y - self.mu_raw[site(n)]));
+        solution.clear();
+        solution.resize(nodes.len(), 0.0);
+        sliced.fill(m);
+        let _ = conjugate_gradient_in(sliced, residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER, cg);
+        let mask = change.len() - 1;
+        let change_all = &mut change[..=mask];
+        for (n, d) in nodes.iter().zip(solution.iter()) {
+            let (idx, c) = cov.of(site(n) as u32);
+            for (&t, &ct) in idx.iter().zip(c) {
+                change_all[t as usize & mask] += ct * d;
+            }
+        }
+        self.gain_of_change(change, weights)
+    }
+
+    /// Conditions the posterior covariance on a capture's samples (those
+    /// kept), or ends it (see [`Self::posterior`]'s field).
+    fn observe_posterior(&mut self, samples: &[Sample<D>]) {
+        if self.posterior.is_none() {
+            return;
+        }
+        if self.jitter != 0.0 {
+            self.posterior = None;
+            return;
+        }
+        let kept: Vec<Sample<D>> = samples.iter().filter(|s| self.keep(s)).copied().collect();
+        let nodes = merge_samples(&kept, self.params.sigma_n * self.params.sigma_n, true, &self.normals);
+        let mut observed = Vec::with_capacity(nodes.len());
+        for n in &nodes {
+            if self.on_site(n) {
+                observed.push((n.site.unwrap_or_default(), n.noise));
+            } else if self.near_target(n) {
+                self.posterior = None;
+                return;
+            }
+        }
+        if let Some(cov) = &mut self.posterior {
+            if !cov.observe(&observed) {
+                self.posterior = None;
+            }
+        }
+    }
+
+    /// Whether candidates are scored through the posterior covariance, and
+    /// its entries.
+    #[cfg(test)]
+    fn posterior_entries(&self) -> Option<(usize, usize)> {
+        self.posterior.as_ref().map(SiteCovariance::len)
     }
 
     fn keep(&self, s: &Sample<D>) -> bool {
@@ -1377,6 +1537,7 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         }
         self.mu = mu_raw.iter().map(|&m| clamp01(m)).collect();
         self.mu_raw = mu_raw;
+        self.observe_posterior(samples);
         Ok(())
     }
 
@@ -1434,6 +1595,60 @@ mod tests {
         let gp = LocalCoverage::new(&points, &normals, free).unwrap();
         let seen: Vec<Sample<3>> = (300..360).map(|i| Sample { x: points[i], y: 1.0, site: Some(i as u32) }).collect();
         assert!(gp.gain(&seen) > 10.0, "{}", gp.gain(&seen));
+    }
+
+    /// After photos of target points, a 3D candidate is scored through the
+    /// posterior covariance, photo by photo: it gains what the exact GP
+    /// gains, within 0.5 % (0.05 points on small gains), and what the local
+    /// system gains. A photo with an obstacle's ray end near the target ends
+    /// the table, and the local system goes on (within 1 % of the exact GP).
+    #[test]
+    fn the_posterior_covariance_gains_what_the_exact_gp_gains() {
+        let (points, normals) = faces();
+        let params = GpParams { sigma_l: 0.5, ..GpParams::default() };
+        let mut gp = LocalCoverage::new(&points, &normals, params).unwrap();
+        let mut exact = crate::gp::ExactCoverage::new(&points, &normals, params).unwrap();
+        // Points `i, k` of face 0 in a rectangle, seen `times` times.
+        let patch = |i: std::ops::Range<usize>, k: std::ops::Range<usize>, times: usize| -> Vec<Sample<3>> {
+            let mut out = Vec::new();
+            for i in i {
+                for k in k.clone() {
+                    let t = i * 21 + k;
+                    out.extend(std::iter::repeat_n(Sample { x: points[t], y: 1.0, site: Some(t as u32) }, times));
+                }
+            }
+            out
+        };
+        let miss = |x: f64, z: f64| Sample { x: Vector3::new(x, -6.0, z), y: 0.0, site: None };
+        let cands: Vec<Vec<Sample<3>>> = vec![
+            patch(0..8, 0..8, 1),
+            patch(4..14, 2..10, 2),
+            patch(10..21, 10..21, 1),
+            [patch(12..16, 0..6, 1), vec![miss(3.0, 3.0), miss(3.5, 3.0)]].concat(),
+            patch(0..21, 18..21, 1),
+        ];
+        let check = |gp: &LocalCoverage<3>, exact: &crate::gp::ExactCoverage<3>, rel: f64, label: &str| {
+            let local = LocalCoverage { posterior: None, ..gp.clone() };
+            for (c, cand) in cands.iter().enumerate() {
+                let (g, e, l) = (gp.gain(cand), exact.gain(cand), local.gain(cand));
+                let tol = (rel * e).max(0.05);
+                assert!((g - e).abs() <= tol, "{label}, candidate {c}: {g} against the exact {e}");
+                assert!((g - l).abs() <= 2.0 * tol, "{label}, candidate {c}: {g} against the local system's {l}");
+            }
+        };
+        for (n, photo) in [patch(2..10, 0..9, 3), patch(6..15, 5..14, 1), patch(14..21, 0..21, 2)].iter().enumerate() {
+            gp.capture(photo).unwrap();
+            exact.capture(photo).unwrap();
+            let (used, kept) = gp.posterior_entries().expect("photos of target points keep the table");
+            assert!(used < kept, "photo {n}: {used} of {kept} entries read");
+            check(&gp, &exact, 0.005, &format!("after {} photos", n + 1));
+        }
+        // An obstacle's ray end 0.4 m in front of face 0.
+        let near = [Sample { x: Vector3::new(5.0, -0.4, 5.0), y: 0.0, site: None }];
+        gp.capture(&near).unwrap();
+        exact.capture(&near).unwrap();
+        assert!(gp.posterior_entries().is_none(), "a ray end near the target ends the table");
+        check(&gp, &exact, 0.01, "after an obstacle's ray end");
     }
 
     #[test]

@@ -57,7 +57,13 @@
 //! along outlines and the system's envelope is narrow, it is factored
 //! directly by Cholesky after a reverse Cuthill-McKee ordering
 //! (`envelope`); in 3D, or where the envelope is wide, it is solved by
-//! conjugate gradients. `tests/gp_fast_vs_exact.rs` checks the two paths rank candidates
+//! conjugate gradients. In 3D, once something is captured, a candidate
+//! whose nodes all lie on target points skips the prior's nodes: `posterior`
+//! keeps the GP's covariance between target points given the captured
+//! nodes, updated photo by photo, and the candidate's system holds only its
+//! own nodes (`[C_NN + Sigma_N] delta = y_N - m_P(N)`, exact but for the
+//! covariance's truncation; about half the work of the local system after a
+//! photo, and closer to the exact GP). `tests/gp_fast_vs_exact.rs` checks the two paths rank candidates
 //! alike and agree on the gain within 2 %.
 
 //!
@@ -66,7 +72,8 @@
 //! `kernel` (the hyperparameters and the RBF kernel of eq. 11), `dense`
 //! (an exact GP by Cholesky), `fit` (the negative log-likelihood fit of
 //! the hyperparameters), `exact` (the reference coverage belief) and
-//! `local` (the fast one).
+//! `local` (the fast one) and `posterior` (the fast one's covariance
+//! between target points, in 3D).
 
 use crate::error::CoreError;
 use crate::math::Vector;
@@ -77,6 +84,7 @@ mod exact;
 mod fit;
 mod kernel;
 mod local;
+mod posterior;
 
 pub use dense::DenseGp;
 pub use exact::ExactCoverage;
