@@ -494,6 +494,39 @@ fn gather_present(head: &[u32], idx: &[u32], k: &[f64], cols: &mut [u32], vals: 
     len
 }
 
+/// Appends to `m`'s last row node `i`'s row of a system over nodes on
+/// target points, at most one on each: its point's list (`idx`, `k`, the
+/// point itself at `me`, `u32::MAX` if absent) with the points holding no
+/// node (`head`) dropped, and `noise` on the diagonal.
+#[inline(always)]
+fn push_listed_row(head: &[u32], idx: &[u32], k: &[f64], me: u32, i: usize, noise: f64, m: &mut SparseSym) {
+    // The row is gathered in a buffer (unlike the matrix's own memory, it
+    // needs no zeroing per row), through a power-of-two-long `head`, each
+    // index masked to its length: that proves it in bounds without a
+    // comparison per entry. The node's own point is written between the
+    // entries before and after it (with the noise on the diagonal), so the
+    // loops do not test for it.
+    // (Of a power-of-two length: `gather_present` masks its writes.)
+    let room = idx.len().next_power_of_two();
+    if m.row_cols.len() < room {
+        m.row_cols.resize(room, 0);
+        m.row_vals.resize(room, 0.0);
+    }
+    let (cols, vals) = (&mut m.row_cols[..room], &mut m.row_vals[..room]);
+    let len = if me == u32::MAX {
+        // (No diagonal from the list: the row as listed.)
+        gather_present(head, idx, k, cols, vals, 0)
+    } else {
+        let mid = me as usize;
+        let len = gather_present(head, &idx[..mid], &k[..mid], cols, vals, 0);
+        cols[len] = i as u32;
+        vals[len] = k[mid] + noise;
+        gather_present(head, &idx[mid + 1..], &k[mid + 1..], cols, vals, len + 1)
+    };
+    m.cols.extend_from_slice(&cols[..len]);
+    m.vals.extend_from_slice(&vals[..len]);
+}
+
 /// Relative residual at which a candidate's local solve stops. The gain is
 /// a sum of clamped beliefs; against the exact GP (`tests/gp_fast_vs_exact.rs`)
 /// the worst gain error was 1.0 % at 1e-4, 0.93 % at 3e-3 and 3.6 % at 1e-2
@@ -903,33 +936,7 @@ impl<const D: usize> LocalCoverage<D> {
         // branch (whether a neighbour is present is not predictable).
         if let (Some(site), Some(sites), true) = (n.site, &self.sites, single) {
             let (s, e) = (sites.starts[site as usize] as usize, sites.starts[site as usize + 1] as usize);
-            let me = sites.me[site as usize];
-            // The row is gathered in a buffer (unlike the matrix's own
-            // memory, it needs no zeroing per row), through a
-            // power-of-two-long `head`, each index masked to its length:
-            // that proves it in bounds without a comparison per entry. The
-            // node's own point is written between the entries before and
-            // after it (with the noise on the diagonal), so the loops do
-            // not test for it.
-            // (Of a power-of-two length: `gather_present` masks its writes.)
-            let room = (e - s).next_power_of_two();
-            if m.row_cols.len() < room {
-                m.row_cols.resize(room, 0);
-                m.row_vals.resize(room, 0.0);
-            }
-            let (cols, vals) = (&mut m.row_cols[..room], &mut m.row_vals[..room]);
-            let len = if me == u32::MAX {
-                // (No diagonal from the list: the row as listed.)
-                gather_present(set.head, &sites.idx[s..e], &sites.k[s..e], cols, vals, 0)
-            } else {
-                let mid = s + me as usize;
-                let len = gather_present(set.head, &sites.idx[s..mid], &sites.k[s..mid], cols, vals, 0);
-                cols[len] = i as u32;
-                vals[len] = sites.k[mid] + n.noise;
-                gather_present(set.head, &sites.idx[mid + 1..e], &sites.k[mid + 1..e], cols, vals, len + 1)
-            };
-            m.cols.extend_from_slice(&cols[..len]);
-            m.vals.extend_from_slice(&vals[..len]);
+            push_listed_row(set.head, &sites.idx[s..e], &sites.k[s..e], sites.me[site as usize], i, n.noise, m);
             self.for_each_free_neighbour(n, set, |j, k| {
                 m.cols.push(j as u32);
                 m.vals.push(k);
@@ -1167,7 +1174,8 @@ impl<const D: usize> LocalCoverage<D> {
             if let Some(cov) = self.posterior.as_ref().filter(|_| !self.nodes.is_empty()) {
                 let own = new_nodes.iter().all(|n| self.on_site(n) || !self.near_target(n));
                 if own {
-                    let nodes: Vec<Node<D>> = new_nodes.into_iter().filter(|n| self.on_site(n)).collect();
+                    let mut nodes = new_nodes;
+                    nodes.retain(|n| self.on_site(n));
                     let work = PosteriorWork { head, next, system, sliced, cg, solution, residual, change };
                     return (self.gain_posterior(cov, &nodes, weights, work), false);
                 }
@@ -1364,21 +1372,7 @@ impl<const D: usize> LocalCoverage<D> {
             let (idx, c) = cov.of(s);
             let me = cov.me(s);
             if single && me != u32::MAX {
-                // As `push_row`: the row's list with the absent points
-                // dropped, the diagonal written between its two halves.
-                let room = idx.len().next_power_of_two();
-                if m.row_cols.len() < room {
-                    m.row_cols.resize(room, 0);
-                    m.row_vals.resize(room, 0.0);
-                }
-                let (cols, vals) = (&mut m.row_cols[..room], &mut m.row_vals[..room]);
-                let mid = me as usize;
-                let len = gather_present(head, &idx[..mid], &c[..mid], cols, vals, 0);
-                cols[len] = i as u32;
-                vals[len] = c[mid] + n.noise;
-                let len = gather_present(head, &idx[mid + 1..], &c[mid + 1..], cols, vals, len + 1);
-                m.cols.extend_from_slice(&cols[..len]);
-                m.vals.extend_from_slice(&vals[..len]);
+                push_listed_row(head, idx, c, me, i, n.noise, m);
             } else {
                 for (&t, &ct) in idx.iter().zip(c) {
                     let mut j = head[t as usize];
