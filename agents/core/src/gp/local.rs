@@ -778,7 +778,12 @@ impl<const D: usize> LocalCoverage<D> {
         };
         me.sites = me.site_neighbours();
         if D == 3 && me.sites.is_some() {
-            me.posterior = SiteCovariance::prior(targets, normals, &params, POSTERIOR_REACH * r);
+            let reach = POSTERIOR_REACH * r;
+            let mut buckets = Buckets::empty(lo, hi, reach);
+            buckets.fill(targets.iter().copied());
+            me.posterior = SiteCovariance::prior(targets, normals, &params, reach, |x, row| {
+                buckets.for_each_near(x, |j, _| row.push(j as u32));
+            });
         }
         Ok(me)
     }

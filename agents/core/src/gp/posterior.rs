@@ -25,7 +25,6 @@
 //! system), and such a candidate is scored by the local system.
 
 use nalgebra::DMatrix;
-use std::collections::HashMap;
 
 use super::GpParams;
 use crate::math::Vector;
@@ -70,40 +69,26 @@ pub(super) struct SiteCovariance {
 impl SiteCovariance {
     /// The prior covariance (the kernel, gated) of every pair of target
     /// points within `reach`, or `None` if the table would exceed its
-    /// budget.
+    /// budget. `near(x, row)` appends to `row` the indices of a superset of
+    /// the target points within `reach` of `x` (the target's buckets).
     pub(super) fn prior<const D: usize>(
         targets: &[Vector<D>],
         normals: &[Vector<D>],
         params: &GpParams,
         reach: f64,
+        near: impl Fn(&Vector<D>, &mut Vec<u32>),
     ) -> Option<Self> {
-        let cell = |x: &Vector<D>| -> [i64; D] { std::array::from_fn(|a| (x[a] / reach).floor() as i64) };
-        let mut grid: HashMap<[i64; D], Vec<u32>> = HashMap::new();
-        for (i, x) in targets.iter().enumerate() {
-            grid.entry(cell(x)).or_default().push(i as u32);
-        }
         let reach2 = reach * reach;
         let mut table = Rows { starts: vec![0], ..Rows::default() };
         let mut row: Vec<u32> = Vec::new();
         for (i, x) in targets.iter().enumerate() {
-            let home = cell(x);
             row.clear();
-            for off in 0..3usize.pow(D as u32) {
-                let mut key = home;
-                let mut o = off;
-                for k in key.iter_mut() {
-                    *k += (o % 3) as i64 - 1;
-                    o /= 3;
-                }
-                if let Some(list) = grid.get(&key) {
-                    row.extend(list.iter().copied().filter(|&j| {
-                        let j = j as usize;
-                        (targets[j] - x).norm_squared() <= reach2
-                            && params.gate_open(Some(&normals[i]), Some(&normals[j]))
-                    }));
-                }
-            }
-            // (In index order: the table does not depend on the grid.)
+            near(x, &mut row);
+            row.retain(|&j| {
+                let j = j as usize;
+                (targets[j] - x).norm_squared() <= reach2 && params.gate_open(Some(&normals[i]), Some(&normals[j]))
+            });
+            // (In index order: the table does not depend on the buckets.)
             row.sort_unstable();
             table.me.push(row.iter().position(|&j| j as usize == i).map_or(NONE, |p| p as u32));
             table.c.extend(row.iter().map(|&j| params.kernel(x, &targets[j as usize])));
