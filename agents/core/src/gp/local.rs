@@ -6,7 +6,7 @@ use crate::error::CoreError;
 use crate::math::{floor_i64, Vector};
 
 use super::posterior::{SiteCovariance, POSTERIOR_REACH};
-use super::{clamp01, dot, envelope, CoverageModel, GpParams, Sample};
+use super::{clamp01, dot, envelope, normal_class, CoverageModel, GpParams, Sample, NORMAL_CLASSES};
 
 /// A uniform grid with CSR buckets, for radius-`R` neighbour queries.
 #[derive(Debug, Clone)]
@@ -494,12 +494,55 @@ fn gather_present(head: &[u32], idx: &[u32], k: &[f64], cols: &mut [u32], vals: 
     len
 }
 
+/// Appends `row` (a point `me`'s neighbours and their values) to `idx` and
+/// `k`, grouped by the neighbours' `classes` (each group in `row`'s
+/// order), and the groups' bounds within it to `groups`
+/// ([`NORMAL_CLASSES`] + 1 of them); returns where it put `me` (`u32::MAX`
+/// if `row` lacks it).
+pub(super) fn group_by_class(
+    row: &[(u32, f64)],
+    classes: &[u8],
+    me: u32,
+    idx: &mut Vec<u32>,
+    k: &mut Vec<f64>,
+    groups: &mut Vec<u32>,
+) -> u32 {
+    let start = idx.len();
+    let mut at = u32::MAX;
+    groups.push(0);
+    for c in 0..NORMAL_CLASSES as u8 {
+        for &(j, kj) in row.iter().filter(|(j, _)| classes[*j as usize] == c) {
+            if j == me {
+                at = (idx.len() - start) as u32;
+            }
+            idx.push(j);
+            k.push(kj);
+        }
+        groups.push((idx.len() - start) as u32);
+    }
+    at
+}
+
 /// Appends to `m`'s last row node `i`'s row of a system over nodes on
 /// target points, at most one on each: its point's list (`idx`, `k`, the
 /// point itself at `me`, `u32::MAX` if absent) with the points holding no
-/// node (`head`) dropped, and `noise` on the diagonal.
+/// node (`head`) dropped, and `noise` on the diagonal. The list is grouped
+/// by [`normal_class`] (`groups`: group `c` is `groups[c]..groups[c + 1]`),
+/// and only the groups of the classes in `classes` (a mask: those of the
+/// system's nodes) are read; the others hold no node.
 #[inline(always)]
-fn push_listed_row(head: &[u32], idx: &[u32], k: &[f64], me: u32, i: usize, noise: f64, m: &mut SparseSym) {
+#[allow(clippy::too_many_arguments)]
+fn push_listed_row(
+    head: &[u32],
+    idx: &[u32],
+    k: &[f64],
+    groups: &[u32],
+    classes: u8,
+    me: u32,
+    i: usize,
+    noise: f64,
+    m: &mut SparseSym,
+) {
     // The row is gathered in a buffer (unlike the matrix's own memory, it
     // needs no zeroing per row), through a power-of-two-long `head`, each
     // index masked to its length: that proves it in bounds without a
@@ -513,16 +556,25 @@ fn push_listed_row(head: &[u32], idx: &[u32], k: &[f64], me: u32, i: usize, nois
         m.row_vals.resize(room, 0.0);
     }
     let (cols, vals) = (&mut m.row_cols[..room], &mut m.row_vals[..room]);
-    let len = if me == u32::MAX {
-        // (No diagonal from the list: the row as listed.)
-        gather_present(head, idx, k, cols, vals, 0)
-    } else {
-        let mid = me as usize;
-        let len = gather_present(head, &idx[..mid], &k[..mid], cols, vals, 0);
-        cols[len] = i as u32;
-        vals[len] = k[mid] + noise;
-        gather_present(head, &idx[mid + 1..], &k[mid + 1..], cols, vals, len + 1)
-    };
+    let mut len = 0;
+    let mut left = classes;
+    while left != 0 {
+        let c = left.trailing_zeros() as usize;
+        left &= left - 1;
+        let (s, e) = (groups[c] as usize, groups[c + 1] as usize);
+        let (idx, k) = (&idx[s..e], &k[s..e]);
+        // (`me` is `u32::MAX` when the list lacks the point: no diagonal
+        // from it, the row as listed.)
+        match (me as usize).checked_sub(s).filter(|&mid| mid < idx.len()) {
+            Some(mid) => {
+                len = gather_present(head, &idx[..mid], &k[..mid], cols, vals, len);
+                cols[len] = i as u32;
+                vals[len] = k[mid] + noise;
+                len = gather_present(head, &idx[mid + 1..], &k[mid + 1..], cols, vals, len + 1);
+            }
+            None => len = gather_present(head, idx, k, cols, vals, len),
+        }
+    }
     m.cols.extend_from_slice(&cols[..len]);
     m.vals.extend_from_slice(&vals[..len]);
 }
@@ -625,9 +677,20 @@ struct SiteNeighbours {
     /// does not: only a normal gate closed to the point's own normal, a
     /// degenerate normal, leaves it out).
     me: Vec<u32>,
+    /// Each point's list is grouped by its points' [`normal_class`]: group
+    /// `c` of point `s` is entries `groups[g + c]..groups[g + c + 1]` of
+    /// its list (`g = s * (NORMAL_CLASSES + 1)`).
+    groups: Vec<u32>,
 }
 
 impl SiteNeighbours {
+    /// Point `site`'s group bounds (see [`Self::groups`]).
+    #[inline]
+    fn groups_of(&self, site: u32) -> &[u32] {
+        let g = site as usize * (NORMAL_CLASSES + 1);
+        &self.groups[g..g + NORMAL_CLASSES + 1]
+    }
+
     #[inline]
     fn of(&self, site: u32) -> impl Iterator<Item = (usize, f64)> + '_ {
         let (s, e) = (self.starts[site as usize] as usize, self.starts[site as usize + 1] as usize);
@@ -702,6 +765,8 @@ pub struct LocalCoverage<const D: usize> {
     table_scale: f64,
     targets: Vec<Vector<D>>,
     normals: Vec<Vector<D>>,
+    /// Each target point's [`normal_class`].
+    classes: Vec<u8>,
     target_buckets: Buckets<D>,
     sites: Option<SiteNeighbours>,
     /// Every captured sample, as given.
@@ -713,6 +778,8 @@ pub struct LocalCoverage<const D: usize> {
     /// (a power-of-two length, the padding `NO_NODE`).
     site_head: Vec<u32>,
     site_next: Vec<u32>,
+    /// The classes of the points that hold a prior node (a mask).
+    site_classes: u8,
     /// Buckets over the prior nodes that lie on no target point.
     free_buckets: Buckets<D>,
     free_nodes: Vec<u32>,
@@ -762,12 +829,14 @@ impl<const D: usize> LocalCoverage<D> {
             table_scale,
             targets: targets.to_vec(),
             normals: normals.to_vec(),
+            classes: normals.iter().map(normal_class).collect(),
             target_buckets,
             sites: None,
             samples: Vec::new(),
             nodes: Vec::new(),
             site_head: vec![NO_NODE; targets.len().next_power_of_two()],
             site_next: Vec::new(),
+            site_classes: 0,
             free_buckets,
             free_nodes: Vec::new(),
             alpha: Vec::new(),
@@ -796,23 +865,21 @@ impl<const D: usize> LocalCoverage<D> {
 
     /// Precomputes the target-to-target neighbourhoods, unless too large.
     fn site_neighbours(&self) -> Option<SiteNeighbours> {
-        let mut n = SiteNeighbours { starts: vec![0], idx: Vec::new(), k: Vec::new(), me: Vec::new() };
+        let mut n =
+            SiteNeighbours { starts: vec![0], idx: Vec::new(), k: Vec::new(), me: Vec::new(), groups: Vec::new() };
+        let mut row: Vec<(u32, f64)> = Vec::new();
         for (i, x) in self.targets.iter().enumerate() {
-            let start = n.idx.len();
-            let mut me = None;
+            row.clear();
             self.target_buckets.for_each_near(x, |j, at| {
                 if !self.params.gate_open(Some(&self.normals[i]), Some(&self.normals[j])) {
                     return;
                 }
                 if let Some(k) = self.k_trunc(x, at) {
-                    if j == i {
-                        me = Some((n.idx.len() - start) as u32);
-                    }
-                    n.idx.push(j as u32);
-                    n.k.push(k);
+                    row.push((j as u32, k));
                 }
             });
-            n.me.push(me.unwrap_or(u32::MAX));
+            let me = group_by_class(&row, &self.classes, i as u32, &mut n.idx, &mut n.k, &mut n.groups);
+            n.me.push(me);
             if n.idx.len() > NEIGHBOUR_LIST_BUDGET {
                 return None;
             }
@@ -941,7 +1008,9 @@ impl<const D: usize> LocalCoverage<D> {
         // branch (whether a neighbour is present is not predictable).
         if let (Some(site), Some(sites), true) = (n.site, &self.sites, single) {
             let (s, e) = (sites.starts[site as usize] as usize, sites.starts[site as usize + 1] as usize);
-            push_listed_row(set.head, &sites.idx[s..e], &sites.k[s..e], sites.me[site as usize], i, n.noise, m);
+            let groups = sites.groups_of(site);
+            let me = sites.me[site as usize];
+            push_listed_row(set.head, &sites.idx[s..e], &sites.k[s..e], groups, set.classes, me, i, n.noise, m);
             self.for_each_free_neighbour(n, set, |j, k| {
                 m.cols.push(j as u32);
                 m.vals.push(k);
@@ -1038,16 +1107,19 @@ impl<const D: usize> LocalCoverage<D> {
 
     /// Site chains (`head` must be all `NO_NODE`, of target size; the
     /// chains' links into `next`, whose contents on entry do not matter),
-    /// and buckets over the nodes on no target point.
-    fn index(&self, nodes: &[Node<D>], head: &mut [u32], next: &mut Vec<u32>) -> (Buckets<D>, Vec<u32>) {
+    /// buckets over the nodes on no target point, and the classes of the
+    /// points that hold a node (a mask).
+    fn index(&self, nodes: &[Node<D>], head: &mut [u32], next: &mut Vec<u32>) -> (Buckets<D>, Vec<u32>, u8) {
         next.clear();
         next.resize(nodes.len(), NO_NODE);
         let mut free_ids = Vec::new();
+        let mut classes = 0u8;
         for (i, n) in nodes.iter().enumerate() {
             match n.site {
                 Some(site) => {
                     next[i] = head[site as usize];
                     head[site as usize] = i as u32;
+                    classes |= 1 << self.classes[site as usize];
                 }
                 None => free_ids.push(i as u32),
             }
@@ -1089,7 +1161,7 @@ impl<const D: usize> LocalCoverage<D> {
             free.starts = vec![0; n_cells + 1];
             free.fill(points);
         }
-        (free, free_ids)
+        (free, free_ids, classes)
     }
 
     /// A candidate's samples within the target's box ([`Self::keep`])
@@ -1239,8 +1311,8 @@ impl<const D: usize> LocalCoverage<D> {
             head.resize(self.targets.len().next_power_of_two(), NO_NODE);
             // (Of a power-of-two length: the scatter masks its indices.)
             change.resize(self.targets.len().next_power_of_two(), 0.0);
-            let (free, free_ids) = self.index(&nodes, head, next);
-            let local = NodeSet { nodes: &nodes, head, next, free: &free, free_ids: &free_ids };
+            let (free, free_ids, classes) = self.index(&nodes, head, next);
+            let local = NodeSet { nodes: &nodes, head, next, free: &free, free_ids: &free_ids, classes };
             let reordered = connected && self.connected_system(&local, system, order, place);
             if !reordered {
                 self.system_into(&local, system);
@@ -1366,9 +1438,11 @@ impl<const D: usize> LocalCoverage<D> {
         next.clear();
         next.resize(nodes.len(), NO_NODE);
         let site = |n: &Node<D>| n.site.unwrap_or_default() as usize;
+        let mut classes = 0u8;
         for (i, n) in nodes.iter().enumerate() {
             next[i] = head[site(n)];
             head[site(n)] = i as u32;
+            classes |= 1 << self.classes[site(n)];
         }
         let single = next.iter().all(|&j| j == NO_NODE);
         self.empty_system(nodes.len(), m);
@@ -1377,7 +1451,7 @@ impl<const D: usize> LocalCoverage<D> {
             let (idx, c) = cov.of(s);
             let me = cov.me(s);
             if single && me != u32::MAX {
-                push_listed_row(head, idx, c, me, i, n.noise, m);
+                push_listed_row(head, idx, c, cov.groups(s), classes, me, i, n.noise, m);
             } else {
                 for (&t, &ct) in idx.iter().zip(c) {
                     let mut j = head[t as usize];
@@ -1460,6 +1534,7 @@ impl<const D: usize> LocalCoverage<D> {
             next: &self.site_next,
             free: &self.free_buckets,
             free_ids: &self.free_nodes,
+            classes: self.site_classes,
         }
     }
 }
@@ -1474,6 +1549,8 @@ struct NodeSet<'a, const D: usize> {
     /// Buckets over the nodes on no target point, holding indices into `free_ids`.
     free: &'a Buckets<D>,
     free_ids: &'a [u32],
+    /// The classes of the points that hold a node (a mask).
+    classes: u8,
 }
 
 impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
@@ -1505,7 +1582,8 @@ impl<const D: usize> CoverageModel<D> for LocalCoverage<D> {
         }
         let mut head = vec![NO_NODE; self.targets.len().next_power_of_two()];
         let mut next = Vec::new();
-        let (free, free_ids) = self.index(&self.nodes, &mut head, &mut next);
+        let (free, free_ids, classes) = self.index(&self.nodes, &mut head, &mut next);
+        self.site_classes = classes;
         self.site_head = head;
         self.site_next = next;
         self.free_buckets = free;
@@ -1619,12 +1697,19 @@ mod tests {
             out
         };
         let miss = |x: f64, z: f64| Sample { x: Vector3::new(x, -6.0, z), y: 0.0, site: None };
+        // The same point of face 1, 1 m behind face 0's.
+        let back = |s: &Sample<3>| {
+            let t = s.site.unwrap_or_default() as usize + 21 * 21;
+            Sample { x: points[t], y: 1.0, site: Some(t as u32) }
+        };
         let cands: Vec<Vec<Sample<3>>> = vec![
             patch(0..8, 0..8, 1),
             patch(4..14, 2..10, 2),
             patch(10..21, 10..21, 1),
             [patch(12..16, 0..6, 1), vec![miss(3.0, 3.0), miss(3.5, 3.0)]].concat(),
             patch(0..21, 18..21, 1),
+            // Both faces: rows read two classes' groups.
+            [patch(3..9, 3..9, 1), patch(3..9, 3..9, 1).iter().map(back).collect()].concat(),
         ];
         let check = |gp: &LocalCoverage<3>, exact: &crate::gp::ExactCoverage<3>, rel: f64, label: &str| {
             let local = LocalCoverage { posterior: None, ..gp.clone() };
@@ -1648,6 +1733,40 @@ mod tests {
         exact.capture(&near).unwrap();
         assert!(gp.posterior_entries().is_none(), "a ray end near the target ends the table");
         check(&gp, &exact, 0.01, "after an obstacle's ray end");
+    }
+
+    /// A row gathered from the groups of its system's classes only holds
+    /// every pair of nodes within the cutoff, with the kernel's value (and
+    /// the noise on the diagonal), on one face or two.
+    #[test]
+    fn a_row_read_by_its_classes_holds_every_neighbour_within_the_cutoff() {
+        let (points, normals) = faces();
+        let params = GpParams { sigma_l: 0.5, ..GpParams::default() };
+        let gp = LocalCoverage::new(&points, &normals, params).unwrap();
+        let sample = |t: usize| Sample { x: points[t], y: 1.0, site: Some(t as u32) };
+        let front: Vec<Sample<3>> = (0..441).filter(|t| t % 3 == 0).map(sample).collect();
+        let both: Vec<Sample<3>> = [front.clone(), (441..882).filter(|t| t % 5 == 0).map(sample).collect()].concat();
+        for (label, cand) in [("one face", front), ("two faces", both)] {
+            let nodes = gp.merge_candidate(&cand, &mut Vec::new());
+            let mut head = vec![NO_NODE; points.len().next_power_of_two()];
+            let mut next = Vec::new();
+            let (free, free_ids, classes) = gp.index(&nodes, &mut head, &mut next);
+            let set = NodeSet { nodes: &nodes, head: &head, next: &next, free: &free, free_ids: &free_ids, classes };
+            let m = gp.system(&set);
+            for (i, a) in nodes.iter().enumerate() {
+                let mut got: Vec<(u32, f64)> = (m.starts[i]..m.starts[i + 1]).map(|e| (m.cols[e], m.vals[e])).collect();
+                got.sort_by_key(|e| e.0);
+                let want: Vec<(u32, f64)> = nodes
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(j, b)| {
+                        let k = gp.k_trunc(&a.x, &b.x)?;
+                        Some((j as u32, if i == j { k + a.noise } else { k }))
+                    })
+                    .collect();
+                assert_eq!(got, want, "{label}, row {i}");
+            }
+        }
     }
 
     #[test]

@@ -125,6 +125,29 @@ pub trait CoverageModel<const D: usize>: Send + Sync {
     fn params(&self) -> GpParams;
 }
 
+/// Classes of [`normal_class`]: the sign of a normal's largest component,
+/// per axis (2D uses the first four).
+pub(crate) const NORMAL_CLASSES: usize = 6;
+
+/// A target point's class by its outward normal `n`: `2 a` if its largest
+/// component (in magnitude, the first on a tie) is axis `a`'s and
+/// positive, `2 a + 1` if negative. A camera sees a face from its front,
+/// so one view's nodes lie on a few classes (one on a box's face): the
+/// neighbour lists are grouped by it, and a row's gather skips the groups
+/// of classes that hold none of the system's nodes (they have no node to
+/// find). Any class would do for exactness; this one makes the groups
+/// skipped the large ones (a thin wall's other face).
+#[inline]
+pub(crate) fn normal_class<const D: usize>(n: &Vector<D>) -> u8 {
+    let mut a = 0;
+    for i in 1..D {
+        if n[i].abs() > n[a].abs() {
+            a = i;
+        }
+    }
+    2 * a as u8 + u8::from(n[a] < 0.0)
+}
+
 /// `a . b` over their common length, in four running sums (entry `k`
 /// into sum `k % 4`) added as `(s0 + s1) + (s2 + s3)`: four chains of
 /// dependent additions instead of one, which bound a single sum's speed

@@ -26,7 +26,7 @@
 
 use nalgebra::DMatrix;
 
-use super::GpParams;
+use super::{GpParams, NORMAL_CLASSES};
 use crate::math::Vector;
 
 /// The reach of the kept covariance, in cutoff radii of the kernel.
@@ -50,6 +50,10 @@ struct Rows {
     /// Where each point's row holds the point itself (`u32::MAX` if a
     /// degenerate normal's gate leaves it out).
     me: Vec<u32>,
+    /// In `used` only: each row grouped by its points' class (see
+    /// `super::local::group_by_class`), [`NORMAL_CLASSES`] + 1 bounds a
+    /// row, relative to its start.
+    groups: Vec<u32>,
 }
 
 /// The posterior covariance between target points: every pair within the
@@ -64,6 +68,8 @@ pub(super) struct SiteCovariance {
     /// below it, and most pairs within a captured patch fall below it.
     used: Rows,
     drop: f64,
+    /// Each target point's [`super::normal_class`].
+    classes: Vec<u8>,
 }
 
 impl SiteCovariance {
@@ -99,7 +105,8 @@ impl SiteCovariance {
             table.starts.push(table.idx.len() as u32);
         }
         let drop = params.cutoff * params.sigma_f * params.sigma_f;
-        let mut me = SiteCovariance { all: table, used: Rows::default(), drop };
+        let classes = normals.iter().map(super::normal_class).collect();
+        let mut me = SiteCovariance { all: table, used: Rows::default(), drop, classes };
         me.compact();
         Some(me)
     }
@@ -116,6 +123,14 @@ impl SiteCovariance {
     #[inline]
     pub(super) fn me(&self, site: u32) -> u32 {
         self.used.me[site as usize]
+    }
+
+    /// The bounds of point `site`'s row's groups by class, as
+    /// [`Self::of`] gives the row.
+    #[inline]
+    pub(super) fn groups(&self, site: u32) -> &[u32] {
+        let g = site as usize * (NORMAL_CLASSES + 1);
+        &self.used.groups[g..g + NORMAL_CLASSES + 1]
     }
 
     /// Entries a candidate reads, and entries kept.
@@ -141,20 +156,18 @@ impl SiteCovariance {
         used.idx.clear();
         used.c.clear();
         used.me.clear();
+        used.groups.clear();
+        let mut row: Vec<(u32, f64)> = Vec::new();
         for site in 0..all.me.len() {
             let (s, e) = (all.starts[site] as usize, all.starts[site + 1] as usize);
-            let mut me = u32::MAX;
-            for k in s..e {
-                let own = k - s == all.me[site] as usize;
-                if own || all.c[k].abs() >= self.drop {
-                    if own {
-                        me = (used.idx.len() - used.starts[site] as usize) as u32;
-                    }
-                    used.idx.push(all.idx[k]);
-                    used.c.push(all.c[k]);
-                }
-            }
-            used.me.push(me);
+            row.clear();
+            row.extend(
+                (s..e)
+                    .filter(|&k| k - s == all.me[site] as usize || all.c[k].abs() >= self.drop)
+                    .map(|k| (all.idx[k], all.c[k])),
+            );
+            let (idx, c, groups) = (&mut used.idx, &mut used.c, &mut used.groups);
+            used.me.push(super::local::group_by_class(&row, &self.classes, site as u32, idx, c, groups));
             used.starts.push(used.idx.len() as u32);
         }
     }
