@@ -850,7 +850,7 @@ impl<const D: usize> LocalCoverage<D> {
             let reach = POSTERIOR_REACH * r;
             let mut buckets = Buckets::empty(lo, hi, reach);
             buckets.fill(targets.iter().copied());
-            me.posterior = SiteCovariance::prior(targets, normals, &params, reach, |x, row| {
+            me.posterior = SiteCovariance::prior(targets, normals, &me.classes, &params, reach, |x, row| {
                 buckets.for_each_near(x, |j, _| row.push(j as u32));
             });
         }
@@ -1510,7 +1510,7 @@ impl<const D: usize> LocalCoverage<D> {
             }
         }
         if let Some(cov) = &mut self.posterior {
-            if !cov.observe(&observed) {
+            if !cov.observe(&observed, &self.classes) {
                 self.posterior = None;
             }
         }

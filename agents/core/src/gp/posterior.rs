@@ -68,8 +68,6 @@ pub(super) struct SiteCovariance {
     /// below it, and most pairs within a captured patch fall below it.
     used: Rows,
     drop: f64,
-    /// Each target point's [`super::normal_class`].
-    classes: Vec<u8>,
 }
 
 impl SiteCovariance {
@@ -77,9 +75,12 @@ impl SiteCovariance {
     /// points within `reach`, or `None` if the table would exceed its
     /// budget. `near(x, row)` appends to `row` the indices of a superset of
     /// the target points within `reach` of `x` (the target's buckets).
+    /// `classes`: each target point's [`super::normal_class`], by which
+    /// the rows a candidate reads are grouped.
     pub(super) fn prior<const D: usize>(
         targets: &[Vector<D>],
         normals: &[Vector<D>],
+        classes: &[u8],
         params: &GpParams,
         reach: f64,
         near: impl Fn(&Vector<D>, &mut Vec<u32>),
@@ -105,9 +106,8 @@ impl SiteCovariance {
             table.starts.push(table.idx.len() as u32);
         }
         let drop = params.cutoff * params.sigma_f * params.sigma_f;
-        let classes = normals.iter().map(super::normal_class).collect();
-        let mut me = SiteCovariance { all: table, used: Rows::default(), drop, classes };
-        me.compact();
+        let mut me = SiteCovariance { all: table, used: Rows::default(), drop };
+        me.compact(classes);
         Some(me)
     }
 
@@ -141,15 +141,16 @@ impl SiteCovariance {
 
     /// Conditions the covariance on observations `(site, noise)` (noise:
     /// the observation's variance); `false` if their system is not
-    /// positive definite (the table is then unusable).
-    pub(super) fn observe(&mut self, nodes: &[(u32, f64)]) -> bool {
+    /// positive definite (the table is then unusable). `classes`: each
+    /// target point's [`super::normal_class`], as for [`Self::prior`].
+    pub(super) fn observe(&mut self, nodes: &[(u32, f64)], classes: &[u8]) -> bool {
         let ok = nodes.chunks(CHUNK).all(|chunk| self.all.observe_chunk(chunk));
-        self.compact();
+        self.compact(classes);
         ok
     }
 
-    /// Rebuilds `used` from `all`.
-    fn compact(&mut self) {
+    /// Rebuilds `used` from `all`, each row grouped by `classes`.
+    fn compact(&mut self, classes: &[u8]) {
         let (all, used) = (&self.all, &mut self.used);
         used.starts.clear();
         used.starts.push(0);
@@ -167,7 +168,7 @@ impl SiteCovariance {
                     .map(|k| (all.idx[k], all.c[k])),
             );
             let (idx, c, groups) = (&mut used.idx, &mut used.c, &mut used.groups);
-            used.me.push(super::local::group_by_class(&row, &self.classes, site as u32, idx, c, groups));
+            used.me.push(super::local::group_by_class(&row, classes, site as u32, idx, c, groups));
             used.starts.push(used.idx.len() as u32);
         }
     }
