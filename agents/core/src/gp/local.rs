@@ -588,6 +588,20 @@ fn push_listed_row(
 /// already covered (4 at 1e-4) and stopped at 0.983 coverage at worst (0.989):
 /// small gains, where the robots decide, need the tighter solve.
 const CG_TOLERANCE_CANDIDATE: f64 = 1e-4;
+/// Relative residual at which a 3D candidate's solve stops when its
+/// system holds only its own nodes: against the posterior covariance
+/// ([`LocalCoverage::gain_posterior`]), or against the kernel while
+/// nothing is captured (the posterior then). Measured against the same
+/// solves at 1e-10 (BENCHMARKS.md, session 38): over three PSO solves
+/// after a photo (1804 candidates) the gain moved by at most 0.021 target
+/// points (1.1e-4 of it) at 1e-3, against 0.006 at 1e-4; the fresh bench
+/// candidates' by at most 0.0045. A mission's photo needs 4.6 points of
+/// `G` or more. The local system with prior nodes keeps
+/// [`CG_TOLERANCE_CANDIDATE`]: its prior nodes, seen by many rays, have a
+/// tiny noise (its condition number reaches 1e5 in paper-3d), and at 1e-3
+/// its gains in a paper-3d mission moved by up to 0.062 points (1.2 % of
+/// a small one).
+const CG_TOLERANCE_OWN_NODES_3D: f64 = 1e-3;
 /// A 2D candidate's system is factored directly when the factorization
 /// costs at most this many multiply-adds per non-zero of the matrix (a
 /// conjugate-gradient iteration costs one per non-zero and a few vector
@@ -1342,7 +1356,10 @@ impl<const D: usize> LocalCoverage<D> {
                 solution.clear();
                 solution.resize(nodes.len(), 0.0);
                 sliced.fill(system);
-                let _ = conjugate_gradient_in(sliced, residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER, cg);
+                // (Nothing captured: the system is the posterior's.)
+                let own = D == 3 && self.nodes.is_empty();
+                let tol = if own { CG_TOLERANCE_OWN_NODES_3D } else { CG_TOLERANCE_CANDIDATE };
+                let _ = conjugate_gradient_in(sliced, residual, solution, tol, CG_MAX_ITER, cg);
             }
             let delta = &solution[..];
             // Change of the posterior mean at the target points near L. An
@@ -1476,7 +1493,8 @@ impl<const D: usize> LocalCoverage<D> {
         solution.clear();
         solution.resize(nodes.len(), 0.0);
         sliced.fill(m);
-        let _ = conjugate_gradient_in(sliced, residual, solution, CG_TOLERANCE_CANDIDATE, CG_MAX_ITER, cg);
+        // (The table is kept in 3D only.)
+        let _ = conjugate_gradient_in(sliced, residual, solution, CG_TOLERANCE_OWN_NODES_3D, CG_MAX_ITER, cg);
         let mask = change.len() - 1;
         let change_all = &mut change[..=mask];
         for (n, d) in nodes.iter().zip(solution.iter()) {
