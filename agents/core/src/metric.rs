@@ -104,26 +104,28 @@ pub fn discounts<const D: usize>(
     hits: &[RayHit<D>],
 ) -> Discounts {
     let n_axes = D - 1;
-    let mut out = Discounts { gamma_d: 1.0, gamma_s: 1.0, span: [0.0; 2] };
-    for axis in 0..n_axes {
-        let other = 1 - axis;
-        // (angle, |other angle|, ray index) of the extreme target hits.
-        let mut lo: Option<(f64, f64, usize)> = None;
-        let mut hi: Option<(f64, f64, usize)> = None;
-        for (r, hit) in hits.iter().enumerate() {
-            if !matches!(hit.kind, HitKind::Target(_)) {
-                continue;
-            }
+    // Per axis, (angle, |other angle|, ray index) of the extreme target
+    // hits, both axes in one pass over the rays.
+    let mut lo: [Option<(f64, f64, usize)>; 2] = [None; 2];
+    let mut hi: [Option<(f64, f64, usize)>; 2] = [None; 2];
+    for (r, hit) in hits.iter().enumerate() {
+        if !matches!(hit.kind, HitKind::Target(_)) {
+            continue;
+        }
+        for axis in 0..n_axes {
             let a = angles[r][axis];
-            let o = if n_axes == 2 { angles[r][other].abs() } else { 0.0 };
-            if lo.is_none_or(|(la, lo_o, _)| a < la || (a == la && o < lo_o)) {
-                lo = Some((a, o, r));
+            let o = if n_axes == 2 { angles[r][1 - axis].abs() } else { 0.0 };
+            if lo[axis].is_none_or(|(la, lo_o, _)| a < la || (a == la && o < lo_o)) {
+                lo[axis] = Some((a, o, r));
             }
-            if hi.is_none_or(|(ha, hi_o, _)| a > ha || (a == ha && o < hi_o)) {
-                hi = Some((a, o, r));
+            if hi[axis].is_none_or(|(ha, hi_o, _)| a > ha || (a == ha && o < hi_o)) {
+                hi[axis] = Some((a, o, r));
             }
         }
-        let (Some((a_lo, _, r_lo)), Some((a_hi, _, r_hi))) = (lo, hi) else {
+    }
+    let mut out = Discounts { gamma_d: 1.0, gamma_s: 1.0, span: [0.0; 2] };
+    for axis in 0..n_axes {
+        let (Some((a_lo, _, r_lo)), Some((a_hi, _, r_hi))) = (lo[axis], hi[axis]) else {
             return Discounts::default();
         };
         let span = ((a_hi - a_lo) / fov[axis]).clamp(0.0, 1.0);

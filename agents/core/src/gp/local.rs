@@ -267,14 +267,15 @@ impl Sliced {
             *at += 1;
         }
         // Each slice's width is its first (longest) row's length, rounded
-        // up to whole chunks of four. Every slot is written below: the
+        // up to an even number (the product takes four columns at a time,
+        // and a last two). Every slot is written below: the
         // memory is only grown (zeroing it at every call cost more than
         // the copy).
         self.starts.clear();
         self.starts.push(0);
         let mut total = 0;
         for slice in self.rows.chunks_exact(SLICE) {
-            total += len(slice[0] as usize).div_ceil(4) * 4 * SLICE;
+            total += len(slice[0] as usize).div_ceil(2) * 2 * SLICE;
             self.starts.push(total);
         }
         let small = n <= SMALL_ORDER;
@@ -378,9 +379,19 @@ impl Sliced {
             let (b, e) = (self.starts[s], self.starts[s + 1]);
             let mut acc = [[0.0f64; 4]; SLICE];
             // Four columns of the slice at a time: entry `4 j + l` of every
-            // row goes to its sum `l`.
-            for (c, v) in cols[b..e].chunks_exact(4 * SLICE).zip(self.vals[b..e].chunks_exact(4 * SLICE)) {
+            // row goes to its sum `l`; a last two columns (a width of
+            // `4 j + 2`) to sums 0 and 1.
+            let (cs, vs) = (cols[b..e].chunks_exact(4 * SLICE), self.vals[b..e].chunks_exact(4 * SLICE));
+            let (c_last, v_last) = (cs.remainder(), vs.remainder());
+            for (c, v) in cs.zip(vs) {
                 for l in 0..4 {
+                    for r in 0..SLICE {
+                        acc[r][l] += v[l * SLICE + r] * at(c[l * SLICE + r]);
+                    }
+                }
+            }
+            for (c, v) in c_last.chunks_exact(2 * SLICE).zip(v_last.chunks_exact(2 * SLICE)) {
+                for l in 0..2 {
                     for r in 0..SLICE {
                         acc[r][l] += v[l * SLICE + r] * at(c[l * SLICE + r]);
                     }
@@ -451,15 +462,7 @@ fn conjugate_gradient_in(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_ite
             break;
         }
         let step = rr / pap;
-        // (Through iterators: no bounds checks, and the updates
-        // vectorise.)
-        for (x, p) in x.iter_mut().zip(&p[..n]) {
-            *x += step * p;
-        }
-        for (r, ap) in r.iter_mut().zip(ap.iter()) {
-            *r -= step * ap;
-        }
-        let rr_new = dot(r, r);
+        let rr_new = step_and_norm(x, &p[..n], r, ap, step);
         let beta = rr_new / rr;
         rr = rr_new;
         for (p, r) in p[..n].iter_mut().zip(r.iter()) {
@@ -467,6 +470,35 @@ fn conjugate_gradient_in(a: &Sliced, b: &[f64], x: &mut [f64], tol: f64, max_ite
         }
     }
     rr <= stop
+}
+
+/// One step of conjugate gradients' iterate and residual, `x += step p`
+/// and `r -= step ap`, returning the new `r . r`: one pass where the two
+/// updates and [`dot`] took three, with `dot`'s sums (entry `k` into sum
+/// `k % 4`, added as `(s0 + s1) + (s2 + s3)`), so the same bits.
+/// (Through chunks: no bounds checks, and the updates vectorise.)
+#[inline]
+fn step_and_norm(x: &mut [f64], p: &[f64], r: &mut [f64], ap: &[f64], step: f64) -> f64 {
+    let n = r.len();
+    let (x, p, ap) = (&mut x[..n], &p[..n], &ap[..n]);
+    let mut s = [0.0f64; 4];
+    let (mut xs, mut ps) = (x.chunks_exact_mut(4), p.chunks_exact(4));
+    let (mut rs, mut aps) = (r.chunks_exact_mut(4), ap.chunks_exact(4));
+    for (((xc, pc), rc), ac) in (&mut xs).zip(&mut ps).zip(&mut rs).zip(&mut aps) {
+        for l in 0..4 {
+            xc[l] += step * pc[l];
+            rc[l] -= step * ac[l];
+            s[l] += rc[l] * rc[l];
+        }
+    }
+    let tail = xs.into_remainder().iter_mut().zip(ps.remainder());
+    let tail = tail.zip(rs.into_remainder().iter_mut().zip(aps.remainder()));
+    for (l, ((x, p), (r, ap))) in tail.enumerate() {
+        *x += step * p;
+        *r -= step * ap;
+        s[l] += *r * *r;
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
 }
 
 /// Appends to `cols[len..]` and `vals[len..]` the node `head[t]` and the
