@@ -372,6 +372,27 @@ impl Sliced {
         }
     }
 
+    /// Adds a slice's entries `W` columns at a time (entry `W j + l` of
+    /// every row to its sum `l`), and returns the columns left over.
+    #[inline(always)]
+    fn add_columns<'a, const W: usize, C: Copy>(
+        acc: &mut [[f64; 4]; SLICE],
+        cols: &'a [C],
+        vals: &'a [f64],
+        at: &impl Fn(C) -> f64,
+    ) -> (&'a [C], &'a [f64]) {
+        let (cs, vs) = (cols.chunks_exact(W * SLICE), vals.chunks_exact(W * SLICE));
+        let rest = (cs.remainder(), vs.remainder());
+        for (c, v) in cs.zip(vs) {
+            for l in 0..W {
+                for r in 0..SLICE {
+                    acc[r][l] += v[l * SLICE + r] * at(c[l * SLICE + r]);
+                }
+            }
+        }
+        rest
+    }
+
     /// [`Self::mul`] with the columns `cols` and `x` read through `at`.
     #[inline(always)]
     fn mul_with<C: Copy>(&self, cols: &[C], at: impl Fn(C) -> f64, y: &mut [f64]) {
@@ -381,22 +402,8 @@ impl Sliced {
             // Four columns of the slice at a time: entry `4 j + l` of every
             // row goes to its sum `l`; a last two columns (a width of
             // `4 j + 2`) to sums 0 and 1.
-            let (cs, vs) = (cols[b..e].chunks_exact(4 * SLICE), self.vals[b..e].chunks_exact(4 * SLICE));
-            let (c_last, v_last) = (cs.remainder(), vs.remainder());
-            for (c, v) in cs.zip(vs) {
-                for l in 0..4 {
-                    for r in 0..SLICE {
-                        acc[r][l] += v[l * SLICE + r] * at(c[l * SLICE + r]);
-                    }
-                }
-            }
-            for (c, v) in c_last.chunks_exact(2 * SLICE).zip(v_last.chunks_exact(2 * SLICE)) {
-                for l in 0..2 {
-                    for r in 0..SLICE {
-                        acc[r][l] += v[l * SLICE + r] * at(c[l * SLICE + r]);
-                    }
-                }
-            }
+            let (c_last, v_last) = Self::add_columns::<4, C>(&mut acc, &cols[b..e], &self.vals[b..e], &at);
+            Self::add_columns::<2, C>(&mut acc, c_last, v_last, &at);
             for (&row, a) in rows.iter().zip(&acc) {
                 if let Some(yi) = y.get_mut(row as usize) {
                     *yi = (a[0] + a[1]) + (a[2] + a[3]);
