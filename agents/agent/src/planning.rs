@@ -1004,9 +1004,7 @@ impl<const D: usize> Agent<D> {
                 s
             }
         };
-        for _ in 0..this.params.pso_steps_per_tick {
-            swarm.step(&feasible, &score);
-        }
+        swarm.steps(this.params.pso_steps_per_tick, &feasible, &score);
         swarm.renew(this.params.pso_renew_per_tick, &feasible, &score);
         let (best, g) = swarm.best();
         let g = if rate > 0.0 { raw(&best) } else { g };

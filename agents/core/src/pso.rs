@@ -323,9 +323,39 @@ impl<const D: usize> Swarm<D> {
         feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
         score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
     ) {
-        for _ in 0..self.params.iterations {
-            self.step_with(self.params.solve_w, feasible, score);
-        }
+        self.run_steps(self.params.iterations, self.params.solve_w, feasible, score);
+    }
+
+    /// Runs `n` steps (as `n` calls of [`Self::step`] would).
+    pub fn steps(
+        &mut self,
+        n: usize,
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) {
+        self.run_steps(n, self.params.w, feasible, score);
+    }
+
+    /// `n` steps with inertia `w`, run on a thread of rayon's pool: a
+    /// caller outside it (a bench's, an agent's planning thread) would
+    /// otherwise hand every step's evaluations to the pool and wait for
+    /// them, a wake-up there and back per step. From inside, a step's
+    /// evaluations are split with the pool's other threads as they are
+    /// free (the paper-3d solve after a photo, both cores: 18.1 to 18.8
+    /// -> 17.3 to 17.8 ms; BENCHMARKS.md, session 39). Same scores, same
+    /// order: the same swarm.
+    fn run_steps(
+        &mut self,
+        n: usize,
+        w: f64,
+        feasible: &(dyn Fn(&Vector<D>) -> bool + Sync),
+        score: &(dyn Fn(&Vector<D>) -> f64 + Sync),
+    ) {
+        rayon::scope(|_| {
+            for _ in 0..n {
+                self.step_with(w, feasible, score);
+            }
+        });
     }
 
     /// Re-evaluates every remembered best after the map (or the coverage)
@@ -645,6 +675,24 @@ mod tests {
         };
         assert_eq!(solved.particles(), &stepped(params.solve_w)[..]);
         assert_ne!(solved.particles(), &stepped(params.w)[..]);
+    }
+
+    /// `steps(n)` (run on rayon's pool) is `n` calls of `step`.
+    #[test]
+    fn steps_are_as_many_single_steps() {
+        let (lo, hi) = (Vector2::new(-10.0, -10.0), Vector2::new(10.0, 10.0));
+        let params = PsoParams::default();
+        let mut together = Swarm::new(params, lo, hi, 9, &|_| true, &bowl).unwrap();
+        together.steps(7, &|_| true, &bowl);
+        let mut one_by_one = Swarm::new(params, lo, hi, 9, &|_| true, &bowl).unwrap();
+        for _ in 0..7 {
+            one_by_one.step(&|_| true, &bowl);
+        }
+        assert_eq!(together.particles(), one_by_one.particles());
+        assert_eq!(together.best(), one_by_one.best());
+        assert_eq!(together.evaluations(), one_by_one.evaluations());
+        let untouched = Swarm::new(params, lo, hi, 9, &|_| true, &bowl).unwrap();
+        assert_ne!(together.particles(), untouched.particles());
     }
 
     #[test]
