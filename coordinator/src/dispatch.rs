@@ -42,6 +42,13 @@
 //!   robot can join. Split regions are named by their place under the region they
 //!   came from ([`crate::child_id`]): a restarted coordinator rebuilds the
 //!   partition from the ids the agents hold and finished.
+//! - With balancing on ([`Dispatcher::with_balance`], the mission's
+//!   `[regions] balance`), the first matching of a fresh fleet (no epoch,
+//!   nothing held or done) first halves regions while that shortens the
+//!   fleet's estimated mission, travel plus capture time, by at least
+//!   [`crate::balance::BALANCE_GAIN`] ([`crate::balance::balance`]). The
+//!   halves are named as a helper's split's are, so a restarted
+//!   coordinator rebuilds them the same way.
 //! - Assignments carry an increasing epoch, and they are returned in an
 //!   order that never lets two agents hold one region, or a region and a
 //!   part of it, if each agent applies them in order: a region is given
@@ -57,6 +64,7 @@ use tracing::info;
 
 use bestshot_core::target::Target;
 
+use crate::balance::{balance, Workload};
 use crate::{assign_weighted, halve, overlaps, parent_id, Region, MAX_BASE_REGIONS};
 
 /// See the module documentation.
@@ -145,7 +153,11 @@ struct Splitter<const D: usize> {
     target: Target<D>,
     standoff: f64,
     min_points: usize,
-    margin_m: f64,
+    /// Helpers split held regions (`[regions] split`), with this margin.
+    helpers: Option<f64>,
+    /// The first matching balances the partition (`[regions] balance`),
+    /// up to this many regions.
+    balance: Option<(Workload, usize)>,
 }
 
 /// The coordinator's state: see the module documentation.
@@ -174,6 +186,9 @@ pub struct Dispatcher<const D: usize> {
     /// Within [`Dispatcher::on_states`]: matchings are held back, and
     /// whether one was asked for is noted here, for one at the end.
     batch: Option<bool>,
+    /// The partition was balanced, or can no longer be (see
+    /// [`Self::with_balance`]).
+    balanced: bool,
 }
 
 impl<const D: usize> Dispatcher<D> {
@@ -192,6 +207,7 @@ impl<const D: usize> Dispatcher<D> {
             await_until: 0.0,
             waited: false,
             batch: None,
+            balanced: false,
         }
     }
 
@@ -200,9 +216,42 @@ impl<const D: usize> Dispatcher<D> {
     /// metres out, of `target` (the one the regions were split from), for a
     /// helper at most `margin_m` farther from its half than the holder.
     /// Off for more than [`MAX_BASE_REGIONS`] regions.
-    pub fn with_splits(mut self, target: Target<D>, standoff: f64, min_points: usize, margin_m: f64) -> Self {
+    pub fn with_splits(self, target: Target<D>, standoff: f64, min_points: usize, margin_m: f64) -> Self {
+        self.splitting(target, standoff, min_points, |s| s.helpers = Some(margin_m))
+    }
+
+    /// Balances the partition at the first matching of a fresh fleet (see
+    /// the module documentation): halves of at least `min_points` points
+    /// with viewpoint guesses `standoff` out, of `target`, by `workload`'s
+    /// estimate, up to `max_regions` regions. Off for more than
+    /// [`MAX_BASE_REGIONS`] regions.
+    pub fn with_balance(
+        self,
+        target: Target<D>,
+        standoff: f64,
+        min_points: usize,
+        workload: Workload,
+        max_regions: usize,
+    ) -> Self {
+        self.splitting(target, standoff, min_points, |s| s.balance = Some((workload, max_regions)))
+    }
+
+    fn splitting(
+        mut self,
+        target: Target<D>,
+        standoff: f64,
+        min_points: usize,
+        set: impl FnOnce(&mut Splitter<D>),
+    ) -> Self {
         if self.regions.len() <= MAX_BASE_REGIONS && self.regions.keys().all(|&id| parent_id(id).is_none()) {
-            self.splitter = Some(Splitter { target, standoff, min_points: min_points.max(1), margin_m });
+            let sp = self.splitter.get_or_insert(Splitter {
+                target,
+                standoff,
+                min_points: min_points.max(1),
+                helpers: None,
+                balance: None,
+            });
+            set(sp);
         } else {
             tracing::warn!("{} regions: more than {MAX_BASE_REGIONS}, so none is split", self.regions.len());
         }
@@ -446,6 +495,7 @@ impl<const D: usize> Dispatcher<D> {
             .filter(|(_, k)| k.movable())
             .filter_map(|(n, k)| k.position.map(|p| (n.clone(), p, k.holds)))
             .collect();
+        self.balance_once(&pool);
         let fixed: BTreeSet<u32> = self.agents.values().filter(|k| !k.movable()).filter_map(|k| k.holds).collect();
         let open: Vec<&Region<D>> = self
             .leaves
@@ -520,6 +570,47 @@ impl<const D: usize> Dispatcher<D> {
         out
     }
 
+    /// At the first matching of a fresh fleet (no epoch, nothing held or
+    /// done) of two agents or more, with balancing on: halves the regions
+    /// [`balance`] picks for the agents of `pool`. Once only, and never
+    /// after a restart.
+    fn balance_once(&mut self, pool: &[(Name, Vector<D>, Option<u32>)]) {
+        if self.balanced || pool.is_empty() {
+            return;
+        }
+        if pool.len() < 2 {
+            // A lone robot has no one to share with: a split would only
+            // reorder its own tour, which its swarm decides anyway.
+            self.balanced = true;
+            return;
+        }
+        self.balanced = true;
+        let Some((sp, (workload, max_regions))) = self.splitter.as_ref().and_then(|s| Some((s, s.balance?))) else {
+            return;
+        };
+        let fresh = self.epoch == 0 && self.done.is_empty() && self.agents.values().all(|k| k.holds.is_none());
+        if !fresh || self.leaves.iter().any(|&id| parent_id(id).is_some()) {
+            return;
+        }
+        let agents: Vec<Vector<D>> = pool.iter().map(|(_, p, _)| *p).collect();
+        let leaves: Vec<Region<D>> = self.leaves.iter().map(|id| self.regions[id].clone()).collect();
+        let (splits, before, after) =
+            balance(&sp.target, &leaves, &agents, &workload, sp.standoff, sp.min_points, max_regions);
+        let min_points = sp.min_points;
+        for id in &splits {
+            if self.split_leaf(*id, min_points).is_none() {
+                tracing::warn!("balancing: region {id} could not be halved");
+                return;
+            }
+        }
+        let sizes: Vec<usize> = self.leaves.iter().map(|id| self.regions[id].points.len()).collect();
+        info!(
+            "balanced for {} agents: halved {splits:?}, estimated mission {before:.1} -> {after:.1} s; {} regions: {sizes:?}",
+            agents.len(),
+            sizes.len()
+        );
+    }
+
     /// For each agent `plan` leaves without a region (in name order): the
     /// region another agent will hold with the most points left (by the
     /// holder's belief, each half keeping `min_points` of them), where
@@ -532,7 +623,7 @@ impl<const D: usize> Dispatcher<D> {
         plan: &mut BTreeMap<Name, Option<u32>>,
     ) -> BTreeSet<Name> {
         let mut kept = BTreeSet::new();
-        let Some((min_points, margin)) = self.splitter.as_ref().map(|s| (s.min_points, s.margin_m)) else {
+        let Some((min_points, margin)) = self.splitter.as_ref().and_then(|s| Some((s.min_points, s.helpers?))) else {
             return kept;
         };
         let helpers: Vec<(Name, Vector<D>)> = pool
@@ -892,6 +983,26 @@ mod tests {
             let fresh = || Dispatcher::new(base.clone()).with_splits(target.clone(), 10.0, 3, 10.0);
             run_fleet(n, events, &fresh, &|id| points_by_id(&target, &base, id))?;
         }
+
+        /// The same with the first partition balanced (and helpers'
+        /// splits after it): balancing only ever halves regions before the
+        /// first assignment, so the same holds.
+        #[test]
+        fn balanced_partitions_keep_every_point_held_once(
+            n in 2usize..5,
+            spots in prop::collection::vec((0.0f64..60.0, 0.0f64..60.0, 1usize..40), 1..3),
+            events in (2usize..5).prop_flat_map(|n| prop::collection::vec(event(n), 1..80)),
+            helpers in any::<bool>(),
+        ) {
+            let target = buildings(&spots);
+            let base = split(&target, 1, 10.0);
+            let work = Workload::new(2.0, 1.0, &[90.0], 10.0);
+            let fresh = || {
+                let d = Dispatcher::new(base.clone()).with_balance(target.clone(), 10.0, 3, work, 12);
+                if helpers { d.with_splits(target.clone(), 10.0, 3, 10.0) } else { d }
+            };
+            run_fleet(n, events, &fresh, &|id| points_by_id(&target, &base, id))?;
+        }
     }
 }
 
@@ -1026,6 +1137,50 @@ mod cases {
     fn with_photos(mut s: AgentState, photos: u32) -> AgentState {
         s.photos = photos;
         s
+    }
+
+    #[test]
+    fn a_fresh_fleet_at_both_ends_of_a_long_wall_gets_a_half_each() {
+        let (t, base) = wall();
+        let work = crate::balance::Workload::new(2.0, 1.0, &[90.0], 10.0);
+        let held = |balance: bool| {
+            let mut d = Dispatcher::new(base.clone());
+            if balance {
+                d = d.with_balance(t.clone(), 10.0, 5, work, 8);
+            }
+            d.listen(0.0);
+            let states = [state("r0", 0.0, 2.0, None, 0), state("r1", 0.0, 38.0, None, 0)];
+            assert!(d.on_states(&states, 0.5).is_empty(), "still listening");
+            let out = d.on_states(&states, LISTEN_S);
+            let mut got: Vec<(String, Option<u32>)> =
+                out.iter().map(|a| (a.agent.as_str().to_string(), a.region.as_ref().map(|r| r.id))).collect();
+            got.sort();
+            (got, d.regions().len())
+        };
+        // Unbalanced, one robot drives to the whole wall (two photos) and
+        // the other stands by.
+        let (plain, regions) = held(false);
+        assert_eq!(regions, 1);
+        assert_eq!(plain.iter().filter(|(_, r)| r.is_some()).count(), 1, "{plain:?}");
+        // Balanced, each takes the half at its end.
+        let (west, east) = (crate::child_id(0, 0).unwrap(), crate::child_id(0, 1).unwrap());
+        let (balanced, regions) = held(true);
+        assert_eq!(balanced, [("r0".to_string(), Some(west)), ("r1".to_string(), Some(east))]);
+        assert_eq!(regions, 2);
+    }
+
+    #[test]
+    fn a_restarted_coordinator_does_not_balance_a_running_fleet_again() {
+        let (t, base) = wall();
+        let work = crate::balance::Workload::new(2.0, 1.0, &[90.0], 10.0);
+        let mut d = Dispatcher::new(base.clone()).with_balance(t.clone(), 10.0, 5, work, 8);
+        d.listen(0.0);
+        // r0 holds the whole wall (a coordinator without balancing gave it).
+        let states = [state("r0", 0.0, 2.0, Some(0), 1), state("r1", 0.0, 38.0, None, 1)];
+        d.on_states(&states, 0.1);
+        let out = d.on_states(&states, SETTLE_S + 1.0);
+        assert!(out.iter().all(|a| a.agent.as_str() != "r0"), "r0 keeps the wall: {out:?}");
+        assert_eq!(d.regions().len(), 1, "not halved under its holder");
     }
 
     #[test]

@@ -29,6 +29,7 @@ use std::collections::BTreeMap;
 
 use bestshot_core::math::Vector;
 
+pub mod balance;
 pub mod dashboard;
 pub mod dispatch;
 pub mod service;

@@ -20,6 +20,7 @@ use bestshot_proto::{Message, PhotoAck, PROTOCOL_VERSION};
 use tracing::info;
 use zenoh::Wait;
 
+use crate::balance::Workload;
 use crate::dashboard::Dashboard;
 use crate::dispatch::{Dispatcher, LISTEN_S};
 
@@ -75,6 +76,17 @@ async fn serve<const D: usize>(
     if regions.split {
         dispatcher =
             dispatcher.with_splits(mission.target.clone(), standoff, regions.split_min_points, regions.split_margin_m);
+    }
+    if regions.balance {
+        let work =
+            Workload::new(regions.balance_speed_mps, regions.balance_photo_s, &mission.spec.camera.fov_deg, standoff);
+        dispatcher = dispatcher.with_balance(
+            mission.target.clone(),
+            standoff,
+            regions.split_min_points,
+            work,
+            regions.balance_max_regions,
+        );
     }
     // The queryables run on Zenoh's threads; a std Mutex is fine: every
     // section is short and none is held across an await.

@@ -382,6 +382,36 @@ fn a_robot_with_nothing_left_helps_by_splitting_a_held_region() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// With `[regions] balance = true`, the coordinator halves regions before
+/// the first assignment when that shortens the fleet's estimated mission:
+/// on the campus with two robots (seed 1) two of its long sides, whose
+/// halves the robots are given as regions. No point is ever held twice,
+/// and the fleet still covers the target by its own stop.
+#[test]
+fn a_balanced_partition_gives_two_robots_halves_of_long_sides() {
+    let dir = out_dir("balance-files");
+    std::fs::create_dir_all(&dir).unwrap();
+    let deploy = env!("CARGO_MANIFEST_DIR");
+    let mission = std::fs::read_to_string(format!("{deploy}/missions/fleet-campus.toml")).unwrap();
+    assert!(!mission.contains("[regions]"), "the campus mission sets no [regions] yet");
+    std::fs::write(dir.join("mission.toml"), format!("{mission}\n[regions]\nbalance = true\n")).unwrap();
+    let scenario = std::fs::read_to_string(format!("{deploy}/scenarios/fleet-campus.toml")).unwrap();
+    let scenario = scenario.replace("../missions/fleet-campus.toml", dir.join("mission.toml").to_str().unwrap());
+    assert!(scenario.contains("mission.toml"), "the scenario names its mission file");
+    std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
+    let (r, _, out) = sim("balance", 2, &["--scenario", dir.join("scenario.toml").to_str().unwrap(), "--seed", "1"]);
+    let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("balanced for 2 agents")).unwrap_or_else(|| panic!("{log}"));
+    assert!(!line.contains("halved []"), "nothing halved: {line}");
+    let given = assert_no_region_held_twice(&r);
+    assert!(given.iter().any(|(_, g)| *g > 255), "no half was given: {given:?}");
+    assert_eq!(r["end_reason"], "every robot is done", "{r}");
+    let coverage = r["coverage"].as_f64().unwrap();
+    assert!(coverage >= 0.95, "coverage {coverage}");
+    std::fs::remove_dir_all(&out).ok();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn a_hung_agent_is_noticed_by_its_lease_and_its_region_reopened() {
     // SIGSTOP: the process keeps its TCP link, so only the lease (3 s)

@@ -216,11 +216,33 @@ pub struct RegionParams {
     /// A helper splits a region only if it is at most this much farther
     /// from the half it would take than the region's holder is, m.
     pub split_margin_m: f64,
+    /// Before the first assignment, halve regions while that shortens the
+    /// fleet's estimated mission (travel plus capture time, from the
+    /// robots' starts) by 5 % or more (halves of `split_min_points` or
+    /// more). Off by default (docs/results.md, "Regions balanced by
+    /// travel plus capture time").
+    pub balance: bool,
+    /// The robots' cruise speed for that estimate, m/s.
+    pub balance_speed_mps: f64,
+    /// One photo's stop and shot for that estimate, s.
+    pub balance_photo_s: f64,
+    /// The balance makes at most this many regions.
+    pub balance_max_regions: usize,
 }
 
 impl Default for RegionParams {
     fn default() -> Self {
-        RegionParams { min_regions: 1, standoff: 0.4, split: false, split_min_points: 20, split_margin_m: 10.0 }
+        RegionParams {
+            min_regions: 1,
+            standoff: 0.4,
+            split: false,
+            split_min_points: 20,
+            split_margin_m: 10.0,
+            balance: false,
+            balance_speed_mps: 2.0,
+            balance_photo_s: 1.0,
+            balance_max_regions: 32,
+        }
     }
 }
 
@@ -235,6 +257,24 @@ impl RegionParams {
         }
         if self.split_min_points == 0 {
             return Err(CoreError::invalid("regions.split_min_points", "0 is not a number of points (at least 1)"));
+        }
+        if !(self.balance_speed_mps.is_finite() && self.balance_speed_mps > 0.0) {
+            return Err(CoreError::invalid(
+                "regions.balance_speed_mps",
+                format!("{} is not a speed (finite, above 0)", self.balance_speed_mps),
+            ));
+        }
+        if !(self.balance_photo_s.is_finite() && self.balance_photo_s >= 0.0) {
+            return Err(CoreError::invalid(
+                "regions.balance_photo_s",
+                format!("{} is not a duration (finite, 0 or more)", self.balance_photo_s),
+            ));
+        }
+        if !(1..=1024).contains(&self.balance_max_regions) {
+            return Err(CoreError::invalid(
+                "regions.balance_max_regions",
+                format!("{} is not in 1..=1024", self.balance_max_regions),
+            ));
         }
         if !(self.split_margin_m.is_finite() && self.split_margin_m >= 0.0) {
             return Err(CoreError::invalid(
