@@ -276,7 +276,15 @@ fn a_free_running_fleet_of_robot_processes_covers_the_building() {
     assert!(coverage >= 0.95, "coverage {coverage}: {}", r["end_reason"]);
     assert_eq!(r["collisions"].as_u64(), Some(0), "{r}");
     let photos = r["photos"].as_array().unwrap();
-    assert!(!photos.is_empty() && photos.len() <= 7, "{} photos", photos.len());
+    // Lockstep missions bound their photos exactly (the results tables);
+    // free-running ones depend on the machine's timing: with the fleet
+    // tests in parallel on two cores an agent's decisions lag its robot,
+    // and peers' photos reach it later. This run takes 4 or 5 photos on
+    // an idle machine and took 8 once in CI (session 40); twice the
+    // lockstep's is a runaway.
+    let taken: Vec<String> =
+        photos.iter().map(|p| format!("{} at {} s: {} new", p["robot"], p["time_s"], p["new_points"])).collect();
+    assert!(!photos.is_empty() && photos.len() <= 10, "{} photos: {taken:#?}", photos.len());
     // Every photo the cameras took reached the judge and its record the world.
     assert_eq!(r["photo_records_received"].as_u64(), Some(photos.len() as u64), "{r}");
     for p in photos {
@@ -348,6 +356,23 @@ fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>)
     (region, given[at + 1..].iter().filter(|(_, g)| *g == region).map(|(a, _)| a.clone()).collect())
 }
 
+/// A directory `name` holding `scenario.toml`, the scenario `scene` of
+/// `deploy/scenarios/` whose mission (`mission.toml`, its copy) adds
+/// `regions` under `[regions]`.
+fn with_regions(name: &str, scene: &str, regions: &str) -> PathBuf {
+    let dir = out_dir(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    let deploy = env!("CARGO_MANIFEST_DIR");
+    let mission = std::fs::read_to_string(format!("{deploy}/missions/{scene}.toml")).unwrap();
+    assert!(!mission.contains("[regions]"), "the {scene} mission sets no [regions] yet");
+    std::fs::write(dir.join("mission.toml"), format!("{mission}\n[regions]\n{regions}")).unwrap();
+    let scenario = std::fs::read_to_string(format!("{deploy}/scenarios/{scene}.toml")).unwrap();
+    let scenario = scenario.replace(&format!("../missions/{scene}.toml"), dir.join("mission.toml").to_str().unwrap());
+    assert!(scenario.contains("mission.toml"), "the scenario names its mission file");
+    std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
+    dir
+}
+
 /// With `[regions] split = true`, a robot left without a region helps: on
 /// paper-2d with three robots, seed 1 (halves of 5 points left or more, a
 /// helper up to 40 m farther than the holder), a robot that finished is
@@ -356,19 +381,7 @@ fn region_taken_over(given: &[(String, u64)], agent: &str) -> (u64, Vec<String>)
 /// fleet still covers the building by its own stop.
 #[test]
 fn a_robot_with_nothing_left_helps_by_splitting_a_held_region() {
-    let dir = out_dir("split-files");
-    std::fs::create_dir_all(&dir).unwrap();
-    let deploy = env!("CARGO_MANIFEST_DIR");
-    let mission = std::fs::read_to_string(format!("{deploy}/missions/paper-2d.toml")).unwrap();
-    std::fs::write(
-        dir.join("mission.toml"),
-        format!("{mission}\n[regions]\nsplit = true\nsplit_margin_m = 40.0\nsplit_min_points = 5\n"),
-    )
-    .unwrap();
-    let scenario = std::fs::read_to_string(format!("{deploy}/scenarios/paper-2d.toml")).unwrap();
-    let scenario = scenario.replace("../missions/paper-2d.toml", dir.join("mission.toml").to_str().unwrap());
-    assert!(scenario.contains("mission.toml"), "the scenario names its mission file");
-    std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
+    let dir = with_regions("split-files", "paper-2d", "split = true\nsplit_margin_m = 40.0\nsplit_min_points = 5\n");
     let (r, _, out) = sim("split", 3, &["--scenario", dir.join("scenario.toml").to_str().unwrap(), "--seed", "1"]);
     let given = assert_no_region_held_twice(&r);
     let halves: Vec<&(String, u64)> = given.iter().filter(|(_, g)| *g > 255).collect();
@@ -389,16 +402,7 @@ fn a_robot_with_nothing_left_helps_by_splitting_a_held_region() {
 /// and the fleet still covers the target by its own stop.
 #[test]
 fn a_balanced_partition_gives_two_robots_halves_of_long_sides() {
-    let dir = out_dir("balance-files");
-    std::fs::create_dir_all(&dir).unwrap();
-    let deploy = env!("CARGO_MANIFEST_DIR");
-    let mission = std::fs::read_to_string(format!("{deploy}/missions/fleet-campus.toml")).unwrap();
-    assert!(!mission.contains("[regions]"), "the campus mission sets no [regions] yet");
-    std::fs::write(dir.join("mission.toml"), format!("{mission}\n[regions]\nbalance = true\n")).unwrap();
-    let scenario = std::fs::read_to_string(format!("{deploy}/scenarios/fleet-campus.toml")).unwrap();
-    let scenario = scenario.replace("../missions/fleet-campus.toml", dir.join("mission.toml").to_str().unwrap());
-    assert!(scenario.contains("mission.toml"), "the scenario names its mission file");
-    std::fs::write(dir.join("scenario.toml"), scenario).unwrap();
+    let dir = with_regions("balance-files", "fleet-campus", "balance = true\n");
     let (r, _, out) = sim("balance", 2, &["--scenario", dir.join("scenario.toml").to_str().unwrap(), "--seed", "1"]);
     let log = std::fs::read_to_string(out.join("logs").join("coordinator.log")).unwrap();
     let line = log.lines().find(|l| l.contains("balanced for 2 agents")).unwrap_or_else(|| panic!("{log}"));
