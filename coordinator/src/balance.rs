@@ -3,7 +3,7 @@
 //! [`crate::split`] makes one region per face (or adjacent faces looking
 //! the same way), whatever the fleet. Before the first assignment, with
 //! every agent's start known, [`balance`] halves regions ([`crate::halve`])
-//! while that shortens the fleet's estimated mission ([`makespan`]) by at
+//! while that shortens the fleet's estimated mission ([`schedule`]) by at
 //! least [`BALANCE_GAIN`]: a long face far from everyone is shared by the
 //! two robots that reach its halves first, and a fleet with more robots
 //! than faces gets a region for each.
@@ -73,14 +73,10 @@ impl Workload {
     }
 }
 
-/// The fleet's estimated mission time, s, for agents at `agents` and the
-/// regions `regions` (see the module documentation).
-pub fn makespan<const D: usize>(target: &Target<D>, agents: &[Vector<D>], regions: &[&Region<D>], w: &Workload) -> f64 {
-    schedule(target, agents, regions, w).0
-}
-
-/// The list schedule's last finish and the sum of every agent's finish, s.
-fn schedule<const D: usize>(
+/// The fleet's estimated mission for agents at `agents` and the regions
+/// `regions` (see the module documentation): the list schedule's last
+/// finish (the makespan) and the sum of every agent's finish, s.
+pub fn schedule<const D: usize>(
     target: &Target<D>,
     agents: &[Vector<D>],
     regions: &[&Region<D>],
@@ -111,7 +107,7 @@ fn schedule<const D: usize>(
 }
 
 /// The regions of `regions` to halve, in order, so that the partition's
-/// [`makespan`] for `agents` falls by at least [`BALANCE_GAIN`]; none if
+/// makespan ([`schedule`]) for `agents` falls by at least [`BALANCE_GAIN`]; none if
 /// it cannot. Each round halves the region whose halving gives the
 /// shortest schedule (by its last finish, then the sum of all agents'
 /// finishes), if that shortens the last finish, or leaves it and shortens
