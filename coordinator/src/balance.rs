@@ -53,15 +53,13 @@ impl Workload {
     /// The drive along `r` while photographing it, m: its length (2D), or
     /// a lawnmower's rows over its area (3D), less one footprint.
     fn along_m<const D: usize>(&self, target: &Target<D>, r: &Region<D>) -> f64 {
-        let size = r.points.len() as f64 * target.resolution.powi(D as i32 - 1);
-        (size / self.footprint_m.powi(D as i32 - 2) - self.footprint_m).max(0.0)
+        (size_m(target, r) / self.footprint_m.powi(D as i32 - 2) - self.footprint_m).max(0.0)
     }
 
     /// Seconds to photograph `r` once at it: its photos (its length or
     /// area over a footprint's, at least one), and the drive along it.
     pub fn capture_s<const D: usize>(&self, target: &Target<D>, r: &Region<D>) -> f64 {
-        let size = r.points.len() as f64 * target.resolution.powi(D as i32 - 1);
-        let photos = (size / self.footprint_m.powi(D as i32 - 1)).ceil().max(1.0);
+        let photos = (size_m(target, r) / self.footprint_m.powi(D as i32 - 1)).ceil().max(1.0);
         photos * self.photo_s + self.along_m(target, r) / self.speed_mps
     }
 
@@ -71,6 +69,12 @@ impl Workload {
     pub fn reach_s<const D: usize>(&self, target: &Target<D>, p: &Vector<D>, r: &Region<D>) -> f64 {
         ((r.viewpoint - p).norm() - self.along_m(target, r) / 2.0).max(0.0) / self.speed_mps
     }
+}
+
+/// A region's length (2D, m) or area (3D, m^2): its points times what
+/// each stands for.
+fn size_m<const D: usize>(target: &Target<D>, r: &Region<D>) -> f64 {
+    r.points.len() as f64 * target.resolution.powi(D as i32 - 1)
 }
 
 /// The fleet's estimated mission for agents at `agents` and the regions
@@ -166,13 +170,13 @@ pub fn balance<const D: usize>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use nalgebra::Vector2;
 
     /// A thin wall from (0, 0) to (`len`, 0), points 1 m apart, and one
     /// region: its south side, with its viewpoint guess 10 m out.
-    fn wall(len: f64) -> (Target<2>, Vec<Region<2>>) {
+    pub(crate) fn wall(len: f64) -> (Target<2>, Vec<Region<2>>) {
         let poly = vec![Vector2::new(0.0, 0.0), Vector2::new(len, 0.0), Vector2::new(len, 1.0), Vector2::new(0.0, 1.0)];
         let t = Target::from_polygons(&[poly], 1.0).unwrap();
         let south: Vec<u32> = (0..t.len() as u32).filter(|&i| t.normals[i as usize][1] < -0.9).collect();

@@ -1121,12 +1121,7 @@ mod cases {
     /// A wall from (0, 0) to (40, 0), points 1 m apart: one region (its
     /// south side) and its halves, the west one and the east one.
     fn wall() -> (Target<2>, Vec<Region<2>>) {
-        let poly =
-            vec![Vector2::new(0.0, 0.0), Vector2::new(40.0, 0.0), Vector2::new(40.0, 1.0), Vector2::new(0.0, 1.0)];
-        let t = Target::from_polygons(&[poly], 1.0).unwrap();
-        let south: Vec<u32> = (0..t.len() as u32).filter(|&i| t.normals[i as usize][1] < -0.9).collect();
-        let c = Vector2::new(20.0, 0.0);
-        (t, vec![Region { id: 0, points: south, centroid: c, viewpoint: Vector2::new(20.0, -10.0) }])
+        crate::balance::tests::wall(40.0)
     }
 
     /// Every point of the dispatcher's only region.
